@@ -1,0 +1,95 @@
+"""The one source of defaults: ROS 2 parameter YAML files in config/, read by the nodes and the CLI.
+
+A file holds a ``/**`` section (shared by every node: geometry, limits) and one section per node
+name. ``load_parameters`` returns what a node named ``node_name`` would receive from
+``--ros-args --params-file FILE``: the shared section overlaid by its own, as flat dotted keys
+(``geometry.tube_length_min_m``), exactly as rclpy names nested parameters.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+PACKAGE = "cbha_kinematics"
+DEFAULT_CONFIG_NAME = "cbha.yaml"
+
+
+def config_dir() -> Path:
+    """config/ of the source tree, or share/cbha_kinematics/config of an installed package."""
+    source = Path(__file__).resolve().parent.parent / "config"
+    if (source / DEFAULT_CONFIG_NAME).is_file():
+        return source
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        return Path(get_package_share_directory(PACKAGE)) / "config"
+    except Exception as exc:  # pragma: no cover - only on a broken install
+        raise FileNotFoundError(
+            f"cannot find {DEFAULT_CONFIG_NAME}: not in {source} and package {PACKAGE} is not installed"
+        ) from exc
+
+
+def default_config_path() -> Path:
+    """Path of config/cbha.yaml (override with the CBHA_CONFIG environment variable)."""
+    env = os.environ.get("CBHA_CONFIG")
+    return Path(env) if env else config_dir() / DEFAULT_CONFIG_NAME
+
+
+def preset_path(name: str) -> Path:
+    """config/<name>.yaml, e.g. preset_path('paper_gains')."""
+    path = config_dir() / f"{name}.yaml"
+    if not path.is_file():
+        available = sorted(p.stem for p in config_dir().glob("*.yaml"))
+        raise FileNotFoundError(f"no preset {name!r} in {config_dir()} (available: {', '.join(available)})")
+    return path
+
+
+def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested mapping -> flat dotted keys, as rclpy names nested parameters."""
+    flat: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            flat.update(flatten(value, name + "."))
+        else:
+            flat[name] = value
+    return flat
+
+
+def _section(document: Mapping[str, Any], key: str, path: Path) -> dict[str, Any]:
+    section = document.get(key)
+    if section is None:
+        return {}
+    if not isinstance(section, Mapping) or "ros__parameters" not in section:
+        raise ValueError(f"{path}: section {key!r} must hold a 'ros__parameters' mapping")
+    return flatten(section["ros__parameters"] or {})
+
+
+def load_parameters(node_name: str, *paths: str | os.PathLike[str]) -> dict[str, Any]:
+    """Parameters a node called ``node_name`` gets from these params files, later files winning.
+
+    With no path, config/cbha.yaml. Raises FileNotFoundError or ValueError naming the file.
+    """
+    files = [Path(p) for p in paths] or [default_config_path()]
+    params: dict[str, Any] = {}
+    for path in files:
+        if not path.is_file():
+            raise FileNotFoundError(f"parameter file not found: {path}")
+        document = yaml.safe_load(path.read_text()) or {}
+        if not isinstance(document, Mapping):
+            raise ValueError(f"{path}: expected a mapping of node names to 'ros__parameters'")
+        params.update(_section(document, "/**", path))
+        params.update(_section(document, node_name, path))
+        params.update(_section(document, f"/{node_name}", path))
+    return params
+
+
+def subtree(params: Mapping[str, Any], prefix: str) -> dict[str, Any]:
+    """The keys under ``prefix.`` with the prefix removed (``subtree(p, 'geometry')``)."""
+    cut = prefix + "."
+    return {k[len(cut):]: v for k, v in params.items() if k.startswith(cut)}

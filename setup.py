@@ -1,0 +1,37 @@
+"""ament_python package cbha_kinematics: console scripts land in lib/cbha_kinematics/ for `ros2 run`."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "cbha_kinematics"
+
+# Executables `ros2 run cbha_kinematics <exe>` finds, and the `cbha` command.
+CONSOLE_SCRIPTS = [
+    "cbha = cbha_kinematics.cli.main:main",
+    "fk_node = cbha_kinematics.nodes.fk_node:main",
+    "ik_node = cbha_kinematics.nodes.ik_node:main",
+    "trajectory_node = cbha_kinematics.nodes.trajectory_node:main",
+    "driver_node = cbha_kinematics.nodes.driver_node:main",
+    "recorder_node = cbha_kinematics.nodes.recorder_node:main",
+]
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(include=[PACKAGE, f"{PACKAGE}.*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/config", glob("config/*.yaml")),
+        (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="cbha developers",
+    maintainer_email="dev@cbha-robotics.org",
+    description="ROS 2 node suite for the Robotino-XT CBHA continuum manipulator.",
+    license="Apache-2.0",
+    tests_require=["pytest"],
+    entry_points={"console_scripts": CONSOLE_SCRIPTS},
+)
