@@ -11,6 +11,9 @@ cd "$ROOT"
 VENV="$ROOT/.venv"
 STAMPS="$ROOT/.stamps"
 mkdir -p "$STAMPS"
+# One setup at a time (parallel make targets, test sessions): the rest wait here.
+exec 9>"$STAMPS/lock"
+flock 9
 
 pick_python() {
   for cand in "${PYTHON:-}" python3.11 python3; do
@@ -62,6 +65,9 @@ if [ -f "\$_cbha_root/install/setup.bash" ]; then
   . "\$_cbha_root/install/setup.bash"
   eval "\$_cbha_u"; unset _cbha_u
 fi
+# The cbha command and the node executables (where ros2 run finds them) on PATH.
+case ":\$PATH:" in *":\$_cbha_root/install/cbha_kinematics/lib/cbha_kinematics:"*) ;;
+  *) export PATH="\$_cbha_root/install/cbha_kinematics/lib/cbha_kinematics:\$PATH" ;; esac
 unset _cbha_root
 ENV
 
@@ -76,7 +82,7 @@ if [ ! -f install/setup.bash ] || [ "$(cat "$STAMPS/build" 2>/dev/null)" != "$sr
   set -u
   colcon --log-base log/colcon build --symlink-install --base-paths . cbha_msgs \
     --cmake-args -DPython3_EXECUTABLE="$VENV/bin/python" -DBUILD_TESTING=OFF \
-    --event-handlers console_cohesion- summary- status- > log/colcon-build.txt 2>&1 \
+    --event-handlers console_cohesion+ summary+ > log/colcon-build.txt 2>&1 \
     || { tail -40 log/colcon-build.txt >&2; echo "setup: colcon build failed, full log: log/colcon-build.txt" >&2; exit 1; }
   echo "$src_hash" > "$STAMPS/build"
 fi
