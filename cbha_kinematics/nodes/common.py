@@ -1,0 +1,203 @@
+"""Shared by every node: QoS profiles (chosen on purpose), parameter declaration, message conversions.
+
+The nodes are thin: parameters -> core objects, topics <-> core calls. Anything here is ROS glue only;
+no formula lives in this module.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import sys
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import rclpy
+import rclpy.executors
+import rclpy.logging
+from builtin_interfaces.msg import Time as TimeMsg
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from cbha_kinematics.geometry import ManipulatorGeometry
+
+# --- QoS ---------------------------------------------------------------------------------------
+# Command and measurement streams: reliable (a lost length setpoint is a missed control cycle; loopback
+# and wired links make reliable cheap), volatile (a late joiner must not act on old commands), and a
+# short keep-last queue so a slow subscriber sees fresh data instead of a backlog.
+STREAM_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+# Visualisation (markers, PoseStamped for RViz/Foxglove): best effort, newest only matters.
+VISUALIZATION_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.BEST_EFFORT,
+    durability=DurabilityPolicy.VOLATILE,
+)
+# Recorder subscriptions: reliable with a deep queue, so bursts are buffered, not dropped.
+RECORDER_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1000,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+# Diagnostics: the ROS convention (reliable, keep last 10).
+DIAGNOSTICS_QOS = QoSProfile(depth=10)
+
+
+# --- parameters --------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ParameterSpec:
+    """One declared parameter: name (dotted), default, description and an optional closed range."""
+
+    name: str
+    default: Any
+    description: str
+    minimum: float | None = None
+    maximum: float | None = None
+    read_only: bool = False
+
+    def descriptor(self) -> ParameterDescriptor:
+        descriptor = ParameterDescriptor(description=self.description, read_only=self.read_only)
+        if self.minimum is not None and self.maximum is not None:
+            if isinstance(self.default, bool):
+                pass
+            elif isinstance(self.default, int):
+                descriptor.integer_range = [
+                    IntegerRange(from_value=int(self.minimum), to_value=int(self.maximum), step=0)
+                ]
+            elif isinstance(self.default, float):
+                descriptor.floating_point_range = [
+                    FloatingPointRange(from_value=float(self.minimum), to_value=float(self.maximum), step=0.0)
+                ]
+        return descriptor
+
+    def check(self, value: Any) -> str | None:
+        """None when ``value`` is acceptable, else the reason (also checks array elements' range)."""
+        values = value if isinstance(value, list | tuple) else [value]
+        for v in values:
+            if isinstance(v, float) and not math.isfinite(v):
+                return f"{self.name}: {v} is not finite"
+            if self.minimum is not None and isinstance(v, int | float) and not isinstance(v, bool):
+                if v < self.minimum:
+                    return f"{self.name}: {v} is below the minimum {self.minimum}"
+            if self.maximum is not None and isinstance(v, int | float) and not isinstance(v, bool):
+                if v > self.maximum:
+                    return f"{self.name}: {v} is above the maximum {self.maximum}"
+        return None
+
+
+def declare_parameters(node: Node, specs: Iterable[ParameterSpec]) -> dict[str, Any]:
+    """Declare every spec (values from --params-file / -p override defaults); return name -> value.
+
+    Array ranges are checked here too (rclpy checks ranges of scalars only); a bad value raises
+    ValueError naming the parameter, before the node does anything.
+    """
+    values: dict[str, Any] = {}
+    for spec in specs:
+        param = node.declare_parameter(spec.name, spec.default, spec.descriptor())
+        value = param.value
+        problem = spec.check(value)
+        if problem:
+            raise ValueError(f"parameter {problem}")
+        values[spec.name] = value
+    return values
+
+
+def geometry_parameter_specs(defaults: ManipulatorGeometry | None = None) -> list[ParameterSpec]:
+    """The shared geometry.* parameters (config/cbha.yaml '/**' section), declared by every node."""
+    g = defaults or ManipulatorGeometry()
+    return [
+        ParameterSpec("geometry.segment_count", int(g.segment_count), "number of segments [-]", 1, 8, True),
+        ParameterSpec(
+            "geometry.tube_circle_radius_m",
+            [float(r) for r in g.tube_circle_radius_m],
+            "radius of the circle the three tube centres sit on, per segment [m]",
+            0.001,
+            0.5,
+            True,
+        ),
+        ParameterSpec("geometry.tube_length_min_m", float(g.tube_length_min_m), "shortest tube length [m]",
+                      0.001, 2.0, True),
+        ParameterSpec("geometry.tube_length_max_m", float(g.tube_length_max_m), "longest tube length [m]",
+                      0.001, 2.0, True),
+        ParameterSpec("geometry.mount_pitch_rad", float(g.mount_pitch_rad),
+                      "pitch of the arm base about the world y axis [rad] (Robotino-XT: 0.837758)",
+                      -math.pi, math.pi, True),
+        ParameterSpec("geometry.torsion_free", bool(g.torsion_free),
+                      "true: torsion-free segments Rz(b)Ry(ks)Rz(-b); false: the paper's printed eq. 2",
+                      read_only=True),
+    ]
+
+
+def declare_geometry(node: Node) -> ManipulatorGeometry:
+    """Declare the geometry.* parameters and build the ManipulatorGeometry they describe."""
+    values = declare_parameters(node, geometry_parameter_specs())
+    return ManipulatorGeometry.from_parameters({k.removeprefix("geometry."): v for k, v in values.items()})
+
+
+def reject_change(problem: str) -> SetParametersResult:
+    return SetParametersResult(successful=False, reason=problem)
+
+
+# --- time and arrays ---------------------------------------------------------------------------
+def stamp_to_seconds(stamp: TimeMsg) -> float:
+    """builtin_interfaces/Time -> seconds (float)."""
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def stamp_to_nanoseconds(stamp: TimeMsg) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def finite_array(values: Sequence[float], expected_size: int, what: str) -> np.ndarray:
+    """Message array -> float64 ndarray, or ValueError naming what is wrong (size, NaN/Inf)."""
+    array = np.asarray(values, dtype=float)
+    if array.shape != (expected_size,):
+        raise ValueError(f"{what}: expected {expected_size} values, got {array.size}")
+    bad = np.flatnonzero(~np.isfinite(array))
+    if bad.size:
+        raise ValueError(f"{what}: non-finite value at index {int(bad[0])} ({array[bad[0]]})")
+    return array
+
+
+# --- process entry -----------------------------------------------------------------------------
+def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
+    """Standard main(): init, spin until Ctrl-C/SIGTERM, destroy, shutdown. Returns the exit code.
+
+    SIGTERM is turned into a clean shutdown (as SIGINT), so `cbha run`, launch and systemd can stop
+    nodes without losing what they were writing. A node whose parameters are invalid logs why and
+    exits with code 2.
+    """
+    rclpy.init(args=args if args is not None else sys.argv)
+    signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
+    node: Node | None = None
+    try:
+        node = make_node()
+        rclpy.spin(node)
+    except ValueError as exc:
+        logger = node.get_logger() if node else rclpy.logging.get_logger("cbha")
+        logger.fatal(str(exc))
+        return 2
+    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            close = getattr(node, "close", None)
+            if callable(close):
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
