@@ -88,14 +88,14 @@ class ParameterSpec:
         """None when ``value`` is acceptable, else the reason (also checks array elements' range)."""
         values = value if isinstance(value, list | tuple) else [value]
         for v in values:
-            if isinstance(v, float) and not math.isfinite(v):
+            if isinstance(v, bool) or not isinstance(v, int | float):
+                continue
+            if not math.isfinite(v):
                 return f"{self.name}: {v} is not finite"
-            if self.minimum is not None and isinstance(v, int | float) and not isinstance(v, bool):
-                if v < self.minimum:
-                    return f"{self.name}: {v} is below the minimum {self.minimum}"
-            if self.maximum is not None and isinstance(v, int | float) and not isinstance(v, bool):
-                if v > self.maximum:
-                    return f"{self.name}: {v} is above the maximum {self.maximum}"
+            if self.minimum is not None and v < self.minimum:
+                return f"{self.name}: {v} is below the minimum {self.minimum}"
+            if self.maximum is not None and v > self.maximum:
+                return f"{self.name}: {v} is above the maximum {self.maximum}"
         return None
 
 
