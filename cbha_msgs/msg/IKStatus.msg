@@ -10,6 +10,7 @@ int8 UNREACHABLE = 7          # the target lies outside the workspace: convergin
 int8 INVALID_INPUT = 8        # NaN/Inf or wrong-sized input rejected: holding the last valid command
 
 std_msgs/Header header
+# Most severe condition of this cycle: one of the constants above.
 int8 code
 # Human-readable reason for the code.
 string message

@@ -1,0 +1,57 @@
+"""Helpers for tests that run ROS processes: domain ids, child-process environment, graph waits."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def child_env(domain_id: int, **extra: str) -> dict[str, str]:
+    """Environment for a child ROS process on its own DDS domain, loopback discovery only."""
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(domain_id)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["PYTHONUNBUFFERED"] = "1"
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO / "test"), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    env.update(extra)
+    return env
+
+
+def spawn(cmd: list[str], domain_id: int, log_path: Path, **extra: str) -> subprocess.Popen:
+    """Start a child process whose stdout+stderr go to ``log_path``."""
+    log = open(log_path, "wb")  # noqa: SIM115 - closed with the process by the caller's stop()
+    return subprocess.Popen(cmd, env=child_env(domain_id, **extra), stdout=log, stderr=subprocess.STDOUT)
+
+
+def stop(proc: subprocess.Popen, timeout_s: float = 5.0) -> int:
+    """SIGINT, then SIGKILL after ``timeout_s``; returns the exit code."""
+    if proc.poll() is None:
+        proc.send_signal(2)
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout_s)
+    return proc.returncode
+
+
+def wait_until(predicate: Callable[[], bool], timeout_s: float, spin: Callable[[], None] | None = None) -> bool:
+    """Poll ``predicate`` (calling ``spin`` between polls) until true or ``timeout_s`` passes."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        if spin is not None:
+            spin()
+        else:
+            time.sleep(0.02)
+    return predicate()
+
+
+PYTHON = sys.executable
