@@ -15,9 +15,9 @@ run: setup
 test: setup
 	@$(ENV) ruff check cbha_kinematics test bench scripts launch && python -m pytest
 
-## bench: speed and accuracy figures (printed, not asserted)
+## bench: speed and accuracy figures (printed, not asserted); BENCH=name runs only matching scripts
 bench: setup
-	@$(ENV) python bench/run_all.py
+	@$(ENV) python bench/run_all.py $(BENCH)
 
 lint: setup
 	@$(ENV) ruff check cbha_kinematics test bench scripts launch
