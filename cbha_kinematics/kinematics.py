@@ -1,0 +1,496 @@
+"""Constant-curvature kinematics of the CBHA (paper eqs. 1-6), singularity-free, SI units.
+
+Arc parameters (eq. 1, rewritten): instead of (s, β, κ) each segment uses its *bending components*
+
+    θx = κs·cosβ = (l2 + l3 − 2·l1) / (3r),    θy = κs·sinβ = (l3 − l2) / (√3·r),    s = (l1 + l2 + l3) / 3,
+
+all three linear in the tube lengths (exactly eq. 1: κs = √(θx² + θy²), β = atan2(θy, θx)). With
+θ² = θx² + θy², A = sin θ/θ and B = (1 − cos θ)/θ² (both evaluated by series near θ = 0) the segment
+transform (eq. 2) is, torsion-free (Rz(β)·Ry(κs)·Rz(−β), a rotation by θ about (−θy, θx, 0)/θ):
+
+    R = [[1 − B·θx²,  −B·θx·θy,   A·θx],
+         [−B·θx·θy,   1 − B·θy²,  A·θy],
+         [−A·θx,      −A·θy,      1 − B·θ²]],      p = s·(B·θx, B·θy, A),
+
+exact and finite at the straight pose where eqs. 1-2 divide by κ = 0 and β is undefined. The printed
+eq. 2 is Rz(β)·Ry(κs) = R·Rz(β) (no Rz(−β)): same tip of a single segment, but it twists the next
+segment's base by β, so two-segment tips differ (``ManipulatorGeometry.torsion_free = False``).
+
+Tip pose χ = [θx, θy, x, y, z] (eq. 4; θz ≡ 0, no torsion): (x, y, z) is the tip position in the world
+frame (base transform H_1b^w applied), and (θx, θy) is the *tilt vector* of the tip z axis a:
+φ = atan2(√(ax² + ay²), az) is the angle between a and the world z axis, and
+(θx, θy) = φ·(ax, ay)/√(ax² + ay²). For one segment it equals the segment's bending components
+exactly; it is smooth for every tilt below 180° (the printed atan2(−H23, H33), atan2(−H13, H33) of eq. 4
+wrap at 90°, and the arm reaches ≈ 87° of tilt). For small tilts paper θx ≈ −θy(ours), paper θy ≈ −θx(ours).
+
+The Jacobian dχ/dl (eqs. 5-6) is analytic: segment derivatives by the chain rule through the recursion
+P_k = p_k + R_k·P_{k+1}, A_k = R_k·A_{k+1} (tip position and z axis), and dq/dl is a constant matrix.
+The per-configuration functions use plain Python floats (numpy call overhead dominates at 5×6);
+``batch_tip_pose`` is fully vectorised over N configurations.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from .geometry import TUBE_ANGLES_RAD, ManipulatorGeometry, validate_lengths, validate_lengths_batch
+
+_SQRT3 = math.sqrt(3.0)
+_SERIES_T = 1e-2  # below θ² = 0.01 the series are used (truncation error < 1e-16)
+_SERIES_Q = 1e-4  # below (ρ/az)² = 1e-4 the tilt-map series are used
+
+
+# ----------------------------------------------------------------------------------------------------
+# scalar helpers (series-safe)
+# ----------------------------------------------------------------------------------------------------
+def sinc_terms(t: float) -> tuple[float, float, float, float]:
+    """For t = θ²: A = sin θ/θ, B = (1 − cos θ)/θ² and their derivatives dA/dt, dB/dt (series near 0)."""
+    if t < _SERIES_T:
+        A = 1.0 + t * (-1 / 6 + t * (1 / 120 + t * (-1 / 5040 + t * (1 / 362880 - t / 39916800))))
+        B = 0.5 + t * (-1 / 24 + t * (1 / 720 + t * (-1 / 40320 + t * (1 / 3628800 - t / 479001600))))
+        dA = -1 / 6 + t * (1 / 60 + t * (-1 / 1680 + t * (1 / 90720 - t / 7983360)))
+        dB = -1 / 24 + t * (1 / 360 + t * (-1 / 13440 + t * (1 / 907200 - t / 95800320)))
+        return A, B, dA, dB
+    th = math.sqrt(t)
+    sn, cs = math.sin(th), math.cos(th)
+    A = sn / th
+    half = math.sin(0.5 * th)
+    B = 2.0 * half * half / t
+    return A, B, (cs - A) / (2.0 * t), (A - 2.0 * B) / (2.0 * t)
+
+
+def _tilt_terms(ax: float, ay: float, az: float) -> tuple[float, float, float]:
+    """g = φ/ρ, h = d g/dρ / ρ and m = 1/(ρ² + az²) for the tilt map (θx, θy) = g·(ax, ay)."""
+    rho2 = ax * ax + ay * ay
+    n2 = rho2 + az * az
+    if az > 0.0 and rho2 < _SERIES_Q * az * az:
+        q = rho2 / (az * az)
+        g = (1.0 + q * (-1 / 3 + q * (1 / 5 + q * (-1 / 7 + q * (1 / 9))))) / az
+        h = (-2 / 3 + q * (4 / 5 + q * (-6 / 7 + q * (8 / 9 - q * (10 / 11))))) / (az * az * az)
+        return g, h, 1.0 / n2
+    rho = math.sqrt(rho2)
+    phi = math.atan2(rho, az)
+    g = phi / rho
+    h = (rho * az / n2 - phi) / (rho2 * rho)
+    return g, h, 1.0 / n2
+
+
+def tilt_from_z_axis(a: Any) -> np.ndarray:
+    """Tilt vector (θx, θy) of a unit z axis a (the χ angles of eq. 4 as defined in this module)."""
+    ax, ay, az = (float(v) for v in a)
+    g, _, _ = _tilt_terms(ax, ay, az)
+    return np.array([g * ax, g * ay])
+
+
+def z_axis_from_tilt(tilt: Any) -> np.ndarray:
+    """Inverse of ``tilt_from_z_axis``: the unit z axis with tilt vector (θx, θy)."""
+    tx, ty = (float(v) for v in tilt)
+    A, B, _, _ = sinc_terms(tx * tx + ty * ty)
+    t = tx * tx + ty * ty
+    return np.array([A * tx, A * ty, 1.0 - B * t])
+
+
+# ----------------------------------------------------------------------------------------------------
+# eq. 1 and its inverse
+# ----------------------------------------------------------------------------------------------------
+def arc_parameters(lengths: Any, geometry: ManipulatorGeometry, *, check_limits: bool = False) -> np.ndarray:
+    """Eq. 1, singularity-free: (segment_count, 3) rows [θx, θy, s] = [κs·cosβ, κs·sinβ, s] (rad, rad, m)."""
+    lv = validate_lengths(lengths, geometry, check_limits=check_limits)
+    out = np.empty((geometry.segment_count, 3))
+    for k, r in enumerate(geometry.tube_circle_radius_m):
+        l1, l2, l3 = lv[3 * k : 3 * k + 3]
+        out[k] = ((l2 + l3 - 2.0 * l1) / (3.0 * r), (l3 - l2) / (_SQRT3 * r), (l1 + l2 + l3) / 3.0)
+    return out
+
+
+def arc_parameters_skb(lengths: Any, geometry: ManipulatorGeometry) -> np.ndarray:
+    """Eq. 1 as printed: (segment_count, 3) rows [s, κ, β]; β := 0 at the straight pose (κ = 0)."""
+    q = arc_parameters(lengths, geometry)
+    out = np.empty_like(q)
+    for k, (tx, ty, s) in enumerate(q):
+        theta = math.hypot(tx, ty)
+        out[k] = (s, theta / s, math.atan2(ty, tx) if theta > 0.0 else 0.0)
+    return out
+
+
+def lengths_from_arc(arc: Any, geometry: ManipulatorGeometry) -> np.ndarray:
+    """Inverse of eq. 1: rows [θx, θy, s] -> tube lengths l_j = s − r·(θx·cos φ_j + θy·sin φ_j)."""
+    q = np.asarray(arc, dtype=float)
+    if q.shape != (geometry.segment_count, 3):
+        raise ValueError(f"arc: expected shape ({geometry.segment_count}, 3) rows [θx, θy, s], got {q.shape}")
+    if not np.all(np.isfinite(q)):
+        raise ValueError("arc: parameters must be finite")
+    out = np.empty(geometry.tube_count)
+    for k, r in enumerate(geometry.tube_circle_radius_m):
+        tx, ty, s = q[k]
+        for j, phi in enumerate(TUBE_ANGLES_RAD):
+            out[3 * k + j] = s - r * (tx * math.cos(phi) + ty * math.sin(phi))
+    return out
+
+
+def lengths_from_skb(skb: Any, geometry: ManipulatorGeometry) -> np.ndarray:
+    """Inverse of printed eq. 1: rows [s, κ, β] -> tube lengths."""
+    q = np.asarray(skb, dtype=float)
+    if q.shape != (geometry.segment_count, 3):
+        raise ValueError(f"skb: expected shape ({geometry.segment_count}, 3) rows [s, κ, β], got {q.shape}")
+    arc = np.column_stack([q[:, 1] * q[:, 0] * np.cos(q[:, 2]), q[:, 1] * q[:, 0] * np.sin(q[:, 2]), q[:, 0]])
+    return lengths_from_arc(arc, geometry)
+
+
+# ----------------------------------------------------------------------------------------------------
+# eq. 2: one segment
+# ----------------------------------------------------------------------------------------------------
+def segment_transform(theta_x: float, theta_y: float, s: float, *, torsion_free: bool = True) -> np.ndarray:
+    """Eq. 2: H_ih^ib (4, 4) from bending components and arc length (series-safe at the straight pose)."""
+    R, p = _segment_rp(float(theta_x), float(theta_y), float(s), torsion_free)
+    H = np.eye(4)
+    H[:3, :3] = np.reshape(R, (3, 3))
+    H[:3, 3] = p
+    return H
+
+
+def _segment_rp(
+    u: float, v: float, s: float, torsion_free: bool
+) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    t = u * u + v * v
+    A, B, _, _ = sinc_terms(t)
+    R = (1.0 - B * u * u, -B * u * v, A * u, -B * u * v, 1.0 - B * v * v, A * v, -A * u, -A * v, 1.0 - B * t)
+    if not torsion_free:
+        R = _post_rz(R, *_cos_sin_beta(u, v, t))
+    return R, (s * B * u, s * B * v, s * A)
+
+
+def _cos_sin_beta(u: float, v: float, t: float) -> tuple[float, float]:
+    if t == 0.0:
+        return 1.0, 0.0  # atan2(0, 0) = 0, as numpy/C evaluate the printed eq. 1
+    th = math.sqrt(t)
+    return u / th, v / th
+
+
+def _post_rz(R: tuple[float, ...], c: float, s: float) -> tuple[float, ...]:
+    """R·Rz(β) for a row-major 3x3 tuple."""
+    return (
+        R[0] * c + R[1] * s, -R[0] * s + R[1] * c, R[2],
+        R[3] * c + R[4] * s, -R[3] * s + R[4] * c, R[5],
+        R[6] * c + R[7] * s, -R[6] * s + R[7] * c, R[8],
+    )  # fmt: skip
+
+
+# ----------------------------------------------------------------------------------------------------
+# eqs. 2-6: the chain, pure-Python floats
+# ----------------------------------------------------------------------------------------------------
+def _mv(R: tuple[float, ...] | list[float], x: float, y: float, z: float) -> tuple[float, float, float]:
+    return (R[0] * x + R[1] * y + R[2] * z, R[3] * x + R[4] * y + R[5] * z, R[6] * x + R[7] * y + R[8] * z)
+
+
+def _mm(P: tuple[float, ...], R: tuple[float, ...]) -> tuple[float, ...]:
+    return (
+        P[0] * R[0] + P[1] * R[3] + P[2] * R[6], P[0] * R[1] + P[1] * R[4] + P[2] * R[7],
+        P[0] * R[2] + P[1] * R[5] + P[2] * R[8],
+        P[3] * R[0] + P[4] * R[3] + P[5] * R[6], P[3] * R[1] + P[4] * R[4] + P[5] * R[7],
+        P[3] * R[2] + P[4] * R[5] + P[5] * R[8],
+        P[6] * R[0] + P[7] * R[3] + P[8] * R[6], P[6] * R[1] + P[7] * R[4] + P[8] * R[7],
+        P[6] * R[2] + P[7] * R[5] + P[8] * R[8],
+    )  # fmt: skip
+
+
+_EYE = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+
+
+class _Compiled:
+    """Per-geometry constants for the float fast path (cached on the geometry object)."""
+
+    __slots__ = ("c1", "c2", "hi", "lo", "mount", "n", "offset", "radii", "torsion_free")
+
+    def __init__(self, g: ManipulatorGeometry) -> None:
+        self.n = g.segment_count
+        self.radii = g.tube_circle_radius_m
+        self.c1 = tuple(1.0 / (3.0 * r) for r in g.tube_circle_radius_m)
+        self.c2 = tuple(1.0 / (_SQRT3 * r) for r in g.tube_circle_radius_m)
+        self.torsion_free = g.torsion_free
+        self.mount = tuple(g.mount_rotation.ravel().tolist()) if g.has_mount else None
+        self.offset = g.mount_offset_m
+        self.lo = tuple(g.tube_length_min_m)
+        self.hi = tuple(g.tube_length_max_m)
+
+
+def compiled(geometry: ManipulatorGeometry) -> _Compiled:
+    """Cached per-geometry constants (internal; used by ik.py)."""
+    c = geometry.__dict__.get("_compiled")
+    if c is None:
+        c = _Compiled(geometry)
+        object.__setattr__(geometry, "_compiled", c)
+    return c
+
+
+def _segment_with_derivs(u: float, v: float, s: float, torsion_free: bool):
+    """R, p and dR/du, dR/dv, dp/du, dp/dv, dp/ds of one segment (eq. 2 differentiated)."""
+    t = u * u + v * v
+    A, B, dA, dB = sinc_terms(t)
+    uu, vv, uv = u * u, v * v, u * v
+    Bu, Bv, Au, Av = B * u, B * v, A * u, A * v
+    R = (1.0 - Bu * u, -Bu * v, Au, -Bu * v, 1.0 - Bv * v, Av, -Au, -Av, 1.0 - B * t)
+    # d/du and d/dv with dA/du = 2u·A', dB/du = 2u·B'
+    e = 2.0 * dB
+    f = 2.0 * dA
+    r12u = -v * (e * uu + B)
+    r12v = -u * (e * vv + B)
+    Ru = (-2.0 * u * (dB * uu + B), r12u, f * uu + A, r12u, -e * u * vv, f * uv, -(f * uu + A), -f * uv,
+          -2.0 * u * (dB * t + B))  # fmt: skip
+    Rv = (-e * v * uu, r12v, f * uv, r12v, -2.0 * v * (dB * vv + B), f * vv + A, -f * uv, -(f * vv + A),
+          -2.0 * v * (dB * t + B))  # fmt: skip
+    p = (s * Bu, s * Bv, s * A)
+    pu = (s * (e * uu + B), s * e * uv, s * f * u)
+    pv = (s * e * uv, s * (e * vv + B), s * f * v)
+    ps = (Bu, Bv, A)
+    if not torsion_free:
+        c, sn = _cos_sin_beta(u, v, t)
+        Rt = _post_rz(R, c, sn)
+        # d(R·Rz(β)) = dR·Rz(β) + R·dRz/dβ·dβ ; R·dRz/dβ = R·Rz(β)·[[0,-1,0],[1,0,0],[0,0,0]]
+        if t > 0.0:
+            bu, bv = -v / t, u / t
+        else:
+            bu = bv = 0.0
+        G = (Rt[1], -Rt[0], 0.0, Rt[4], -Rt[3], 0.0, Rt[7], -Rt[6], 0.0)
+        Ru = tuple(a + bu * b for a, b in zip(_post_rz(Ru, c, sn), G, strict=True))
+        Rv = tuple(a + bv * b for a, b in zip(_post_rz(Rv, c, sn), G, strict=True))
+        R = Rt
+    return R, p, Ru, Rv, pu, pv, ps
+
+
+def _chain(cg: _Compiled, l: list[float] | tuple[float, ...], jacobian: bool):  # noqa: E741
+    """Tip position p, z axis a (world frame) and, with ``jacobian``, dp/dl, da/dl as 3 rows of lists."""
+    n = cg.n
+    segs = []
+    for k in range(n):
+        l1, l2, l3 = l[3 * k], l[3 * k + 1], l[3 * k + 2]
+        u = (l2 + l3 - 2.0 * l1) * cg.c1[k]
+        v = (l3 - l2) * cg.c2[k]
+        s = (l1 + l2 + l3) * (1.0 / 3.0)
+        if jacobian:
+            segs.append(_segment_with_derivs(u, v, s, cg.torsion_free))
+        else:
+            segs.append(_segment_rp(u, v, s, cg.torsion_free))
+    # backward: P_k = p_k + R_k P_{k+1}, A_k = R_k A_{k+1}
+    Px = Py = Pz = 0.0
+    Ax, Ay, Az = 0.0, 0.0, 1.0
+    after = [None] * n
+    for k in range(n - 1, -1, -1):
+        R, p = segs[k][0], segs[k][1]
+        after[k] = (Px, Py, Pz, Ax, Ay, Az)
+        Px, Py, Pz = (p[0] + R[0] * Px + R[1] * Py + R[2] * Pz, p[1] + R[3] * Px + R[4] * Py + R[5] * Pz,
+                      p[2] + R[6] * Px + R[7] * Py + R[8] * Pz)  # fmt: skip
+        Ax, Ay, Az = _mv(R, Ax, Ay, Az)
+    M = cg.mount
+    if M is not None:
+        Px, Py, Pz = _mv(M, Px, Py, Pz)
+        o = cg.offset
+        Px, Py, Pz = Px + o[0], Py + o[1], Pz + o[2]
+        Ax, Ay, Az = _mv(M, Ax, Ay, Az)
+    if not jacobian:
+        return (Px, Py, Pz), (Ax, Ay, Az), None, None
+    Jp: list[list[float]] = [[], [], []]
+    Ja: list[list[float]] = [[], [], []]
+    Q = M if M is not None else _EYE
+    for k in range(n):
+        R, _, Ru, Rv, pu, pv, ps = segs[k]
+        bx, by, bz, cx, cy, cz = after[k]
+        # local derivative vectors (segment-k base frame)
+        lpu = (pu[0] + Ru[0] * bx + Ru[1] * by + Ru[2] * bz, pu[1] + Ru[3] * bx + Ru[4] * by + Ru[5] * bz,
+               pu[2] + Ru[6] * bx + Ru[7] * by + Ru[8] * bz)  # fmt: skip
+        lpv = (pv[0] + Rv[0] * bx + Rv[1] * by + Rv[2] * bz, pv[1] + Rv[3] * bx + Rv[4] * by + Rv[5] * bz,
+               pv[2] + Rv[6] * bx + Rv[7] * by + Rv[8] * bz)  # fmt: skip
+        lau = _mv(Ru, cx, cy, cz)
+        lav = _mv(Rv, cx, cy, cz)
+        gpu, gpv, gps = _mv(Q, *lpu), _mv(Q, *lpv), _mv(Q, *ps)
+        gau, gav = _mv(Q, *lau), _mv(Q, *lav)
+        c1, c2 = cg.c1[k], cg.c2[k]
+        third = 1.0 / 3.0
+        for i in range(3):
+            du, dv, ds = gpu[i] * c1, gpv[i] * c2, gps[i] * third
+            Jp[i] += (ds - 2.0 * du, du - dv + ds, du + dv + ds)
+            du, dv = gau[i] * c1, gav[i] * c2
+            Ja[i] += (-2.0 * du, du - dv, du + dv)
+        if k + 1 < n:
+            Q = _mm(Q, R)
+    return (Px, Py, Pz), (Ax, Ay, Az), Jp, Ja
+
+
+def _pose_jacobian_floats(cg: _Compiled, l, want_tilt_jac: bool = True):  # noqa: E741
+    """χ (5 floats) and J (5 rows of n floats; tilt rows None if not wanted): the IK's hot path."""
+    (px, py, pz), (ax, ay, az), Jp, Ja = _chain(cg, l, True)
+    g, h, m = _tilt_terms(ax, ay, az)
+    chi = (g * ax, g * ay, px, py, pz)
+    if not want_tilt_jac:
+        return chi, [None, None, Jp[0], Jp[1], Jp[2]]
+    # d tilt_i / d a_j = g δij + a_i a_j h (j = x, y);  d tilt_i / d az = −a_i·m
+    hx, hy = h * ax, h * ay
+    Tx = (g + hx * ax, hx * ay, -ax * m)
+    Ty = (hy * ax, g + hy * ay, -ay * m)
+    J0 = [Tx[0] * a + Tx[1] * b + Tx[2] * c for a, b, c in zip(Ja[0], Ja[1], Ja[2], strict=True)]
+    J1 = [Ty[0] * a + Ty[1] * b + Ty[2] * c for a, b, c in zip(Ja[0], Ja[1], Ja[2], strict=True)]
+    return chi, [J0, J1, Jp[0], Jp[1], Jp[2]]
+
+
+# ----------------------------------------------------------------------------------------------------
+# public per-configuration API
+# ----------------------------------------------------------------------------------------------------
+def _as_floats(lengths: Any, geometry: ManipulatorGeometry, check_limits: bool) -> list[float]:
+    return validate_lengths(lengths, geometry, check_limits=check_limits).tolist()
+
+
+def tip_transform(lengths: Any, geometry: ManipulatorGeometry, *, check_limits: bool = False) -> np.ndarray:
+    """Eq. 3: H_2h^w (4, 4), the tip frame in the world frame (base transform included)."""
+    l = _as_floats(lengths, geometry, check_limits)  # noqa: E741
+    cg = compiled(geometry)
+    H = geometry.base_transform
+    for k in range(cg.n):
+        l1, l2, l3 = l[3 * k : 3 * k + 3]
+        H = H @ segment_transform(
+            (l2 + l3 - 2.0 * l1) * cg.c1[k], (l3 - l2) * cg.c2[k], (l1 + l2 + l3) / 3.0,
+            torsion_free=cg.torsion_free,
+        )  # fmt: skip
+    return H
+
+
+def tip_pose(lengths: Any, geometry: ManipulatorGeometry, *, check_limits: bool = False) -> np.ndarray:
+    """Eq. 4: χ = [θx, θy, x, y, z] (rad, rad, m, m, m); tilt as defined in the module docstring."""
+    cg = compiled(geometry)
+    (px, py, pz), (ax, ay, az), _, _ = _chain(cg, _as_floats(lengths, geometry, check_limits), False)
+    g, _, _ = _tilt_terms(ax, ay, az)
+    return np.array([g * ax, g * ay, px, py, pz])
+
+
+def tip_position(lengths: Any, geometry: ManipulatorGeometry) -> np.ndarray:
+    """Tip position (3,) [m] in the world frame."""
+    return tip_pose(lengths, geometry)[2:]
+
+
+def pose_and_jacobian(
+    lengths: Any, geometry: ManipulatorGeometry, *, check_limits: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """χ (5,) and the analytic Jacobian J = dχ/dl (5, tube_count) of eqs. 5-6, exact at the straight pose."""
+    chi, J = _pose_jacobian_floats(compiled(geometry), _as_floats(lengths, geometry, check_limits))
+    return np.array(chi), np.array(J)
+
+
+def backbone_points(
+    lengths: Any, geometry: ManipulatorGeometry, points_per_segment: int = 16
+) -> np.ndarray:
+    """Points along every arc, (segment_count, points_per_segment, 3) [m] in the world frame.
+
+    Row k runs from the base of segment k to its tip (both included; points_per_segment >= 2), so the
+    last point of a segment equals the first of the next and the very last point is the tip.
+    """
+    if not isinstance(points_per_segment, (int, np.integer)) or points_per_segment < 2:
+        raise ValueError(f"points_per_segment must be an integer >= 2, got {points_per_segment!r}")
+    q = arc_parameters(lengths, geometry)
+    sig = np.linspace(0.0, 1.0, int(points_per_segment))
+    out = np.empty((geometry.segment_count, sig.size, 3))
+    H = geometry.base_transform
+    for k, (u, v, s) in enumerate(q):
+        t = (sig * u) ** 2 + (sig * v) ** 2
+        A, B = _sinc_ab_vec(t)
+        local = np.stack([s * sig * B * sig * u, s * sig * B * sig * v, s * sig * A], axis=1)
+        out[k] = local @ H[:3, :3].T + H[:3, 3]
+        H = H @ segment_transform(u, v, s, torsion_free=geometry.torsion_free)
+    return out
+
+
+# ----------------------------------------------------------------------------------------------------
+# batch FK (vectorised over N)
+# ----------------------------------------------------------------------------------------------------
+def _sinc_ab_vec(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Vectorised A = sin θ/θ, B = (1 − cos θ)/θ² for t = θ² (series below 0.01)."""
+    t = np.asarray(t, dtype=float)
+    small = t < _SERIES_T
+    th = np.sqrt(t)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        A = np.sin(th) / th
+        half = np.sin(0.5 * th)
+        B = 2.0 * half * half / t
+    if small.any():
+        ts = t[small]
+        A[small] = 1.0 + ts * (-1 / 6 + ts * (1 / 120 + ts * (-1 / 5040 + ts * (1 / 362880 - ts / 39916800))))
+        B[small] = 0.5 + ts * (
+            -1 / 24 + ts * (1 / 720 + ts * (-1 / 40320 + ts * (1 / 3628800 - ts / 479001600)))
+        )
+    return A, B
+
+
+def _batch_chunk(L: np.ndarray, cg: _Compiled) -> np.ndarray:
+    N = L.shape[0]
+    Px = np.zeros(N)
+    Py = np.zeros(N)
+    Pz = np.zeros(N)
+    Ax = np.zeros(N)
+    Ay = np.zeros(N)
+    Az = np.ones(N)
+    first = True
+    for k in range(cg.n - 1, -1, -1):
+        l1, l2, l3 = L[:, 3 * k], L[:, 3 * k + 1], L[:, 3 * k + 2]
+        u = (l2 + l3 - 2.0 * l1) * cg.c1[k]
+        v = (l3 - l2) * cg.c2[k]
+        s = (l1 + l2 + l3) * (1.0 / 3.0)
+        t = u * u + v * v
+        A, B = _sinc_ab_vec(t)
+        Bu, Bv, Au, Av = B * u, B * v, A * u, A * v
+        if first:  # P = p_n, A = third column of R_n
+            Px, Py, Pz = s * Bu, s * Bv, s * A
+            Ax, Ay, Az = Au, Av, 1.0 - B * t
+            first = False
+            continue  # the last segment's own frame (and printed twist) does not move the tip
+        R = [1.0 - Bu * u, -Bu * v, Au, -Bu * v, 1.0 - Bv * v, Av, -Au, -Av, 1.0 - B * t]
+        if not cg.torsion_free:
+            th = np.sqrt(t)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                c = np.where(t > 0.0, u / th, 1.0)
+                sn = np.where(t > 0.0, v / th, 0.0)
+            R = [R[0] * c + R[1] * sn, -R[0] * sn + R[1] * c, R[2],
+                 R[3] * c + R[4] * sn, -R[3] * sn + R[4] * c, R[5],
+                 R[6] * c + R[7] * sn, -R[6] * sn + R[7] * c, R[8]]  # fmt: skip
+        Px, Py, Pz = (s * Bu + R[0] * Px + R[1] * Py + R[2] * Pz, s * Bv + R[3] * Px + R[4] * Py + R[5] * Pz,
+                      s * A + R[6] * Px + R[7] * Py + R[8] * Pz)  # fmt: skip
+        Ax, Ay, Az = (R[0] * Ax + R[1] * Ay + R[2] * Az, R[3] * Ax + R[4] * Ay + R[5] * Az,
+                      R[6] * Ax + R[7] * Ay + R[8] * Az)  # fmt: skip
+    M = cg.mount
+    if M is not None:
+        o = cg.offset
+        Px, Py, Pz = (M[0] * Px + M[1] * Py + M[2] * Pz + o[0], M[3] * Px + M[4] * Py + M[5] * Pz + o[1],
+                      M[6] * Px + M[7] * Py + M[8] * Pz + o[2])  # fmt: skip
+        Ax, Ay, Az = (M[0] * Ax + M[1] * Ay + M[2] * Az, M[3] * Ax + M[4] * Ay + M[5] * Az,
+                      M[6] * Ax + M[7] * Ay + M[8] * Az)  # fmt: skip
+    rho2 = Ax * Ax + Ay * Ay
+    rho = np.sqrt(rho2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        g = np.arctan2(rho, Az) / rho
+    small = (Az > 0.0) & (rho2 < _SERIES_Q * Az * Az)
+    if small.any():
+        q = rho2[small] / (Az[small] * Az[small])
+        g[small] = (1.0 + q * (-1 / 3 + q * (1 / 5 + q * (-1 / 7 + q * (1 / 9))))) / Az[small]
+    out = np.empty((N, 5))
+    out[:, 0] = g * Ax
+    out[:, 1] = g * Ay
+    out[:, 2] = Px
+    out[:, 3] = Py
+    out[:, 4] = Pz
+    return out
+
+
+def batch_tip_pose(
+    lengths_2d: Any, geometry: ManipulatorGeometry, *, chunk: int = 32768, check_limits: bool = False
+) -> np.ndarray:
+    """Vectorised eq. 4 for N configurations: (N, tube_count) lengths -> (N, 5) poses χ."""
+    L = validate_lengths_batch(lengths_2d, geometry, check_limits=check_limits)
+    cg = compiled(geometry)
+    if L.shape[0] <= chunk:
+        return _batch_chunk(L, cg)
+    return np.concatenate([_batch_chunk(L[i : i + chunk], cg) for i in range(0, L.shape[0], chunk)])
+
+
+def batch_tip_position(lengths_2d: Any, geometry: ManipulatorGeometry) -> np.ndarray:
+    """(N, 3) tip positions [m]."""
+    return batch_tip_pose(lengths_2d, geometry)[:, 2:]
