@@ -1,0 +1,242 @@
+"""recorder_node: raw (CDR) subscriptions to every cbha topic, written to a rosbag2 MCAP bag (v8).
+
+Command line (also what ``cbha record`` runs in-process)::
+
+    recorder_node --ros-args -p bag_path:=bags/run1 [-p topics:="['/cbha/setpoint']"]
+        [-p params_file:=config/cbha.yaml] [-p compression:=zstd] [-p chunk_size_bytes:=262144]
+        [-p max_chunk_age_s:=0.5]
+
+Subscriptions are created at start with a reliable, keep-last-1000 profile (``RECORDER_QOS``); when a
+publisher on a topic offers best effort (the visualisation topics), the subscription is re-created
+best effort, as rosbag2 adapts its request to the offers. The publishers' offered QoS profiles are
+recorded in the bag. Log time = receive time (system clock), as ``ros2 bag record`` does.
+
+SIGINT / SIGTERM: stops subscribing, drains what DDS already delivered, closes the bag (summary,
+metadata.yaml) and logs the count of messages per topic. SIGKILL: everything up to the last flushed
+chunk (at most ``max_chunk_age_s`` old) is on disk; ``cbha bag repair BAG`` makes it a complete bag.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
+from cbha_kinematics import config
+from cbha_kinematics.bag.writer import (
+    DEFAULT_CHUNK_SIZE_BYTES,
+    DEFAULT_MAX_CHUNK_AGE_S,
+    BagWriter,
+)
+from cbha_kinematics.topics import TOPIC_TYPES
+
+NODE_NAME = "recorder_node"
+DISCOVERY_PERIOD_S = 0.1
+
+
+def message_class(msgtype: str) -> Any:
+    """'pkg/msg/Name' -> the generated Python class."""
+    try:
+        pkg, kind, name = msgtype.split("/")
+        return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+    except (ValueError, ImportError, AttributeError) as exc:
+        raise ValueError(f"cannot import message type {msgtype!r}: {exc}") from exc
+
+
+def recorder_qos(reliable: bool = True) -> QoSProfile:
+    """Deep keep-last queue so bursts are buffered, not dropped."""
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=1000,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.VOLATILE,
+    )
+
+
+def _rb_time(duration: Any) -> QosTime:
+    ns = int(duration.nanoseconds)
+    return QosTime(ns // 1_000_000_000, ns % 1_000_000_000)
+
+
+def to_rosbags_qos(profile: QoSProfile) -> Qos:
+    """rclpy QoSProfile (as discovered for a publisher) -> rosbags Qos (what rosbag2 stores)."""
+
+    def enum(cls: Any, value: Any, default: Any) -> Any:
+        try:
+            return cls(int(value))
+        except ValueError:
+            return default
+
+    return Qos(
+        enum(QosHistory, profile.history, QosHistory.UNKNOWN),
+        int(profile.depth),
+        enum(QosReliability, profile.reliability, QosReliability.UNKNOWN),
+        enum(QosDurability, profile.durability, QosDurability.UNKNOWN),
+        _rb_time(profile.deadline),
+        _rb_time(profile.lifespan),
+        enum(QosLiveliness, profile.liveliness, QosLiveliness.UNKNOWN),
+        _rb_time(profile.liveliness_lease_duration),
+        bool(profile.avoid_ros_namespace_conventions),
+    )
+
+
+def run_custom_data(params_file: str, run_name: str) -> dict[str, str]:
+    """custom_data stored in the bag: geometry parameters (JSON), the params file text, the run name."""
+    path = Path(params_file) if params_file else config.default_config_path()
+    params = config.load_parameters(NODE_NAME, path)
+    return {
+        "cbha.run_name": run_name,
+        "cbha.params_file": str(path),
+        "cbha.geometry": json.dumps(config.subtree(params, "geometry"), sort_keys=True),
+        "cbha.parameters_yaml": path.read_text(),
+    }
+
+
+class RecorderNode(Node):
+    """Raw subscriptions -> BagWriter. One thread: callbacks and timers never run concurrently."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        bag_path = str(self.declare_parameter("bag_path", "").value)
+        topics = list(self.declare_parameter("topics", list(TOPIC_TYPES)).value)
+        compression = str(self.declare_parameter("compression", "zstd").value)
+        chunk_size = int(self.declare_parameter("chunk_size_bytes", DEFAULT_CHUNK_SIZE_BYTES).value)
+        max_age = float(self.declare_parameter("max_chunk_age_s", DEFAULT_MAX_CHUNK_AGE_S).value)
+        params_file = str(self.declare_parameter("params_file", "").value)
+        if not bag_path:
+            bag_path = f"bags/run_{time.strftime('%Y%m%d_%H%M%S')}"
+        unknown = [t for t in topics if t not in TOPIC_TYPES]
+        if unknown:
+            raise ValueError(f"parameter topics: unknown topic(s) {unknown}; known: {sorted(TOPIC_TYPES)}")
+        self.bag_path = Path(bag_path)
+        self.writer = BagWriter(
+            self.bag_path,
+            compression=compression,
+            chunk_size_bytes=chunk_size,
+            max_chunk_age_s=max_age,
+            custom_data=run_custom_data(params_file, self.bag_path.name),
+        ).open()
+        self._types = {t: TOPIC_TYPES[t] for t in topics}
+        self._subs: dict[str, Any] = {}
+        self._reliable: dict[str, bool] = {}
+        self._offers: dict[str, dict[bytes, Qos]] = {t: {} for t in topics}
+        self._conns: dict[str, Any] = {}
+        self.last_message_time = time.monotonic()
+        for topic in topics:
+            self._subscribe(topic, reliable=True)
+        self._timer = self.create_timer(DISCOVERY_PERIOD_S, self._on_timer)
+        self.get_logger().info(f"recording {len(topics)} topics to {self.bag_path}")
+
+    def _subscribe(self, topic: str, reliable: bool) -> None:
+        old = self._subs.pop(topic, None)
+        if old is not None:
+            self.destroy_subscription(old)
+        cls = message_class(self._types[topic])
+        self._subs[topic] = self.create_subscription(
+            cls, topic, lambda data, t=topic: self._on_message(t, data), recorder_qos(reliable), raw=True
+        )
+        self._reliable[topic] = reliable
+
+    def _update_offers(self, topic: str) -> None:
+        infos = self.get_publishers_info_by_topic(topic)
+        offers = self._offers[topic]
+        for info in infos:
+            gid = bytes(info.endpoint_gid)
+            if gid not in offers:
+                offers[gid] = to_rosbags_qos(info.qos_profile)
+                conn = self._conns.get(topic)
+                if conn is not None:  # a late publisher: metadata.yaml lists its offer too
+                    conn.ext.offered_qos_profiles.append(offers[gid])
+        best_effort = any(i.qos_profile.reliability != ReliabilityPolicy.RELIABLE for i in infos)
+        if best_effort and self._reliable[topic]:
+            self.get_logger().info(f"{topic}: a publisher offers best effort; subscribing best effort")
+            self._subscribe(topic, reliable=False)
+
+    def _on_timer(self) -> None:
+        for topic in self._types:
+            self._update_offers(topic)
+        self.writer.poll()
+
+    def _on_message(self, topic: str, data: bytes) -> None:
+        t_ns = time.time_ns()
+        conn = self._conns.get(topic)
+        if conn is None:
+            self._update_offers(topic)
+            conn = self.writer.add_topic(topic, self._types[topic], list(self._offers[topic].values()))
+            self._conns[topic] = conn
+        self.writer.write_connection(conn, t_ns, data)
+        self.last_message_time = time.monotonic()
+
+    def finish(self) -> dict[str, int]:
+        """Close the bag; topics subscribed but silent are listed with 0 messages."""
+        for topic in self._types:
+            if topic not in self._conns:
+                self.writer.add_topic(topic, self._types[topic], list(self._offers[topic].values()))
+        counts = self.writer.close()
+        return {t: counts.get(t, 0) for t in self._types}
+
+
+def spin_until_stopped(
+    node: RecorderNode, stop: list[bool], drain_s: float = 0.3, max_drain_s: float = 3.0
+) -> None:
+    """Spin until stop[0]; then keep draining delivered messages until quiet for drain_s."""
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    try:
+        while not stop[0] and node.context.ok():
+            executor.spin_once(timeout_sec=0.05)
+        t_end = time.monotonic() + max_drain_s
+        while time.monotonic() < t_end and node.context.ok():
+            executor.spin_once(timeout_sec=0.02)
+            if time.monotonic() - node.last_message_time > drain_s:
+                break
+    finally:
+        executor.remove_node(node)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``recorder_node``; exits 0 after a clean close on SIGINT/SIGTERM."""
+    rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+    stop = [False]
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        stop[0] = True
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    node = None
+    try:
+        node = RecorderNode()
+        spin_until_stopped(node, stop)
+        counts = node.finish()
+        total = sum(counts.values())
+        lines = "\n".join(f"  {t}: {n}" for t, n in counts.items())
+        node.get_logger().info(f"bag {node.bag_path} closed: {total} messages\n{lines}")
+        print(f"recorded {total} messages to {node.bag_path}", flush=True)
+        for topic, n in counts.items():
+            print(f"  {topic}: {n}", flush=True)
+        return 0
+    except (ValueError, FileExistsError, FileNotFoundError) as exc:
+        print(f"recorder_node: error: {exc}", file=sys.stderr, flush=True)
+        return 2
+    finally:
+        if node is not None:
+            if node.writer.is_open:
+                node.writer.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
