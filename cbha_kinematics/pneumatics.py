@@ -1,0 +1,618 @@
+"""Simulated pneumatic tube bank of the CBHA: the plant the driver node stands in for (pure: no rclpy).
+
+Per tube (all vectorised over the n tubes, segment-major order as everywhere):
+
+    length setpoint ──▶ inner length loop ──p_cmd──▶ transport delay ──▶ proportional regulator
+      (clamped)         (feedforward from the        (d, default 5 ms)    (first-order lag tau = 50 ms,
+                         inverse static model,                             slew limit, ≤ supply)
+                         lead, PI + anti-windup)                                  │ chamber pressure p
+                              ▲                                                   ▼
+      string sensor ◀── tube length l ◀── mechanical lag (tau_mech = 20 ms) ◀── static model L(p)
+      (noise, quantisation, stuck fault)
+
+Where the numbers come from (docs/pneumatics.md has the full table):
+- Tube length 90–125 mm, tube volume 1.52–2.046e5 mm³, compressor max 2 bar: the paper's Table 1 and §3.
+- Regulator lag 50 ms, delay 5 ms, slew 20 bar/s, tau_mech 20 ms: assumed typical values of a small
+  proportional pressure regulator (e.g. Festo VPPM class) driving a ~0.2 l chamber, as the issue asks.
+
+The static model (``StaticTubeModel``) is derived from Table 1: the chamber volume is linear in length
+between the table's end points, V(l) = V_min + s·(l − l_min); the cap area on which the pressure acts
+is A(l) = V(l)/l (1689 mm² at 90 mm, 1637 mm² at 125 mm); a linear-elastic tube wall balances the
+pressure force, p·A(l) = k·(l − l_min), with k chosen so that p_full = 2 bar gives l_max. Hence
+
+    p(l) = k·l·(l − l_min) / V(l)          (inverse model, used by the feedforward)
+    k·l² − (k·l_min + p·s)·l − p·(V_min − s·l_min) = 0   →   l(p) = larger root (forward model)
+
+With a constant area (V_min/l_min = V_max/l_max) this reduces to the linear tube
+l = l_min + (l_max − l_min)·p/p_full.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, fields, replace
+from enum import IntEnum
+from typing import Any
+
+import numpy as np
+
+# Table 1 of the paper and §3 (compressor), SI units.
+TABLE1_LENGTH_MIN_M = 0.090
+TABLE1_LENGTH_MAX_M = 0.125
+TABLE1_VOLUME_MIN_M3 = 1.52e-4  # 1.52e5 mm³
+TABLE1_VOLUME_MAX_M3 = 2.046e-4  # 2.046e5 mm³
+COMPRESSOR_MAX_PA = 2.0e5  # "maximum allowable pressure of 2 bar" (gauge)
+
+
+class DriverStatus(IntEnum):
+    """Driver status codes (diagnostics key 'code'); a higher value is the more severe condition."""
+
+    OK = 0
+    WAITING_FOR_SETPOINT = 1  # no setpoint yet: holding the initial lengths
+    STALE_SETPOINT = 2  # newest setpoint older than the timeout: holding it, rate feedforward off
+    SETPOINT_CLAMPED = 3  # a setpoint was outside [l_min, l_max]: clamped
+    PRESSURE_SATURATED = 4  # a regulator command is at 0 or at the supply pressure
+    INVALID_INPUT = 5  # NaN/Inf or wrong-sized setpoint rejected: holding the last valid one
+    LEAK_SUSPECTED = 6  # chamber pressure persistently below the regulator target
+    SENSOR_STUCK = 7  # a string sensor reading froze: that tube runs on feedforward only
+    SUPPLY_LOSS = 8  # supply pressure below the minimum: chambers vent, tubes go to l_min
+
+
+# --- configuration ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class PneumaticsConfig:
+    """Every number of the plant, inner loop and sensors (defaults = config/cbha.yaml driver_node)."""
+
+    tube_count: int = 6
+    length_min_m: float = TABLE1_LENGTH_MIN_M
+    length_max_m: float = TABLE1_LENGTH_MAX_M
+    # Static model (Table 1 volumes at l_min / l_max; full_pressure_pa gives l_max at rest).
+    volume_min_m3: float = TABLE1_VOLUME_MIN_M3
+    volume_max_m3: float = TABLE1_VOLUME_MAX_M3
+    full_pressure_pa: float = COMPRESSOR_MAX_PA
+    # Supply (compressor) and regulator.
+    supply_pressure_pa: float = COMPRESSOR_MAX_PA
+    supply_tau_s: float = 0.3  # supply rise/decay time constant (receiver tank bleed-down)
+    supply_min_pa: float = 0.5e5  # below this the driver reports SUPPLY_LOSS
+    regulator_tau_s: float = 0.05
+    transport_delay_s: float = 0.005
+    slew_rate_pa_s: float = 2.0e6
+    mechanical_tau_s: float = 0.02
+    substep_s: float = 0.001
+    max_elapsed_s: float = 0.1  # a late timer advances the model by at most this much per call
+    # Inner length loop.
+    kp_pa_per_m: float = 1.1e7  # loop gain kp·dl/dp ≈ 2 (dl/dp ≈ 35 mm / 2 bar)
+    ki_pa_per_m_s: float = 5.5e7  # integral time kp/ki = 0.2 s
+    lead_time_s: float = -1.0  # setpoint-rate lead; < 0: auto = regulator_tau + mechanical_tau + delay
+    rate_filter_tau_s: float = 0.02  # low-pass on the setpoint rate estimate
+    max_setpoint_rate_m_s: float = 0.2  # rate estimate clamp (tube-rate sanity bound)
+    max_extrapolation_s: float = 0.05  # setpoints are extrapolated at most this far past arrival
+    setpoint_timeout_s: float = 0.5
+    # String sensors.
+    noise_std_m: float = 5.0e-5
+    quantization_m: float = 1.0e-5
+    seed: int = 0
+    # Fault detection.
+    leak_detect_pa: float = 5.0e3  # filtered regulator-target minus chamber pressure
+    leak_detect_tau_s: float = 0.5
+    stuck_detect_s: float = 0.5
+
+    @classmethod
+    def from_parameters(cls, params: Mapping[str, Any], **overrides: Any) -> PneumaticsConfig:
+        """Build from the 'pneumatics.*' keys without the prefix; unknown keys raise ValueError."""
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(params) - names)
+        if unknown:
+            raise ValueError(f"unknown pneumatics parameter(s): {', '.join(unknown)}")
+        values = {**params, **overrides}
+        kinds = {f.name: type(getattr(cls(), f.name)) for f in fields(cls)}
+        converted = {k: (int(v) if kinds[k] is int else float(v)) for k, v in values.items()}
+        return cls(**converted).validated()
+
+    def validated(self) -> PneumaticsConfig:
+        """Self, or ValueError naming the first inconsistent value."""
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not math.isfinite(value):
+                raise ValueError(f"pneumatics.{f.name}: {value} is not finite")
+        positive = ("volume_min_m3", "volume_max_m3", "full_pressure_pa", "regulator_tau_s", "substep_s",
+                    "slew_rate_pa_s", "supply_tau_s", "max_elapsed_s", "leak_detect_tau_s", "stuck_detect_s")
+        for name in positive:
+            if getattr(self, name) <= 0.0:
+                raise ValueError(f"pneumatics.{name}: must be > 0, got {getattr(self, name)}")
+        non_negative = ("transport_delay_s", "mechanical_tau_s", "kp_pa_per_m", "ki_pa_per_m_s",
+                        "rate_filter_tau_s", "max_setpoint_rate_m_s", "max_extrapolation_s", "noise_std_m",
+                        "quantization_m", "supply_min_pa", "setpoint_timeout_s", "leak_detect_pa")
+        for name in non_negative:
+            if getattr(self, name) < 0.0:
+                raise ValueError(f"pneumatics.{name}: must be >= 0, got {getattr(self, name)}")
+        if self.tube_count < 1:
+            raise ValueError(f"pneumatics.tube_count: must be >= 1, got {self.tube_count}")
+        if not 0.0 < self.length_min_m < self.length_max_m:
+            raise ValueError(
+                f"tube length limits: need 0 < min < max, got {self.length_min_m}, {self.length_max_m}")
+        if not 0.0 < self.supply_pressure_pa <= COMPRESSOR_MAX_PA:
+            raise ValueError(f"pneumatics.supply_pressure_pa: must be in (0, {COMPRESSOR_MAX_PA}] Pa "
+                             f"(the compressor's 2 bar), got {self.supply_pressure_pa}")
+        if self.substep_s > 0.01:
+            raise ValueError(f"pneumatics.substep_s: at most 0.01 s (accuracy), got {self.substep_s}")
+        return self
+
+    @property
+    def effective_lead_s(self) -> float:
+        """Lead time of the inner loop: the sum of the plant's lags unless set explicitly."""
+        if self.lead_time_s >= 0.0:
+            return self.lead_time_s
+        return self.regulator_tau_s + self.mechanical_tau_s + self.transport_delay_s
+
+
+@dataclass
+class Faults:
+    """Injected faults (the driver node's fault.* parameters); tube indices are 0-based, -1 = none."""
+
+    leak_tube: int = -1
+    leak_rate_per_s: float = 2.0  # chamber pressure lost per second as a fraction of itself
+    stuck_sensor_tube: int = -1
+    supply_loss: bool = False
+
+    def validated(self, tube_count: int) -> Faults:
+        for name in ("leak_tube", "stuck_sensor_tube"):
+            index = getattr(self, name)
+            if not -1 <= index < tube_count:
+                raise ValueError(f"fault.{name}: {index} is not -1 (none) or a tube 0..{tube_count - 1}")
+        if not (math.isfinite(self.leak_rate_per_s) and 0.0 <= self.leak_rate_per_s <= 100.0):
+            raise ValueError(f"fault.leak_rate_per_s: must be in [0, 100] 1/s, got {self.leak_rate_per_s}")
+        return self
+
+
+# --- static model --------------------------------------------------------------------------------
+class StaticTubeModel:
+    """Rest length of a tube as a function of chamber gauge pressure, and its inverse (module docstring)."""
+
+    def __init__(self, length_min_m: float, length_max_m: float, volume_min_m3: float, volume_max_m3: float,
+                 full_pressure_pa: float) -> None:
+        if not 0.0 < length_min_m < length_max_m:
+            raise ValueError(f"static model: need 0 < l_min < l_max, got {length_min_m}, {length_max_m}")
+        if volume_min_m3 <= 0.0 or volume_max_m3 <= 0.0 or full_pressure_pa <= 0.0:
+            raise ValueError("static model: volumes and full pressure must be > 0")
+        self.l_min = float(length_min_m)
+        self.l_max = float(length_max_m)
+        self.v_min = float(volume_min_m3)
+        self.p_full = float(full_pressure_pa)
+        self.slope = (volume_max_m3 - volume_min_m3) / (length_max_m - length_min_m)  # dV/dl [m²]
+        self.stiffness = full_pressure_pa * volume_max_m3 / (length_max_m * (length_max_m - length_min_m))
+
+    def volume(self, length_m: np.ndarray | float) -> np.ndarray:
+        """Chamber volume [m³], linear between the Table 1 end points."""
+        return self.v_min + self.slope * (np.asarray(length_m, dtype=float) - self.l_min)
+
+    def pressure_for_length(self, length_m: np.ndarray | float) -> np.ndarray:
+        """Inverse model p(l) = k·l·(l − l_min)/V(l) [Pa]; l is clipped to [l_min, l_max]."""
+        length = np.clip(np.asarray(length_m, dtype=float), self.l_min, self.l_max)
+        return self.stiffness * length * (length - self.l_min) / self.volume(length)
+
+    def rest_length(self, pressure_pa: np.ndarray | float) -> np.ndarray:
+        """Forward model l(p) [m]: the larger root of k·l² − (k·l_min + p·s)·l − p·(V_min − s·l_min) = 0."""
+        p = np.maximum(np.asarray(pressure_pa, dtype=float), 0.0)
+        k = self.stiffness
+        b = k * self.l_min + p * self.slope
+        c = p * (self.v_min - self.slope * self.l_min)
+        return (b + np.sqrt(b * b + 4.0 * k * c)) / (2.0 * k)
+
+
+# --- plant ---------------------------------------------------------------------------------------
+class TubeBank:
+    """Supply, regulators (delay, lag, slew), chambers (leak), tubes (static model + mechanical lag)."""
+
+    def __init__(self, config: PneumaticsConfig, static: StaticTubeModel,
+                 initial_lengths: np.ndarray) -> None:
+        self.config = config
+        self.static = static
+        n = config.tube_count
+        lengths = np.clip(np.asarray(initial_lengths, dtype=float), config.length_min_m, config.length_max_m)
+        self.pressure = static.pressure_for_length(lengths)
+        self.length = static.rest_length(self.pressure)
+        self.supply = float(config.supply_pressure_pa)
+        self.regulator_target = self.pressure.copy()  # what the regulators aim at now (delayed, ≤ supply)
+        delay_steps = round(config.transport_delay_s / config.substep_s)
+        self._delay: deque[np.ndarray] = deque([self.pressure.copy() for _ in range(delay_steps)],
+                                               maxlen=delay_steps + 1)
+        self._alpha = 1.0 - math.exp(-config.substep_s / config.regulator_tau_s)
+        self._alpha_mech = (1.0 - math.exp(-config.substep_s / config.mechanical_tau_s)
+                            if config.mechanical_tau_s > 0.0 else 1.0)
+        self._alpha_supply = 1.0 - math.exp(-config.substep_s / config.supply_tau_s)
+        self._max_step_pa = config.slew_rate_pa_s * config.substep_s
+        self._n = n
+
+    def step(self, commanded_pa: np.ndarray, faults: Faults) -> None:
+        """Advance one substep (config.substep_s) with the regulator commands ``commanded_pa``."""
+        c = self.config
+        supply_goal = 0.0 if faults.supply_loss else c.supply_pressure_pa
+        self.supply += self._alpha_supply * (supply_goal - self.supply)
+        self._delay.append(np.asarray(commanded_pa, dtype=float).copy())
+        delayed = self._delay[0]
+        self.regulator_target = np.clip(delayed, 0.0, self.supply)
+        change = np.clip(self._alpha * (self.regulator_target - self.pressure), -self._max_step_pa,
+                         self._max_step_pa)
+        self.pressure = self.pressure + change
+        if faults.leak_tube >= 0:
+            self.pressure[faults.leak_tube] *= math.exp(-faults.leak_rate_per_s * c.substep_s)
+        # A chamber above the supply flows back through the regulator: never above supply, never below 0.
+        self.pressure = np.clip(self.pressure, 0.0, self.supply)
+        rest = self.static.rest_length(self.pressure)
+        self.length = self.length + self._alpha_mech * (rest - self.length)
+
+
+class StringSensors:
+    """String-encoder readings: true length + Gaussian noise, quantised; a stuck sensor freezes."""
+
+    def __init__(self, config: PneumaticsConfig) -> None:
+        self.noise_std = config.noise_std_m
+        self.quantum = config.quantization_m
+        self.rng = np.random.default_rng(config.seed)
+        self.reading = np.zeros(config.tube_count)
+        self._stuck_tube = -1
+
+    def read(self, true_lengths: np.ndarray, stuck_tube: int) -> np.ndarray:
+        raw = true_lengths + (self.rng.normal(0.0, self.noise_std, true_lengths.shape) if self.noise_std > 0
+                              else 0.0)
+        if self.quantum > 0.0:
+            raw = np.round(raw / self.quantum) * self.quantum
+        if stuck_tube >= 0 and stuck_tube == self._stuck_tube:
+            raw[stuck_tube] = self.reading[stuck_tube]
+        self._stuck_tube = stuck_tube
+        self.reading = raw
+        return raw.copy()
+
+
+# --- inner loop ----------------------------------------------------------------------------------
+@dataclass
+class SetpointResult:
+    """What ``PneumaticDriver.set_setpoint`` did with one setpoint array."""
+
+    applied: np.ndarray
+    below: np.ndarray  # per tube: the request was below l_min (clamped up)
+    above: np.ndarray  # per tube: the request was above l_max (clamped down)
+
+    @property
+    def clamped(self) -> bool:
+        return bool(self.below.any() or self.above.any())
+
+
+@dataclass
+class TubeStatus:
+    """Per-tube condition flags, for diagnostics."""
+
+    clamped_low: np.ndarray
+    clamped_high: np.ndarray
+    saturated: np.ndarray
+    leak_suspected: np.ndarray
+    sensor_stuck: np.ndarray
+
+
+@dataclass
+class DriverSnapshot:
+    """Everything the node publishes for one sample (SI units)."""
+
+    time_s: float
+    measured_lengths: np.ndarray
+    true_lengths: np.ndarray
+    pressures: np.ndarray
+    commanded_pressures: np.ndarray
+    supply_pressure: float
+    reference_lengths: np.ndarray
+    setpoint_age_s: float
+    code: DriverStatus
+    tubes: TubeStatus = field(repr=False)
+
+
+class PneumaticDriver:
+    """Tube bank + sensors + inner length loop, advanced in fixed substeps by measured elapsed time."""
+
+    def __init__(self, config: PneumaticsConfig, initial_lengths: Sequence[float] | np.ndarray | None = None,
+                 faults: Faults | None = None) -> None:
+        self.config = config.validated()
+        c = self.config
+        n = c.tube_count
+        if initial_lengths is None:
+            initial = np.full(n, 0.5 * (c.length_min_m + c.length_max_m))
+        else:
+            initial = self._check_array(initial_lengths, "initial lengths")
+        self.static = StaticTubeModel(c.length_min_m, c.length_max_m, c.volume_min_m3, c.volume_max_m3,
+                                      c.full_pressure_pa)
+        self.bank = TubeBank(c, self.static, initial)
+        self.sensors = StringSensors(c)
+        self.faults = (faults or Faults()).validated(n)
+        self.time_s = 0.0
+        self.mode = "track"  # "track" (inner loop), "hold" (commands frozen), "vent" (commands 0)
+        self.setpoint = np.clip(initial, c.length_min_m, c.length_max_m)
+        self.setpoint_time_s: float | None = None  # model time of the newest setpoint (None: none yet)
+        self._setpoint_stamp_s: float | None = None
+        self._interval_s = c.max_extrapolation_s
+        self.rate = np.zeros(n)
+        self.integrator = np.zeros(n)
+        self.commanded = self.bank.pressure.copy()
+        self.reference = self.setpoint.copy()
+        self.clamped_low = np.zeros(n, dtype=bool)
+        self.clamped_high = np.zeros(n, dtype=bool)
+        self.saturated = np.zeros(n, dtype=bool)
+        self.invalid_count = 0
+        self._deficit = np.zeros(n)
+        self._unchanged_s = np.zeros(n)
+        self._pressure_at_change = self.bank.pressure.copy()
+        self.sensor_stuck = np.zeros(n, dtype=bool)
+        self.measured = self.sensors.read(self.bank.length, self.faults.stuck_sensor_tube)
+        self._alpha_rate = (1.0 - math.exp(-c.substep_s / c.rate_filter_tau_s) if c.rate_filter_tau_s > 0
+                            else 1.0)
+        self._alpha_leak = 1.0 - math.exp(-c.substep_s / c.leak_detect_tau_s)
+        self._rate_raw = np.zeros(n)
+        self._carry_s = 0.0
+
+    # -- inputs --
+    def _check_array(self, values: Sequence[float] | np.ndarray, what: str) -> np.ndarray:
+        array = np.asarray(values, dtype=float)
+        n = self.config.tube_count
+        if array.shape != (n,):
+            raise ValueError(f"{what}: expected {n} values, got {array.size}")
+        bad = np.flatnonzero(~np.isfinite(array))
+        if bad.size:
+            raise ValueError(f"{what}: non-finite value at index {int(bad[0])} ({array[bad[0]]})")
+        return array
+
+    def set_setpoint(self, lengths: Sequence[float] | np.ndarray,
+                     stamp_s: float | None = None) -> SetpointResult:
+        """Accept a length setpoint [m] arriving now (model time); clamp to the tube range.
+
+        ``stamp_s`` (the message's header stamp, any clock) gives the rate estimate its time base when
+        it increases between setpoints; else the arrival times are used. Raises ValueError (and keeps
+        the previous setpoint) on a wrong size or NaN/Inf.
+        """
+        c = self.config
+        try:
+            requested = self._check_array(lengths, "length setpoint")
+        except ValueError:
+            self.invalid_count += 1
+            raise
+        applied = np.clip(requested, c.length_min_m, c.length_max_m)
+        result = SetpointResult(applied, requested < c.length_min_m, requested > c.length_max_m)
+        now = self.time_s
+        if self.setpoint_time_s is not None:
+            dt = now - self.setpoint_time_s
+            previous_stamp = self._setpoint_stamp_s
+            if stamp_s is not None and previous_stamp is not None and 1e-4 < stamp_s - previous_stamp < 1.0:
+                dt = stamp_s - previous_stamp
+            if 1e-4 < dt < c.setpoint_timeout_s:
+                self._rate_raw = np.clip((applied - self.setpoint) / dt, -c.max_setpoint_rate_m_s,
+                                         c.max_setpoint_rate_m_s)
+                self._interval_s = min(1.5 * dt, c.max_extrapolation_s)
+            else:
+                self._rate_raw = np.zeros(c.tube_count)
+        self.setpoint = applied
+        self.setpoint_time_s = now
+        self._setpoint_stamp_s = stamp_s
+        self.clamped_low = result.below
+        self.clamped_high = result.above
+        return result
+
+    def set_faults(self, faults: Faults) -> None:
+        self.faults = faults.validated(self.config.tube_count)
+        if faults.stuck_sensor_tube < 0:
+            self.sensor_stuck[:] = False
+            self._unchanged_s[:] = 0.0
+
+    def set_mode(self, mode: str) -> None:
+        """'track' (inner loop on), 'hold' (keep the last regulator commands) or 'vent' (commands → 0)."""
+        if mode not in ("track", "hold", "vent"):
+            raise ValueError(f"driver mode: expected track, hold or vent, got {mode!r}")
+        if mode == "track" and self.mode != "track":
+            # Bumpless: restart from the measured state, the integrator reset.
+            self.setpoint = np.clip(self.measured, self.config.length_min_m, self.config.length_max_m)
+            self.setpoint_time_s = None
+            self.rate[:] = 0.0
+            self._rate_raw[:] = 0.0
+            self.integrator[:] = 0.0
+        self.mode = mode
+
+    # -- status --
+    def setpoint_age_s(self) -> float:
+        return math.inf if self.setpoint_time_s is None else self.time_s - self.setpoint_time_s
+
+    def stale(self) -> bool:
+        return self.setpoint_time_s is not None and self.setpoint_age_s() > self.config.setpoint_timeout_s
+
+    def leak_suspected(self) -> np.ndarray:
+        return self._deficit > self.config.leak_detect_pa
+
+    def supply_lost(self) -> bool:
+        return self.bank.supply < self.config.supply_min_pa
+
+    def code(self) -> DriverStatus:
+        """The most severe current condition (INVALID_INPUT is reported by the caller, per message)."""
+        if self.supply_lost():
+            return DriverStatus.SUPPLY_LOSS
+        if self.sensor_stuck.any():
+            return DriverStatus.SENSOR_STUCK
+        if self.leak_suspected().any():
+            return DriverStatus.LEAK_SUSPECTED
+        if self.saturated.any():
+            return DriverStatus.PRESSURE_SATURATED
+        if self.clamped_low.any() or self.clamped_high.any():
+            return DriverStatus.SETPOINT_CLAMPED
+        if self.stale():
+            return DriverStatus.STALE_SETPOINT
+        if self.setpoint_time_s is None:
+            return DriverStatus.WAITING_FOR_SETPOINT
+        return DriverStatus.OK
+
+    # -- time --
+    def advance(self, elapsed_s: float) -> int:
+        """Advance the model by ``elapsed_s`` (clamped to [0, max_elapsed_s]) in whole substeps.
+
+        The remainder below one substep carries over to the next call, so the model time follows the
+        wall clock exactly on average. Returns the number of substeps taken.
+        """
+        c = self.config
+        if not math.isfinite(elapsed_s):
+            elapsed_s = 0.0
+        self._carry_s += min(max(elapsed_s, 0.0), c.max_elapsed_s)
+        steps = int(self._carry_s / c.substep_s + 1e-9)
+        self._carry_s -= steps * c.substep_s
+        for _ in range(steps):
+            self._substep()
+        return steps
+
+    def _reference(self) -> tuple[np.ndarray, np.ndarray]:
+        """Reference length now (setpoint extrapolated along its rate) and the rate used for the lead."""
+        c = self.config
+        if self.setpoint_time_s is None or self.stale():
+            return self.setpoint.copy(), np.zeros(c.tube_count)
+        ahead = min(self.setpoint_age_s(), self._interval_s)
+        reference = np.clip(self.setpoint + self.rate * ahead, c.length_min_m, c.length_max_m)
+        return reference, self.rate.copy()
+
+    def _substep(self) -> None:
+        c = self.config
+        dt = c.substep_s
+        self.rate += self._alpha_rate * (self._rate_raw - self.rate)
+        measured = self.measured
+        if self.mode == "track":
+            reference, rate = self._reference()
+            self.reference = reference
+            lead_target = np.clip(reference + c.effective_lead_s * rate, c.length_min_m, c.length_max_m)
+            feedforward = self.static.pressure_for_length(lead_target)
+            error = reference - measured
+            # A stuck sensor's tube runs on feedforward alone (its feedback would wind the loop up).
+            error = np.where(self.sensor_stuck, 0.0, error)
+            upper = min(c.supply_pressure_pa, self.bank.supply)
+            unsaturated = feedforward + c.kp_pa_per_m * error + self.integrator
+            command = np.clip(unsaturated, 0.0, upper)
+            high = unsaturated >= upper
+            low = unsaturated <= 0.0
+            self.saturated = high | low
+            # Anti-windup (conditional integration): no integration that pushes further into a limit.
+            integrate = ~((high & (error > 0.0)) | (low & (error < 0.0)))
+            increment = np.where(integrate, c.ki_pa_per_m_s * error * dt, 0.0)
+            self.integrator = np.clip(self.integrator + increment, -c.full_pressure_pa, c.full_pressure_pa)
+            self.commanded = command
+        elif self.mode == "vent":
+            self.commanded = np.zeros(c.tube_count)
+            self.saturated[:] = False
+        else:  # hold: the regulators keep the last commands
+            self.saturated[:] = False
+        self.bank.step(self.commanded, self.faults)
+        self.time_s += dt
+        previous = self.measured
+        self.measured = self.sensors.read(self.bank.length, self.faults.stuck_sensor_tube)
+        self._detect(previous)
+
+    def _detect(self, previous: np.ndarray) -> None:
+        c = self.config
+        deficit = self.bank.regulator_target - self.bank.pressure
+        self._deficit += self._alpha_leak * (deficit - self._deficit)
+        unchanged = self.measured == previous
+        moved = np.abs(self.bank.pressure - self._pressure_at_change) > 1.0e4
+        self._pressure_at_change = np.where(unchanged, self._pressure_at_change, self.bank.pressure)
+        self._unchanged_s = np.where(unchanged, self._unchanged_s + c.substep_s, 0.0)
+        frozen = self._unchanged_s >= c.stuck_detect_s
+        self.sensor_stuck = frozen & ((c.noise_std_m > 0.0) | moved) | (self.sensor_stuck & unchanged)
+
+    def snapshot(self) -> DriverSnapshot:
+        """The current measurement and state, copied."""
+        return DriverSnapshot(
+            time_s=self.time_s,
+            measured_lengths=self.measured.copy(),
+            true_lengths=self.bank.length.copy(),
+            pressures=self.bank.pressure.copy(),
+            commanded_pressures=np.asarray(self.commanded, dtype=float).copy(),
+            supply_pressure=float(self.bank.supply),
+            reference_lengths=self.reference.copy(),
+            setpoint_age_s=self.setpoint_age_s(),
+            code=self.code(),
+            tubes=TubeStatus(self.clamped_low.copy(), self.clamped_high.copy(), self.saturated.copy(),
+                             self.leak_suspected(), self.sensor_stuck.copy()),
+        )
+
+
+def with_limits(config: PneumaticsConfig, tube_count: int, length_min_m: float,
+                length_max_m: float) -> PneumaticsConfig:
+    """The config with the geometry's tube count and length limits (the geometry is their one home)."""
+    return replace(config, tube_count=int(tube_count), length_min_m=float(length_min_m),
+                   length_max_m=float(length_max_m)).validated()
+
+
+# --- bench: tracking of a moving setpoint ----------------------------------------------------------
+@dataclass(frozen=True)
+class TrackingResult:
+    """Setpoint → measured-length tracking of a sinusoid (fit at the excitation frequency)."""
+
+    label: str
+    rms_error_m: float
+    max_error_m: float
+    gain: float
+    phase_lag_rad: float
+    delay_s: float
+
+
+def sinusoid_tracking(config: PneumaticsConfig, *, amplitude_m: float = 0.015, omega_rad_s: float = 0.52,
+                      duration_s: float = 24.0, setpoint_rate_hz: float = 100.0, settle_s: float = 2.0,
+                      label: str = "", use_true_length: bool = False) -> TrackingResult:
+    """Drive every tube with l_sp = mid + a·sin(ωt) sampled at ``setpoint_rate_hz`` and fit the response.
+
+    The error is measured (string-sensor) length minus the continuous-time setpoint at the same instant,
+    so the zero-order hold of the setpoint stream counts as lag. Gain and phase come from a least-squares
+    fit of a·sin + b·cos at ω (phase lag > 0: measured behind setpoint).
+    """
+    c = config
+    mid = 0.5 * (c.length_min_m + c.length_max_m)
+    driver = PneumaticDriver(c, np.full(c.tube_count, mid))
+    period_steps = max(1, round(1.0 / (setpoint_rate_hz * c.substep_s)))
+    total = round(duration_s / c.substep_s)
+    times, desired, measured = [], [], []
+    for k in range(total):
+        t = k * c.substep_s
+        if k % period_steps == 0:
+            value = mid + amplitude_m * math.sin(omega_rad_s * t)
+            driver.set_setpoint(np.full(c.tube_count, value), stamp_s=t)
+        driver.advance(c.substep_s)
+        t_after = driver.time_s
+        if t_after >= settle_s:
+            times.append(t_after)
+            desired.append(mid + amplitude_m * math.sin(omega_rad_s * t_after))
+            measured.append((driver.bank.length if use_true_length else driver.measured)[0])
+    t_arr = np.asarray(times)
+    d_arr = np.asarray(desired)
+    m_arr = np.asarray(measured)
+    basis = np.column_stack([np.sin(omega_rad_s * t_arr), np.cos(omega_rad_s * t_arr), np.ones_like(t_arr)])
+    (a, b, _), *_ = np.linalg.lstsq(basis, m_arr, rcond=None)
+    gain = math.hypot(a, b) / amplitude_m
+    phase_lag = -math.atan2(b, a)
+    error = m_arr - d_arr
+    return TrackingResult(label, float(np.sqrt(np.mean(error**2))), float(np.max(np.abs(error))), gain,
+                          phase_lag, phase_lag / omega_rad_s)
+
+
+def main() -> None:
+    """Print the tracking table of docs/pneumatics.md: ``python -m cbha_kinematics.pneumatics``."""
+    base = PneumaticsConfig()
+    quiet = replace(base, noise_std_m=0.0, quantization_m=0.0)
+    cases = [
+        ("default (lead auto, PI, noise 0.05 mm)", base, False),
+        ("default, true length (no sensor noise)", base, True),
+        ("no noise/quantisation", quiet, False),
+        ("no lead (lead_time_s=0)", replace(quiet, lead_time_s=0.0), False),
+        ("feedforward only (kp=ki=0, no lead)", replace(quiet, lead_time_s=0.0, kp_pa_per_m=0.0,
+                                                        ki_pa_per_m_s=0.0), False),
+    ]
+    print("Setpoint → measured tube length, 0.52 rad/s sinusoid ±15 mm about 107.5 mm, setpoints at 100 Hz")
+    header = ("case", "rms [mm]", "max [mm]", "gain", "lag [deg]", "delay [ms]")
+    print(f"{header[0]:44s} " + " ".join(f"{h:>10s}" for h in header[1:]))
+    for label, config, true_length in cases:
+        r = sinusoid_tracking(config, label=label, use_true_length=true_length)
+        print(f"{label:44s} {r.rms_error_m * 1e3:10.4f} {r.max_error_m * 1e3:10.4f} {r.gain:10.4f} "
+              f"{math.degrees(r.phase_lag_rad):10.4f} {r.delay_s * 1e3:10.3f}")
+
+
+if __name__ == "__main__":
+    main()
