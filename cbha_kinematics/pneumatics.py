@@ -298,6 +298,7 @@ class DriverSnapshot:
 
     time_s: float
     measured_lengths: np.ndarray
+    measured_rates: np.ndarray
     true_lengths: np.ndarray
     pressures: np.ndarray
     commanded_pressures: np.ndarray
@@ -344,6 +345,7 @@ class PneumaticDriver:
         self._pressure_at_change = self.bank.pressure.copy()
         self.sensor_stuck = np.zeros(n, dtype=bool)
         self.measured = self.sensors.read(self.bank.length, self.faults.stuck_sensor_tube)
+        self.measured_rate = np.zeros(n)  # low-passed finite difference of the readings [m/s]
         self._alpha_rate = (1.0 - math.exp(-c.substep_s / c.rate_filter_tau_s) if c.rate_filter_tau_s > 0
                             else 1.0)
         self._alpha_leak = 1.0 - math.exp(-c.substep_s / c.leak_detect_tau_s)
@@ -505,6 +507,7 @@ class PneumaticDriver:
         self.time_s += dt
         previous = self.measured
         self.measured = self.sensors.read(self.bank.length, self.faults.stuck_sensor_tube)
+        self.measured_rate += self._alpha_rate * ((self.measured - previous) / dt - self.measured_rate)
         self._detect(previous)
 
     def _detect(self, previous: np.ndarray) -> None:
@@ -523,6 +526,7 @@ class PneumaticDriver:
         return DriverSnapshot(
             time_s=self.time_s,
             measured_lengths=self.measured.copy(),
+            measured_rates=self.measured_rate.copy(),
             true_lengths=self.bank.length.copy(),
             pressures=self.bank.pressure.copy(),
             commanded_pressures=np.asarray(self.commanded, dtype=float).copy(),

@@ -17,3 +17,49 @@
       mount_pitch_rad: 0.0
       # true: torsion-free segments Rz(b) Ry(ks) Rz(-b) (physical); false: the printed eq. 2 (paper reproduction).
       torsion_free: true
+
+# driver_node: simulated pneumatic tubes (cbha_kinematics/pneumatics.py, docs/pneumatics.md has the derivations).
+driver_node:
+  ros__parameters:
+    driver:
+      autostart: true            # configure + activate at start-up (no lifecycle manager in `cbha run`)
+      sensor_rate_hz: 200.0      # string-sensor publish rate [Hz] (sustains 500 Hz)
+      diagnostics_rate_hz: 1.0   # /diagnostics rate [Hz]
+      deactivate_mode: hold      # hold: keep the regulator pressures; vent: pressures -> 0, tubes -> l_min
+      initial_length_m: 0.0      # initial length of every tube [m]; 0 = geometry home (mid-range 107.5 mm)
+    pneumatics:
+      # Static pressure -> length model, Table 1: V = 1.52e5 mm^3 at 90 mm, 2.046e5 mm^3 at 125 mm.
+      volume_min_m3: 1.52e-4
+      volume_max_m3: 2.046e-4
+      full_pressure_pa: 200000.0   # 2 bar (compressor maximum, paper Sect. 3) gives the longest length
+      supply_pressure_pa: 200000.0 # compressor: at most 2 bar
+      supply_tau_s: 0.3            # supply rise / bleed-down time constant (assumed)
+      supply_min_pa: 50000.0       # supply below 0.5 bar -> SUPPLY_LOSS
+      # Proportional regulator (assumed typical VPPM-class valve on a ~0.2 l chamber).
+      regulator_tau_s: 0.05
+      transport_delay_s: 0.005
+      slew_rate_pa_s: 2000000.0    # 20 bar/s
+      mechanical_tau_s: 0.02       # tube length lags its pressure rest length
+      substep_s: 0.001             # 1 kHz physics + inner loop
+      max_elapsed_s: 0.1
+      # Inner length loop: feedforward (inverse static model) + lead + PI with anti-windup.
+      kp_pa_per_m: 1.1e7           # loop gain kp * dl/dp ~ 2 (dl/dp ~ 35 mm / 2 bar)
+      ki_pa_per_m_s: 5.5e7         # integral time 0.2 s
+      lead_time_s: -1.0            # < 0: auto = regulator_tau + mechanical_tau + transport_delay (75 ms)
+      rate_filter_tau_s: 0.02
+      max_setpoint_rate_m_s: 0.2
+      max_extrapolation_s: 0.05
+      setpoint_timeout_s: 0.5
+      # String sensors.
+      noise_std_m: 5.0e-5          # 0.05 mm
+      quantization_m: 1.0e-5       # 0.01 mm
+      seed: 0
+      # Fault detection.
+      leak_detect_pa: 5000.0
+      leak_detect_tau_s: 0.5
+      stuck_detect_s: 0.5
+    fault:
+      leak_tube: -1                # tube index 0..5, -1 = none
+      leak_rate_per_s: 2.0
+      stuck_sensor_tube: -1
+      supply_loss: false
