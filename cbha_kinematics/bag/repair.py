@@ -98,7 +98,9 @@ class Channel:
     metadata: dict[str, str]
 
     def record(self) -> bytes:
-        body = struct.pack("<HH", self.id, self.schema_id) + _p_str(self.topic) + _p_str(self.message_encoding)
+        body = (
+            struct.pack("<HH", self.id, self.schema_id) + _p_str(self.topic) + _p_str(self.message_encoding)
+        )
         return _record(OP_CHANNEL, body + _p_map(self.metadata))
 
 
@@ -196,7 +198,8 @@ def scan_mcap(path: str | Path) -> ScanResult:
         body_start, body_end = o + 9, o + 9 + length
         if body_end > len(data):
             res.problems.append(
-                f"record (opcode 0x{op:02x}) at byte {o} cut off: needs {length} bytes, {len(data) - body_start} left"
+                f"record (opcode 0x{op:02x}) at byte {o} cut off: needs {length} bytes,"
+                f" {len(data) - body_start} left"
             )
             break
         body = view[body_start:body_end]
@@ -224,8 +227,15 @@ def scan_mcap(path: str | Path) -> ScanResult:
                 res.complete = True
                 o = body_end
                 break
-            elif op not in (OP_MESSAGE_INDEX, OP_ATTACHMENT, OP_ATTACHMENT_INDEX, OP_CHUNK_INDEX,
-                            OP_STATISTICS, OP_METADATA_INDEX, OP_SUMMARY_OFFSET):
+            elif op not in (
+                OP_MESSAGE_INDEX,
+                OP_ATTACHMENT,
+                OP_ATTACHMENT_INDEX,
+                OP_CHUNK_INDEX,
+                OP_STATISTICS,
+                OP_METADATA_INDEX,
+                OP_SUMMARY_OFFSET,
+            ):
                 res.problems.append(f"unknown record opcode 0x{op:02x} at byte {o}: skipped")
         except (ValueError, struct.error, OSError) as exc:
             res.problems.append(f"record (opcode 0x{op:02x}) at byte {o} is corrupt ({exc}): dropped")
@@ -287,7 +297,9 @@ def _message_index_records(index: dict[int, list[tuple[int, int]]]) -> list[tupl
     out = []
     for cid in sorted(index):
         entries = sorted(index[cid])
-        body = struct.pack("<HI", cid, 16 * len(entries)) + b"".join(struct.pack("<QQ", t, off) for t, off in entries)
+        body = struct.pack("<HI", cid, 16 * len(entries)) + b"".join(
+            struct.pack("<QQ", t, off) for t, off in entries
+        )
         out.append((cid, _record(OP_MESSAGE_INDEX, body)))
     return out
 
@@ -301,7 +313,9 @@ def _loose_chunk(messages: list[bytes]) -> ChunkInfo:
         bio.write(_record(OP_MESSAGE, body))
         start, end = min(start, t), max(end, t)
     records = bio.getvalue()
-    chunk_body = struct.pack("<QQQI", start, end, len(records), 0) + _p_str("") + struct.pack("<Q", len(records))
+    chunk_body = (
+        struct.pack("<QQQI", start, end, len(records), 0) + _p_str("") + struct.pack("<Q", len(records))
+    )
     raw = _record(OP_CHUNK, chunk_body + records)
     return ChunkInfo(raw, start, end, "", len(records), len(records), dict(index))
 
@@ -327,8 +341,11 @@ def write_mcap(out: BinaryIO, scan: ScanResult, rosbag2_metadata: str) -> None:
         offs = b"".join(struct.pack("<HQ", cid, off) for cid, off in offsets)
         body = (
             struct.pack("<QQQQ", chunk.start_ns, chunk.end_ns, chunk_start, chunk_end - chunk_start)
-            + struct.pack("<I", len(offs)) + offs + struct.pack("<Q", mi_len)
-            + _p_str(chunk.compression) + struct.pack("<QQ", chunk.compressed_size, chunk.uncompressed_size)
+            + struct.pack("<I", len(offs))
+            + offs
+            + struct.pack("<Q", mi_len)
+            + _p_str(chunk.compression)
+            + struct.pack("<QQ", chunk.compressed_size, chunk.uncompressed_size)
         )
         chunk_index_records.append(_record(OP_CHUNK_INDEX, body))
     metadata_records = [(n, m) for n, m in scan.metadata if n != "rosbag2"]
@@ -337,7 +354,9 @@ def write_mcap(out: BinaryIO, scan: ScanResult, rosbag2_metadata: str) -> None:
     for name, meta in metadata_records:
         start = out.tell()
         out.write(_record(OP_METADATA, _p_str(name) + _p_map(meta)))
-        metadata_index.append(_record(OP_METADATA_INDEX, struct.pack("<QQ", start, out.tell() - start) + _p_str(name)))
+        metadata_index.append(
+            _record(OP_METADATA_INDEX, struct.pack("<QQ", start, out.tell() - start) + _p_str(name))
+        )
     out.write(_record(OP_DATA_END, struct.pack("<I", 0)))
 
     summary_start = out.tell()
@@ -356,9 +375,18 @@ def write_mcap(out: BinaryIO, scan: ScanResult, rosbag2_metadata: str) -> None:
     group(OP_METADATA_INDEX, metadata_index)
     counts = b"".join(struct.pack("<HQ", cid, n) for cid, n in sorted(scan.counts.items()))
     stats = (
-        struct.pack("<QHIIII", scan.message_count, len(scan.schemas), len(scan.channels), 0,
-                    len(metadata_records), len(chunks))
-        + struct.pack("<QQ", scan.start_ns, scan.end_ns) + struct.pack("<I", len(counts)) + counts
+        struct.pack(
+            "<QHIIII",
+            scan.message_count,
+            len(scan.schemas),
+            len(scan.channels),
+            0,
+            len(metadata_records),
+            len(chunks),
+        )
+        + struct.pack("<QQ", scan.start_ns, scan.end_ns)
+        + struct.pack("<I", len(counts))
+        + counts
     )
     group(OP_STATISTICS, [_record(OP_STATISTICS, stats)])
     summary_offset_start = out.tell()
@@ -396,16 +424,18 @@ def rosbag2_metadata(scan: ScanResult, file_name: str, custom_data: dict[str, st
     topics = []
     for cid, ch in sorted(scan.channels.items()):
         schema = scan.schemas.get(ch.schema_id)
-        topics.append({
-            "topic_metadata": {
-                "name": ch.topic,
-                "type": schema.name if schema else "",
-                "serialization_format": ch.message_encoding,
-                "offered_qos_profiles": ch.metadata.get("offered_qos_profiles", ""),
-                "type_description_hash": _type_hash(ch, schema),
-            },
-            "message_count": int(scan.counts.get(cid, 0)),
-        })
+        topics.append(
+            {
+                "topic_metadata": {
+                    "name": ch.topic,
+                    "type": schema.name if schema else "",
+                    "serialization_format": ch.message_encoding,
+                    "offered_qos_profiles": ch.metadata.get("offered_qos_profiles", ""),
+                    "type_description_hash": _type_hash(ch, schema),
+                },
+                "message_count": int(scan.counts.get(cid, 0)),
+            }
+        )
     del compression  # chunk compression is storage-internal: rosbag2 lists it as '' (as rosbags does)
     return {
         "version": METADATA_VERSION,
@@ -417,12 +447,14 @@ def rosbag2_metadata(scan: ScanResult, file_name: str, custom_data: dict[str, st
         "topics_with_message_count": topics,
         "compression_format": "",
         "compression_mode": "",
-        "files": [{
-            "path": file_name,
-            "starting_time": {"nanoseconds_since_epoch": scan.start_ns},
-            "duration": {"nanoseconds": duration},
-            "message_count": scan.message_count,
-        }],
+        "files": [
+            {
+                "path": file_name,
+                "starting_time": {"nanoseconds_since_epoch": scan.start_ns},
+                "duration": {"nanoseconds": duration},
+                "message_count": scan.message_count,
+            }
+        ],
         "custom_data": custom_data or None,
         "ros_distro": "rosbags",
     }
@@ -479,7 +511,9 @@ def repair_bag(bag: str | Path, *, backup: bool = True) -> RepairReport:
     bag_dir = mcap_path.parent
     scan = scan_mcap(mcap_path)
     if not scan.channels and not scan.chunks:
-        raise BagError(f"{mcap_path}: no readable chunk or channel (file has {mcap_path.stat().st_size} bytes)")
+        raise BagError(
+            f"{mcap_path}: no readable chunk or channel (file has {mcap_path.stat().st_size} bytes)"
+        )
     side = bag_dir / CUSTOM_DATA_FILE
     custom = None
     meta_path = bag_dir / "metadata.yaml"
@@ -510,9 +544,7 @@ def repair_bag(bag: str | Path, *, backup: bool = True) -> RepairReport:
     meta_tmp = meta_path.with_suffix(".yaml.tmp")
     meta_tmp.write_text(yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False))
     os.replace(meta_tmp, meta_path)
-    counts = {
-        ch.topic: int(scan.counts.get(cid, 0)) for cid, ch in sorted(scan.channels.items())
-    }
+    counts = {ch.topic: int(scan.counts.get(cid, 0)) for cid, ch in sorted(scan.channels.items())}
     return RepairReport(
         bag=bag_dir,
         mcap_file=mcap_path,
@@ -520,7 +552,9 @@ def repair_bag(bag: str | Path, *, backup: bool = True) -> RepairReport:
         had_metadata=had_metadata,
         chunks_kept=len(scan.chunks),
         messages_recovered=scan.message_count,
-        bytes_dropped=(backup_path or mcap_path).stat().st_size - scan.scanned_bytes if not scan.complete else 0,
+        bytes_dropped=(backup_path or mcap_path).stat().st_size - scan.scanned_bytes
+        if not scan.complete
+        else 0,
         message_counts=counts,
         problems=list(scan.problems),
         backup=backup_path,

@@ -43,10 +43,7 @@ def msg_dir() -> Path:
 def cbha_type_definitions(directory: Path | None = None) -> dict[str, str]:
     """ROS type name -> .msg text for every cbha_msgs message (e.g. 'cbha_msgs/msg/TubeLengths')."""
     directory = directory or msg_dir()
-    return {
-        f"{MSG_PACKAGE}/msg/{path.stem}": path.read_text()
-        for path in sorted(directory.glob("*.msg"))
-    }
+    return {f"{MSG_PACKAGE}/msg/{path.stem}": path.read_text() for path in sorted(directory.glob("*.msg"))}
 
 
 @lru_cache(maxsize=1)

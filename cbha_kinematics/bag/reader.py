@@ -1,0 +1,332 @@
+"""Reading rosbag2 bags (MCAP or SQLite, any rosbag2 version rosbags reads) with clear errors.
+
+``bag_info`` summarises a bag (topics, types, counts, time range, custom_data); ``iter_messages`` yields
+decoded messages; ``load_run`` extracts the arrays offline validation needs from a cbha run. Pure.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.rosbag2 import ReaderError
+
+from cbha_kinematics import topics as names
+from cbha_kinematics.bag.repair import MAGIC, BagError
+from cbha_kinematics.bag.typestore import jazzy_typestore
+
+
+def _check_bag_path(path: Path) -> None:
+    if not path.exists():
+        raise FileNotFoundError(f"bag not found: {path}")
+    if path.is_dir():
+        if not (path / "metadata.yaml").is_file():
+            mcaps = sorted(path.glob("*.mcap"))
+            if mcaps:
+                raise BagError(
+                    f"{path}: metadata.yaml is missing (was the recorder killed?):"
+                    f" run `cbha bag repair {path}`"
+                )
+            raise BagError(f"{path}: not a rosbag2 bag directory (no metadata.yaml, no .mcap file)")
+        try:
+            meta = yaml.safe_load((path / "metadata.yaml").read_text())
+        except yaml.YAMLError as exc:
+            raise BagError(f"{path}/metadata.yaml is not valid YAML: {exc}") from exc
+        if not isinstance(meta, dict) or "rosbag2_bagfile_information" not in meta:
+            raise BagError(f"{path}/metadata.yaml is not rosbag2 metadata (no 'rosbag2_bagfile_information')")
+        for rel in meta["rosbag2_bagfile_information"].get("relative_file_paths") or []:
+            f = path / rel
+            if not f.is_file():
+                raise BagError(f"{path}: metadata.yaml lists {rel}, which does not exist")
+            if f.suffix == ".mcap":
+                _check_mcap_ends(f)
+    elif path.suffix == ".mcap":
+        _check_mcap_ends(path)
+
+
+def _check_mcap_ends(f: Path) -> None:
+    with f.open("rb") as fh:
+        head = fh.read(8)
+        if head != MAGIC:
+            raise BagError(f"{f}: not an MCAP file (starts with {head!r})")
+        size = fh.seek(0, 2)
+        fh.seek(max(0, size - 8))
+        if fh.read(8) != MAGIC:
+            raise BagError(
+                f"{f}: MCAP file is truncated (no footer; was the recorder killed?):"
+                f" run `cbha bag repair {f.parent}`"
+            )
+
+
+@contextmanager
+def open_bag(path: str | Path) -> Iterator[AnyReader]:
+    """An open rosbags AnyReader; every failure becomes BagError (or FileNotFoundError) naming the bag."""
+    path = Path(path)
+    _check_bag_path(path)
+    reader = AnyReader([path], default_typestore=jazzy_typestore())
+    try:
+        reader.open()
+    except (AnyReaderError, ReaderError, KeyError, ValueError, UnicodeDecodeError) as exc:
+        raise BagError(f"{path}: cannot read as a rosbag2 bag: {exc}") from exc
+    try:
+        yield reader
+    except (AnyReaderError, ReaderError) as exc:
+        raise BagError(f"{path}: read failed: {exc}") from exc
+    finally:
+        reader.close()
+
+
+@dataclass
+class TopicInfo:
+    name: str
+    msgtype: str
+    message_count: int
+    offered_qos: str = ""
+
+
+@dataclass
+class BagInfo:
+    """What `cbha bag info` prints."""
+
+    path: Path
+    start_ns: int
+    end_ns: int
+    message_count: int
+    topics: list[TopicInfo]
+    custom_data: dict[str, str] = field(default_factory=dict)
+    storage: str = "mcap"
+    size_bytes: int = 0
+
+    @property
+    def duration_s(self) -> float:
+        return max(0, self.end_ns - self.start_ns) * 1e-9
+
+    def counts(self) -> dict[str, int]:
+        return {t.name: t.message_count for t in self.topics}
+
+    def format(self) -> str:
+        lines = [
+            f"Bag:           {self.path}",
+            f"Storage:       {self.storage}  ({self.size_bytes / 1e6:.3f} MB)",
+            f"Duration:      {self.duration_s:.3f} s",
+            f"Start (ns):    {self.start_ns}",
+            f"Messages:      {self.message_count}",
+            "Topics:",
+        ]
+        width = max((len(t.name) for t in self.topics), default=0)
+        for t in self.topics:
+            lines.append(f"  {t.name:<{width}}  {t.msgtype:<40} {t.message_count:>8}")
+        for k, v in sorted(self.custom_data.items()):
+            if k != "cbha.parameters_yaml":
+                lines.append(f"custom_data {k}: {v}")
+        return "\n".join(lines)
+
+
+def _size(path: Path) -> int:
+    if path.is_file():
+        return path.stat().st_size
+    return sum(p.stat().st_size for p in path.iterdir() if p.is_file() and not p.name.endswith(".orig"))
+
+
+def _custom_data(path: Path) -> dict[str, str]:
+    meta = path / "metadata.yaml"
+    if path.is_dir() and meta.is_file():
+        info = (yaml.safe_load(meta.read_text()) or {}).get("rosbag2_bagfile_information") or {}
+        return {str(k): str(v) for k, v in (info.get("custom_data") or {}).items()}
+    return {}
+
+
+def bag_info(path: str | Path) -> BagInfo:
+    """Summary of a bag, from its index (no message is decoded)."""
+    path = Path(path)
+    with open_bag(path) as reader:
+        topics: dict[str, TopicInfo] = {}
+        for c in reader.connections:
+            t = topics.setdefault(c.topic, TopicInfo(c.topic, c.msgtype, 0))
+            t.message_count += c.msgcount
+            qos = getattr(c.ext, "offered_qos_profiles", None)
+            if qos:
+                t.offered_qos = str(qos)
+        return BagInfo(
+            path=path,
+            start_ns=int(reader.start_time) if reader.message_count else 0,
+            end_ns=int(reader.end_time) if reader.message_count else 0,
+            message_count=int(reader.message_count),
+            topics=list(topics.values()),
+            custom_data=_custom_data(path),
+            storage="mcap" if any(path.glob("*.mcap")) or path.suffix == ".mcap" else "sqlite3",
+            size_bytes=_size(path),
+        )
+
+
+def iter_messages(
+    path: str | Path, topics: Iterable[str] | None = None, progress: bool = False
+) -> Iterator[tuple[str, str, int, Any]]:
+    """(topic, msgtype, log_time_ns, decoded message) in log-time order."""
+    with open_bag(path) as reader:
+        wanted = set(topics) if topics is not None else None
+        conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
+        total = sum(c.msgcount for c in conns)
+        bar = _progress(total, progress, "reading")
+        try:
+            for conn, t_ns, raw in reader.messages(connections=conns):
+                yield conn.topic, conn.msgtype, t_ns, reader.deserialize(raw, conn.msgtype)
+                if bar is not None:
+                    bar.update(1)
+        finally:
+            if bar is not None:
+                bar.close()
+
+
+def _progress(total: int, enabled: bool, desc: str) -> Any:
+    if not enabled or total < 20000:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="msg", leave=False)
+
+
+# --- the arrays of one cbha run -----------------------------------------------------------------
+def _stamp(msg: Any) -> float:
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+@dataclass
+class Series:
+    """Samples of one topic: header stamps [s], log times [s], values (N, k)."""
+
+    stamp_s: np.ndarray
+    log_s: np.ndarray
+    values: np.ndarray
+
+    @classmethod
+    def empty(cls, width: int) -> Series:
+        return cls(np.zeros(0), np.zeros(0), np.zeros((0, width)))
+
+    def __len__(self) -> int:
+        return len(self.stamp_s)
+
+
+@dataclass
+class RunData:
+    """Everything offline validation uses from a bag (SI units)."""
+
+    path: Path
+    measured: Series  # tube lengths [m]
+    length_setpoint: Series  # commanded tube lengths [m]
+    setpoint: Series  # desired position [m] (3)
+    pressures: Series  # chamber pressures [Pa] (n)
+    supply_pressure: Series  # supply [Pa] (1)
+    ik_status: Series  # columns: code, position_error [m], cycle_period [s], compute_time [s]
+    tip_pose: Series  # fk_node's live pose [θx, θy, x, y, z]
+    message_counts: dict[str, int]
+    start_ns: int
+    end_ns: int
+    custom_data: dict[str, str]
+    types: dict[str, str]
+
+    @property
+    def duration_s(self) -> float:
+        return max(0, self.end_ns - self.start_ns) * 1e-9
+
+
+_EXTRACT = {
+    names.LENGTH_MEASURED: ("cbha_msgs/msg/TubeLengths", lambda m: m.lengths),
+    names.LENGTH_SETPOINT: ("cbha_msgs/msg/TubeLengths", lambda m: m.lengths),
+    names.SETPOINT: (
+        "cbha_msgs/msg/TrajectorySetpoint",
+        lambda m: (m.position.x, m.position.y, m.position.z),
+    ),
+    names.PRESSURES: ("cbha_msgs/msg/TubePressures", lambda m: m.pressures),
+    names.IK_STATUS: (
+        "cbha_msgs/msg/IKStatus",
+        lambda m: (m.code, m.position_error, m.cycle_period, m.compute_time),
+    ),
+    names.TIP_POSE: (
+        "cbha_msgs/msg/TipPose",
+        lambda m: (m.theta_x, m.theta_y, m.position.x, m.position.y, m.position.z),
+    ),
+}
+
+
+def load_run(path: str | Path, progress: bool = False) -> RunData:
+    """Decode the topics validation needs; other topics are only counted (from the index)."""
+    path = Path(path)
+    with open_bag(path) as reader:
+        types = {c.topic: c.msgtype for c in reader.connections}
+        counts: dict[str, int] = {}
+        for c in reader.connections:
+            counts[c.topic] = counts.get(c.topic, 0) + c.msgcount
+        for topic, (msgtype, _) in _EXTRACT.items():
+            if topic in types and types[topic] != msgtype:
+                raise BagError(f"{path}: topic {topic} has type {types[topic]}, expected {msgtype}")
+        conns = [c for c in reader.connections if c.topic in _EXTRACT]
+        stamps: dict[str, list[float]] = {t: [] for t in _EXTRACT}
+        logs: dict[str, list[int]] = {t: [] for t in _EXTRACT}
+        values: dict[str, list[Any]] = {t: [] for t in _EXTRACT}
+        supply: list[float] = []
+        bar = _progress(sum(c.msgcount for c in conns), progress, "decoding")
+        deserialize = reader.deserialize
+        for conn, t_ns, raw in reader.messages(connections=conns):
+            topic = conn.topic
+            msg = deserialize(raw, conn.msgtype)
+            stamps[topic].append(_stamp(msg))
+            logs[topic].append(t_ns)
+            values[topic].append(_EXTRACT[topic][1](msg))
+            if topic == names.PRESSURES:
+                supply.append(msg.supply_pressure)
+            if bar is not None:
+                bar.update(1)
+        if bar is not None:
+            bar.close()
+        start = int(reader.start_time) if reader.message_count else 0
+        end = int(reader.end_time) if reader.message_count else 0
+
+    def series(topic: str, width: int) -> Series:
+        if not stamps[topic]:
+            return Series.empty(width)
+        try:
+            vals = np.asarray(values[topic], dtype=float).reshape(len(stamps[topic]), -1)
+        except ValueError as exc:
+            raise BagError(f"{path}: {topic} messages have inconsistent array sizes: {exc}") from exc
+        return Series(np.asarray(stamps[topic]), np.asarray(logs[topic], dtype=np.int64) * 1e-9, vals)
+
+    pressures = series(names.PRESSURES, 6)
+    return RunData(
+        path=path,
+        measured=series(names.LENGTH_MEASURED, 6),
+        length_setpoint=series(names.LENGTH_SETPOINT, 6),
+        setpoint=series(names.SETPOINT, 3),
+        pressures=pressures,
+        supply_pressure=Series(
+            pressures.stamp_s, pressures.log_s, np.asarray(supply, dtype=float).reshape(-1, 1)
+        ),
+        ik_status=series(names.IK_STATUS, 4),
+        tip_pose=series(names.TIP_POSE, 5),
+        message_counts=counts,
+        start_ns=start,
+        end_ns=end,
+        custom_data=_custom_data(path),
+        types=types,
+    )
+
+
+def geometry_parameters(custom_data: dict[str, str]) -> dict[str, Any] | None:
+    """The run's geometry.* parameters stored by the recorder (custom_data 'cbha.geometry'), or None."""
+    text = custom_data.get("cbha.geometry")
+    if not text:
+        return None
+    try:
+        params = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise BagError(f"custom_data cbha.geometry is not JSON: {exc}") from exc
+    if not isinstance(params, dict):
+        raise BagError("custom_data cbha.geometry must be a JSON object")
+    return params
