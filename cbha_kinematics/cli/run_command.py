@@ -1,0 +1,496 @@
+"""`cbha run`: the simulated closed loop, every node its own OS process (what the launch file does on Jazzy).
+
+Phases (one progress line each): start recorder_node, then driver_node, fk_node, ik_node and
+trajectory_node, all with ``--ros-args --params-file config/cbha.yaml [preset files]``; wait until each is
+up, observed over DDS from this process (recorder: subscribed to the setpoints; driver: first measured
+lengths; fk: first tip pose; ik: first status; trajectory: its start service); call
+``/cbha/trajectory/start``; wait for the trajectory's duration plus a settle time; stop the nodes with
+SIGINT (the recorder last, so nothing is lost), escalating to SIGTERM / SIGKILL after timeouts; with
+``--validate`` validate the bag (``bag.validate.validate_bag``) and print its table.
+
+Logs: each child's stdout+stderr go to ``log/run/<run-name>/<node>.log`` (``--log-dir``); the bag goes to
+``bags/<run-name>/``. Exit code 0 only if every node came up, none died, all stopped cleanly and the
+validation passed its thresholds; 130 after Ctrl-C (the nodes are stopped the same way).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from cbha_kinematics import config, topics
+from cbha_kinematics.nodes.process_group import (
+    ChildProcess,
+    StopResult,
+    child_environment,
+    find_executable,
+    ros_args,
+    stop_in_stages,
+)
+
+NODES = ("recorder_node", "driver_node", "fk_node", "ik_node", "trajectory_node")
+START_SERVICE = "/cbha/trajectory/start"
+STOP_SERVICE = "/cbha/trajectory/stop"
+GAIN_PRESETS = {"paper": "paper_gains", "none": ""}
+
+
+class RunError(RuntimeError):
+    """A phase of the run failed (message names the node and the reason)."""
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "run", help="run the simulated closed loop (every node its own process), record and validate",
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--name", help="run name (bag bags/<name>/, logs log/run/<name>/); default: a timestamp")
+    p.add_argument("--bags-dir", default="bags", help="directory of the bags (default: bags)")
+    p.add_argument("--log-dir", default=os.path.join("log", "run"),
+                   help="directory of the per-run node logs (default: log/run)")
+    p.add_argument("--domain-id", type=int, default=None,
+                   help="ROS_DOMAIN_ID for every node (default: $ROS_DOMAIN_ID, else 0)")
+    p.add_argument("--params-file", action="append", default=[], metavar="FILE",
+                   help="extra params file after config/cbha.yaml and the preset (repeatable; later wins)")
+    p.add_argument("--gains", default="none", metavar="PRESET",
+                   help="gain preset: 'paper' (config/paper_gains.yaml), any config/<PRESET>.yaml, or 'none' "
+                        "(default: none, i.e. config/cbha.yaml's gains)")
+    p.add_argument("--set", action="append", default=[], metavar="NODE:NAME=VALUE",
+                   help="parameter override for one node, e.g. ik_node:rate_hz=500 (repeatable)")
+    p.add_argument("--duration", type=float, default=None,
+                   help="trajectory duration [s] to wait for (default: from the params files, else 12)")
+    p.add_argument("--settle", type=float, default=1.0, help="time after the trajectory before stopping [s]")
+    p.add_argument("--startup-timeout", type=float, default=30.0, help="time for all nodes to come up [s]")
+    p.add_argument("--stop-timeout", type=float, default=10.0, help="SIGINT -> SIGTERM escalation time [s]")
+    p.add_argument("--no-recorder", action="store_true", help="do not record (and so not validate)")
+    p.add_argument("--validate", action="store_true", help="validate the recorded bag and print its table")
+    p.add_argument("--plots", action="store_true", help="with --validate: PNG plots in bags/<name>/plots")
+    p.add_argument("--max-mean-error-mm", type=float, default=None, help="validation fails above this mean")
+    p.add_argument("--max-max-error-mm", type=float, default=None, help="validation fails above this maximum")
+    p.add_argument("--json", metavar="FILE", help="write the run summary (and validation) as JSON")
+    p.set_defaults(func=run)
+
+
+# --- configuration ------------------------------------------------------------------------------
+def params_files(args: argparse.Namespace) -> list[Path]:
+    """config/cbha.yaml, the gain preset, then --params-file files (FileNotFoundError if one is missing)."""
+    files = [config.default_config_path()]
+    preset = GAIN_PRESETS.get(args.gains, args.gains)
+    if preset:
+        files.append(config.preset_path(preset))
+    for extra in args.params_file:
+        path = Path(extra)
+        if not path.is_file():
+            raise FileNotFoundError(f"--params-file {extra}: no such file")
+        files.append(path)
+    return files
+
+
+def parse_overrides(items: list[str]) -> dict[str, dict[str, str]]:
+    """['ik_node:rate_hz=500'] -> {'ik_node': {'rate_hz': '500'}} (ValueError naming a bad item)."""
+    out: dict[str, dict[str, str]] = {}
+    for item in items:
+        node, sep, rest = item.partition(":")
+        name, eq, value = rest.partition("=")
+        if not sep or not eq or not name or node not in NODES:
+            raise ValueError(f"--set {item!r}: expected NODE:NAME=VALUE with NODE one of {', '.join(NODES)}")
+        out.setdefault(node, {})[name] = value
+    return out
+
+
+def run_name(args: argparse.Namespace) -> str:
+    name = args.name or time.strftime("%Y%m%d_%H%M%S")
+    if not name or "/" in name or name.startswith("."):
+        raise ValueError(f"--name {name!r}: must be a plain directory name")
+    return name
+
+
+# --- observing the nodes over DDS ---------------------------------------------------------------
+@dataclass
+class Observed:
+    """What this process has seen on the graph (counts and the newest values)."""
+
+    measured: int = 0
+    tip_pose: int = 0
+    ik_status: int = 0
+    setpoints: int = 0
+    last_ik_code: int = -1
+    last_ik_message: str = ""
+    trajectory_time: float = -1.0
+    trajectory_name: str = ""
+    first_setpoint_monotonic: float | None = None
+    last_setpoint_monotonic: float | None = None
+    setpoints_xyz: list[tuple[float, float, float, float, float, float, float]] = field(default_factory=list)
+    tip_xyz: list[tuple[float, float, float, float]] = field(default_factory=list)
+    ik_codes: dict[int, int] = field(default_factory=dict)
+
+
+class Observer:
+    """An rclpy node in the orchestrator: subscriptions for the up-checks and a live error estimate."""
+
+    def __init__(self, domain_id: int) -> None:
+        os.environ["ROS_DOMAIN_ID"] = str(domain_id)
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+        from std_srvs.srv import Trigger
+
+        from cbha_kinematics.nodes.common import STREAM_QOS
+        from cbha_msgs.msg import IKStatus, TipPose, TrajectorySetpoint, TubeLengths
+
+        self._rclpy = rclpy
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node("cbha_run", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.seen = Observed()
+        self.recording_errors = False
+        n = self.node
+        n.create_subscription(TubeLengths, topics.LENGTH_MEASURED, self._on_measured, STREAM_QOS)
+        n.create_subscription(TipPose, topics.TIP_POSE, self._on_tip, STREAM_QOS)
+        n.create_subscription(IKStatus, topics.IK_STATUS, self._on_status, STREAM_QOS)
+        n.create_subscription(TrajectorySetpoint, topics.SETPOINT, self._on_setpoint, STREAM_QOS)
+        self.start_client = n.create_client(Trigger, START_SERVICE)
+        self._trigger = Trigger
+
+    @staticmethod
+    def _stamp(msg: Any) -> float:
+        return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+    def _on_measured(self, msg: Any) -> None:
+        self.seen.measured += 1
+
+    def _on_tip(self, msg: Any) -> None:
+        self.seen.tip_pose += 1
+        if self.recording_errors:
+            p = msg.position
+            self.seen.tip_xyz.append((self._stamp(msg), p.x, p.y, p.z))
+
+    def _on_status(self, msg: Any) -> None:
+        self.seen.ik_status += 1
+        self.seen.last_ik_code, self.seen.last_ik_message = int(msg.code), msg.message
+        if self.recording_errors:
+            self.seen.ik_codes[int(msg.code)] = self.seen.ik_codes.get(int(msg.code), 0) + 1
+
+    def _on_setpoint(self, msg: Any) -> None:
+        s = self.seen
+        s.setpoints += 1
+        now = time.monotonic()
+        if s.first_setpoint_monotonic is None:
+            s.first_setpoint_monotonic = now
+        s.last_setpoint_monotonic = now
+        s.trajectory_time, s.trajectory_name = float(msg.trajectory_time), msg.trajectory_name
+        if self.recording_errors:
+            p, v = msg.position, msg.velocity
+            s.setpoints_xyz.append((self._stamp(msg), p.x, p.y, p.z, v.x, v.y, v.z))
+
+    def spin_for(self, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return
+            self.executor.spin_once(timeout_sec=min(remaining, 0.05))
+
+    def recorder_subscribed(self) -> bool:
+        """The recorder has created its subscriptions (its setpoint subscription is visible in the graph)."""
+        try:
+            subs = self.node.get_subscriber_names_and_types_by_node("recorder_node", "/")
+        except Exception:  # node not (yet) in the graph
+            return False
+        names = {name for name, _ in subs}
+        return topics.SETPOINT in names and topics.LENGTH_MEASURED in names
+
+    def call_start(self, timeout_s: float = 5.0) -> tuple[bool, str]:
+        future = self.start_client.call_async(self._trigger.Request())
+        deadline = time.monotonic() + timeout_s
+        while not future.done() and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.05)
+        if not future.done():
+            return False, f"no answer from {START_SERVICE} within {timeout_s:g} s"
+        result = future.result()
+        return bool(result.success), str(result.message)
+
+    def live_error_mm(self) -> tuple[float, float, int]:
+        """Mean / max |desired(t) - tip(t)| [mm] over the tip poses seen during the trajectory."""
+        return live_tracking_error_mm(self.seen.setpoints_xyz, self.seen.tip_xyz)
+
+    def close(self) -> None:
+        try:
+            self.node.destroy_node()
+        finally:
+            self._rclpy.try_shutdown(context=self.context)
+
+
+def live_tracking_error_mm(setpoints: list[tuple[float, ...]], tips: list[tuple[float, ...]]
+                           ) -> tuple[float, float, int]:
+    """|x_d(t) - x(t)| with x_d interpolated between setpoints by stamp (a live cross-check of validate)."""
+    if len(setpoints) < 2 or not tips:
+        return math.nan, math.nan, 0
+    import numpy as np
+
+    sp = np.array(sorted(setpoints))
+    tp = np.array(tips)
+    inside = (tp[:, 0] >= sp[0, 0]) & (tp[:, 0] <= sp[-1, 0])
+    if not inside.any():
+        return math.nan, math.nan, 0
+    t = tp[inside, 0]
+    desired = np.column_stack([np.interp(t, sp[:, 0], sp[:, k]) for k in (1, 2, 3)])
+    err = np.linalg.norm(desired - tp[inside, 1:4], axis=1) * 1e3
+    return float(err.mean()), float(err.max()), int(err.size)
+
+
+# --- the run ------------------------------------------------------------------------------------
+class Run:
+    """One `cbha run`: children, observer, phases."""
+
+    def __init__(self, args: argparse.Namespace, say: Callable[[str], None] = print) -> None:
+        self.args = args
+        self.say = say
+        self.name = run_name(args)
+        self.files = params_files(args)
+        self.overrides = parse_overrides(args.set)
+        env_domain = os.environ.get("ROS_DOMAIN_ID", "")
+        self.domain_id = args.domain_id if args.domain_id is not None else int(env_domain or 0)
+        if not 0 <= self.domain_id <= 232:
+            raise ValueError(f"--domain-id {self.domain_id}: must be in 0..232")
+        self.bag_path = Path(args.bags_dir) / self.name
+        self.log_dir = Path(args.log_dir) / self.name
+        if self.bag_path.exists() and not args.no_recorder:
+            raise ValueError(f"bag {self.bag_path} exists already: choose another --name")
+        self.children: dict[str, ChildProcess] = {}
+        self.observer: Observer | None = None
+        self.stop_results: list[StopResult] = []
+        self.summary: dict[str, Any] = {"run": self.name, "domain_id": self.domain_id,
+                                        "bag": str(self.bag_path), "logs": str(self.log_dir),
+                                        "params_files": [str(f) for f in self.files]}
+
+    # children ---------------------------------------------------------------------------------
+    def _child(self, name: str) -> ChildProcess:
+        overrides: dict[str, object] = dict(self.overrides.get(name, {}))
+        if name == "recorder_node":
+            overrides.setdefault("bag_path", str(self.bag_path))
+            overrides.setdefault("params_file", str(self.files[0]))
+        if name == "trajectory_node":
+            overrides.setdefault("autostart", False)
+        if name == "driver_node":
+            overrides.setdefault("driver.autostart", True)
+        argv = [find_executable(name), *ros_args(self.files, overrides)]
+        return ChildProcess(name, argv, self.log_dir / f"{name}.log", child_environment(self.domain_id))
+
+    def start(self, names: tuple[str, ...]) -> None:
+        for name in names:
+            child = self._child(name)
+            self.children[name] = child
+            child.start()
+
+    def check_alive(self) -> None:
+        for child in self.children.values():
+            if child.died_unexpectedly():
+                raise RunError(f"{child.name} exited with code {child.returncode} "
+                               f"(log {child.log_path}):\n{indent(child.tail())}")
+
+    def wait_up(self, checks: dict[str, Callable[[], bool]], timeout_s: float) -> float:
+        """Spin until every check holds; RunError naming the nodes that did not come up."""
+        assert self.observer is not None
+        start = time.monotonic()
+        while True:
+            self.check_alive()
+            missing = [name for name, ok in checks.items() if not ok()]
+            if not missing:
+                return time.monotonic() - start
+            if time.monotonic() - start > timeout_s:
+                details = "\n".join(
+                    f"--- {m} (log {self.children[m].log_path}):\n{indent(self.children[m].tail())}"
+                    for m in missing if m in self.children)
+                raise RunError(f"not up after {timeout_s:g} s: {', '.join(missing)}\n{details}")
+            self.observer.spin_for(0.1)
+
+    # phases -----------------------------------------------------------------------------------
+    def execute(self) -> int:
+        a = self.args
+        self.say(f"cbha run {self.name}: ROS_DOMAIN_ID={self.domain_id}, params "
+                 f"{' + '.join(str(f) for f in self.files)}")
+        self.say(f"  logs: {self.log_dir}/<node>.log" + ("" if a.no_recorder else f", bag: {self.bag_path}/"))
+        self.observer = Observer(self.domain_id)
+        obs = self.observer
+        if not a.no_recorder:
+            self.start(("recorder_node",))
+            took = self.wait_up({"recorder_node": obs.recorder_subscribed}, a.startup_timeout)
+            self.say(f"[1/5] recorder_node up ({took:.1f} s)")
+        else:
+            self.say("[1/5] recorder skipped (--no-recorder)")
+        self.start(("driver_node", "fk_node", "ik_node", "trajectory_node"))
+        checks = {
+            "driver_node": lambda: obs.seen.measured > 0,
+            "fk_node": lambda: obs.seen.tip_pose > 0,
+            "ik_node": lambda: obs.seen.ik_status > 0,
+            "trajectory_node": obs.start_client.service_is_ready,
+        }
+        took = self.wait_up(checks, a.startup_timeout)
+        obs.spin_for(0.5)  # let every late subscription match before the trajectory starts
+        self.say(f"[2/5] driver_node, fk_node, ik_node, trajectory_node up ({took:.1f} s); ik status: "
+                 f"{obs.seen.last_ik_message or obs.seen.last_ik_code}")
+
+        obs.recording_errors = True
+        ok, message = obs.call_start()
+        if not ok:
+            raise RunError(f"trajectory_node refused {START_SERVICE}: {message}")
+        started = time.monotonic()
+        duration = self.wait_trajectory(started)
+        self.say(f"[3/5] trajectory {obs.seen.trajectory_name or '?'} done ({duration:.1f} s + "
+                 f"{a.settle:g} s settle)")
+        obs.spin_for(a.settle)
+        obs.recording_errors = False
+        mean_mm, max_mm, count = obs.live_error_mm()
+        self.summary["live_error_mm"] = {"mean": mean_mm, "max": max_mm, "samples": count}
+        self.summary["ik_status_counts"] = {_code_name(k): v for k, v in sorted(obs.seen.ik_codes.items())}
+        self.say(f"      live tip error (fk_node pose vs setpoint): mean {mean_mm:.3f} mm, "
+                 f"max {max_mm:.3f} mm over {count} poses")
+        self.say(f"      ik status counts: {self.summary['ik_status_counts']}")
+        self.check_alive()
+        return 0
+
+    def wait_trajectory(self, started: float) -> float:
+        """Until the trajectory's duration has passed (setpoints' trajectory_time) or setpoints stop."""
+        assert self.observer is not None
+        obs, a = self.observer, self.args
+        duration = a.duration if a.duration is not None else self.configured_duration()
+        hard_deadline = started + duration + 30.0
+        last_print = started
+        while True:
+            obs.spin_for(0.05)
+            self.check_alive()
+            now = time.monotonic()
+            seen = obs.seen
+            if seen.first_setpoint_monotonic is not None:
+                if seen.trajectory_time >= duration - 1e-3:
+                    return now - started
+                if seen.last_setpoint_monotonic is not None and now - seen.last_setpoint_monotonic > 1.0 \
+                        and now - started > 1.0:
+                    return now - started
+            elif now - started > 5.0:
+                raise RunError("trajectory_node accepted the start but published no setpoint within 5 s")
+            if now > hard_deadline:
+                raise RunError(f"trajectory did not finish within {duration + 30.0:.0f} s "
+                               f"(trajectory_time {seen.trajectory_time:.2f} s)")
+            if now - last_print >= 3.0:
+                last_print = now
+                mean_mm, max_mm, _ = obs.live_error_mm()
+                self.say(f"      t = {seen.trajectory_time:5.1f} / {duration:.1f} s, live tip error mean "
+                         f"{mean_mm:.2f} mm, max {max_mm:.2f} mm, ik: {_code_name(seen.last_ik_code)}")
+
+    def configured_duration(self) -> float:
+        """Duration of the trajectory the trajectory_node will run, from the params files (else 12 s)."""
+        try:
+            from cbha_kinematics.trajectories import trajectory_from_parameters
+
+            params = config.load_parameters("trajectory_node", *self.files)
+            name = str(params.get("trajectory.name", params.get("trajectory", "circle")))
+            sub = config.subtree(params, f"trajectory.{name}") or config.subtree(params, name)
+            return float(trajectory_from_parameters(name, sub).duration_s)
+        except Exception:
+            return 12.0
+
+    def stop(self) -> bool:
+        """SIGINT every node (recorder last); True when all stopped cleanly."""
+        producers = [self.children[n] for n in ("trajectory_node", "ik_node", "driver_node", "fk_node")
+                     if n in self.children]
+        recorder = [[self.children["recorder_node"]]] if "recorder_node" in self.children else []
+        stages = [producers, *recorder]
+        timeouts = {"sigint_timeout_s": self.args.stop_timeout}
+        self.stop_results = stop_in_stages(stages, **timeouts)
+        clean = True
+        parts = []
+        for r in self.stop_results:
+            parts.append(f"{r.name} {'ok' if r.clean else f'exit {r.returncode} after {r.signal}'}")
+            clean &= r.clean
+        self.say(f"[4/5] stopped: {', '.join(parts)}")
+        for r in self.stop_results:
+            if not r.clean:
+                child = self.children[r.name]
+                self.say(f"--- {r.name} did not stop cleanly (log {child.log_path}):\n{indent(child.tail())}")
+        self.summary["stop"] = {r.name: {"returncode": r.returncode, "signal": r.signal, "clean": r.clean}
+                                for r in self.stop_results}
+        return clean
+
+    def validate(self) -> bool:
+        from cbha_kinematics.bag.validate import validate_bag
+
+        a = self.args
+        plots = self.bag_path / "plots" if a.plots else None
+        report = validate_bag(self.bag_path, plots_dir=plots)
+        self.say(f"[5/5] validation of {self.bag_path}:")
+        self.say(report.table())
+        self.summary["validation"] = report.to_json_dict()
+        failures = []
+        if a.max_mean_error_mm is not None and report.mean_error_m * 1e3 > a.max_mean_error_mm:
+            failures.append(f"mean error {report.mean_error_m * 1e3:.3f} mm > {a.max_mean_error_mm:g} mm")
+        if a.max_max_error_mm is not None and report.max_error_m * 1e3 > a.max_max_error_mm:
+            failures.append(f"max error {report.max_error_m * 1e3:.3f} mm > {a.max_max_error_mm:g} mm")
+        if failures:
+            self.say("validation FAILED: " + "; ".join(failures))
+        return not failures
+
+
+def _code_name(code: int) -> str:
+    from cbha_kinematics.status import IKStatusCode
+
+    try:
+        return IKStatusCode(code).name
+    except ValueError:
+        return str(code)
+
+
+def indent(text: str, prefix: str = "    | ") -> str:
+    return "\n".join(prefix + line for line in text.splitlines()) or prefix + "(empty log)"
+
+
+def run(args: argparse.Namespace) -> int:
+    """Entry of `cbha run` (see the module docstring)."""
+    session = Run(args)
+
+    def on_sigterm(_signum: int, _frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, on_sigterm)
+    code = 0
+    interrupted = False
+    try:
+        try:
+            code = session.execute()
+        except KeyboardInterrupt:
+            interrupted = True
+            session.say("interrupted: stopping every node (recorder last)")
+        except RunError as exc:
+            session.say(f"cbha run: error: {exc}")
+            code = 1
+        finally:
+            signal.signal(signal.SIGINT, lambda *_: session.say("stopping, please wait ..."))
+            try:
+                if not session.stop():
+                    code = code or 1
+            finally:
+                if session.observer is not None:
+                    session.observer.close()
+                signal.signal(signal.SIGINT, signal.default_int_handler)
+        if interrupted:
+            code = 130
+        elif code == 0 and args.validate and not args.no_recorder and not session.validate():
+            code = 1
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        if args.json:
+            session.summary["exit_code"] = code
+            Path(args.json).write_text(json.dumps(session.summary, indent=2, default=str))
+    session.say(f"cbha run {session.name}: exit {code}")
+    sys.stdout.flush()
+    return code
