@@ -23,6 +23,22 @@ pytestmark = pytest.mark.ros
 REPO = Path(__file__).resolve().parents[1]
 
 
+def _scalar(inner: str, rng: random.Random) -> Any:
+    if inner in ("double", "float"):
+        return rng.uniform(-100, 100) if inner == "double" else rng.randint(-64, 64) / 4
+    if inner == "boolean":
+        return bool(rng.getrandbits(1))
+    if inner == "string":
+        return f"s{rng.randint(0, 999)}"
+    if inner in ("octet", "uint8", "byte"):
+        return rng.randint(1, 250)
+    if inner.startswith("uint"):
+        return rng.randint(1, 2**15)
+    if inner.startswith("int"):
+        return rng.randint(-100, 100) or 1
+    raise AssertionError(f"no rule for {inner}")
+
+
 def _populated(msg: Any, rng: random.Random, depth: int = 0) -> Any:
     """Fill every field of a generated rclpy message with a non-default value (recursively)."""
     import importlib
@@ -40,23 +56,7 @@ def _populated(msg: Any, rng: random.Random, depth: int = 0) -> Any:
                 else ([] if seq else _populated(make(), rng, depth + 1))
             )
         else:
-
-            def one() -> Any:
-                if inner in ("double", "float"):
-                    return rng.uniform(-100, 100) if inner == "double" else rng.randint(-64, 64) / 4
-                if inner == "boolean":
-                    return bool(rng.getrandbits(1))
-                if inner == "string":
-                    return f"s{rng.randint(0, 999)}"
-                if inner in ("octet", "uint8", "byte"):
-                    return rng.randint(1, 250)
-                if inner.startswith("uint"):
-                    return rng.randint(1, 2**15)
-                if inner.startswith("int"):
-                    return rng.randint(-100, 100) or 1
-                raise AssertionError(f"no rule for {inner}")
-
-            value = [one() for _ in range(3)] if seq else one()
+            value = [_scalar(inner, rng) for _ in range(3)] if seq else _scalar(inner, rng)
             if inner in ("octet", "byte") and not seq:
                 value = bytes([value])
             if inner in ("octet", "byte", "uint8") and seq:

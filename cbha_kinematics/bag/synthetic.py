@@ -197,7 +197,7 @@ def synthetic_run(
     events: list[tuple[int, str]] = []
     for topic, hz in rates.items():
         n = int(duration_s * hz)
-        events += [(start_ns + int(round(i * 1e9 / hz)), topic) for i in range(n)]
+        events += [(start_ns + round(i * 1e9 / hz), topic) for i in range(n)]
     events.sort()
     by_topic: dict[str, list[int]] = {}
     for t_ns, topic in events:
