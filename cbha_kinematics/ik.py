@@ -1,0 +1,691 @@
+"""Resolved-rate inverse kinematics (paper eq. 7) made fit for a real controller, and a point IK.
+
+One step (``ResolvedRateIK.step``), with J = dχ/dl (eqs. 5-6) evaluated at the measured lengths:
+
+    v    = ẋ_d + K·(x_d − x)                                   task velocity (eq. 7's bracket, eq. 9 gains)
+    l̇0   = k_ns·(l_home − l)                                   centring motion (position task only)
+    l̇    = l̇0 + W⁻¹Jᵀ (J W⁻¹ Jᵀ + λ²I)⁻¹ (v − J·l̇0)          eq. 7 + damping + null-space term
+
+* W (eq. 8) = the configured joint weights times the Chan & Dubey (1995) weighted-least-norm factors
+  1 + g·|∂H/∂x_i| (only while tube i moves toward a limit; H = Σ 1/(4x(1−x)), x = normalised length);
+* λ (damped least squares, Nakamura/Maciejewski): λ² = (1 − (σ_min/ε)²)·λ_max² when the smallest
+  singular value σ_min of J·W^(−1/2) drops below ε, else 0;
+* the task: 'pose' is the paper's 5-DOF χ = [θx, θy, x, y, z]; 'position' (default) tracks (x, y, z)
+  only and spends the 3 redundant DOF on the centring motion l̇0 (limit avoidance);
+* rate limit: if any |l̇_i| exceeds max_tube_rate the whole l̇ is scaled (keeps the Cartesian direction);
+* hard limits: tubes that would leave [min + margin, max − margin] are fixed on the bound and the task
+  is re-solved with the others (active set); the result is finally clipped, so nothing outside the
+  limits is ever commanded.
+
+The hot path uses Python floats (numpy call overhead dominates at 3×6 / 5×6).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+
+from .geometry import ManipulatorGeometry, tube_label, validate_lengths
+from .kinematics import compiled, lengths_from_arc, pose_jacobian_floats
+from .status import IKStatusCode
+
+TASKS = ("position", "pose")
+
+
+@dataclass(frozen=True)
+class IKConfig:
+    """Parameters of the resolved-rate IK (config/cbha.yaml, section ik_node, subtree ik)."""
+
+    task: str = "position"
+    joint_weights: tuple[float, ...] | float = 1.0
+    gains: tuple[float, float, float, float, float] = (1.0, 1.0, 40.0, 40.0, 40.0)
+    singular_value_threshold: float = 0.05
+    damping_max: float = 0.05
+    max_tube_rate_m_s: float = 0.1
+    limit_margin_m: float = 0.0005
+    joint_limit_avoidance: bool = True
+    limit_avoidance_gain: float = 1.0
+    nullspace_gain: float = 1.0
+    unreachable_error_m: float = 0.002
+    rate_hz: float = 200.0
+
+    def __post_init__(self) -> None:
+        if self.task not in TASKS:
+            raise ValueError(f"ik.task must be one of {TASKS}, got {self.task!r}")
+        w = self.joint_weights
+        w = (float(w),) if isinstance(w, (int, float)) else tuple(float(x) for x in w)
+        if not w or any(not math.isfinite(x) or x <= 0.0 for x in w):
+            raise ValueError(f"ik.joint_weights must be finite and > 0, got {self.joint_weights!r}")
+        object.__setattr__(self, "joint_weights", w)
+        k = tuple(float(x) for x in self.gains)
+        if len(k) != 5 or any(not math.isfinite(x) or x < 0.0 for x in k):
+            raise ValueError(
+                f"ik.gains: expected 5 finite values >= 0 (order θx, θy, x, y, z), got {self.gains!r}"
+            )
+        object.__setattr__(self, "gains", k)
+        for name in ("singular_value_threshold", "max_tube_rate_m_s", "rate_hz"):
+            v = float(getattr(self, name))
+            if not math.isfinite(v) or v <= 0.0:
+                raise ValueError(f"ik.{name} must be a finite number > 0, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, v)
+        for name in ("damping_max", "limit_margin_m", "limit_avoidance_gain", "nullspace_gain",
+                     "unreachable_error_m"):  # fmt: skip
+            v = float(getattr(self, name))
+            if not math.isfinite(v) or v < 0.0:
+                raise ValueError(f"ik.{name} must be a finite number >= 0, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, v)
+        object.__setattr__(self, "joint_limit_avoidance", bool(self.joint_limit_avoidance))
+
+    @classmethod
+    def from_parameters(cls, params: Mapping[str, Any]) -> IKConfig:
+        """From the ``ik.*`` parameters with the prefix removed (config.subtree(p, 'ik'))."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(params) - known)
+        if unknown:
+            raise ValueError(
+                f"unknown ik parameter(s): {', '.join(unknown)} (known: {', '.join(sorted(known))})"
+            )
+        kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in params.items()}
+        return cls(**kwargs)
+
+    @classmethod
+    def default(cls, *paths: str) -> IKConfig:
+        """The ik_node's ``ik`` parameters from config/cbha.yaml (or the given params files)."""
+        from .config import load_parameters, subtree
+
+        return cls.from_parameters(subtree(load_parameters("ik_node", *paths), "ik"))
+
+    @classmethod
+    def preset(cls, name: str) -> IKConfig:
+        """config/cbha.yaml overlaid by config/<name>.yaml, e.g. preset('paper_gains')."""
+        from .config import default_config_path, preset_path
+
+        return cls.default(str(default_config_path()), str(preset_path(name)))
+
+    def weights_for(self, tube_count: int) -> tuple[float, ...]:
+        """Joint weights expanded to ``tube_count`` (a single value applies to every tube)."""
+        w = self.joint_weights
+        if len(w) == 1:
+            return w * tube_count
+        if len(w) != tube_count:
+            raise ValueError(f"ik.joint_weights: expected 1 or {tube_count} values, got {len(w)}")
+        return w
+
+
+@dataclass(slots=True)
+class IKStep:
+    """Result of one resolved-rate cycle (docs/architecture.md)."""
+
+    lengths: np.ndarray  # commanded tube lengths [m], inside the limits
+    rates: np.ndarray  # commanded tube rates [m/s] (after rate limit and clamping)
+    task_error: np.ndarray  # x_d − χ (5,), before the step
+    position_error_m: float  # |x_d − x| of the position part, before the step
+    condition_number: float  # σ_max/σ_min of the task Jacobian J·W^(−1/2)
+    manipulability: float  # √det(J W⁻¹ Jᵀ) of the task Jacobian
+    damping: float  # λ used
+    at_lower: np.ndarray  # (n,) bool: commanded length on the lower bound
+    at_upper: np.ndarray  # (n,) bool
+    rate_scale: float  # ≤ 1: the factor applied to the whole step by the rate limit
+    code: IKStatusCode
+    message: str
+
+
+def _eig_sym3(a: float, b: float, c: float, d: float, e: float, f: float) -> tuple[float, float]:
+    """Largest and smallest eigenvalue of [[a, b, c], [b, d, e], [c, e, f]] (closed form, Smith 1961)."""
+    p1 = b * b + c * c + e * e
+    q = (a + d + f) / 3.0
+    p2 = (a - q) ** 2 + (d - q) ** 2 + (f - q) ** 2 + 2.0 * p1
+    if p2 <= 1e-300:
+        return q, q
+    p = math.sqrt(p2 / 6.0)
+    ip = 1.0 / p
+    A, D, F, Bb, C, E = (a - q) * ip, (d - q) * ip, (f - q) * ip, b * ip, c * ip, e * ip
+    r = 0.5 * (A * (D * F - E * E) - Bb * (Bb * F - E * C) + C * (Bb * E - D * C))
+    r = -1.0 if r < -1.0 else (1.0 if r > 1.0 else r)
+    phi = math.acos(r) / 3.0
+    lmax = q + 2.0 * p * math.cos(phi)
+    lmin = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
+    det = a * (d * f - e * e) - b * (b * f - e * c) + c * (b * e - d * c)
+    lmid = 3.0 * q - lmax - lmin
+    if lmid > 0.0 and lmax > 0.0:
+        lmin = det / (lmax * lmid)  # more accurate than the trig form when ill-conditioned
+    return lmax, lmin
+
+
+def _solve_sym3(a, b, c, d, e, f, r0, r1, r2) -> tuple[float, float, float]:
+    """[[a, b, c], [b, d, e], [c, e, f]]⁻¹ · r by cofactors (matrix symmetric positive definite)."""
+    A00 = d * f - e * e
+    A01 = c * e - b * f
+    A02 = b * e - c * d
+    A11 = a * f - c * c
+    A12 = b * c - a * e
+    A22 = a * d - b * b
+    det = a * A00 + b * A01 + c * A02
+    idet = 1.0 / det
+    return ((A00 * r0 + A01 * r1 + A02 * r2) * idet, (A01 * r0 + A11 * r1 + A12 * r2) * idet,
+            (A02 * r0 + A12 * r1 + A22 * r2) * idet)  # fmt: skip
+
+
+def _damping(smin2: float, eps: float, lam_max: float) -> float:
+    """λ² of the damped least squares from σ_min² (Maciejewski & Klein 1988 / Nakamura 1986)."""
+    smin = math.sqrt(smin2) if smin2 > 0.0 else 0.0
+    if smin >= eps:
+        return 0.0
+    x = smin / eps
+    return (1.0 - x * x) * lam_max * lam_max
+
+
+def _as_list(x: Any, size: int, name: str, allow_nan: tuple[int, ...] = ()) -> list[float]:
+    if isinstance(x, np.ndarray):
+        vals = x.tolist() if x.ndim == 1 else None
+    else:
+        try:
+            vals = [float(v) for v in x]
+        except (TypeError, ValueError):
+            vals = None
+    if vals is None or len(vals) != size:
+        raise ValueError(f"{name}: expected {size} numbers, got {x!r}")
+    for i, v in enumerate(vals):
+        if not math.isfinite(v):
+            if i in allow_nan and v != v:
+                vals[i] = math.nan
+                continue
+            raise ValueError(f"{name}[{i}] is not finite ({v})")
+    return vals
+
+
+class ResolvedRateIK:
+    """Eq. 7 resolved-rate controller; stateful only through the Chan & Dubey gradient history."""
+
+    def __init__(self, geometry: ManipulatorGeometry, config: IKConfig | None = None) -> None:
+        self.geometry = geometry
+        self.config = config if config is not None else IKConfig()
+        self._cg = compiled(geometry)
+        n = geometry.tube_count
+        self._n = n
+        self._w = self.config.weights_for(n)
+        m = self.config.limit_margin_m
+        lo, hi = geometry.tube_length_min_m, geometry.tube_length_max_m
+        if any(h - low <= 2.0 * m for low, h in zip(lo, hi, strict=True)):
+            raise ValueError(f"ik.limit_margin_m = {m} leaves no room inside the tube limits")
+        self._lo = tuple(x + m for x in lo)
+        self._hi = tuple(x - m for x in hi)
+        self._range_lo, self._range = lo, tuple(h - low for low, h in zip(lo, hi, strict=True))
+        self._home = tuple(geometry.home_lengths().tolist())
+        self._rows = (2, 3, 4) if self.config.task == "position" else (0, 1, 2, 3, 4)
+        self._prev_grad: list[float] | None = None
+        self._last_det = 0.0
+        self._position_task = self.config.task == "position"
+        self._kn = self.config.nullspace_gain if self._position_task else 0.0
+        self._all = list(range(n))
+        self._irange = tuple(1.0 / r for r in self._range)
+        self._wbinv = tuple(1.0 / x for x in self._w)
+        self._no_flags = np.zeros(n, dtype=bool)
+        self._no_flags.flags.writeable = False
+
+    def reset(self) -> None:
+        """Forget the joint-limit gradient history (call when the controller restarts)."""
+        self._prev_grad = None
+
+    # ------------------------------------------------------------------------------------------------
+    def _weights_inv(self, l: list[float]) -> list[float]:  # noqa: E741
+        """W⁻¹ diagonal: configured weights × Chan & Dubey factors."""
+        w = self._w
+        cfg = self.config
+        if not cfg.joint_limit_avoidance:
+            return [1.0 / x for x in w]
+        grads = []
+        out = []
+        prev = self._prev_grad
+        gain = cfg.limit_avoidance_gain
+        for i in range(self._n):
+            x = (l[i] - self._range_lo[i]) / self._range[i]
+            x = 1e-6 if x < 1e-6 else (1.0 - 1e-6 if x > 1.0 - 1e-6 else x)
+            y = 1.0 - x
+            gr = abs((2.0 * x - 1.0) / (4.0 * x * x * y * y))
+            grads.append(gr)
+            if prev is None or gr >= prev[i]:
+                out.append(1.0 / (w[i] * (1.0 + gain * gr)))
+            else:
+                out.append(1.0 / w[i])
+        self._prev_grad = grads
+        return out
+
+    def step(self, lengths: Any, x_desired: Any, xdot_desired: Any, dt_s: float) -> IKStep:
+        """One cycle: measured lengths, desired χ and χ̇ (5,) -> commanded lengths for t + dt_s.
+
+        ``lengths`` may lie slightly outside the limits (sensor noise): only count, finiteness and
+        positivity are checked; the command is always inside [min + margin, max − margin]. With the
+        'position' task the tilt entries of x_desired / xdot_desired are ignored and may be NaN.
+        """
+        n = self._n
+        cfg = self.config
+        position_task = self._position_task
+        l = self._checked(lengths, n, "lengths", False)  # noqa: E741
+        if min(l) <= 0.0:
+            i = min(range(n), key=l.__getitem__)
+            raise ValueError(f"lengths: {tube_label(i)} must be > 0 m, got {l[i]}")
+        xd = self._checked(x_desired, 5, "x_desired", position_task)
+        vd = self._checked(xdot_desired, 5, "xdot_desired", position_task)
+        dt = float(dt_s)
+        if not (dt > 0.0 and dt < math.inf):
+            raise ValueError(f"dt_s must be a finite number > 0, got {dt_s!r}")
+        if position_task:
+            return self._step_position(l, xd, vd, dt)
+        chi, J = pose_jacobian_floats(self._cg, l, not position_task)
+        err = [xd[0] - chi[0], xd[1] - chi[1], xd[2] - chi[2], xd[3] - chi[3], xd[4] - chi[4]]
+        K = cfg.gains
+        if position_task:
+            if err[0] != err[0]:
+                err[0] = 0.0
+            if err[1] != err[1]:
+                err[1] = 0.0
+            v = [vd[2] + K[2] * err[2], vd[3] + K[3] * err[3], vd[4] + K[4] * err[4]]
+            Jr = [J[2], J[3], J[4]]
+        else:
+            v = [vd[i] + K[i] * err[i] for i in range(5)]
+            Jr = J
+        winv = self._weights_inv(l)
+        kn = self._kn
+        if kn > 0.0:
+            home = self._home
+            l0 = [kn * (home[i] - l[i]) for i in range(n)]
+            for Jrow, row in zip(Jr, range(len(v)), strict=True):
+                v[row] -= sum([a * b for a, b in zip(Jrow, l0, strict=True)])
+        else:
+            l0 = [0.0] * n
+        # first solve: all tubes free
+        y, lmax_e, lmin_e, lam2 = self._solve(Jr, winv, self._all, v)
+        cond = math.sqrt(lmax_e / lmin_e) if lmin_e > 0.0 else math.inf
+        manip = math.sqrt(self._last_det) if self._last_det > 0.0 else 0.0
+        if len(y) == 3:
+            y0, y1, y2 = y
+            J0, J1, J2 = Jr
+            rates = [l0[i] + winv[i] * (J0[i] * y0 + J1[i] * y1 + J2[i] * y2) for i in range(n)]
+        else:
+            rates = [l0[i] + winv[i] * sum([Jrow[i] * yr for Jrow, yr in zip(Jr, y, strict=True)])
+                     for i in range(n)]  # fmt: skip
+        rmax = cfg.max_tube_rate_m_s
+        peak = max(max(rates), -min(rates))
+        scale = rmax / peak if peak > rmax else 1.0
+        lo, hi = self._lo, self._hi
+        step = scale * dt
+        clamped = False
+        for i in range(n):
+            x = l[i] + rates[i] * step
+            if x > hi[i] or x < lo[i]:
+                rates, scale = self._active_set(Jr, winv, l0, v, l, rates, dt)
+                clamped = True
+                break
+        pos_err = math.sqrt(err[2] * err[2] + err[3] * err[3] + err[4] * err[4])
+        return self._finish(l, rates, scale, dt, err, pos_err, cond, manip, lam2, clamped)
+
+    def _step_position(self, l, xd, vd, dt):  # noqa: E741
+        """The default task (x, y, z) in one tight loop of Python floats (same maths as the general path)."""
+        n = self._n
+        cfg = self.config
+        chi, J = pose_jacobian_floats(self._cg, l, False)
+        e0 = xd[0] - chi[0]
+        e1 = xd[1] - chi[1]
+        if e0 != e0:
+            e0 = 0.0
+        if e1 != e1:
+            e1 = 0.0
+        ex, ey, ez = xd[2] - chi[2], xd[3] - chi[3], xd[4] - chi[4]
+        K = cfg.gains
+        v0, v1, v2 = vd[2] + K[2] * ex, vd[3] + K[3] * ey, vd[4] + K[4] * ez
+        J0, J1, J2 = J[2], J[3], J[4]
+        a = b = c = d = e = f = s0 = s1 = s2 = 0.0
+        winv = []
+        l0 = []
+        grads = []
+        prev = self._prev_grad
+        cd = cfg.joint_limit_avoidance
+        gain = cfg.limit_avoidance_gain
+        kn = self._kn
+        home, rlo, irange, wb = self._home, self._range_lo, self._irange, self._wbinv
+        for i in range(n):
+            li = l[i]
+            wi = wb[i]
+            if cd:
+                x = (li - rlo[i]) * irange[i]
+                x = 1e-6 if x < 1e-6 else (0.999999 if x > 0.999999 else x)
+                y = 1.0 - x
+                gr = (2.0 * x - 1.0) / (4.0 * x * x * y * y)
+                if gr < 0.0:
+                    gr = -gr
+                grads.append(gr)
+                if prev is None or gr >= prev[i]:
+                    wi = wi / (1.0 + gain * gr)
+            winv.append(wi)
+            q = kn * (home[i] - li)
+            l0.append(q)
+            j0, j1, j2 = J0[i], J1[i], J2[i]
+            s0 += j0 * q
+            s1 += j1 * q
+            s2 += j2 * q
+            wj0, wj1 = wi * j0, wi * j1
+            a += wj0 * j0
+            b += wj0 * j1
+            c += wj0 * j2
+            d += wj1 * j1
+            e += wj1 * j2
+            f += wi * j2 * j2
+        if cd:
+            self._prev_grad = grads
+        v = [v0 - s0, v1 - s1, v2 - s2]
+        lmax_e, lmin_e = _eig_sym3(a, b, c, d, e, f)
+        det = a * (d * f - e * e) - b * (b * f - e * c) + c * (b * e - d * c)
+        lam2 = _damping(lmin_e, cfg.singular_value_threshold, cfg.damping_max)
+        if lam2 == 0.0 and lmin_e <= 1e-300:
+            lam2 = 1e-18
+        y0, y1, y2 = _solve_sym3(a + lam2, b, c, d + lam2, e, f + lam2, v[0], v[1], v[2])
+        rates = []
+        peak = 0.0
+        for i in range(n):
+            r = l0[i] + winv[i] * (J0[i] * y0 + J1[i] * y1 + J2[i] * y2)
+            rates.append(r)
+            if r > peak:
+                peak = r
+            elif -r > peak:
+                peak = -r
+        rmax = cfg.max_tube_rate_m_s
+        scale = rmax / peak if peak > rmax else 1.0
+        lo, hi = self._lo, self._hi
+        step = scale * dt
+        new = []
+        clamped = False
+        for i in range(n):
+            x = l[i] + rates[i] * step
+            if x > hi[i] or x < lo[i]:
+                clamped = True
+                break
+            new.append(x)
+        pos_err = math.sqrt(ex * ex + ey * ey + ez * ez)
+        cond = math.sqrt(lmax_e / lmin_e) if lmin_e > 0.0 else math.inf
+        manip = math.sqrt(det) if det > 0.0 else 0.0
+        err = [e0, e1, ex, ey, ez]
+        if not clamped:
+            rates = [r * scale for r in rates]
+            arr = np.array(new + rates + err)
+            lam = math.sqrt(lam2)
+            if scale < 1.0:
+                code, message = IKStatusCode.RATE_LIMITED, f"rate limited: step scaled by {scale:.3f}"
+            elif lam2 > 0.0:
+                code = IKStatusCode.NEAR_SINGULARITY
+                message = f"near singular: damping {lam:.3g}, cond {cond:.3g}"
+            else:
+                code, message = IKStatusCode.OK, "ok"
+            flags = self._no_flags
+            return IKStep(arr[:n], arr[n : 2 * n], arr[2 * n :], pos_err, cond, manip, lam, flags, flags,
+                          scale, code, message)  # fmt: skip
+        Jr = [J0, J1, J2]
+        self._last_det = det
+        rates, scale = self._active_set(Jr, winv, l0, v, l, rates, dt)
+        return self._finish(l, rates, scale, dt, err, pos_err, cond, manip, lam2, True)
+
+    def _finish(self, l, rates, scale, dt, err, pos_err, cond, manip, lam2, clamped):  # noqa: E741
+        """Scale, clip to the limits, pick the status code (most severe condition = highest value)."""
+        n = self._n
+        cfg = self.config
+        lo, hi = self._lo, self._hi
+        lam = math.sqrt(lam2)
+        new = []
+        at_lo = [False] * n
+        at_hi = [False] * n
+        for i in range(n):
+            x = l[i] + rates[i] * scale * dt
+            if x >= hi[i]:
+                x = hi[i]
+                at_hi[i] = True
+            elif x <= lo[i]:
+                x = lo[i]
+                at_lo[i] = True
+            new.append(x)
+        rates = [(x - li) / dt for x, li in zip(new, l, strict=True)]
+        # one code: the most severe condition, severity = IKStatusCode value
+        code = IKStatusCode.OK
+        message = "ok"
+        if lam2 > 0.0:
+            code = IKStatusCode.NEAR_SINGULARITY
+            message = f"near singular: damping {lam:.3g}, cond {cond:.3g}"
+        names = [tube_label(i) for i in range(n) if at_lo[i] or at_hi[i]]
+        if clamped or names:
+            code, message = IKStatusCode.TUBE_LIMIT, f"tube limit: {', '.join(names) or 'clamped'}"
+        if scale < 1.0:
+            code, message = IKStatusCode.RATE_LIMITED, f"rate limited: step scaled by {scale:.3f}"
+        if (clamped or names) and pos_err > cfg.unreachable_error_m:
+            code = IKStatusCode.UNREACHABLE
+            message = (f"unreachable: {pos_err * 1e3:.2f} mm position error with "
+                       f"{', '.join(names) or 'tubes'} on the limit")  # fmt: skip
+        arr = np.array(new + rates + err)
+        flags = np.array(at_lo + at_hi)
+        return IKStep(arr[:n], arr[n : 2 * n], arr[2 * n :], pos_err, cond, manip, lam, flags[:n], flags[n:],
+                      scale, code, message)  # fmt: skip
+
+    def _checked(self, x: Any, size: int, name: str, nan_tilt: bool) -> list[float]:
+        """Fast input check -> list of floats (NaN allowed in entries 0-1 when ``nan_tilt``)."""
+        vals = x.tolist() if isinstance(x, np.ndarray) and x.ndim == 1 else None
+        if vals is None or len(vals) != size:
+            return _as_list(x, size, name, (0, 1) if nan_tilt else ())
+        tot = sum(vals[2:]) if nan_tilt else sum(vals)
+        if tot - tot != 0.0:  # NaN or inf somewhere
+            return _as_list(x, size, name, (0, 1) if nan_tilt else ())
+        if nan_tilt and not (math.isfinite(vals[0]) and math.isfinite(vals[1])):
+            return _as_list(x, size, name, (0, 1))
+        return vals
+
+    def _active_set(self, Jr, winv, l0, v, l, rates, dt):  # noqa: E741
+        """Fix tubes that would leave the limits on their bound and re-solve the task with the others."""
+        n = self._n
+        lo, hi = self._lo, self._hi
+        rmax = self.config.max_tube_rate_m_s
+        free = list(range(n))
+        rates = list(rates)
+        scale = 1.0
+        for _ in range(n):
+            peak = max(abs(x) for x in rates)
+            scale = rmax / peak if peak > rmax else 1.0
+            violators = [i for i in free if not lo[i] <= l[i] + scale * rates[i] * dt <= hi[i]]
+            if not violators:
+                break
+            for i in violators:
+                bound = hi[i] if l[i] + scale * rates[i] * dt > hi[i] else lo[i]
+                rate = (bound - l[i]) / dt
+                rates[i] = rmax if rate > rmax else (-rmax if rate < -rmax else rate)
+                free.remove(i)
+            if not free:
+                break
+            # v already has J·l0 removed; remove the fixed tubes' (rate − l0) contribution too
+            r = list(v)
+            for row, Jrow in enumerate(Jr):
+                r[row] -= sum(Jrow[i] * (rates[i] - l0[i]) for i in range(n) if i not in free)
+            y = self._solve(Jr, winv, free, r)[0]
+            for i in free:
+                rates[i] = l0[i] + winv[i] * sum(Jrow[i] * yr for Jrow, yr in zip(Jr, y, strict=True))
+        peak = max(abs(x) for x in rates)
+        scale = rmax / peak if peak > rmax else 1.0
+        return rates, scale
+
+    # ------------------------------------------------------------------------------------------------
+    def _solve(self, Jr: list[list[float]], winv: list[float], free: list[int], r: list[float]):
+        """y = (J_f W⁻¹ J_fᵀ + λ²I)⁻¹ r over the free tubes; also λ_max, λ_min of J_f W⁻¹ J_fᵀ and λ²."""
+        cfg = self.config
+        if len(Jr) == 3:
+            J0, J1, J2 = Jr
+            a = b = c = d = e = f = 0.0
+            for i in free:
+                w = winv[i]
+                x0, x1, x2 = J0[i], J1[i], J2[i]
+                wx0, wx1 = w * x0, w * x1
+                a += wx0 * x0
+                b += wx0 * x1
+                c += wx0 * x2
+                d += wx1 * x1
+                e += wx1 * x2
+                f += w * x2 * x2
+            lmax, lmin = _eig_sym3(a, b, c, d, e, f)
+            self._last_det = a * (d * f - e * e) - b * (b * f - e * c) + c * (b * e - d * c)
+            lam2 = _damping(lmin, cfg.singular_value_threshold, cfg.damping_max)
+            if lam2 == 0.0 and lmin <= 1e-300:
+                lam2 = 1e-18
+            y = _solve_sym3(a + lam2, b, c, d + lam2, e, f + lam2, r[0], r[1], r[2])
+            return y, lmax, lmin, lam2
+        Jf = np.array(Jr)[:, free]
+        Wf = np.array(winv)[free]
+        A = (Jf * Wf) @ Jf.T
+        ev = np.linalg.eigvalsh(A)
+        lmax, lmin = float(ev[-1]), float(ev[0])
+        self._last_det = float(np.prod(ev))
+        lam2 = _damping(lmin, cfg.singular_value_threshold, cfg.damping_max)
+        if lam2 == 0.0 and lmin <= 1e-300:
+            lam2 = 1e-18
+        y = np.linalg.solve(A + lam2 * np.eye(A.shape[0]), np.array(r))
+        return y.tolist(), lmax, lmin, lam2
+
+
+# ----------------------------------------------------------------------------------------------------
+# point IK
+# ----------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class PointIKResult:
+    """Outcome of ``solve_point_ik``: best lengths found and where they put the tip."""
+
+    lengths: np.ndarray
+    position: np.ndarray
+    position_error_m: float
+    converged: bool
+    iterations: int
+    active_limits: tuple[str, ...]  # e.g. ('l11 lower', 'l23 upper')
+    message: str
+
+
+def _lm_position(cg, target, l, lo, hi, tol, max_iter):  # noqa: E741
+    """Projected Levenberg-Marquardt on the tip position with box bounds; returns (l, p, err, iters)."""
+    n = len(l)
+    chi, J = pose_jacobian_floats(cg, l, False)
+    e = [target[0] - chi[2], target[1] - chi[3], target[2] - chi[4]]
+    err2 = e[0] * e[0] + e[1] * e[1] + e[2] * e[2]
+    mu = 1e-6
+    it = 0
+    for it in range(1, max_iter + 1):  # noqa: B007
+        if err2 < tol * tol:
+            break
+        J0, J1, J2 = J[2], J[3], J[4]
+        free = []
+        for i in range(n):
+            g = J0[i] * e[0] + J1[i] * e[1] + J2[i] * e[2]
+            if (l[i] <= lo[i] and g < 0.0) or (l[i] >= hi[i] and g > 0.0):
+                continue
+            free.append(i)
+        if not free:
+            break
+        a = b = c = d = ee = f = 0.0
+        for i in free:
+            x0, x1, x2 = J0[i], J1[i], J2[i]
+            a += x0 * x0
+            b += x0 * x1
+            c += x0 * x2
+            d += x1 * x1
+            ee += x1 * x2
+            f += x2 * x2
+        accepted = False
+        while mu < 1e3:
+            y = _solve_sym3(a + mu, b, c, d + mu, ee, f + mu, e[0], e[1], e[2])
+            trial = list(l)
+            for i in free:
+                x = l[i] + J0[i] * y[0] + J1[i] * y[1] + J2[i] * y[2]
+                trial[i] = hi[i] if x > hi[i] else (lo[i] if x < lo[i] else x)
+            chi_t, J_t = pose_jacobian_floats(cg, trial, False)
+            e_t = [target[0] - chi_t[2], target[1] - chi_t[3], target[2] - chi_t[4]]
+            err2_t = e_t[0] * e_t[0] + e_t[1] * e_t[1] + e_t[2] * e_t[2]
+            if err2_t < err2:
+                l, chi, J, e, err2 = trial, chi_t, J_t, e_t, err2_t  # noqa: E741
+                mu = max(mu * 0.2, 1e-12)
+                accepted = True
+                break
+            mu *= 10.0
+        if not accepted:
+            break
+    return l, (chi[2], chi[3], chi[4]), math.sqrt(err2), it
+
+
+def _seeds(target: Sequence[float], geometry: ManipulatorGeometry) -> list[list[float]]:
+    """Deterministic restart configurations: both segments bent toward / away from the target azimuth."""
+    psi = math.atan2(target[1], target[0])
+    c, s = math.cos(psi), math.sin(psi)
+    mid = 0.5 * (np.array(geometry.tube_length_min_m) + np.array(geometry.tube_length_max_m))
+    s_mid = float(mid.mean())
+    seeds = []
+    for b1, b2 in ((0.3, 0.3), (0.6, 0.6), (0.6, -0.3), (-0.3, 0.6), (0.15, 0.15), (0.7, 0.0)):
+        arc = []
+        for k in range(geometry.segment_count):
+            b = b1 if k == 0 else b2
+            arc.append((b * c, b * s, s_mid))
+        seeds.append(lengths_from_arc(arc, geometry).tolist())
+    return seeds
+
+
+def solve_point_ik(
+    target_xyz: Any,
+    geometry: ManipulatorGeometry,
+    *,
+    initial_lengths: Any = None,
+    tolerance_m: float = 1e-9,
+    max_iterations: int = 100,
+    margin_m: float = 0.0,
+    restarts: bool = True,
+) -> PointIKResult:
+    """Tube lengths that put the tip at ``target_xyz`` [m] (world frame), inside the limits (± margin).
+
+    Bounded Levenberg-Marquardt from ``initial_lengths`` (default: home), then deterministic restarts
+    if that does not converge. When the target is unreachable the result is the closest point found,
+    with its distance and the tubes resting on a limit, and ``converged`` is False.
+    """
+    target = _as_list(target_xyz, 3, "target_xyz")
+    tol = float(tolerance_m)
+    if not (tol > 0.0 and math.isfinite(tol)):
+        raise ValueError(f"tolerance_m must be a finite number > 0, got {tolerance_m!r}")
+    m = float(margin_m)
+    lo = [x + m for x in geometry.tube_length_min_m]
+    hi = [x - m for x in geometry.tube_length_max_m]
+    if any(h <= low for low, h in zip(lo, hi, strict=True)):
+        raise ValueError(f"margin_m = {margin_m} leaves no room inside the tube limits")
+    cg = compiled(geometry)
+    if initial_lengths is None:
+        start = geometry.home_lengths().tolist()
+    else:
+        start = validate_lengths(
+            initial_lengths, geometry, name="initial_lengths", check_limits=False
+        ).tolist()
+    start = [min(max(x, a), b) for x, a, b in zip(start, lo, hi, strict=True)]
+    best = _lm_position(cg, target, start, lo, hi, tol, max_iterations)
+    total = best[3]
+    if best[2] > tol and restarts:
+        for seed in [geometry.home_lengths().tolist(), *_seeds(target, geometry)]:
+            seed = [min(max(x, a), b) for x, a, b in zip(seed, lo, hi, strict=True)]
+            res = _lm_position(cg, target, seed, lo, hi, tol, max_iterations)
+            total += res[3]
+            if res[2] < best[2]:
+                best = res
+            if best[2] <= tol:
+                break
+    l, p, err, _ = best  # noqa: E741
+    eps = 1e-12
+    active = tuple(
+        [f"{tube_label(i)} lower" for i in range(len(l)) if l[i] <= lo[i] + eps]
+        + [f"{tube_label(i)} upper" for i in range(len(l)) if l[i] >= hi[i] - eps]
+    )
+    converged = err <= tol
+    if converged:
+        msg = f"converged: tip within {err:.2g} m of the target after {total} iterations"
+    else:
+        msg = (
+            f"unreachable: closest point ({p[0] * 1e3:.2f}, {p[1] * 1e3:.2f}, {p[2] * 1e3:.2f}) mm is "
+            f"{err * 1e3:.3f} mm from the target; tubes on a limit: {', '.join(active) or 'none'}"
+        )
+    return PointIKResult(np.array(l), np.array(p), err, converged, total, active, msg)
