@@ -147,6 +147,15 @@ class PneumaticsConfig:
             return self.lead_time_s
         return self.regulator_tau_s + self.mechanical_tau_s + self.transport_delay_s
 
+    @property
+    def effective_lead2_s2(self) -> float:
+        """Second-order lead [s²] (auto mode only): 1/((1+sτ1)(1+sτ2)e^{-sd}) ≈ 1 + s·T1 + s²·T2, with
+        T1 = τ1 + τ2 + d and T2 = τ1·τ2 + d·(τ1 + τ2) + d²/2 (Taylor expansion of the inverse plant)."""
+        if self.lead_time_s >= 0.0:
+            return 0.0
+        t1, t2, d = self.regulator_tau_s, self.mechanical_tau_s, self.transport_delay_s
+        return t1 * t2 + d * (t1 + t2) + 0.5 * d * d
+
 
 @dataclass
 class Faults:
@@ -324,6 +333,10 @@ class PneumaticDriver:
         self.static = StaticTubeModel(c.length_min_m, c.length_max_m, c.volume_min_m3, c.volume_max_m3,
                                       c.full_pressure_pa)
         self.bank = TubeBank(c, self.static, initial)
+        # Reference model: the nominal (fault-free) plant driven by the feedforward alone. The PI acts on
+        # its length minus the measured one, so it corrects disturbances (leak, model error) but does not
+        # fight the feedforward during fast setpoint changes (no overshoot on steps).
+        self.nominal = TubeBank(c, self.static, initial)
         self.sensors = StringSensors(c)
         self.faults = (faults or Faults()).validated(n)
         self.time_s = 0.0
@@ -332,7 +345,9 @@ class PneumaticDriver:
         self.setpoint_time_s: float | None = None  # model time of the newest setpoint (None: none yet)
         self._setpoint_stamp_s: float | None = None
         self._interval_s = c.max_extrapolation_s
+        self._setpoint_dt = 0.0  # interval between the last two setpoints [s]
         self.rate = np.zeros(n)
+        self.accel = np.zeros(n)  # low-passed derivative of the rate estimate [m/s²]
         self.integrator = np.zeros(n)
         self.commanded = self.bank.pressure.copy()
         self.reference = self.setpoint.copy()
@@ -389,6 +404,7 @@ class PneumaticDriver:
                 self._rate_raw = np.clip((applied - self.setpoint) / dt, -c.max_setpoint_rate_m_s,
                                          c.max_setpoint_rate_m_s)
                 self._interval_s = min(1.5 * dt, c.max_extrapolation_s)
+                self._setpoint_dt = dt
             else:
                 self._rate_raw = np.zeros(c.tube_count)
         self.setpoint = applied
@@ -413,8 +429,10 @@ class PneumaticDriver:
             self.setpoint = np.clip(self.measured, self.config.length_min_m, self.config.length_max_m)
             self.setpoint_time_s = None
             self.rate[:] = 0.0
+            self.accel[:] = 0.0
             self._rate_raw[:] = 0.0
             self.integrator[:] = 0.0
+            self.nominal = TubeBank(self.config, self.static, self.setpoint)
         self.mode = mode
 
     # -- status --
@@ -477,14 +495,23 @@ class PneumaticDriver:
     def _substep(self) -> None:
         c = self.config
         dt = c.substep_s
+        previous_rate = self.rate.copy()
         self.rate += self._alpha_rate * (self._rate_raw - self.rate)
+        self.accel += self._alpha_rate * ((self.rate - previous_rate) / dt - self.accel)
         measured = self.measured
         if self.mode == "track":
             reference, rate = self._reference()
             self.reference = reference
-            lead_target = np.clip(reference + c.effective_lead_s * rate, c.length_min_m, c.length_max_m)
+            # The rate estimate lags the true rate by its filter plus half a setpoint interval (finite
+            # difference of held samples): add that lag x T1 to the acceleration term.
+            lead2 = c.effective_lead2_s2
+            if lead2 > 0.0:
+                lead2 += c.effective_lead_s * (c.rate_filter_tau_s + 0.5 * self._setpoint_dt)
+            lead = reference + c.effective_lead_s * rate + lead2 * self.accel * (rate != 0.0)
+            lead_target = np.clip(lead, c.length_min_m, c.length_max_m)
             feedforward = self.static.pressure_for_length(lead_target)
-            error = reference - measured
+            error = self.nominal.length - measured  # both at the previous substep's end
+            self.nominal.step(feedforward, Faults())
             # A stuck sensor's tube runs on feedforward alone (its feedback would wind the loop up).
             error = np.where(self.sensor_stuck, 0.0, error)
             upper = min(c.supply_pressure_pa, self.bank.supply)
@@ -605,9 +632,8 @@ def main() -> None:
         ("default (lead auto, PI, noise 0.05 mm)", base, False),
         ("default, true length (no sensor noise)", base, True),
         ("no noise/quantisation", quiet, False),
-        ("no lead (lead_time_s=0)", replace(quiet, lead_time_s=0.0), False),
-        ("feedforward only (kp=ki=0, no lead)", replace(quiet, lead_time_s=0.0, kp_pa_per_m=0.0,
-                                                        ki_pa_per_m_s=0.0), False),
+        ("first-order lead only (lead_time_s=0.075)", replace(quiet, lead_time_s=0.075), False),
+        ("no lead (lead_time_s=0): the plant's lag shows", replace(quiet, lead_time_s=0.0), False),
     ]
     print("Setpoint → measured tube length, 0.52 rad/s sinusoid ±15 mm about 107.5 mm, setpoints at 100 Hz")
     header = ("case", "rms [mm]", "max [mm]", "gain", "lag [deg]", "delay [ms]")
