@@ -63,3 +63,24 @@ driver_node:
       leak_rate_per_s: 2.0
       stuck_sensor_tube: -1
       supply_loss: false
+
+# ik_node: resolved-rate IK (cbha_kinematics/ik.py, docs/kinematics.md). The same defaults drive `cbha ik/track`.
+ik_node:
+  ros__parameters:
+    ik:
+      # position: track (x, y, z) only, the 3 redundant DOF keep the tubes centred (default);
+      # pose: the paper's 5-DOF chi = [theta_x, theta_y, x, y, z] (eq. 4).
+      task: position
+      # Joint weights W (eq. 8), one per tube (or one for all), multiplied by the Chan & Dubey factors.
+      joint_weights: [1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
+      # Gains K (eq. 9) in chi order [theta_x, theta_y, x, y, z] [1/s]; tilt gains only used by task: pose.
+      gains: [1.0, 1.0, 40.0, 40.0, 40.0]
+      singular_value_threshold: 0.05  # epsilon: damping starts when sigma_min(J W^-1/2) < epsilon
+      damping_max: 0.05               # lambda_max of the damped least squares
+      max_tube_rate_m_s: 0.1          # per-step tube-rate limit: the whole step is scaled [m/s]
+      limit_margin_m: 0.0005          # commands stay in [min + margin, max - margin] [m]
+      joint_limit_avoidance: true     # Chan & Dubey (1995) weighted least norm
+      limit_avoidance_gain: 1.0       # w_i = 1 + gain * |dH/dx_i| (x = normalised length)
+      nullspace_gain: 1.0             # position task: centring motion k * (home - l) in the null space [1/s]
+      unreachable_error_m: 0.002      # tubes on a limit and error above this -> UNREACHABLE
+      rate_hz: 200.0                  # control rate [Hz] (ik_node timer; cbha track step)
