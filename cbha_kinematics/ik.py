@@ -689,3 +689,107 @@ def solve_point_ik(
             f"{err * 1e3:.3f} mm from the target; tubes on a limit: {', '.join(active) or 'none'}"
         )
     return PointIKResult(np.array(l), np.array(p), err, converged, total, active, msg)
+
+
+# ----------------------------------------------------------------------------------------------------
+# kinematic-only tracking (perfect actuators): `cbha track`, tests, bench
+# ----------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class TrackingResult:
+    """A resolved-rate run with perfect actuators: l(t + dt) = commanded lengths of the step at t."""
+
+    times_s: np.ndarray  # (N,) times of the tip samples (after each step)
+    desired: np.ndarray  # (N, 3) desired tip positions at those times
+    actual: np.ndarray  # (N, 3) FK of the lengths at those times
+    lengths: np.ndarray  # (N + 1, n) lengths, including the initial point-IK solution
+    errors_m: np.ndarray  # (N,) |actual − desired|
+    codes: dict[str, int]  # status-code name -> number of steps
+
+    @property
+    def mean_error_m(self) -> float:
+        return float(self.errors_m.mean())
+
+    @property
+    def max_error_m(self) -> float:
+        return float(self.errors_m.max())
+
+    @property
+    def rms_error_m(self) -> float:
+        return float(np.sqrt(np.mean(self.errors_m**2)))
+
+    @property
+    def tube_min_m(self) -> float:
+        return float(self.lengths.min())
+
+    @property
+    def tube_max_m(self) -> float:
+        return float(self.lengths.max())
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-ready figures (SI units)."""
+        return {
+            "mean_error_m": self.mean_error_m,
+            "max_error_m": self.max_error_m,
+            "rms_error_m": self.rms_error_m,
+            "tube_min_m": self.tube_min_m,
+            "tube_max_m": self.tube_max_m,
+            "steps": int(self.times_s.size),
+            "duration_s": float(self.times_s[-1]) if self.times_s.size else 0.0,
+            "codes": dict(self.codes),
+        }
+
+
+def simulate_tracking(
+    trajectory: Any,
+    geometry: ManipulatorGeometry,
+    config: IKConfig | None = None,
+    *,
+    rate_hz: float | None = None,
+    duration_s: float | None = None,
+    initial_lengths: Any = None,
+) -> TrackingResult:
+    """Run ``ResolvedRateIK`` along ``trajectory`` with perfect actuators (the paper's Fig. 6 check).
+
+    Starts from the point IK of the first desired point (inside the IK margin) unless
+    ``initial_lengths`` is given. The step at t_k gets x_d(t_k), ẋ_d(t_k); the error is measured at
+    t_{k+1} against x_d(t_{k+1}). With task 'pose' and a trajectory without tilt, the initial tilt is
+    held (ẋ_d tilt = 0), which is what eq. 7 does with the paper's 5-DOF χ.
+    """
+    from .kinematics import batch_tip_pose, tip_pose
+
+    cfg = config if config is not None else IKConfig()
+    rate = float(rate_hz) if rate_hz is not None else cfg.rate_hz
+    if not (rate > 0.0 and math.isfinite(rate)):
+        raise ValueError(f"rate_hz must be a finite number > 0, got {rate_hz!r}")
+    T = float(duration_s) if duration_s is not None else float(trajectory.duration_s)
+    if not (T > 0.0 and math.isfinite(T)):
+        raise ValueError(f"duration_s must be a finite number > 0, got {duration_s!r}")
+    dt = 1.0 / rate
+    steps = max(1, round(T * rate))
+    if initial_lengths is None:
+        first = trajectory.sample(0.0)
+        l = solve_point_ik(first.position, geometry, margin_m=cfg.limit_margin_m).lengths  # noqa: E741
+    else:
+        l = validate_lengths(initial_lengths, geometry, name="initial_lengths")  # noqa: E741
+    ik = ResolvedRateIK(geometry, cfg)
+    tilt0 = tip_pose(l, geometry)[:2]
+    L = np.empty((steps + 1, geometry.tube_count))
+    L[0] = l
+    desired = np.empty((steps, 3))
+    codes: dict[str, int] = {}
+    xd = np.empty(5)
+    vd = np.empty(5)
+    for k in range(steps):
+        s = trajectory.sample(k * dt)
+        if s.tilt is None:
+            xd[:2], vd[:2] = tilt0, 0.0
+        else:
+            xd[:2], vd[:2] = s.tilt, (s.tilt_rate if s.tilt_rate is not None else 0.0)
+        xd[2:], vd[2:] = s.position, s.velocity
+        st = ik.step(L[k], xd, vd, dt)
+        L[k + 1] = st.lengths
+        codes[st.code.name] = codes.get(st.code.name, 0) + 1
+        desired[k] = trajectory.sample((k + 1) * dt).position
+    actual = batch_tip_pose(L[1:], geometry)[:, 2:]
+    times = (np.arange(steps) + 1) * dt
+    return TrackingResult(times, desired, actual, L, np.linalg.norm(actual - desired, axis=1), codes)
