@@ -176,7 +176,7 @@ def iter_messages(
         total = sum(c.msgcount for c in conns)
         bar = _progress(total, progress, "reading")
         try:
-            for conn, t_ns, raw in reader.messages(connections=conns):
+            for conn, t_ns, raw in reader.messages(connections=conns) if conns else ():
                 yield conn.topic, conn.msgtype, t_ns, reader.deserialize(raw, conn.msgtype)
                 if bar is not None:
                     bar.update(1)
@@ -274,7 +274,7 @@ def load_run(path: str | Path, progress: bool = False) -> RunData:
         supply: list[float] = []
         bar = _progress(sum(c.msgcount for c in conns), progress, "decoding")
         deserialize = reader.deserialize
-        for conn, t_ns, raw in reader.messages(connections=conns):
+        for conn, t_ns, raw in reader.messages(connections=conns) if conns else ():  # [] would mean all
             topic = conn.topic
             msg = deserialize(raw, conn.msgtype)
             stamps[topic].append(_stamp(msg))

@@ -1,0 +1,220 @@
+"""A bag cut off mid-file is recovered; corrupt or foreign bags give errors naming the problem.
+
+Truth for "what is recoverable": the official mcap library's StreamReader reading the cut file
+linearly yields exactly the messages of the chunks that were written completely before it hits the cut.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+import yaml
+
+from cbha_kinematics.bag.reader import bag_info, load_run
+from cbha_kinematics.bag.repair import BagError, repair_bag
+from cbha_kinematics.bag.synthetic import synthetic_run, write_bag
+from cbha_kinematics.bag.validate import validate_bag
+from cbha_kinematics.bag.writer import BagWriter, qos_profile
+
+
+def _stream_messages(mcap_path: Path) -> list[tuple[int, int, bytes]]:
+    """(channel id, log time, data) the mcap StreamReader reads before the file ends or breaks."""
+    from mcap.records import Message
+    from mcap.stream_reader import StreamReader
+
+    out = []
+    with open(mcap_path, "rb") as f:
+        try:
+            for rec in StreamReader(f).records:
+                if isinstance(rec, Message):
+                    out.append((rec.channel_id, rec.log_time, bytes(rec.data)))
+        except Exception:  # the cut: everything before it has been yielded
+            pass
+    return out
+
+
+def _all_messages(bag: Path) -> list[tuple[str, int, bytes]]:
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([bag]) as r:
+        return [(c.topic, t, bytes(raw)) for c, t, raw in r.messages()]
+
+
+@pytest.fixture(scope="module")
+def small_chunk_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 3 s suite-rate bag in many small chunks (8 KiB), as a long recording would be."""
+    path = tmp_path_factory.mktemp("rep") / "run"
+    with BagWriter(path, chunk_size_bytes=8192, custom_data={"cbha.run_name": "run"}) as w:
+        conns = {}
+        for topic, msgtype, t_ns, data in synthetic_run(3.0):
+            if topic not in conns:
+                conns[topic] = w.add_topic(topic, msgtype, [qos_profile()])
+            w.write_connection(conns[topic], t_ns, data)
+    return path
+
+
+def _chunk_ends(mcap: Path) -> list[tuple[int, int]]:
+    from mcap.reader import make_reader
+
+    with open(mcap, "rb") as f:
+        s = make_reader(f).get_summary()
+    return sorted((c.chunk_start_offset, c.chunk_start_offset + c.chunk_length) for c in s.chunk_indexes)
+
+
+def _cut_copy(src: Path, dst: Path, cut: int) -> Path:
+    shutil.copytree(src, dst)
+    (dst / "metadata.yaml").unlink()
+    mcap = dst / "run.mcap"
+    mcap.write_bytes(mcap.read_bytes()[:cut])
+    return mcap
+
+
+@pytest.mark.parametrize("where", ["mid_chunk", "mid_message_index", "after_indexes", "header_only"])
+def test_a_bag_cut_off_mid_file_is_recovered_up_to_the_last_complete_chunk(
+    small_chunk_bag: Path, tmp_path: Path, where: str
+) -> None:
+    chunks = _chunk_ends(small_chunk_bag / "run.mcap")
+    assert len(chunks) >= 6
+    k = len(chunks) // 2
+    start, end = chunks[k]
+    cut = {
+        "mid_chunk": (start + end) // 2,
+        "mid_message_index": end + 20,
+        "after_indexes": chunks[k + 1][0],
+        "header_only": chunks[0][0] + 5,
+    }[where]
+    bag = tmp_path / "run"
+    mcap = _cut_copy(small_chunk_bag, bag, cut)
+    truth = _stream_messages(mcap)
+
+    with pytest.raises(BagError, match=r"metadata.yaml is missing .*cbha bag repair"):
+        validate_bag(bag)
+    if where == "header_only":
+        with pytest.raises(BagError, match="no readable chunk"):
+            repair_bag(bag)
+        return
+    report = repair_bag(bag)
+    assert (
+        report.backup is not None
+        and report.backup.read_bytes() == mcap.with_suffix(".mcap.orig").read_bytes()
+    )
+    got = _all_messages(bag)
+    assert len(got) == len(truth) == report.messages_recovered > 0
+    assert sorted((t, d) for _, t, d in got) == sorted((t, d) for _, t, d in truth)
+    # Every recovered message is one of the original bag's, with its topic, time and bytes.
+    assert set(got) <= set(_all_messages(small_chunk_bag))
+    info = bag_info(bag)
+    assert info.message_count == len(truth)
+    assert info.custom_data == {"cbha.run_name": "run"}  # from the side-car file
+
+
+def test_repair_drops_a_corrupt_chunk_and_keeps_the_rest(small_chunk_bag: Path, tmp_path: Path) -> None:
+    bag = tmp_path / "run"
+    shutil.copytree(small_chunk_bag, bag)
+    mcap = bag / "run.mcap"
+    chunks = _chunk_ends(mcap)
+    data = bytearray(mcap.read_bytes())
+    start = chunks[2][0]
+    data[start + 9 + 16 : start + 9 + 24] = (10**9).to_bytes(8, "little")  # chunk 3's uncompressed_size
+    mcap.write_bytes(bytes(data))
+    full = len(_all_messages(small_chunk_bag))
+    report = repair_bag(bag)
+    assert any("corrupt" in p and f"byte {start}" in p for p in report.problems)
+    assert report.chunks_kept == len(chunks) - 1
+    assert 0 < len(_all_messages(bag)) < full
+
+
+def test_repairing_twice_changes_nothing(small_chunk_bag: Path, tmp_path: Path) -> None:
+    bag = tmp_path / "run"
+    mcap = _cut_copy(small_chunk_bag, bag, int((small_chunk_bag / "run.mcap").stat().st_size * 0.6))
+    repair_bag(bag, backup=False)
+    first = _all_messages(bag)
+    report = repair_bag(bag, backup=False)
+    assert report.was_complete and report.problems == []
+    assert _all_messages(bag) == first
+    assert mcap.is_file()
+
+
+# --- corrupt and foreign bags: specific errors ------------------------------------------------
+def test_random_bytes_are_not_an_mcap(tmp_path: Path) -> None:
+    bag = tmp_path / "junk"
+    bag.mkdir()
+    (bag / "junk.mcap").write_bytes(b"GARBAGE!" * 100)
+    with pytest.raises(BagError, match="not an MCAP file"):
+        repair_bag(bag)
+    (bag / "metadata.yaml").write_text(
+        yaml.safe_dump({"rosbag2_bagfile_information": {"relative_file_paths": ["junk.mcap"]}})
+    )
+    with pytest.raises(BagError, match="not an MCAP file"):
+        validate_bag(bag)
+
+
+def test_directory_without_a_bag(tmp_path: Path) -> None:
+    (tmp_path / "notes.txt").write_text("hello")
+    with pytest.raises(BagError, match="not a rosbag2 bag directory"):
+        bag_info(tmp_path)
+    with pytest.raises(BagError, match=r"no \.mcap file .*notes\.txt"):
+        repair_bag(tmp_path)
+    with pytest.raises(FileNotFoundError, match="bag not found"):
+        validate_bag(tmp_path / "nope")
+
+
+def test_bad_metadata_yaml(small_chunk_bag: Path, tmp_path: Path) -> None:
+    bag = tmp_path / "run"
+    shutil.copytree(small_chunk_bag, bag)
+    (bag / "metadata.yaml").write_text("rosbag2_bagfile_information: [unclosed\n")
+    with pytest.raises(BagError, match=r"metadata\.yaml is not valid YAML"):
+        bag_info(bag)
+    (bag / "metadata.yaml").write_text("something: else\n")
+    with pytest.raises(BagError, match="not rosbag2 metadata"):
+        bag_info(bag)
+    (bag / "metadata.yaml").write_text(
+        yaml.safe_dump({"rosbag2_bagfile_information": {"relative_file_paths": ["other.mcap"]}})
+    )
+    with pytest.raises(BagError, match=r"lists other\.mcap, which does not exist"):
+        bag_info(bag)
+
+
+def test_truncated_mcap_with_metadata_names_the_repair(small_chunk_bag: Path, tmp_path: Path) -> None:
+    bag = tmp_path / "run"
+    shutil.copytree(small_chunk_bag, bag)
+    mcap = bag / "run.mcap"
+    mcap.write_bytes(mcap.read_bytes()[:-100])
+    with pytest.raises(BagError, match=r"truncated .*cbha bag repair"):
+        load_run(bag)
+
+
+def _foreign_bag(path: Path, topic: str, msgtype: str) -> None:
+    from cbha_kinematics.bag.typestore import jazzy_typestore
+
+    store = jazzy_typestore()
+    String = store.types["std_msgs/msg/String"]
+    data = bytes(store.serialize_cdr(String(data="hello"), "std_msgs/msg/String"))
+    write_bag(path, [(topic, msgtype, 1_000_000_000 + i, data) for i in range(5)])
+
+
+def test_foreign_bag_without_cbha_topics(tmp_path: Path) -> None:
+    _foreign_bag(tmp_path / "chatter", "/chatter", "std_msgs/msg/String")
+    with pytest.raises(BagError, match=r"no messages on /cbha/tube_lengths/measured .*'/chatter'"):
+        validate_bag(tmp_path / "chatter")
+
+
+def test_cbha_topic_with_a_foreign_type(tmp_path: Path) -> None:
+    _foreign_bag(tmp_path / "wrong", "/cbha/tube_lengths/measured", "std_msgs/msg/String")
+    with pytest.raises(BagError, match="has type std_msgs/msg/String, expected cbha_msgs/msg/TubeLengths"):
+        validate_bag(tmp_path / "wrong")
+
+
+def test_cli_reports_the_problem_and_exits_2(tmp_path: Path) -> None:
+    bag = tmp_path / "junk"
+    bag.mkdir()
+    (bag / "junk.mcap").write_bytes(b"\x00" * 64)
+    for cmd in (["validate", str(bag)], ["bag", "info", str(bag)], ["bag", "repair", str(bag)]):
+        proc = subprocess.run(["cbha", *cmd], capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 2, (cmd, proc.stdout, proc.stderr)
+        assert str(bag) in proc.stderr and (
+            "metadata.yaml is missing" in proc.stderr or "not an MCAP" in proc.stderr
+        )
