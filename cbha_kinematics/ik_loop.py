@@ -179,7 +179,7 @@ class IKLoop:
         s = self.settings
         period = s.period_s if self._last_cycle_s is None else now_s - self._last_cycle_s
         self._last_cycle_s = now_s
-        dt = min(max(period, 0.0), s.max_dt_factor * s.period_s)
+        dt = min(period, s.max_dt_factor * s.period_s) if period > 0.0 else s.period_s
         age = math.inf if self.setpoint is None else now_s - self.setpoint.stamp_s
 
         if self.command is None:
@@ -236,6 +236,14 @@ class IKLoop:
         code = IKStatusCode(int(step.code))
         message = step.message or ("tracking" if code == IKStatusCode.OK else code.name.lower())
         return CycleResult(code, message, self.command, self.rates, step, period, age)
+
+    def hold_after_error(self, now_s: float, message: str) -> CycleResult:
+        """A cycle that raised: stop the rates, keep the command, report INVALID_INPUT."""
+        self._last_cycle_s = now_s
+        self._stop_now()
+        age = math.inf if self.setpoint is None else now_s - self.setpoint.stamp_s
+        return CycleResult(IKStatusCode.INVALID_INPUT, message + ": holding", self.command, self.rates, None,
+                           self.settings.period_s, age)
 
     def _decelerate(self, now_s: float, dt: float, code: IKStatusCode, message: str, period: float,
                     age: float) -> CycleResult:

@@ -1,0 +1,351 @@
+"""ik_node: the resolved-rate loop (paper eq. 7) on a timer: setpoints + measured lengths -> length setpoints.
+
+Thin node: the IK step is ``ik.ResolvedRateIK`` (W, K, damping, limits, task: the ``ik.*`` parameters,
+``ik.IKConfig``); the cycle around it (start from the measured lengths, hold, stale/absent setpoint ramp,
+feedback timeout, extrapolation, feedback choice) is ``ik_loop.IKLoop``. This module only converts
+messages <-> arrays, declares the parameters and publishes.
+
+Topics: subscribes ``/cbha/setpoint`` (TrajectorySetpoint) and ``/cbha/tube_lengths/measured``
+(TubeLengths); publishes ``/cbha/tube_lengths/setpoint`` (TubeLengths) and ``/cbha/ik/status`` (IKStatus)
+every cycle, ``/diagnostics`` every ``diagnostics_period_s``. The cycle rate is ``ik.rate_hz``.
+Run-time changes (``ros2 param set`` / SetParameters): every ``ik.*`` parameter (W = ``ik.joint_weights``,
+K = ``ik.gains``, damping, limits, task, rate) and the loop parameters, validated by building the new
+IKConfig / LoopSettings first: an invalid set is rejected with the reason, the running loop is untouched.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from cbha_kinematics import topics
+from cbha_kinematics.config import subtree
+from cbha_kinematics.ik import IKConfig, ResolvedRateIK
+from cbha_kinematics.ik_loop import FEEDBACK_MODES, IKLoop, LoopSettings, parse_setpoint
+from cbha_kinematics.nodes.common import (
+    DIAGNOSTICS_QOS,
+    STREAM_QOS,
+    ParameterSpec,
+    declare_geometry,
+    declare_parameters,
+    reject_change,
+    run_node,
+    stamp_to_seconds,
+)
+from cbha_kinematics.status import IKStatusCode
+from cbha_msgs.msg import IKStatus, TrajectorySetpoint, TubeLengths
+
+NODE_NAME = "ik_node"
+
+# The cycle around the IK step (ik_loop.LoopSettings; the rate is ik.rate_hz).
+LOOP_PARAMETERS = [
+    ParameterSpec("setpoint_timeout_s", 0.2, "a setpoint older than this (header stamp vs now) is stale: "
+                  "decelerate and hold [s]", 0.001, 60.0),
+    ParameterSpec("feedback_timeout_s", 0.1, "measured lengths older than this (arrival time): hold the "
+                  "command, NO_FEEDBACK [s]", 0.001, 60.0),
+    ParameterSpec("stop_ramp_s", 0.1, "stale/invalid setpoint: the tube rates ramp linearly to zero over "
+                  "this time [s]", 0.0, 10.0),
+    ParameterSpec("max_extrapolation_s", 0.1, "x_d is extrapolated along the setpoint velocity by its age, "
+                  "at most this much [s]", 0.0, 1.0),
+    ParameterSpec("lead_time_s", 0.0, "task-space lead: the IK aims at x_d(t + lead) (actuator lag "
+                  "compensation on top of the driver's inner-loop lead) [s]", -0.5, 0.5),
+    ParameterSpec("feedback", "commanded", f"task-space feedback x of eq. 7, one of {FEEDBACK_MODES}: "
+                  "'commanded' = FK(l_cmd), 'measured' = FK(measured lengths), 'hybrid' = FK(l_cmd) + "
+                  "an outer integral correction from the measured tip error"),
+    ParameterSpec("correction_gain", 0.0, "hybrid: integral gain of the outer correction from the "
+                  "measured tip error [1/s]", 0.0, 100.0),
+    ParameterSpec("correction_limit_m", 0.005, "hybrid: bound of the outer correction [m]", 0.0, 0.1),
+]
+NODE_PARAMETERS = [
+    ParameterSpec("diagnostics_period_s", 1.0, "period of the /diagnostics status [s]", 0.05, 60.0),
+    ParameterSpec("log_throttle_s", 1.0, "minimum period between repeated log lines of one kind [s]",
+                  0.01, 3600.0),
+]
+
+_DEFAULT_IK = IKConfig()
+_LEVEL = {IKStatusCode.OK: DiagnosticStatus.OK, IKStatusCode.WAITING_FOR_SETPOINT: DiagnosticStatus.OK,
+          IKStatusCode.RATE_LIMITED: DiagnosticStatus.OK}
+
+
+def ik_parameter_specs(tube_count: int) -> list[ParameterSpec]:
+    """The ik.* parameters (ik.IKConfig fields) with descriptions and ranges."""
+    d = _DEFAULT_IK
+    weights = list(d.weights_for(tube_count))
+    return [
+        ParameterSpec("ik.task", d.task, "IK task: 'position' (x, y, z; redundancy centres the tubes) or "
+                      "'pose' (the paper's 5-DOF chi)"),
+        ParameterSpec("ik.joint_weights", [float(w) for w in weights], "W of eqs. 7-8: weight per tube "
+                      f"({tube_count} values, > 0; larger = that tube moves less) [-]", 1e-6, 1e6),
+        ParameterSpec("ik.gains", [float(k) for k in d.gains], "K of eqs. 7, 9: gains for "
+                      "[theta_x, theta_y, x, y, z] [1/s]", 0.0, 1e4),
+        ParameterSpec("ik.singular_value_threshold", float(d.singular_value_threshold),
+                      "damped least squares starts below this smallest singular value of J W^-1/2 [-]",
+                      1e-9, 10.0),
+        ParameterSpec("ik.damping_max", float(d.damping_max), "damping lambda at a singularity [-]",
+                      0.0, 10.0),
+        ParameterSpec("ik.max_tube_rate_m_s", float(d.max_tube_rate_m_s),
+                      "tube-rate limit: the whole step is scaled to respect it [m/s]", 1e-6, 10.0),
+        ParameterSpec("ik.limit_margin_m", float(d.limit_margin_m),
+                      "commands stay this far inside the tube limits [m]", 0.0, 0.01),
+        ParameterSpec("ik.joint_limit_avoidance", bool(d.joint_limit_avoidance),
+                      "Chan-Dubey weighted least norm: W grows as a tube approaches a limit"),
+        ParameterSpec("ik.limit_avoidance_gain", float(d.limit_avoidance_gain),
+                      "gain g of the joint-limit weighting 1 + g |dH/dl| [-]", 0.0, 1e6),
+        ParameterSpec("ik.nullspace_gain", float(d.nullspace_gain),
+                      "position task: null-space centring gain towards the home lengths [1/s]", 0.0, 1e3),
+        ParameterSpec("ik.unreachable_error_m", float(d.unreachable_error_m),
+                      "clamped at a limit with a larger position error than this = UNREACHABLE [m]",
+                      0.0, 1.0),
+        ParameterSpec("ik.rate_hz", float(d.rate_hz), "IK cycle (timer) rate [Hz]", 1.0, 2000.0),
+    ]
+
+
+class IkNode(Node):
+    """Resolved-rate IK on a timer: TrajectorySetpoint + measured TubeLengths -> TubeLengths + IKStatus."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        self.geometry = declare_geometry(self)
+        n = self.geometry.tube_count
+        self.ik_specs = {s.name: s for s in ik_parameter_specs(n)}
+        self.loop_specs = {s.name: s for s in LOOP_PARAMETERS}
+        self.params = declare_parameters(self, [*self.ik_specs.values(), *LOOP_PARAMETERS, *NODE_PARAMETERS])
+        self.throttle_s = float(self.params["log_throttle_s"])
+        ik_config = self._ik_config(self.params)
+        settings = self._settings(self.params, ik_config)
+        self.loop = IKLoop(self.geometry, ResolvedRateIK(self.geometry, ik_config), settings)
+        self.ik_config = ik_config
+        self.n = n
+
+        self.cmd_pub = self.create_publisher(TubeLengths, topics.LENGTH_SETPOINT, STREAM_QOS)
+        self.status_pub = self.create_publisher(IKStatus, topics.IK_STATUS, STREAM_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
+        self.create_subscription(TrajectorySetpoint, topics.SETPOINT, self.on_setpoint, STREAM_QOS)
+        self.create_subscription(TubeLengths, topics.LENGTH_MEASURED, self.on_measured, STREAM_QOS)
+        self.add_on_set_parameters_callback(self.on_parameters)
+
+        # Reused messages: publish() serialises immediately, so one instance each is enough.
+        self._cmd = TubeLengths()
+        self._cmd.header.frame_id = topics.BASE_FRAME
+        self._status = IKStatus()
+        self._no_flags = [False] * n
+        self._zeros5 = [0.0] * 5
+
+        self.cycles = 0
+        self.code_counts: dict[int, int] = {}
+        self.rejected = {"setpoint": 0, "measurement": 0}
+        self.last_code: IKStatusCode | None = None
+        self.last_message = ""
+        self.period_max_s = 0.0
+        self.compute_max_s = 0.0
+        self._compute_sum_s = 0.0
+        self._log_times: dict[str, float] = {}
+        self.timer = self.create_timer(settings.period_s, self.on_timer)
+        self.create_timer(float(self.params["diagnostics_period_s"]), self.publish_diagnostics)
+        self.get_logger().info(
+            f"ik_node: {topics.SETPOINT} + {topics.LENGTH_MEASURED} -> {topics.LENGTH_SETPOINT}, "
+            f"{topics.IK_STATUS} at {ik_config.rate_hz:g} Hz; task {ik_config.task}, "
+            f"W {list(ik_config.joint_weights)}, K {list(ik_config.gains)}, feedback {settings.feedback}, "
+            f"lead {settings.lead_time_s:g} s"
+        )
+
+    # --- parameters -------------------------------------------------------------------------------
+    @staticmethod
+    def _ik_config(values: dict[str, Any]) -> IKConfig:
+        return IKConfig.from_parameters(subtree(values, "ik"))
+
+    @staticmethod
+    def _settings(values: dict[str, Any], ik_config: IKConfig) -> LoopSettings:
+        loop = {k: v for k, v in values.items() if "." not in k}
+        loop["rate_hz"] = ik_config.rate_hz
+        return LoopSettings.from_parameters(loop)
+
+    def on_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        """Validate a run-time change as a whole (IKConfig / LoopSettings built first), then apply it."""
+        values = dict(self.params)
+        for p in parameters:
+            spec = self.ik_specs.get(p.name) or self.loop_specs.get(p.name)
+            if spec is None:
+                if p.name in values:
+                    return reject_change(f"{p.name} cannot be changed at run time")
+                continue
+            problem = spec.check(p.value)
+            if problem:
+                return reject_change(problem)
+            values[p.name] = p.value
+        try:
+            ik_config = self._ik_config(values)
+            settings = self._settings(values, ik_config)
+            ik = ResolvedRateIK(self.geometry, ik_config)
+        except (ValueError, TypeError) as exc:
+            self.get_logger().warning(f"parameter change rejected: {exc}")
+            return reject_change(str(exc))
+        old_rate = self.loop.settings.rate_hz
+        self.loop.set_ik(ik)
+        self.loop.set_settings(settings)
+        self.ik_config = ik_config
+        self.params = values
+        if settings.rate_hz != old_rate:
+            self.timer.cancel()
+            self.destroy_timer(self.timer)
+            self.timer = self.create_timer(settings.period_s, self.on_timer)
+        self.get_logger().info("parameters changed: " + ", ".join(f"{p.name}={p.value}" for p in parameters))
+        return SetParametersResult(successful=True)
+
+    # --- inputs -----------------------------------------------------------------------------------
+    def _now_s(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def on_setpoint(self, msg: TrajectorySetpoint) -> None:
+        p, v = msg.position, msg.velocity
+        try:
+            stamp = stamp_to_seconds(msg.header.stamp)
+            if stamp == 0.0:
+                raise ValueError("setpoint header.stamp is zero (unset): cannot judge its age")
+            sp = parse_setpoint((p.x, p.y, p.z), (v.x, v.y, v.z), msg.has_tilt, (msg.theta_x, msg.theta_y),
+                                (msg.theta_x_rate, msg.theta_y_rate), stamp)
+        except ValueError as exc:
+            self._reject("setpoint", f"rejected {topics.SETPOINT}: {exc}")
+            return
+        self.loop.on_setpoint(sp)
+
+    def on_measured(self, msg: TubeLengths) -> None:
+        try:
+            self.loop.on_measurement(msg.lengths, stamp_to_seconds(msg.header.stamp), self._now_s())
+        except ValueError as exc:
+            self._reject("measurement", f"rejected {topics.LENGTH_MEASURED}: {exc}")
+            return
+        if self.loop.initialised_from_measurement:
+            self.loop.initialised_from_measurement = False
+            cmd = self.loop.command
+            assert cmd is not None
+            self.get_logger().info("command initialised from the measured lengths [mm]: "
+                                   f"{np.round(cmd * 1e3, 3).tolist()}")
+
+    def _reject(self, which: str, text: str) -> None:
+        self.rejected[which] += 1
+        self.loop.on_invalid(which, text)
+        self._log("warning", f"reject:{which}", text)
+
+    def _log(self, level: str, key: str, text: str) -> None:
+        """Throttled per key (each kind of event logs at most once per log_throttle_s)."""
+        now = time.monotonic()
+        if now - self._log_times.get(key, -math.inf) < self.throttle_s:
+            return
+        self._log_times[key] = now
+        # One call site per severity: rclpy refuses a severity change at one call site.
+        logger = self.get_logger()
+        if level == "info":
+            logger.info(text)
+        elif level == "error":
+            logger.error(text)
+        else:
+            logger.warning(text)
+
+    # --- the cycle (hot path) ---------------------------------------------------------------------
+    def on_timer(self) -> None:
+        start = time.perf_counter()
+        now_ns = self.get_clock().now().nanoseconds
+        try:
+            r = self.loop.cycle(now_ns * 1e-9)
+        except (ValueError, ArithmeticError) as exc:  # never let a cycle kill the node: hold
+            self._log("error", "cycle", f"IK cycle failed, holding the last command: {exc}")
+            r = self.loop.hold_after_error(now_ns * 1e-9, f"IK cycle failed: {exc}")
+        sec, nsec = divmod(now_ns, 1_000_000_000)
+        if r.command is not None:
+            cmd = self._cmd
+            cmd.header.stamp.sec, cmd.header.stamp.nanosec = sec, nsec
+            cmd.lengths = r.command.tolist()
+            self.cmd_pub.publish(cmd)
+        st = self._status
+        st.header.stamp.sec, st.header.stamp.nanosec = sec, nsec
+        st.code = int(r.code)
+        st.message = r.message
+        step = r.step
+        if step is not None:
+            st.task_error = step.task_error.tolist()
+            st.position_error = float(step.position_error_m)
+            st.condition_number = float(step.condition_number)
+            st.manipulability = float(step.manipulability)
+            st.damping = float(step.damping)
+            st.at_lower_limit = step.at_lower.tolist()
+            st.at_upper_limit = step.at_upper.tolist()
+            st.rate_scale = float(step.rate_scale)
+        elif self.last_code is None or r.code != self.last_code:
+            # Holding: no step this cycle; keep the last step's numbers, flags from the held command.
+            if r.command is not None:
+                st.at_lower_limit = (r.command <= self.geometry.lower).tolist()
+                st.at_upper_limit = (r.command >= self.geometry.upper).tolist()
+            else:
+                st.at_lower_limit = st.at_upper_limit = self._no_flags
+            st.rate_scale = 1.0
+        st.cycle_period = float(r.period_s)
+        compute = time.perf_counter() - start
+        st.compute_time = compute
+        self.status_pub.publish(st)
+
+        self.cycles += 1
+        code = int(r.code)
+        self.code_counts[code] = self.code_counts.get(code, 0) + 1
+        self._compute_sum_s += compute
+        if compute > self.compute_max_s:
+            self.compute_max_s = compute
+        if self.cycles > 1 and r.period_s > self.period_max_s:
+            self.period_max_s = r.period_s
+        if r.code != self.last_code:
+            self._on_transition(r.code, r.message)
+
+    def _on_transition(self, code: IKStatusCode, message: str) -> None:
+        """One log line per status change (throttled per code)."""
+        previous = self.last_code
+        self.last_code, self.last_message = code, message
+        if previous is None and code == IKStatusCode.NO_FEEDBACK:
+            return
+        level = "info" if code in _LEVEL else "warning"
+        self._log(level, f"code:{int(code)}", f"status {code.name}: {message}")
+
+    # --- diagnostics ------------------------------------------------------------------------------
+    def publish_diagnostics(self) -> None:
+        code = self.last_code if self.last_code is not None else IKStatusCode.NO_FEEDBACK
+        level = _LEVEL.get(code, DiagnosticStatus.WARN)
+        if code == IKStatusCode.INVALID_INPUT:
+            level = DiagnosticStatus.ERROR
+        mean_compute = self._compute_sum_s / self.cycles if self.cycles else 0.0
+        values = {
+            "code": code.name,
+            "cycles": self.cycles,
+            "rate_hz": self.loop.settings.rate_hz,
+            "period_max_s": f"{self.period_max_s:.6f}",
+            "compute_mean_s": f"{mean_compute:.6f}",
+            "compute_max_s": f"{self.compute_max_s:.6f}",
+            "rejected_setpoints": self.rejected["setpoint"],
+            "rejected_measurements": self.rejected["measurement"],
+            "feedback": self.loop.settings.feedback,
+            "task": self.ik_config.task,
+            **{f"count_{IKStatusCode(k).name}": v for k, v in sorted(self.code_counts.items())},
+        }
+        array = DiagnosticArray()
+        array.header.stamp = self.get_clock().now().to_msg()
+        array.status = [DiagnosticStatus(
+            level=level, name=f"{NODE_NAME}: resolved-rate IK", hardware_id="cbha",
+            message=self.last_message or code.name,
+            values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])]
+        self.diag_pub.publish(array)
+        self.period_max_s = 0.0
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(IkNode, args)
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main())
