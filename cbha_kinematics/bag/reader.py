@@ -194,13 +194,17 @@ def _progress(total: int, enabled: bool, desc: str) -> Any:
 
 
 # --- the arrays of one cbha run -----------------------------------------------------------------
-def _stamp(msg: Any) -> float:
-    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+def _stamp(msg: Any) -> int:
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
 
 @dataclass
 class Series:
-    """Samples of one topic: header stamps [s], log times [s], values (N, k)."""
+    """Samples of one topic: header stamps [s], log times [s], values (N, k).
+
+    Times are seconds relative to the bag's first log time (RunData.start_ns), computed from integer
+    nanoseconds, so they keep ns resolution (absolute epoch seconds in float64 would keep only ~0.2 µs).
+    """
 
     stamp_s: np.ndarray
     log_s: np.ndarray
@@ -268,7 +272,7 @@ def load_run(path: str | Path, progress: bool = False) -> RunData:
             if topic in types and types[topic] != msgtype:
                 raise BagError(f"{path}: topic {topic} has type {types[topic]}, expected {msgtype}")
         conns = [c for c in reader.connections if c.topic in _EXTRACT]
-        stamps: dict[str, list[float]] = {t: [] for t in _EXTRACT}
+        stamps: dict[str, list[int]] = {t: [] for t in _EXTRACT}
         logs: dict[str, list[int]] = {t: [] for t in _EXTRACT}
         values: dict[str, list[Any]] = {t: [] for t in _EXTRACT}
         supply: list[float] = []
@@ -296,7 +300,8 @@ def load_run(path: str | Path, progress: bool = False) -> RunData:
             vals = np.asarray(values[topic], dtype=float).reshape(len(stamps[topic]), -1)
         except ValueError as exc:
             raise BagError(f"{path}: {topic} messages have inconsistent array sizes: {exc}") from exc
-        return Series(np.asarray(stamps[topic]), np.asarray(logs[topic], dtype=np.int64) * 1e-9, vals)
+        stamp = (np.asarray(stamps[topic], dtype=np.int64) - start) * 1e-9
+        return Series(stamp, (np.asarray(logs[topic], dtype=np.int64) - start) * 1e-9, vals)
 
     pressures = series(names.PRESSURES, 6)
     return RunData(
