@@ -54,7 +54,7 @@ class ManipulatorGeometry:
     """
 
     segment_count: int = 2
-    tube_circle_radius_m: tuple[float, ...] | float = (0.0309, 0.0309)
+    tube_circle_radius_m: tuple[float, ...] | float = 0.0309  # -> (0.0309,) * segment_count
     tube_length_min_m: tuple[float, ...] | float = 0.090
     tube_length_max_m: tuple[float, ...] | float = 0.125
     mount_pitch_rad: float = 0.0
