@@ -44,6 +44,7 @@ TABLE1_LENGTH_MAX_M = 0.125
 TABLE1_VOLUME_MIN_M3 = 1.52e-4  # 1.52e5 mm³
 TABLE1_VOLUME_MAX_M3 = 2.046e-4  # 2.046e5 mm³
 COMPRESSOR_MAX_PA = 2.0e5  # "maximum allowable pressure of 2 bar" (gauge)
+SATURATION_MARGIN_PA = 1.0e3
 
 
 class DriverStatus(IntEnum):
@@ -519,7 +520,9 @@ class PneumaticDriver:
             command = np.clip(unsaturated, 0.0, upper)
             high = unsaturated >= upper
             low = unsaturated <= 0.0
-            self.saturated = high | low
+            # Reported saturation: the loop asks for > 1 kPa beyond a bound (holding l_max = 2 bar is not).
+            margin = SATURATION_MARGIN_PA
+            self.saturated = (unsaturated > upper + margin) | (unsaturated < -margin)
             # Anti-windup (conditional integration): no integration that pushes further into a limit.
             integrate = ~((high & (error > 0.0)) | (low & (error < 0.0)))
             increment = np.where(integrate, c.ki_pa_per_m_s * error * dt, 0.0)

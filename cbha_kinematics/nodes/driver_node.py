@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.exceptions import ParameterException
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -150,8 +151,12 @@ class DriverNode(LifecycleNode):
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
-        self.geometry = _declare_geometry(self)
-        self.params = declare_parameters(self, [*_DRIVER_SPECS, *pneumatics_parameter_specs(), *_FAULT_SPECS])
+        try:
+            self.geometry = _declare_geometry(self)
+            self.params = declare_parameters(self, [*_DRIVER_SPECS, *pneumatics_parameter_specs(),
+                                                    *_FAULT_SPECS])
+        except ParameterException as exc:  # out of a declared range, wrong type: exit 2, not a traceback
+            raise ValueError(f"invalid parameter: {exc}") from exc
         self.names = joint_names(self.geometry.tube_count)
         self.driver: PneumaticDriver | None = None
         self.active = False
@@ -380,8 +385,11 @@ class DriverNode(LifecycleNode):
                                        f"{name}: sensor reading moving again")
         for key, (now_on, on_text, off_text) in conditions.items():
             was_on = self._flags.get(key, False)
-            if now_on and not was_on:
-                (log.error if key in ("supply",) or key.startswith("stuck") else log.warn)(on_text)
+            # (rclpy ties a severity to each call site: one call per severity.)
+            if now_on and not was_on and (key == "supply" or key.startswith("stuck")):
+                log.error(on_text)
+            elif now_on and not was_on:
+                log.warn(on_text)
             elif was_on and not now_on:
                 log.info(off_text)
             self._flags[key] = now_on

@@ -1,0 +1,349 @@
+"""driver_node over real Fast DDS: the installed executable runs as its own OS process, this test talks to it.
+
+Truths: the commanded lengths (what the tubes must reach), the tube range (what they must never leave),
+the supply pressure (what no chamber may exceed), the documented status codes and log lines, and the
+lifecycle state machine (no data before activate; vent while inactive empties the chambers).
+
+`python test/test_driver_node.py` prints the measured stream rates at 200 and 500 Hz (docs/pneumatics.md).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import os
+import shutil
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+import rclpy.executors
+from diagnostic_msgs.msg import DiagnosticArray
+from helpers.ros_env import REPO, spawn, stop, wait_until
+from lifecycle_msgs.msg import State, Transition
+from lifecycle_msgs.srv import ChangeState, GetState
+from rcl_interfaces.msg import Log, Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+
+from cbha_kinematics import topics
+from cbha_kinematics.pneumatics import DriverStatus
+from cbha_msgs.msg import TubeLengths, TubePressures
+
+L_MIN, L_MAX, MID = 0.090, 0.125, 0.1075
+NOISE_BOUND_M = 0.3e-3  # 6 sigma of the default 0.05 mm string-sensor noise
+NAMES = ["tube_1_1", "tube_1_2", "tube_1_3", "tube_2_1", "tube_2_2", "tube_2_3"]
+
+
+def driver_executable() -> str:
+    found = shutil.which("driver_node")
+    return found or str(REPO / "install/cbha_kinematics/lib/cbha_kinematics/driver_node")
+
+
+def level_of(status) -> int:
+    """DiagnosticStatus.level (a ROS byte: bytes in rclpy) as an int."""
+    level = status.level
+    return int.from_bytes(level, "little") if isinstance(level, bytes) else int(level)
+
+
+class DriverClient:
+    """A driver_node process plus an rclpy node in this process that talks to it."""
+
+    def __init__(self, domain_id: int, log_path: Path, *params: str) -> None:
+        self.log_path = log_path
+        args = [driver_executable(), "--ros-args"]
+        for p in params:
+            args += ["-p", p]
+        self.proc = spawn(args, domain_id, log_path)
+        os.environ["ROS_DOMAIN_ID"] = str(domain_id)
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node("driver_node_test", context=self.context)
+        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        self.lengths: list[TubeLengths] = []
+        self.joints: list[JointState] = []
+        self.pressures: list[TubePressures] = []
+        self.diagnostics: list[DiagnosticArray] = []
+        self.logs: list[str] = []
+        self.node.create_subscription(TubeLengths, topics.LENGTH_MEASURED, self.lengths.append, qos)
+        self.node.create_subscription(JointState, topics.JOINT_STATES, self.joints.append, qos)
+        self.node.create_subscription(TubePressures, topics.PRESSURES, self.pressures.append, qos)
+        self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self.diagnostics.append, qos)
+        rosout_qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.node.create_subscription(Log, "/rosout", lambda m: self.logs.append(m.msg), rosout_qos)
+        self.setpoint_pub = self.node.create_publisher(TubeLengths, topics.LENGTH_SETPOINT, qos)
+        self.set_params = self.node.create_client(SetParameters, "/driver_node/set_parameters")
+        self.change_state = self.node.create_client(ChangeState, "/driver_node/change_state")
+        self.get_state = self.node.create_client(GetState, "/driver_node/get_state")
+
+    def spin(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.005)
+
+    def spin_until(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
+        return wait_until(predicate, timeout_s, spin=lambda: self.executor.spin_once(timeout_sec=0.01))
+
+    def publish(self, lengths: list[float]) -> None:
+        msg = TubeLengths()
+        msg.header.stamp = self.node.get_clock().now().to_msg()
+        msg.header.frame_id = topics.BASE_FRAME
+        msg.lengths = [float(v) for v in lengths]
+        self.setpoint_pub.publish(msg)
+
+    def stream(self, target: Callable[[float], list[float]], seconds: float, rate_hz: float = 100.0) -> None:
+        """Publish target(t) at rate_hz for ``seconds`` while spinning."""
+        start = time.monotonic()
+        next_t = start
+        while (now := time.monotonic()) - start < seconds:
+            if now >= next_t:
+                self.publish(target(now - start))
+                next_t += 1.0 / rate_hz
+            self.executor.spin_once(timeout_sec=0.002)
+
+    def latest_mean(self, count: int = 40) -> np.ndarray:
+        return np.mean([m.lengths for m in self.lengths[-count:]], axis=0)
+
+    def summary(self) -> dict[str, str]:
+        """Key/values of the newest driver summary diagnostic status."""
+        for array in reversed(self.diagnostics):
+            for status in array.status:
+                if status.name == "driver_node: pneumatics":
+                    return {kv.key: kv.value for kv in status.values} | {"_level": str(level_of(status))}
+        return {}
+
+    def tube_status(self, name: str) -> str:
+        for array in reversed(self.diagnostics):
+            for status in array.status:
+                if status.name == f"driver_node: {name}":
+                    return status.message
+        return ""
+
+    def wait_code(self, code: DriverStatus, timeout_s: float = 4.0) -> bool:
+        return self.spin_until(lambda: self.summary().get("code") == str(int(code)), timeout_s)
+
+    def wait_log(self, fragment: str, timeout_s: float = 4.0) -> bool:
+        return self.spin_until(lambda: any(fragment in line for line in self.logs), timeout_s)
+
+    def set_parameter(self, name: str, value: bool | int) -> tuple[bool, str]:
+        assert self.set_params.wait_for_service(timeout_sec=10.0)
+        if isinstance(value, bool):
+            pv = ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=value)
+        else:
+            pv = ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=value)
+        request = SetParameters.Request(parameters=[Parameter(name=name, value=pv)])
+        future = self.set_params.call_async(request)
+        assert self.spin_until(future.done, 10.0)
+        result = future.result().results[0]
+        return result.successful, result.reason
+
+    def transition(self, transition_id: int) -> bool:
+        assert self.change_state.wait_for_service(timeout_sec=10.0)
+        future = self.change_state.call_async(ChangeState.Request(transition=Transition(id=transition_id)))
+        assert self.spin_until(future.done, 10.0)
+        return future.result().success
+
+    def state(self) -> int:
+        assert self.get_state.wait_for_service(timeout_sec=10.0)
+        future = self.get_state.call_async(GetState.Request())
+        assert self.spin_until(future.done, 10.0)
+        return future.result().current_state.id
+
+    def log_text(self) -> str:
+        return self.log_path.read_text(errors="replace") if self.log_path.exists() else ""
+
+    def close(self) -> int:
+        try:
+            rclpy.try_shutdown(context=self.context)
+        finally:
+            code = stop(self.proc)
+        return code
+
+
+@pytest.fixture(scope="module")
+def driver(tmp_path_factory):
+    client = DriverClient(47, tmp_path_factory.mktemp("driver") / "driver_node.log",
+                          "driver.sensor_rate_hz:=500.0")
+    try:
+        assert client.spin_until(lambda: len(client.lengths) > 10, 20.0), client.log_text()
+        yield client
+    finally:
+        client.close()
+
+
+@pytest.mark.ros
+def test_streams_carry_six_tubes_in_si_units_with_consistent_stamps(driver):
+    driver.spin(0.5)
+    msg = driver.lengths[-1]
+    assert msg.header.frame_id == topics.BASE_FRAME
+    assert len(msg.lengths) == 6
+    np.testing.assert_allclose(driver.latest_mean(), MID, atol=NOISE_BOUND_M)  # geometry home lengths
+    joint = driver.joints[-1]
+    assert list(joint.name) == NAMES
+    assert len(joint.position) == len(joint.velocity) == len(joint.effort) == 6
+    # One sample, three messages: the same stamp, JointState.position = lengths, effort = pressures [Pa].
+    by_stamp = {(m.header.stamp.sec, m.header.stamp.nanosec): m for m in driver.pressures}
+    matched = 0
+    for j in driver.joints[-50:]:
+        p = by_stamp.get((j.header.stamp.sec, j.header.stamp.nanosec))
+        if p is not None:
+            matched += 1
+            assert list(j.effort) == list(p.pressures)
+    assert matched > 0
+    stamps = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in driver.lengths]
+    assert all(b > a for a, b in itertools.pairwise(stamps))
+
+
+@pytest.mark.ros
+def test_measured_lengths_reach_a_ramped_setpoint_per_tube(driver):
+    target = np.array([0.100, 0.110, 0.120, 0.095, 0.115, 0.105])
+    driver.stream(lambda t: list(MID + (target - MID) * min(t / 1.0, 1.0)), 2.0)
+    np.testing.assert_allclose(driver.latest_mean(), target, atol=0.05e-3)
+    for m in driver.pressures:
+        assert max(m.pressures) <= m.supply_pressure + 1e-6
+        assert m.supply_pressure <= 2.0e5 + 1e-6
+
+
+@pytest.mark.ros
+def test_missing_setpoints_hold_the_last_one_and_report_stale(driver):
+    driver.stream(lambda t: [0.11] * 6, 0.3)
+    assert driver.wait_log("STALE_SETPOINT: no length setpoint for 0.5 s", 3.0)
+    assert driver.wait_code(DriverStatus.STALE_SETPOINT, 3.0)
+    assert driver.summary()["_level"] == "1"  # WARN
+    np.testing.assert_allclose(driver.latest_mean(), 0.11, atol=0.05e-3)
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize(("bad", "reason"), [
+    ([0.1] * 5, "expected 6 values, got 5"),
+    ([0.1, 0.1, math.nan, 0.1, 0.1, 0.1], "non-finite value at index 2 (nan)"),
+    ([0.1, 0.1, 0.1, 0.1, -math.inf, 0.1], "non-finite value at index 4 (-inf)"),
+])
+def test_invalid_setpoints_are_rejected_with_a_log_line_and_status_code(driver, bad, reason):
+    driver.stream(lambda t: [0.105] * 6, 0.8)
+    driver.logs.clear()
+    driver.diagnostics.clear()
+    driver.publish(bad)
+    assert driver.wait_log(reason), driver.logs
+    assert any("invalid length setpoint rejected (INVALID_INPUT)" in line for line in driver.logs)
+    assert driver.wait_code(DriverStatus.INVALID_INPUT)
+    assert driver.summary()["last_invalid_reason"].endswith(reason)
+    driver.spin(0.3)
+    np.testing.assert_allclose(driver.latest_mean(), 0.105, atol=0.05e-3)  # held the last valid setpoint
+    assert driver.proc.poll() is None
+
+
+@pytest.mark.ros
+def test_setpoints_outside_the_tube_range_are_clamped_and_reported(driver):
+    driver.logs.clear()
+    driver.stream(lambda t: [0.2, 0.05, 0.11, 0.11, 0.11, 0.11], 1.5)
+    assert driver.wait_log("(SETPOINT_CLAMPED): tube_1_1=0.2000, tube_1_2=0.0500"), driver.logs
+    mean = driver.latest_mean()
+    assert mean[0] == pytest.approx(L_MAX, abs=0.1e-3)
+    assert mean[1] == pytest.approx(L_MIN, abs=0.1e-3)
+    for m in driver.lengths[-300:]:
+        assert min(m.lengths) >= L_MIN - NOISE_BOUND_M
+        assert max(m.lengths) <= L_MAX + NOISE_BOUND_M
+    assert driver.spin_until(lambda: driver.tube_status("tube_1_1").startswith("clamped_high"), 3.0)
+    assert driver.tube_status("tube_1_2").startswith("clamped_low")
+    assert int(driver.summary()["code"]) >= DriverStatus.SETPOINT_CLAMPED
+
+
+@pytest.mark.ros
+def test_supply_loss_vents_every_tube_reports_and_recovers(driver):
+    driver.stream(lambda t: [0.115] * 6, 0.8)
+    driver.logs.clear()
+    ok, reason = driver.set_parameter("fault.supply_loss", True)
+    assert ok, reason
+    start = len(driver.pressures)
+    driver.stream(lambda t: [0.115] * 6, 2.5)
+    assert driver.wait_log("SUPPLY_LOSS: supply"), driver.logs
+    assert driver.wait_code(DriverStatus.SUPPLY_LOSS)
+    assert driver.summary()["_level"] == "2"  # ERROR
+    np.testing.assert_allclose(driver.latest_mean(), L_MIN, atol=0.3e-3)
+    during = driver.pressures[start:]
+    assert during[-1].supply_pressure < 0.05e5
+    for m in during:
+        assert max(m.pressures) <= m.supply_pressure + 1e-6
+        assert max(m.commanded_pressures) <= 2.0e5
+    ok, reason = driver.set_parameter("fault.supply_loss", False)
+    assert ok, reason
+    driver.stream(lambda t: [0.115] * 6, 2.5)
+    np.testing.assert_allclose(driver.latest_mean(), 0.115, atol=0.05e-3)
+    assert driver.wait_log("supply pressure restored")
+
+
+@pytest.mark.ros
+def test_invalid_fault_parameter_is_rejected_and_named(driver):
+    ok, reason = driver.set_parameter("fault.leak_tube", 9)
+    assert not ok
+    assert "fault.leak_tube" in reason
+
+
+@pytest.mark.ros
+def test_lifecycle_without_autostart_publishes_only_when_active_and_vents_when_deactivated(tmp_path):
+    client = DriverClient(48, tmp_path / "driver_node.log", "driver.autostart:=false",
+                          "driver.deactivate_mode:=vent")
+    try:
+        assert client.state() == State.PRIMARY_STATE_UNCONFIGURED
+        client.spin(0.5)
+        assert client.lengths == []
+        assert client.transition(Transition.TRANSITION_CONFIGURE)
+        assert client.state() == State.PRIMARY_STATE_INACTIVE
+        client.spin(0.5)
+        assert client.lengths == []
+        assert client.transition(Transition.TRANSITION_ACTIVATE)
+        assert client.spin_until(lambda: len(client.lengths) > 20, 5.0)
+        np.testing.assert_allclose(client.latest_mean(20), MID, atol=NOISE_BOUND_M)
+        assert client.transition(Transition.TRANSITION_DEACTIVATE)
+        client.spin(0.3)
+        count = len(client.lengths)
+        client.spin(1.0)  # venting: the model runs on, nothing is published
+        assert len(client.lengths) == count
+        assert client.transition(Transition.TRANSITION_ACTIVATE)
+        assert client.spin_until(lambda: len(client.lengths) > count + 20, 5.0)
+        np.testing.assert_allclose(client.latest_mean(20), L_MIN, atol=NOISE_BOUND_M)
+    finally:
+        assert client.close() == 0
+
+
+@pytest.mark.ros
+def test_out_of_range_start_parameter_exits_with_code_2_and_says_why(tmp_path):
+    log = tmp_path / "driver_node.log"
+    proc = spawn([driver_executable(), "--ros-args", "-p", "pneumatics.regulator_tau_s:=-1.0"], 49, log)
+    assert proc.wait(20.0) == 2
+    assert "pneumatics.regulator_tau_s" in log.read_text()
+
+
+def measure_rates() -> None:
+    """Print the received stream rate of /cbha/tube_lengths/measured at 200 and 500 Hz."""
+    import tempfile
+
+    for rate in (200.0, 500.0):
+        with tempfile.TemporaryDirectory() as tmp:
+            client = DriverClient(50, Path(tmp) / "driver.log", f"driver.sensor_rate_hz:={rate}")
+            try:
+                client.spin_until(lambda c=client: len(c.lengths) > 10, 20.0)
+                first = len(client.lengths)
+                start = time.monotonic()
+                client.stream(lambda t: [MID + 0.01 * math.sin(0.52 * t)] * 6, 5.0)
+                elapsed = time.monotonic() - start
+                got = client.lengths[first:]
+                stamps = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in got])
+                gaps = np.diff(stamps)
+                print(f"sensor_rate_hz={rate:.0f}: received {len(got) / elapsed:.1f} msg/s, stamp interval "
+                      f"median {np.median(gaps) * 1e3:.2f} ms, p99 {np.percentile(gaps, 99) * 1e3:.2f} ms, "
+                      f"max {gaps.max() * 1e3:.2f} ms")
+            finally:
+                client.close()
+
+
+if __name__ == "__main__":
+    measure_rates()
