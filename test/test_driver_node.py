@@ -323,7 +323,11 @@ def test_out_of_range_start_parameter_exits_with_code_2_and_says_why(tmp_path):
 
 
 def measure_rates() -> None:
-    """Print the received stream rate of /cbha/tube_lengths/measured at 200 and 500 Hz."""
+    """Print the stream rate at 200 and 500 Hz and the setpoint -> measured tracking across DDS.
+
+    The setpoint is l = 107.5 mm + 15 mm·sin(0.52 t) published at 100 Hz by this process; the error is each
+    measured length minus that function at the measurement's header stamp (same machine clock).
+    """
     import tempfile
 
     for rate in (200.0, 500.0):
@@ -332,15 +336,22 @@ def measure_rates() -> None:
             try:
                 client.spin_until(lambda c=client: len(c.lengths) > 10, 20.0)
                 first = len(client.lengths)
+                t0 = client.node.get_clock().now().nanoseconds * 1e-9
                 start = time.monotonic()
-                client.stream(lambda t: [MID + 0.01 * math.sin(0.52 * t)] * 6, 5.0)
+                client.stream(lambda t: [MID + 0.015 * math.sin(0.52 * t)] * 6, 8.0)
                 elapsed = time.monotonic() - start
                 got = client.lengths[first:]
                 stamps = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in got])
                 gaps = np.diff(stamps)
+                settled = stamps - t0 > 1.0
+                desired = MID + 0.015 * np.sin(0.52 * (stamps - t0))
+                error = np.array([m.lengths[0] for m in got]) - desired
+                err = error[settled]
                 print(f"sensor_rate_hz={rate:.0f}: received {len(got) / elapsed:.1f} msg/s, stamp interval "
                       f"median {np.median(gaps) * 1e3:.2f} ms, p99 {np.percentile(gaps, 99) * 1e3:.2f} ms, "
-                      f"max {gaps.max() * 1e3:.2f} ms")
+                      f"max {gaps.max() * 1e3:.2f} ms; tracking over DDS: mean {np.mean(err) * 1e3:+.4f} mm, "
+                      f"rms {np.sqrt(np.mean(err**2)) * 1e3:.4f} mm, "
+                      f"max |e| {np.max(np.abs(err)) * 1e3:.4f} mm")
             finally:
                 client.close()
 
