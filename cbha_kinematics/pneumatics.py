@@ -591,16 +591,19 @@ class TrackingResult:
 
 def sinusoid_tracking(config: PneumaticsConfig, *, amplitude_m: float = 0.015, omega_rad_s: float = 0.52,
                       duration_s: float = 24.0, setpoint_rate_hz: float = 100.0, settle_s: float = 2.0,
-                      label: str = "", use_true_length: bool = False) -> TrackingResult:
+                      label: str = "", use_true_length: bool = False,
+                      setpoint_noise_m: float = 0.0) -> TrackingResult:
     """Drive every tube with l_sp = mid + a·sin(ωt) sampled at ``setpoint_rate_hz`` and fit the response.
 
     The error is measured (string-sensor) length minus the continuous-time setpoint at the same instant,
-    so the zero-order hold of the setpoint stream counts as lag. Gain and phase come from a least-squares
+    so the zero-order hold of the setpoint stream counts as lag. ``setpoint_noise_m`` adds white noise to
+    each setpoint (an IK whose command carries measurement noise). Gain and phase come from a least-squares
     fit of a·sin + b·cos at ω (phase lag > 0: measured behind setpoint).
     """
     c = config
     mid = 0.5 * (c.length_min_m + c.length_max_m)
     driver = PneumaticDriver(c, np.full(c.tube_count, mid))
+    rng = np.random.default_rng(1)
     period_steps = max(1, round(1.0 / (setpoint_rate_hz * c.substep_s)))
     total = round(duration_s / c.substep_s)
     times, desired, measured = [], [], []
@@ -608,7 +611,8 @@ def sinusoid_tracking(config: PneumaticsConfig, *, amplitude_m: float = 0.015, o
         t = k * c.substep_s
         if k % period_steps == 0:
             value = mid + amplitude_m * math.sin(omega_rad_s * t)
-            driver.set_setpoint(np.full(c.tube_count, value), stamp_s=t)
+            noise = rng.normal(0.0, setpoint_noise_m, c.tube_count) if setpoint_noise_m > 0 else 0.0
+            driver.set_setpoint(np.full(c.tube_count, value) + noise, stamp_s=t)
         driver.advance(c.substep_s)
         t_after = driver.time_s
         if t_after >= settle_s:

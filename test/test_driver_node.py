@@ -281,6 +281,28 @@ def test_supply_loss_vents_every_tube_reports_and_recovers(driver):
 
 
 @pytest.mark.ros
+def test_leak_and_stuck_sensor_faults_are_detected_and_reported_per_tube(driver):
+    driver.stream(lambda t: [0.11] * 6, 0.5)
+    driver.logs.clear()
+    try:
+        assert driver.set_parameter("fault.leak_tube", 4)[0]
+        driver.stream(lambda t: [0.11] * 6, 2.0)
+        assert driver.wait_log("LEAK_SUSPECTED on tube_2_2"), driver.logs
+        assert driver.wait_code(DriverStatus.LEAK_SUSPECTED)
+        assert "leak_suspected" in driver.tube_status("tube_2_2")
+        assert driver.latest_mean()[4] == pytest.approx(0.11, abs=0.05e-3)  # the PI holds the length
+        assert driver.set_parameter("fault.stuck_sensor_tube", 1)[0]
+        driver.stream(lambda t: [0.11] * 6, 1.5)
+        assert driver.wait_log("SENSOR_STUCK on tube_1_2"), driver.logs
+        assert driver.wait_code(DriverStatus.SENSOR_STUCK)
+        assert driver.summary()["_level"] == "2"  # ERROR
+        assert len({m.lengths[1] for m in driver.lengths[-100:]}) == 1
+    finally:
+        assert driver.set_parameter("fault.leak_tube", -1)[0]
+        assert driver.set_parameter("fault.stuck_sensor_tube", -1)[0]
+
+
+@pytest.mark.ros
 def test_invalid_fault_parameter_is_rejected_and_named(driver):
     ok, reason = driver.set_parameter("fault.leak_tube", 9)
     assert not ok
