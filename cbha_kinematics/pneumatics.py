@@ -88,6 +88,7 @@ class PneumaticsConfig:
     ki_pa_per_m_s: float = 5.5e7  # integral time kp/ki = 0.2 s
     lead_time_s: float = -1.0  # setpoint-rate lead; < 0: auto = regulator_tau + mechanical_tau + delay
     rate_filter_tau_s: float = 0.02  # low-pass on the setpoint rate estimate
+    velocity_window_s: float = 0.05  # window of the measured-length rate fit (JointState.velocity)
     max_setpoint_rate_m_s: float = 0.2  # rate estimate clamp (tube-rate sanity bound)
     max_extrapolation_s: float = 0.05  # setpoints are extrapolated at most this far past arrival
     setpoint_timeout_s: float = 0.5
@@ -124,8 +125,9 @@ class PneumaticsConfig:
             if getattr(self, name) <= 0.0:
                 raise ValueError(f"pneumatics.{name}: must be > 0, got {getattr(self, name)}")
         non_negative = ("transport_delay_s", "mechanical_tau_s", "kp_pa_per_m", "ki_pa_per_m_s",
-                        "rate_filter_tau_s", "max_setpoint_rate_m_s", "max_extrapolation_s", "noise_std_m",
-                        "quantization_m", "supply_min_pa", "setpoint_timeout_s", "leak_detect_pa")
+                        "rate_filter_tau_s", "velocity_window_s", "max_setpoint_rate_m_s",
+                        "max_extrapolation_s", "noise_std_m", "quantization_m", "supply_min_pa",
+                        "setpoint_timeout_s", "leak_detect_pa")
         for name in non_negative:
             if getattr(self, name) < 0.0:
                 raise ValueError(f"pneumatics.{name}: must be >= 0, got {getattr(self, name)}")
@@ -361,7 +363,12 @@ class PneumaticDriver:
         self._pressure_at_change = self.bank.pressure.copy()
         self.sensor_stuck = np.zeros(n, dtype=bool)
         self.measured = self.sensors.read(self.bank.length, self.faults.stuck_sensor_tube)
-        self.measured_rate = np.zeros(n)  # low-passed finite difference of the readings [m/s]
+        # Length rate from a least-squares line through the last velocity_window_s of readings [m/s].
+        window = max(2, round(c.velocity_window_s / c.substep_s))
+        self._history = np.repeat(self.measured[None, :], window, axis=0)
+        self._history_index = 0
+        k = np.arange(window) - 0.5 * (window - 1)
+        self._slope_weights = k / (np.sum(k * k) * c.substep_s)
         self._alpha_rate = (1.0 - math.exp(-c.substep_s / c.rate_filter_tau_s) if c.rate_filter_tau_s > 0
                             else 1.0)
         self._alpha_leak = 1.0 - math.exp(-c.substep_s / c.leak_detect_tau_s)
@@ -537,7 +544,8 @@ class PneumaticDriver:
         self.time_s += dt
         previous = self.measured
         self.measured = self.sensors.read(self.bank.length, self.faults.stuck_sensor_tube)
-        self.measured_rate += self._alpha_rate * ((self.measured - previous) / dt - self.measured_rate)
+        self._history[self._history_index] = self.measured
+        self._history_index = (self._history_index + 1) % len(self._history)
         self._detect(previous)
 
     def _detect(self, previous: np.ndarray) -> None:
@@ -551,12 +559,18 @@ class PneumaticDriver:
         frozen = self._unchanged_s >= c.stuck_detect_s
         self.sensor_stuck = frozen & ((c.noise_std_m > 0.0) | moved) | (self.sensor_stuck & unchanged)
 
+    def measured_rate(self) -> np.ndarray:
+        """Slope of a least-squares line through the last velocity_window_s of readings [m/s] (lags by
+        half the window; noise σ·sqrt(12/(N³·Δt²)) ≈ 0.5 mm/s for σ = 0.05 mm, N = 50, Δt = 1 ms)."""
+        ordered = np.roll(self._history, -self._history_index, axis=0)  # oldest first
+        return self._slope_weights @ ordered
+
     def snapshot(self) -> DriverSnapshot:
         """The current measurement and state, copied."""
         return DriverSnapshot(
             time_s=self.time_s,
             measured_lengths=self.measured.copy(),
-            measured_rates=self.measured_rate.copy(),
+            measured_rates=self.measured_rate(),
             true_lengths=self.bank.length.copy(),
             pressures=self.bank.pressure.copy(),
             commanded_pressures=np.asarray(self.commanded, dtype=float).copy(),

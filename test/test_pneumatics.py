@@ -280,6 +280,16 @@ def test_sensor_noise_has_the_configured_spread_quantum_and_seed():
     assert same and differs
 
 
+def test_measured_rate_recovers_a_ramp_speed_through_the_sensor_noise():
+    driver = PneumaticDriver(PneumaticsConfig(), np.full(6, 0.1))
+    for k in range(150):  # 10 mm/s ramp, setpoints at 100 Hz
+        driver.set_setpoint(np.full(6, 0.1 + 0.01 * k * 0.01), stamp_s=k * 0.01)
+        run(driver, 0.01)
+    # Line-fit noise: 0.05 mm · sqrt(12 / (50³ · 1 ms²)) = 0.49 mm/s per tube; 6 sigma = 3 mm/s.
+    np.testing.assert_allclose(driver.measured_rate(), 0.01, atol=3e-3)
+    assert abs(float(np.mean(driver.measured_rate())) - 0.01) < 1.5e-3
+
+
 def test_advance_clamps_long_gaps_and_carries_partial_substeps():
     driver = PneumaticDriver(QUIET)
     assert driver.advance(5.0) == round(QUIET.max_elapsed_s / QUIET.substep_s)

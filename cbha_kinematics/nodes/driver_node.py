@@ -4,8 +4,9 @@ Thin glue around cbha_kinematics.pneumatics.PneumaticDriver (every formula lives
 - subscribes topics.LENGTH_SETPOINT (cbha_msgs/TubeLengths, m);
 - publishes at driver.sensor_rate_hz: topics.LENGTH_MEASURED (cbha_msgs/TubeLengths, string-sensor
   lengths, header.stamp = measurement time), topics.JOINT_STATES (sensor_msgs/JointState, joints
-  tube_1_1 … tube_2_3: position = measured length [m], velocity = low-passed rate of the readings
-  [m/s], effort = chamber gauge pressure [Pa]) and topics.PRESSURES (cbha_msgs/TubePressures, Pa);
+  tube_1_1 … tube_2_3: position = measured length [m], velocity = rate of the readings (line fit
+  over pneumatics.velocity_window_s) [m/s], effort = chamber gauge pressure [Pa]) and
+  topics.PRESSURES (cbha_msgs/TubePressures, Pa);
 - publishes topics.DIAGNOSTICS at driver.diagnostics_rate_hz: a summary status (key 'code' =
   pneumatics.DriverStatus) and one status per tube.
 
@@ -73,6 +74,7 @@ _PNEUMATICS_DOC: dict[str, tuple[str, float | None, float | None]] = {
     "ki_pa_per_m_s": ("inner length loop integral gain [Pa/(m s)]", 0.0, 1e11),
     "lead_time_s": ("setpoint-rate lead [s]; < 0: auto = regulator_tau + mechanical_tau + delay", -1.0, 1.0),
     "rate_filter_tau_s": ("low-pass time constant of the setpoint-rate estimate [s]", 0.0, 1.0),
+    "velocity_window_s": ("window of the line fit giving JointState.velocity [s]", 0.0, 1.0),
     "max_setpoint_rate_m_s": ("clamp of the setpoint-rate estimate [m/s]", 0.0, 10.0),
     "max_extrapolation_s": ("setpoints are extrapolated along their rate at most this long [s]", 0.0, 1.0),
     "setpoint_timeout_s": ("no setpoint for this long: hold the last one [s]", 0.0, 60.0),
