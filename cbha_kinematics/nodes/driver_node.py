@@ -24,7 +24,6 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import fields
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -36,14 +35,12 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
 from cbha_kinematics import topics
-from cbha_kinematics.geometry import ManipulatorGeometry
 from cbha_kinematics.nodes.common import (
     DIAGNOSTICS_QOS,
     STREAM_QOS,
     ParameterSpec,
     declare_geometry,
     declare_parameters,
-    geometry_parameter_specs,
     reject_change,
     run_node,
     stamp_to_seconds,
@@ -103,23 +100,6 @@ _DRIVER_SPECS = [
 ]
 
 
-def _declare_geometry(node: LifecycleNode) -> ManipulatorGeometry:
-    """common.declare_geometry, or (while common.geometry_parameter_specs cannot take the tuple-valued
-    limits geometry.py now stores: TypeError) the same parameters declared from scalar defaults.
-    TODO(driver): drop the fallback once common.py handles per-tube tuples."""
-    try:
-        geometry_parameter_specs()
-    except TypeError:
-        g = ManipulatorGeometry()
-        scalar = SimpleNamespace(segment_count=g.segment_count, tube_circle_radius_m=g.tube_circle_radius_m,
-                                 tube_length_min_m=min(g.lower), tube_length_max_m=max(g.upper),
-                                 mount_pitch_rad=g.mount_pitch_rad, torsion_free=g.torsion_free)
-        values = declare_parameters(node, geometry_parameter_specs(scalar))  # type: ignore[arg-type]
-        return ManipulatorGeometry.from_parameters({k.removeprefix("geometry."): v
-                                                    for k, v in values.items()})
-    return declare_geometry(node)
-
-
 def pneumatics_parameter_specs() -> list[ParameterSpec]:
     """The pneumatics.* parameters, defaults from PneumaticsConfig (= config/cbha.yaml driver_node)."""
     specs = []
@@ -154,7 +134,7 @@ class DriverNode(LifecycleNode):
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
         try:
-            self.geometry = _declare_geometry(self)
+            self.geometry = declare_geometry(self)
             self.params = declare_parameters(self, [*_DRIVER_SPECS, *pneumatics_parameter_specs(),
                                                     *_FAULT_SPECS])
         except ParameterException as exc:  # out of a declared range, wrong type: exit 2, not a traceback
