@@ -134,13 +134,14 @@ class IKStep:
     message: str
 
 
-def _eig_sym3(a: float, b: float, c: float, d: float, e: float, f: float) -> tuple[float, float]:
-    """Largest and smallest eigenvalue of [[a, b, c], [b, d, e], [c, e, f]] (closed form, Smith 1961)."""
+def _eig_sym3(a: float, b: float, c: float, d: float, e: float, f: float) -> tuple[float, float, float]:
+    """Largest, smallest eigenvalue and determinant of [[a, b, c], [b, d, e], [c, e, f]] (Smith 1961)."""
     p1 = b * b + c * c + e * e
     q = (a + d + f) / 3.0
     p2 = (a - q) ** 2 + (d - q) ** 2 + (f - q) ** 2 + 2.0 * p1
+    det = a * (d * f - e * e) - b * (b * f - e * c) + c * (b * e - d * c)
     if p2 <= 1e-300:
-        return q, q
+        return q, q, det
     p = math.sqrt(p2 / 6.0)
     ip = 1.0 / p
     A, D, F, Bb, C, E = (a - q) * ip, (d - q) * ip, (f - q) * ip, b * ip, c * ip, e * ip
@@ -149,11 +150,10 @@ def _eig_sym3(a: float, b: float, c: float, d: float, e: float, f: float) -> tup
     phi = math.acos(r) / 3.0
     lmax = q + 2.0 * p * math.cos(phi)
     lmin = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
-    det = a * (d * f - e * e) - b * (b * f - e * c) + c * (b * e - d * c)
     lmid = 3.0 * q - lmax - lmin
     if lmid > 0.0 and lmax > 0.0:
         lmin = det / (lmax * lmid)  # more accurate than the trig form when ill-conditioned
-    return lmax, lmin
+    return lmax, lmin, det
 
 
 def _solve_sym3(a, b, c, d, e, f, r0, r1, r2) -> tuple[float, float, float]:
@@ -226,6 +226,7 @@ class ResolvedRateIK:
         self._wbinv = tuple(1.0 / x for x in self._w)
         self._no_flags = np.zeros(n, dtype=bool)
         self._no_flags.flags.writeable = False
+        self._zeros = (0.0,) * n
 
     def reset(self) -> None:
         """Forget the joint-limit gradient history (call when the controller restarts)."""
@@ -325,7 +326,7 @@ class ResolvedRateIK:
         return self._finish(l, rates, scale, dt, err, pos_err, cond, manip, lam2, clamped)
 
     def _step_position(self, l, xd, vd, dt):  # noqa: E741
-        """The default task (x, y, z) in one tight loop of Python floats (same maths as the general path)."""
+        """The default task (x, y, z) in tight loops of Python floats (same maths as the general path)."""
         n = self._n
         cfg = self.config
         chi, J = pose_jacobian_floats(self._cg, l, False)
@@ -339,94 +340,88 @@ class ResolvedRateIK:
         K = cfg.gains
         v0, v1, v2 = vd[2] + K[2] * ex, vd[3] + K[3] * ey, vd[4] + K[4] * ez
         J0, J1, J2 = J[2], J[3], J[4]
-        a = b = c = d = e = f = s0 = s1 = s2 = 0.0
-        winv = []
-        l0 = []
-        grads = []
-        prev = self._prev_grad
+        # one fused loop: W⁻¹ (configured weights × Chan & Dubey factors), centring motion l̇0,
+        # J·l̇0 and A = J W⁻¹ Jᵀ
         cd = cfg.joint_limit_avoidance
         gain = cfg.limit_avoidance_gain
+        prev = self._prev_grad if self._prev_grad is not None else self._zeros
         kn = self._kn
-        home, rlo, irange, wb = self._home, self._range_lo, self._irange, self._wbinv
-        for i in range(n):
-            li = l[i]
-            wi = wb[i]
+        grads = []
+        winv = []
+        l0 = []
+        a = b = c = d = e = f = s0 = s1 = s2 = 0.0
+        for li, j0, j1, j2, lo_i, ir, w, h, pg in zip(  # noqa: B905
+            l, J0, J1, J2, self._range_lo, self._irange, self._wbinv, self._home, prev
+        ):
             if cd:
-                x = (li - rlo[i]) * irange[i]
+                x = (li - lo_i) * ir
                 x = 1e-6 if x < 1e-6 else (0.999999 if x > 0.999999 else x)
                 y = 1.0 - x
                 gr = (2.0 * x - 1.0) / (4.0 * x * x * y * y)
                 if gr < 0.0:
                     gr = -gr
                 grads.append(gr)
-                if prev is None or gr >= prev[i]:
-                    wi = wi / (1.0 + gain * gr)
-            winv.append(wi)
-            q = kn * (home[i] - li)
+                if gr >= pg:  # the factor applies only while |∂H/∂l| grows (toward a limit)
+                    w = w / (1.0 + gain * gr)
+            winv.append(w)
+            q = kn * (h - li)
             l0.append(q)
-            j0, j1, j2 = J0[i], J1[i], J2[i]
             s0 += j0 * q
             s1 += j1 * q
             s2 += j2 * q
-            wj0, wj1 = wi * j0, wi * j1
+            wj0 = w * j0
+            wj1 = w * j1
             a += wj0 * j0
             b += wj0 * j1
             c += wj0 * j2
             d += wj1 * j1
             e += wj1 * j2
-            f += wi * j2 * j2
+            f += w * j2 * j2
         if cd:
             self._prev_grad = grads
-        v = [v0 - s0, v1 - s1, v2 - s2]
-        lmax_e, lmin_e = _eig_sym3(a, b, c, d, e, f)
-        det = a * (d * f - e * e) - b * (b * f - e * c) + c * (b * e - d * c)
+        v0 -= s0
+        v1 -= s1
+        v2 -= s2
+        lmax_e, lmin_e, det = _eig_sym3(a, b, c, d, e, f)
         lam2 = _damping(lmin_e, cfg.singular_value_threshold, cfg.damping_max)
         if lam2 == 0.0 and lmin_e <= 1e-300:
             lam2 = 1e-18
-        y0, y1, y2 = _solve_sym3(a + lam2, b, c, d + lam2, e, f + lam2, v[0], v[1], v[2])
-        rates = []
-        peak = 0.0
-        for i in range(n):
-            r = l0[i] + winv[i] * (J0[i] * y0 + J1[i] * y1 + J2[i] * y2)
-            rates.append(r)
-            if r > peak:
-                peak = r
-            elif -r > peak:
-                peak = -r
+        y0, y1, y2 = _solve_sym3(a + lam2, b, c, d + lam2, e, f + lam2, v0, v1, v2)
+        rates = [q + wi * (j0 * y0 + j1 * y1 + j2 * y2) for q, wi, j0, j1, j2 in zip(l0, winv, J0, J1, J2)]  # noqa: B905
+        peak = max(max(rates), -min(rates))
         rmax = cfg.max_tube_rate_m_s
         scale = rmax / peak if peak > rmax else 1.0
-        lo, hi = self._lo, self._hi
-        step = scale * dt
-        new = []
+        if scale < 1.0:
+            rates = [r * scale for r in rates]
+        new = [li + r * dt for li, r in zip(l, rates)]  # noqa: B905
         clamped = False
-        for i in range(n):
-            x = l[i] + rates[i] * step
-            if x > hi[i] or x < lo[i]:
+        for x, lo_i, hi_i in zip(new, self._lo, self._hi):  # noqa: B905
+            if x > hi_i or x < lo_i:
                 clamped = True
                 break
-            new.append(x)
         pos_err = math.sqrt(ex * ex + ey * ey + ez * ez)
         cond = math.sqrt(lmax_e / lmin_e) if lmin_e > 0.0 else math.inf
         manip = math.sqrt(det) if det > 0.0 else 0.0
         err = [e0, e1, ex, ey, ez]
-        if not clamped:
-            rates = [r * scale for r in rates]
-            arr = np.array(new + rates + err)
-            lam = math.sqrt(lam2)
+        if clamped:
+            self._last_det = det
+            v = [v0, v1, v2]
             if scale < 1.0:
-                code, message = IKStatusCode.RATE_LIMITED, f"rate limited: step scaled by {scale:.3f}"
-            elif lam2 > 0.0:
-                code = IKStatusCode.NEAR_SINGULARITY
-                message = f"near singular: damping {lam:.3g}, cond {cond:.3g}"
-            else:
-                code, message = IKStatusCode.OK, "ok"
-            flags = self._no_flags
-            return IKStep(arr[:n], arr[n : 2 * n], arr[2 * n :], pos_err, cond, manip, lam, flags, flags,
-                          scale, code, message)  # fmt: skip
-        Jr = [J0, J1, J2]
-        self._last_det = det
-        rates, scale = self._active_set(Jr, winv, l0, v, l, rates, dt)
-        return self._finish(l, rates, scale, dt, err, pos_err, cond, manip, lam2, True)
+                rates = [r / scale for r in rates]
+            rates, scale = self._active_set([J0, J1, J2], list(winv), l0, v, l, rates, dt)
+            return self._finish(l, rates, scale, dt, err, pos_err, cond, manip, lam2, True)
+        arr = np.array(new + rates + err)
+        lam = math.sqrt(lam2)
+        if scale < 1.0:
+            code, message = IKStatusCode.RATE_LIMITED, f"rate limited: step scaled by {scale:.3f}"
+        elif lam2 > 0.0:
+            code = IKStatusCode.NEAR_SINGULARITY
+            message = f"near singular: damping {lam:.3g}, cond {cond:.3g}"
+        else:
+            code, message = IKStatusCode.OK, "ok"
+        flags = self._no_flags
+        return IKStep(arr[:n], arr[n : 2 * n], arr[2 * n :], pos_err, cond, manip, lam, flags, flags,
+                      scale, code, message)  # fmt: skip
 
     def _finish(self, l, rates, scale, dt, err, pos_err, cond, manip, lam2, clamped):  # noqa: E741
         """Scale, clip to the limits, pick the status code (most severe condition = highest value)."""
@@ -528,8 +523,7 @@ class ResolvedRateIK:
                 d += wx1 * x1
                 e += wx1 * x2
                 f += w * x2 * x2
-            lmax, lmin = _eig_sym3(a, b, c, d, e, f)
-            self._last_det = a * (d * f - e * e) - b * (b * f - e * c) + c * (b * e - d * c)
+            lmax, lmin, self._last_det = _eig_sym3(a, b, c, d, e, f)
             lam2 = _damping(lmin, cfg.singular_value_threshold, cfg.damping_max)
             if lam2 == 0.0 and lmin <= 1e-300:
                 lam2 = 1e-18

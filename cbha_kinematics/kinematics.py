@@ -335,6 +335,116 @@ def _pose_jacobian_floats(cg: _Compiled, l, want_tilt_jac: bool = True):  # noqa
     return chi, [J0, J1, Jp[0], Jp[1], Jp[2]]
 
 
+def _two_segment_fast(cg: _Compiled, l, want_tilt_jac: bool):  # noqa: E741
+    """Hand-unrolled χ and J for two torsion-free segments without a mount (the IK's default path).
+
+    Same formulas as ``_chain`` (tested equal); about twice as fast in CPython.
+    """
+    l1, l2, l3, l4, l5, l6 = l
+    c1, c2 = cg.c1, cg.c2
+    # segment 2 (tip segment): p2, a2 and their derivatives
+    u = (l5 + l6 - 2.0 * l4) * c1[1]
+    v = (l6 - l5) * c2[1]
+    s = (l4 + l5 + l6) * (1.0 / 3.0)
+    t = u * u + v * v
+    A, B, dA, dB = sinc_terms(t)
+    e, f = 2.0 * dB, 2.0 * dA
+    euv, fuv = e * u * v, f * u * v
+    w = dB * t + B
+    p2x, p2y, p2z = s * B * u, s * B * v, s * A
+    a2x, a2y, a2z = A * u, A * v, 1.0 - B * t
+    # d/du, d/dv, d/ds of p2 and d/du, d/dv of a2 (segment-2 base frame)
+    q2u = (s * (e * u * u + B), s * euv, s * f * u)
+    q2v = (s * euv, s * (e * v * v + B), s * f * v)
+    q2s = (B * u, B * v, A)
+    b2u = (f * u * u + A, fuv, -2.0 * u * w)
+    b2v = (fuv, f * v * v + A, -2.0 * v * w)
+    # segment 1: full R1 and derivatives
+    u = (l2 + l3 - 2.0 * l1) * c1[0]
+    v = (l3 - l2) * c2[0]
+    s1 = (l1 + l2 + l3) * (1.0 / 3.0)
+    t = u * u + v * v
+    A, B, dA, dB = sinc_terms(t)
+    e, f = 2.0 * dB, 2.0 * dA
+    uu, vv, uv = u * u, v * v, u * v
+    Bu, Bv, Au, Av = B * u, B * v, A * u, A * v
+    r00, r01, r02 = 1.0 - Bu * u, -Bu * v, Au
+    r11, r12 = 1.0 - Bv * v, Av
+    r22 = 1.0 - B * t
+    # R1 = [[r00, r01, r02], [r01, r11, r12], [-r02, -r12, r22]]
+    px = s1 * Bu + r00 * p2x + r01 * p2y + r02 * p2z
+    py = s1 * Bv + r01 * p2x + r11 * p2y + r12 * p2z
+    pz = s1 * A - r02 * p2x - r12 * p2y + r22 * p2z
+    ax = r00 * a2x + r01 * a2y + r02 * a2z
+    ay = r01 * a2x + r11 * a2y + r12 * a2z
+    az = -r02 * a2x - r12 * a2y + r22 * a2z
+    w = dB * t + B
+    # dR1/du and dR1/dv (row-major) applied to p2 and a2
+    m01u = -v * (e * uu + B)
+    m00u, m02u, m11u, m12u, m22u = -2.0 * u * (dB * uu + B), f * uu + A, -e * u * vv, f * uv, -2.0 * u * w
+    m01v = -u * (e * vv + B)
+    m00v, m02v, m11v, m12v, m22v = -e * v * uu, f * uv, -2.0 * v * (dB * vv + B), f * vv + A, -2.0 * v * w
+    # dR/dq = [[m00, m01, m02], [m01, m11, m12], [-m02, -m12, m22]]
+    k1, k2, third = c1[0], c2[0], 1.0 / 3.0
+    # segment-1 derivatives of the tip position (base frame), pre-scaled by dq/dl
+    ux = (s1 * (e * uu + B) + m00u * p2x + m01u * p2y + m02u * p2z) * k1
+    uy = (s1 * e * uv + m01u * p2x + m11u * p2y + m12u * p2z) * k1
+    uz = (s1 * f * u - m02u * p2x - m12u * p2y + m22u * p2z) * k1
+    vx = (s1 * e * uv + m00v * p2x + m01v * p2y + m02v * p2z) * k2
+    vy = (s1 * (e * vv + B) + m01v * p2x + m11v * p2y + m12v * p2z) * k2
+    vz = (s1 * f * v - m02v * p2x - m12v * p2y + m22v * p2z) * k2
+    sx, sy, sz = Bu * third, Bv * third, A * third
+    # segment-2 derivatives rotated by R1, pre-scaled
+    k1, k2 = c1[1], c2[1]
+    qa, qb, qc = q2u
+    Ux = (r00 * qa + r01 * qb + r02 * qc) * k1
+    Uy = (r01 * qa + r11 * qb + r12 * qc) * k1
+    Uz = (-r02 * qa - r12 * qb + r22 * qc) * k1
+    qa, qb, qc = q2v
+    Vx = (r00 * qa + r01 * qb + r02 * qc) * k2
+    Vy = (r01 * qa + r11 * qb + r12 * qc) * k2
+    Vz = (-r02 * qa - r12 * qb + r22 * qc) * k2
+    qa, qb, qc = q2s
+    Sx = (r00 * qa + r01 * qb + r02 * qc) * third
+    Sy = (r01 * qa + r11 * qb + r12 * qc) * third
+    Sz = (-r02 * qa - r12 * qb + r22 * qc) * third
+    J2 = [sx - 2.0 * ux, ux - vx + sx, ux + vx + sx, Sx - 2.0 * Ux, Ux - Vx + Sx, Ux + Vx + Sx]
+    J3 = [sy - 2.0 * uy, uy - vy + sy, uy + vy + sy, Sy - 2.0 * Uy, Uy - Vy + Sy, Uy + Vy + Sy]
+    J4 = [sz - 2.0 * uz, uz - vz + sz, uz + vz + sz, Sz - 2.0 * Uz, Uz - Vz + Sz, Uz + Vz + Sz]
+    g, h, m = _tilt_terms(ax, ay, az)
+    chi = (g * ax, g * ay, px, py, pz)
+    if not want_tilt_jac:
+        return chi, [None, None, J2, J3, J4]
+    # tip z-axis derivatives
+    hx, hy = h * ax, h * ay
+    T0 = (g + hx * ax, hx * ay, -ax * m)
+    T1 = (hy * ax, g + hy * ay, -ay * m)
+    au = (m00u * a2x + m01u * a2y + m02u * a2z, m01u * a2x + m11u * a2y + m12u * a2z,
+          -m02u * a2x - m12u * a2y + m22u * a2z)  # fmt: skip
+    av = (m00v * a2x + m01v * a2y + m02v * a2z, m01v * a2x + m11v * a2y + m12v * a2z,
+          -m02v * a2x - m12v * a2y + m22v * a2z)  # fmt: skip
+    bu = (r00 * b2u[0] + r01 * b2u[1] + r02 * b2u[2], r01 * b2u[0] + r11 * b2u[1] + r12 * b2u[2],
+          -r02 * b2u[0] - r12 * b2u[1] + r22 * b2u[2])  # fmt: skip
+    bv = (r00 * b2v[0] + r01 * b2v[1] + r02 * b2v[2], r01 * b2v[0] + r11 * b2v[1] + r12 * b2v[2],
+          -r02 * b2v[0] - r12 * b2v[1] + r22 * b2v[2])  # fmt: skip
+    J0 = []
+    J1 = []
+    for T, J in ((T0, J0), (T1, J1)):
+        x1 = (T[0] * au[0] + T[1] * au[1] + T[2] * au[2]) * c1[0]
+        y1 = (T[0] * av[0] + T[1] * av[1] + T[2] * av[2]) * c2[0]
+        x2 = (T[0] * bu[0] + T[1] * bu[1] + T[2] * bu[2]) * c1[1]
+        y2 = (T[0] * bv[0] + T[1] * bv[1] + T[2] * bv[2]) * c2[1]
+        J.extend((-2.0 * x1, x1 - y1, x1 + y1, -2.0 * x2, x2 - y2, x2 + y2))
+    return chi, [J0, J1, J2, J3, J4]
+
+
+def pose_jacobian_floats(cg: _Compiled, l, want_tilt_jac: bool = True):  # noqa: E741
+    """χ and J as Python floats (rows of lists) for a validated length list: the IK's hot path."""
+    if cg.n == 2 and cg.torsion_free and cg.mount is None:
+        return _two_segment_fast(cg, l, want_tilt_jac)
+    return _pose_jacobian_floats(cg, l, want_tilt_jac)
+
+
 # ----------------------------------------------------------------------------------------------------
 # public per-configuration API
 # ----------------------------------------------------------------------------------------------------
@@ -373,7 +483,7 @@ def pose_and_jacobian(
     lengths: Any, geometry: ManipulatorGeometry, *, check_limits: bool = False
 ) -> tuple[np.ndarray, np.ndarray]:
     """χ (5,) and the analytic Jacobian J = dχ/dl (5, tube_count) of eqs. 5-6, exact at the straight pose."""
-    chi, J = _pose_jacobian_floats(compiled(geometry), _as_floats(lengths, geometry, check_limits))
+    chi, J = pose_jacobian_floats(compiled(geometry), _as_floats(lengths, geometry, check_limits))
     return np.array(chi), np.array(J)
 
 
