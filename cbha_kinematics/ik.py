@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from .geometry import ManipulatorGeometry, tube_label, validate_lengths
-from .kinematics import compiled, lengths_from_arc, pose_jacobian_floats
+from .kinematics import compiled, lengths_from_arc, pose_jacobian_floats, pose_jacobian_function
 from .status import IKStatusCode
 
 TASKS = ("position", "pose")
@@ -227,6 +227,8 @@ class ResolvedRateIK:
         self._no_flags = np.zeros(n, dtype=bool)
         self._no_flags.flags.writeable = False
         self._zeros = (0.0,) * n
+        self._fk = pose_jacobian_function(self._cg)
+        self._eps2 = self.config.singular_value_threshold**2
 
     def reset(self) -> None:
         """Forget the joint-limit gradient history (call when the controller restarts)."""
@@ -329,7 +331,7 @@ class ResolvedRateIK:
         """The default task (x, y, z) in tight loops of Python floats (same maths as the general path)."""
         n = self._n
         cfg = self.config
-        chi, J = pose_jacobian_floats(self._cg, l, False)
+        chi, J = self._fk(self._cg, l, False)
         e0 = xd[0] - chi[0]
         e1 = xd[1] - chi[1]
         if e0 != e0:
@@ -383,9 +385,12 @@ class ResolvedRateIK:
         v1 -= s1
         v2 -= s2
         lmax_e, lmin_e, det = _eig_sym3(a, b, c, d, e, f)
-        lam2 = _damping(lmin_e, cfg.singular_value_threshold, cfg.damping_max)
-        if lam2 == 0.0 and lmin_e <= 1e-300:
-            lam2 = 1e-18
+        if lmin_e >= self._eps2:
+            lam2 = 0.0
+        else:
+            lam2 = _damping(lmin_e, cfg.singular_value_threshold, cfg.damping_max)
+            if lam2 == 0.0 and lmin_e <= 1e-300:
+                lam2 = 1e-18
         y0, y1, y2 = _solve_sym3(a + lam2, b, c, d + lam2, e, f + lam2, v0, v1, v2)
         rates = [q + wi * (j0 * y0 + j1 * y1 + j2 * y2) for q, wi, j0, j1, j2 in zip(l0, winv, J0, J1, J2)]  # noqa: B905
         peak = max(max(rates), -min(rates))

@@ -57,8 +57,7 @@ def sinc_terms(t: float) -> tuple[float, float, float, float]:
     th = math.sqrt(t)
     sn, cs = math.sin(th), math.cos(th)
     A = sn / th
-    half = math.sin(0.5 * th)
-    B = 2.0 * half * half / t
+    B = (1.0 - cs) / t  # t >= 0.01: cancellation costs < 3e-14 relative
     return A, B, (cs - A) / (2.0 * t), (A - 2.0 * B) / (2.0 * t)
 
 
@@ -440,9 +439,14 @@ def _two_segment_fast(cg: _Compiled, l, want_tilt_jac: bool):  # noqa: E741
 
 def pose_jacobian_floats(cg: _Compiled, l, want_tilt_jac: bool = True):  # noqa: E741
     """χ and J as Python floats (rows of lists) for a validated length list: the IK's hot path."""
+    return pose_jacobian_function(cg)(cg, l, want_tilt_jac)
+
+
+def pose_jacobian_function(cg: _Compiled):
+    """The fastest implementation for this geometry: f(cg, lengths_list, want_tilt_jac) -> (χ, J)."""
     if cg.n == 2 and cg.torsion_free and cg.mount is None:
-        return _two_segment_fast(cg, l, want_tilt_jac)
-    return _pose_jacobian_floats(cg, l, want_tilt_jac)
+        return _two_segment_fast
+    return _pose_jacobian_floats
 
 
 # ----------------------------------------------------------------------------------------------------
