@@ -246,3 +246,24 @@ def test_paper_gains_track_worse_than_default():
     ours = simulate_tracking(make_trajectory("circle"), G, IKConfig.default())
     assert paper.mean_error_m > 10 * ours.mean_error_m
     assert paper.tube_min_m >= 0.090 and paper.tube_max_m <= 0.125
+
+
+@pytest.mark.parametrize(
+    "geometry",
+    [
+        G.replace(mount_pitch_rad=math.radians(48.0)),
+        G.replace(torsion_free=False),
+        ManipulatorGeometry(segment_count=3, tube_circle_radius_m=0.03),
+    ],
+    ids=["mount48", "printed", "three_segments"],
+)
+def test_general_geometries_use_the_same_eq7(geometry):
+    rng = np.random.default_rng(11)
+    ik = ResolvedRateIK(geometry, dataclasses.replace(PLAIN, singular_value_threshold=1e-9))
+    for lengths in rng.uniform(0.095, 0.12, (5, geometry.tube_count)):
+        chi, J = kin.pose_and_jacobian(lengths, geometry)
+        vel = rng.uniform(-0.01, 0.01, 3)
+        step = ik.step(lengths, chi, np.r_[0.0, 0.0, vel], 1e-3)
+        np.testing.assert_allclose(
+            step.rates, _weighted_min_norm(J[2:], vel, np.ones(geometry.tube_count)), atol=1e-12
+        )

@@ -351,3 +351,16 @@ def test_limits_checked_only_on_request():
     kin.tip_pose([0.2] * 6, G)  # FK of any positive lengths is defined
     with pytest.raises(ValueError, match="outside the tube limits"):
         kin.tip_pose([0.2] * 6, G, check_limits=True)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.floats(-0.7, 0.7),
+    st.floats(-0.7, 0.7),
+    st.floats(0.09, 0.125),
+    st.floats(-0.7, 0.7),
+    st.floats(-0.7, 0.7),
+)
+def test_arc_to_lengths_to_arc_round_trip(tx1, ty1, s1, tx2, ty2):
+    arc = np.array([[tx1, ty1, s1], [tx2, ty2, 0.11]])
+    np.testing.assert_allclose(kin.arc_parameters(kin.lengths_from_arc(arc, G), G), arc, atol=1e-14)
