@@ -1,0 +1,248 @@
+"""Test rig for the ik_node / closed-loop tests: one rclpy node in the test process, spun in a thread.
+
+It can stand in for the driver (``plant='echo'``: the measured lengths are the newest commanded lengths,
+a perfect actuator; or ``plant=<array>``: fixed lengths; or raw ``measured_override`` values, e.g. NaN or
+the wrong size), publish setpoints from a function of time, and records every IKStatus, commanded
+TubeLengths and measured TubeLengths it sees, with arrival times.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from helpers.ros_env import REPO, spawn, stop
+
+SetpointFn = Callable[[float], tuple[Sequence[float], Sequence[float]] | None]
+
+
+@dataclass
+class Sample:
+    t: float  # arrival time (time.monotonic)
+    stamp: float
+    values: np.ndarray
+    code: int = -1
+    message: str = ""
+
+
+def node_command(exe: str, *extra: str, gains: str | None = None) -> list[str]:
+    """Installed executable with config/cbha.yaml (+ config/<gains>.yaml) and extra ros args."""
+    from cbha_kinematics.nodes.process_group import find_executable
+
+    files = ["--params-file", str(REPO / "config/cbha.yaml")]
+    if gains:
+        files += ["--params-file", str(REPO / f"config/{gains}.yaml")]
+    args = ["--ros-args", *files]
+    if extra:
+        args += list(extra)
+    return [find_executable(exe), *args]
+
+
+class NodeProcess:
+    """A node executable as a child process with its log; stop() in a finalizer."""
+
+    def __init__(self, exe: str, domain: int, log_dir: Path, *extra: str, gains: str | None = None,
+                 tag: str = "") -> None:
+        self.exe = exe
+        self.log_path = log_dir / f"{exe}{tag}.log"
+        self.proc: subprocess.Popen = spawn(node_command(exe, *extra, gains=gains), domain, self.log_path)
+
+    def log(self) -> str:
+        try:
+            return self.log_path.read_text(errors="replace")
+        except OSError:
+            return ""
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def stop(self, timeout_s: float = 10.0) -> int:
+        return stop(self.proc, timeout_s)
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(10)
+
+
+class Rig:
+    """Fake driver + setpoint source + recorder in the test process (domain from the constructor)."""
+
+    def __init__(self, domain: int, measured_rate_hz: float = 200.0, setpoint_rate_hz: float = 100.0) -> None:
+        os.environ["ROS_DOMAIN_ID"] = str(domain)
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        from cbha_kinematics import topics
+        from cbha_kinematics.nodes.common import STREAM_QOS
+        from cbha_msgs.msg import IKStatus, TrajectorySetpoint, TubeLengths
+
+        self._rclpy = rclpy
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node("ik_test_rig", context=self.context)
+        self.lock = threading.Lock()
+        self.status: list[Sample] = []
+        self.commands: list[Sample] = []
+        self.measured: list[Sample] = []
+        self.plant: str | np.ndarray | None = None
+        self.measured_override: list[float] | None = None
+        self.setpoint_fn: SetpointFn | None = None
+        self.setpoint_stamp_offset_s = 0.0
+        self.setpoint_nan = False
+        self._TubeLengths, self._Setpoint = TubeLengths, TrajectorySetpoint
+        n = self.node
+        self.measured_pub = n.create_publisher(TubeLengths, topics.LENGTH_MEASURED, STREAM_QOS)
+        self.setpoint_pub = n.create_publisher(TrajectorySetpoint, topics.SETPOINT, STREAM_QOS)
+        n.create_subscription(IKStatus, topics.IK_STATUS, self._on_status, STREAM_QOS)
+        n.create_subscription(TubeLengths, topics.LENGTH_SETPOINT, self._on_command, STREAM_QOS)
+        n.create_subscription(TubeLengths, topics.LENGTH_MEASURED, self._on_measured, STREAM_QOS)
+        n.create_timer(1.0 / measured_rate_hz, self._publish_measured)
+        n.create_timer(1.0 / setpoint_rate_hz, self._publish_setpoint)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(n)
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    # --- ROS callbacks --------------------------------------------------------------------------
+    def _spin(self) -> None:
+        try:
+            while self.context.ok():
+                self.executor.spin_once(timeout_sec=0.05)
+        except Exception:  # context shut down under us
+            pass
+
+    @staticmethod
+    def _stamp(msg: Any) -> float:
+        return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+    def _on_status(self, msg: Any) -> None:
+        with self.lock:
+            self.status.append(Sample(time.monotonic(), self._stamp(msg), np.array(msg.task_error),
+                                      int(msg.code), msg.message))
+
+    def _on_command(self, msg: Any) -> None:
+        with self.lock:
+            self.commands.append(Sample(time.monotonic(), self._stamp(msg), np.array(msg.lengths)))
+
+    def _on_measured(self, msg: Any) -> None:
+        with self.lock:
+            self.measured.append(Sample(time.monotonic(), self._stamp(msg), np.array(msg.lengths)))
+
+    def _now_msg_stamp(self, msg: Any, offset_s: float = 0.0) -> None:
+        ns = time.time_ns() + int(offset_s * 1e9)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ns, 1_000_000_000)
+
+    def _publish_measured(self) -> None:
+        msg = self._TubeLengths()
+        if self.measured_override is not None:
+            msg.lengths = [float(v) for v in self.measured_override]
+        elif isinstance(self.plant, str) and self.plant == "echo":
+            with self.lock:
+                last = self.commands[-1].values if self.commands else None
+            if last is None:
+                return
+            msg.lengths = last.tolist()
+        elif isinstance(self.plant, np.ndarray):
+            msg.lengths = self.plant.tolist()
+        else:
+            return
+        self._now_msg_stamp(msg)
+        self.measured_pub.publish(msg)
+
+    def _publish_setpoint(self) -> None:
+        fn = self.setpoint_fn
+        if fn is None:
+            return
+        out = fn(time.monotonic())
+        if out is None:
+            return
+        position, velocity = out
+        msg = self._Setpoint()
+        self._now_msg_stamp(msg, self.setpoint_stamp_offset_s)
+        msg.position.x, msg.position.y, msg.position.z = (float(v) for v in position)
+        msg.velocity.x, msg.velocity.y, msg.velocity.z = (float(v) for v in velocity)
+        if self.setpoint_nan:
+            msg.position.y = math.nan
+        msg.trajectory_name = "test"
+        self.setpoint_pub.publish(msg)
+
+    # --- queries ----------------------------------------------------------------------------------
+    def statuses_since(self, t: float) -> list[Sample]:
+        with self.lock:
+            return [s for s in self.status if s.t >= t]
+
+    def commands_since(self, t: float) -> list[Sample]:
+        with self.lock:
+            return [s for s in self.commands if s.t >= t]
+
+    def last_status(self) -> Sample | None:
+        with self.lock:
+            return self.status[-1] if self.status else None
+
+    def last_command(self) -> np.ndarray | None:
+        with self.lock:
+            return self.commands[-1].values.copy() if self.commands else None
+
+    def wait_status(self, predicate: Callable[[Sample], bool], timeout_s: float, since: float | None = None
+                    ) -> Sample | None:
+        """The first status (after ``since``) satisfying ``predicate``, waiting up to ``timeout_s``."""
+        since = time.monotonic() if since is None else since
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for s in self.statuses_since(since):
+                if predicate(s):
+                    return s
+            time.sleep(0.02)
+        return None
+
+    def static_setpoint(self, position: Sequence[float]) -> None:
+        pos = [float(v) for v in position]
+        self.setpoint_fn = lambda _t: (pos, (0.0, 0.0, 0.0))
+
+    def _call(self, srv_type: Any, name: str, request: Any, timeout_s: float = 10.0) -> Any:
+        client = self.node.create_client(srv_type, name)
+        try:
+            if not client.wait_for_service(timeout_sec=timeout_s):
+                raise AssertionError(f"service {name} not available after {timeout_s} s")
+            future = client.call_async(request)
+            deadline = time.monotonic() + timeout_s
+            while not future.done() and time.monotonic() < deadline:
+                time.sleep(0.01)
+            if not future.done():
+                raise AssertionError(f"no answer from {name} within {timeout_s} s")
+            return future.result()
+        finally:
+            self.node.destroy_client(client)
+
+    def get_parameters(self, node: str, names: Sequence[str]) -> dict[str, Any]:
+        """name -> value of a remote node's parameters (GetParameters service)."""
+        from rcl_interfaces.srv import GetParameters
+        from rclpy.parameter import parameter_value_to_python
+
+        request = GetParameters.Request(names=list(names))
+        result = self._call(GetParameters, f"/{node}/get_parameters", request)
+        return {n: parameter_value_to_python(v) for n, v in zip(names, result.values, strict=True)}
+
+    def set_parameters(self, node: str, values: dict[str, Any]) -> list[tuple[bool, str]]:
+        """SetParameters on a remote node: (successful, reason) per parameter."""
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+
+        params = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
+        request = SetParameters.Request(parameters=params)
+        result = self._call(SetParameters, f"/{node}/set_parameters", request)
+        return [(r.successful, r.reason) for r in result.results]
+
+    def close(self) -> None:
+        self._rclpy.try_shutdown(context=self.context)
+        self._thread.join(timeout=5)

@@ -1,0 +1,325 @@
+"""ik_node as a real process over Fast DDS: parameters from config/, hold/stale/absent logic, bad input.
+
+The test process stands in for the driver (helpers.ik_rig.Rig: an 'echo' plant whose measured lengths are
+the newest command, or fixed lengths, or raw bad arrays) and for the trajectory (setpoints as a function
+of time). Truth comes from outside the node: the raw YAML files, the FK of the commanded lengths vs the
+target, the limits of the tubes, the exact measured lengths.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+import yaml
+from helpers.ik_rig import NodeProcess, Rig
+from helpers.ros_env import REPO
+
+from cbha_kinematics.geometry import ManipulatorGeometry
+from cbha_kinematics.kinematics import tip_pose
+from cbha_kinematics.status import IKStatusCode as C
+
+pytestmark = pytest.mark.ros
+
+GEOMETRY = ManipulatorGeometry.default()
+LOWER, UPPER = GEOMETRY.lower, GEOMETRY.upper
+# A bent, in-limit configuration (not the home pose), and a reachable target of another one.
+L_BENT = np.array([0.100, 0.112, 0.108, 0.104, 0.115, 0.099])
+L_TARGET = np.array([0.111, 0.101, 0.106, 0.109, 0.098, 0.113])
+TARGET = tip_pose(L_TARGET, GEOMETRY)[2:]
+
+
+@pytest.fixture
+def ros(request, tmp_path):
+    """(rig, start_ik) on a domain of this file's range 20..29; every child killed at the end."""
+    domain = DOMAINS[request.node.originalname]
+    rig = Rig(domain)
+    procs: list[NodeProcess] = []
+
+    def start_ik(*extra: str, gains: str | None = None) -> NodeProcess:
+        proc = NodeProcess("ik_node", domain, tmp_path, *extra, gains=gains, tag=f"_{len(procs)}")
+        procs.append(proc)
+        return proc
+
+    yield rig, start_ik
+    rig.setpoint_fn = None
+    rig.plant = None
+    for proc in procs:
+        proc.stop()
+    rig.close()
+
+
+DOMAINS = {
+    "test_parameters_come_from_config_files_and_change_only_when_valid": 20,
+    "test_absent_setpoint_waits_and_holds_the_measured_lengths": 21,
+    "test_static_target_is_reached_inside_the_limits": 22,
+    "test_stale_setpoint_decelerates_then_holds_and_fresh_ones_resume": 23,
+    "test_nan_and_wrong_sized_measurements_are_rejected_and_the_command_held": 24,
+    "test_non_finite_setpoint_is_rejected_and_the_command_held": 25,
+    "test_unreachable_target_is_reported_and_commands_stay_inside_the_limits": 26,
+    "test_lost_feedback_holds_the_command": 27,
+    "test_restart_resumes_from_the_measured_lengths_without_a_jump": 28,
+}
+
+
+def codes(samples) -> set[int]:
+    return {s.code for s in samples}
+
+
+def assert_alive(proc: NodeProcess) -> None:
+    assert proc.alive(), f"ik_node died (exit {proc.proc.returncode}):\n{proc.log()}"
+
+
+def wait_code(rig: Rig, proc: NodeProcess, code: int, timeout_s: float = 10.0, since: float | None = None):
+    got = rig.wait_status(lambda s: s.code == code, timeout_s, since)
+    last = rig.last_status()
+    assert got is not None, (f"no {C(code).name} status within {timeout_s} s; last: "
+                             f"{last and (C(last.code).name, last.message)}\n{proc.log()[-3000:]}")
+    return got
+
+
+def within_limits(commands) -> bool:
+    arr = np.array([c.values for c in commands])
+    return bool(np.all(np.isfinite(arr)) and np.all(arr >= LOWER - 1e-12) and np.all(arr <= UPPER + 1e-12))
+
+
+def test_parameters_come_from_config_files_and_change_only_when_valid(ros):
+    rig, start_ik = ros
+    proc = start_ik(gains="paper_gains")
+    rig.plant = L_BENT
+    wait_code(rig, proc, C.WAITING_FOR_SETPOINT, 20)
+    base = yaml.safe_load((REPO / "config/cbha.yaml").read_text())["ik_node"]["ros__parameters"]["ik"]
+    paper = yaml.safe_load((REPO / "config/paper_gains.yaml").read_text())["ik_node"]["ros__parameters"]["ik"]
+    names = ["ik.gains", "ik.joint_weights", "ik.rate_hz", "ik.max_tube_rate_m_s", "ik.task",
+             "ik.joint_limit_avoidance", "setpoint_timeout_s", "geometry.tube_length_max_m"]
+    got = rig.get_parameters("ik_node", names)
+    assert got["ik.gains"] == pytest.approx(paper["gains"])  # preset wins over cbha.yaml
+    assert got["ik.joint_weights"] == pytest.approx(paper["joint_weights"])
+    assert got["ik.joint_limit_avoidance"] is paper["joint_limit_avoidance"]
+    assert got["ik.rate_hz"] == pytest.approx(base["rate_hz"])  # not in the preset: cbha.yaml's value
+    assert got["ik.max_tube_rate_m_s"] == pytest.approx(base["max_tube_rate_m_s"])
+    assert got["ik.task"] == paper["task"]
+    assert got["geometry.tube_length_max_m"] == pytest.approx(0.125)
+
+    # Valid run-time change of K and W: accepted and read back.
+    new_k = [0.0, 0.0, 20.0, 20.0, 5.0]
+    new_w = [1.0, 2.0, 1.0, 1.0, 1.0, 0.5]
+    result = rig.set_parameters("ik_node", {"ik.gains": new_k, "ik.joint_weights": new_w})
+    assert result == [(True, ""), (True, "")]
+    got = rig.get_parameters("ik_node", ["ik.gains", "ik.joint_weights"])
+    assert got == {"ik.gains": pytest.approx(new_k), "ik.joint_weights": pytest.approx(new_w)}
+    # Invalid changes: rejected with a reason, values unchanged.
+    for bad in ({"ik.gains": [1.0, 1.0, 10.0, 10.0]}, {"ik.gains": [1.0, 1.0, -10.0, 10.0, 1.0]},
+                {"ik.joint_weights": [1.0, 1.0, 0.0, 1.0, 1.0, 1.0]}, {"ik.joint_weights": [1.0] * 5},
+                {"ik.task": "wiggle"}, {"feedback": "psychic"}, {"ik.rate_hz": 0.0}):
+        (ok, reason), = rig.set_parameters("ik_node", bad)
+        assert not ok, f"{bad} was accepted"
+        assert reason, f"{bad} rejected without a reason"
+    got = rig.get_parameters("ik_node", ["ik.gains", "ik.joint_weights", "ik.task", "ik.rate_hz"])
+    assert got["ik.gains"] == pytest.approx(new_k) and got["ik.joint_weights"] == pytest.approx(new_w)
+    assert got["ik.task"] == paper["task"] and got["ik.rate_hz"] == pytest.approx(base["rate_hz"])
+    time.sleep(0.3)
+    assert_alive(proc)
+    assert rig.last_status().code == C.WAITING_FOR_SETPOINT
+
+
+def test_absent_setpoint_waits_and_holds_the_measured_lengths(ros):
+    rig, start_ik = ros
+    rig.plant = L_BENT
+    proc = start_ik()
+    wait_code(rig, proc, C.WAITING_FOR_SETPOINT, 20)
+    t = time.monotonic()
+    time.sleep(0.5)
+    commands = rig.commands_since(t)
+    assert len(commands) > 20
+    # The command is exactly the measured (bent) lengths: no jump to a home pose, no drift.
+    assert np.max(np.abs(np.array([c.values for c in commands]) - L_BENT)) < 1e-12
+    assert codes(rig.statuses_since(t)) == {C.WAITING_FOR_SETPOINT}
+    assert "no setpoint" in rig.last_status().message
+    assert_alive(proc)
+
+
+def test_static_target_is_reached_inside_the_limits(ros):
+    rig, start_ik = ros
+    rig.plant = "echo"
+    rig.measured_override = L_BENT.tolist()  # first measurement: the bent pose, then echo the command
+    proc = start_ik()
+    wait_code(rig, proc, C.WAITING_FOR_SETPOINT, 20)
+    rig.measured_override = None
+    t = time.monotonic()
+    rig.static_setpoint(TARGET)
+    ok = rig.wait_status(lambda s: s.code == C.OK and np.linalg.norm(s.values[2:]) < 1e-5, 5.0, t)
+    assert ok is not None, f"target not reached; last {rig.last_status()}\n{proc.log()[-2000:]}"
+    time.sleep(0.3)
+    reached = tip_pose(rig.last_command(), GEOMETRY)[2:]
+    assert np.linalg.norm(reached - TARGET) < 2e-5  # FK of the command puts the tip on the target
+    assert within_limits(rig.commands_since(t))
+    assert_alive(proc)
+
+
+def test_stale_setpoint_decelerates_then_holds_and_fresh_ones_resume(ros):
+    rig, start_ik = ros
+    rig.plant = "echo"
+    rig.measured_override = L_BENT.tolist()
+    proc = start_ik("-p", "setpoint_timeout_s:=0.2", "-p", "stop_ramp_s:=0.1")
+    wait_code(rig, proc, C.WAITING_FOR_SETPOINT, 20)
+    rig.measured_override = None
+    start = tip_pose(L_BENT, GEOMETRY)[2:]
+    velocity = np.array([0.02, -0.01, 0.0])
+    t0 = time.monotonic()
+    rig.setpoint_fn = lambda t: (start + velocity * (t - t0), velocity)  # a steady 22 mm/s line
+    wait_code(rig, proc, C.OK, 5.0, t0)
+    time.sleep(1.0)
+    moving = rig.commands_since(time.monotonic() - 0.3)
+    step_moving = np.max(np.abs(np.diff([c.values for c in moving], axis=0)))
+    assert step_moving > 1e-6  # it was moving
+    t_cut = time.monotonic()
+    rig.setpoint_fn = None  # the trajectory goes silent
+    stale = wait_code(rig, proc, C.STALE_SETPOINT, 2.0, t_cut)
+    assert stale.t - t_cut < 0.2 + 0.3, "stale detection far later than the timeout"
+    assert "old" in stale.message and "timeout" in stale.message
+    time.sleep(0.6)
+    after = rig.commands_since(stale.t)
+    steps = np.abs(np.diff([c.values for c in after], axis=0))
+    assert np.max(steps) <= step_moving + 1e-9  # decelerates: never a bigger step than while moving
+    held = rig.commands_since(time.monotonic() - 0.25)
+    assert np.ptp(np.array([c.values for c in held]), axis=0).max() == 0.0  # then holds exactly
+    assert codes(rig.statuses_since(stale.t + 0.05)) == {C.STALE_SETPOINT}
+
+    # Setpoints stamped 1 s in the past are stale too (age by header stamp, not arrival).
+    rig.setpoint_stamp_offset_s = -1.0
+    rig.static_setpoint(start)
+    time.sleep(0.5)
+    assert rig.last_status().code == C.STALE_SETPOINT
+    # Fresh setpoints resume tracking.
+    rig.setpoint_stamp_offset_s = 0.0
+    wait_code(rig, proc, C.OK, 2.0, time.monotonic())
+    assert within_limits(rig.commands_since(t0))
+    assert_alive(proc)
+
+
+def test_nan_and_wrong_sized_measurements_are_rejected_and_the_command_held(ros):
+    rig, start_ik = ros
+    rig.plant = "echo"
+    rig.measured_override = L_BENT.tolist()
+    proc = start_ik()
+    wait_code(rig, proc, C.WAITING_FOR_SETPOINT, 20)
+    rig.measured_override = None
+    rig.static_setpoint(TARGET)
+    wait_code(rig, proc, C.OK, 5.0)
+    for bad, words in (([math.nan, *L_BENT[1:]], "not finite"), ([math.inf, *L_BENT[1:]], "not finite"),
+                       (L_BENT[:5].tolist(), "expected 6"), ([*L_BENT, 0.1], "expected 6")):
+        t = time.monotonic()
+        rig.measured_override = bad
+        got = wait_code(rig, proc, C.INVALID_INPUT, 3.0, t)
+        assert words in got.message, got.message
+        assert "measured" in got.message
+        time.sleep(0.3)
+        held = rig.commands_since(got.t + 0.15)
+        assert held and within_limits(held)
+        assert np.ptp(np.array([c.values for c in held]), axis=0).max() == 0.0
+        rig.measured_override = None  # valid again: tracking resumes
+        wait_code(rig, proc, C.OK, 3.0, time.monotonic())
+    log = proc.log()
+    assert "rejected /cbha/tube_lengths/measured" in log and "not finite" in log and "expected 6" in log
+    assert_alive(proc)
+
+
+def test_non_finite_setpoint_is_rejected_and_the_command_held(ros):
+    rig, start_ik = ros
+    rig.plant = "echo"
+    rig.measured_override = L_BENT.tolist()
+    proc = start_ik()
+    wait_code(rig, proc, C.WAITING_FOR_SETPOINT, 20)
+    rig.measured_override = None
+    rig.static_setpoint(TARGET)
+    wait_code(rig, proc, C.OK, 5.0)
+    t = time.monotonic()
+    rig.setpoint_nan = True
+    got = wait_code(rig, proc, C.INVALID_INPUT, 3.0, t)
+    assert "setpoint position.y is not finite" in got.message
+    time.sleep(0.4)
+    held = rig.commands_since(got.t + 0.15)
+    assert held and within_limits(held)
+    assert np.ptp(np.array([c.values for c in held]), axis=0).max() == 0.0
+    rig.setpoint_nan = False
+    wait_code(rig, proc, C.OK, 3.0, time.monotonic())
+    assert "rejected /cbha/setpoint: setpoint position.y is not finite" in proc.log()
+    assert_alive(proc)
+
+
+@pytest.mark.parametrize("target", [(0.0, 0.0, 0.40), (0.30, -0.05, 0.10)])
+def test_unreachable_target_is_reported_and_commands_stay_inside_the_limits(ros, target):
+    rig, start_ik = ros
+    rig.plant = "echo"
+    proc = start_ik()
+    rig.measured_override = L_BENT.tolist()
+    wait_code(rig, proc, C.WAITING_FOR_SETPOINT, 20)
+    rig.measured_override = None
+    t = time.monotonic()
+    rig.static_setpoint(target)
+    got = wait_code(rig, proc, C.UNREACHABLE, 5.0, t)
+    assert "unreachable" in got.message
+    time.sleep(1.0)
+    commands = rig.commands_since(t)
+    assert within_limits(commands)
+    final = tip_pose(rig.last_command(), GEOMETRY)[2:]
+    start = tip_pose(L_BENT, GEOMETRY)[2:]
+    # It converged towards the target (closest reachable point), not away and not beyond the limits.
+    assert np.linalg.norm(final - np.array(target)) < np.linalg.norm(start - np.array(target))
+    last = rig.last_status()
+    assert last.code == C.UNREACHABLE and np.linalg.norm(last.values[2:]) > 0.01
+    assert_alive(proc)
+
+
+def test_lost_feedback_holds_the_command(ros):
+    rig, start_ik = ros
+    rig.plant = "echo"
+    rig.measured_override = L_BENT.tolist()
+    proc = start_ik("-p", "feedback_timeout_s:=0.1")
+    wait_code(rig, proc, C.WAITING_FOR_SETPOINT, 20)
+    rig.measured_override = None
+    rig.static_setpoint(TARGET)
+    wait_code(rig, proc, C.OK, 5.0)
+    t = time.monotonic()
+    rig.plant = None  # the driver goes silent
+    got = wait_code(rig, proc, C.NO_FEEDBACK, 2.0, t)
+    assert "measured tube lengths" in got.message and "old" in got.message
+    time.sleep(0.4)
+    held = rig.commands_since(got.t + 0.02)
+    assert held and np.ptp(np.array([c.values for c in held]), axis=0).max() == 0.0
+    rig.plant = "echo"
+    wait_code(rig, proc, C.OK, 3.0, time.monotonic())
+    assert_alive(proc)
+
+
+def test_restart_resumes_from_the_measured_lengths_without_a_jump(ros):
+    rig, start_ik = ros
+    rig.plant = "echo"
+    rig.measured_override = L_BENT.tolist()
+    first = start_ik()
+    wait_code(rig, first, C.WAITING_FOR_SETPOINT, 20)
+    rig.measured_override = None
+    start = tip_pose(L_BENT, GEOMETRY)[2:]
+    velocity = np.array([-0.015, 0.015, 0.0])
+    t0 = time.monotonic()
+    rig.setpoint_fn = lambda t: (start + velocity * min(t - t0, 1.5), velocity * (t - t0 < 1.5))
+    wait_code(rig, first, C.OK, 5.0, t0)
+    time.sleep(0.8)  # mid-motion
+    first.kill()  # SIGKILL: no goodbye
+    time.sleep(0.3)
+    measured_at_restart = rig.last_command()  # the echo plant holds the last command it got
+    t_restart = time.monotonic()
+    second = start_ik()
+    wait_code(rig, second, C.OK, 20, t_restart)
+    commands = rig.commands_since(t_restart)
+    # The new process's first command is the measured lengths (clipped to the limits, which they are in).
+    assert np.max(np.abs(commands[0].values - measured_at_restart)) < 1e-12
+    steps = np.max(np.abs(np.diff([c.values for c in commands[:50]], axis=0)), axis=1)
+    max_rate = rig.get_parameters("ik_node", ["ik.max_tube_rate_m_s"])["ik.max_tube_rate_m_s"]
+    period = 1.0 / rig.get_parameters("ik_node", ["ik.rate_hz"])["ik.rate_hz"]
+    assert steps.max() <= max_rate * period * 5.0 + 1e-9  # bounded by the rate limit: no jump
+    assert "initialised from the measured lengths" in second.log()
+    assert_alive(second)
