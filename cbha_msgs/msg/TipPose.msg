@@ -5,7 +5,9 @@ std_msgs/Header header
 # Frame attached to the tip (end plate of the last segment).
 string child_frame_id
 
-# Tilt of the tip z axis a = (a_x, a_y, a_z) [rad]: theta_x = atan2(-a_y, a_z), theta_y = atan2(a_x, a_z).
+# Tilt vector of the tip z axis a = (a_x, a_y, a_z) [rad] (docs/kinematics.md, eq. 4):
+# (theta_x, theta_y) = phi * (a_x, a_y) / sqrt(a_x^2 + a_y^2), phi = angle between a and the base z axis;
+# for one segment theta_x = kappa*s*cos(beta), theta_y = kappa*s*sin(beta).
 float64 theta_x
 float64 theta_y
 # Tip position [m].

@@ -6,7 +6,8 @@ std_msgs/Header header
 geometry_msgs/Point position
 geometry_msgs/Vector3 velocity
 
-# Optional desired tilt (used by the 5-DOF task only when has_tilt is true) [rad] and rate [rad/s].
+# Optional desired tilt vector, as in TipPose (used by the 5-DOF task only when has_tilt is true) [rad],
+# and its rate [rad/s].
 bool has_tilt
 float64 theta_x
 float64 theta_y
