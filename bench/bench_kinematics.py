@@ -32,13 +32,15 @@ CLOCK = time.process_time  # CPU time of this process: robust when teammates loa
 
 
 def best_time(fn, n: int, repeats: int = 5) -> float:
-    """Best-of-repeats mean seconds per call, by CLOCK (process CPU time unless --wall)."""
+    """Mean seconds per call over the best of ``4·repeats`` short batches (n/4 calls each), by CLOCK
+    (process CPU time unless --wall): short batches catch the quiet moments of a shared machine."""
     best = math.inf
-    for _ in range(repeats):
+    per = max(n // 4, 1)
+    for _ in range(4 * repeats):
         t0 = CLOCK()
-        for _ in range(n):
+        for _ in range(per):
             fn()
-        best = min(best, (CLOCK() - t0) / n)
+        best = min(best, (CLOCK() - t0) / per)
     return best
 
 

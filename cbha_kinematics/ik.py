@@ -34,6 +34,7 @@ from .kinematics import compiled, lengths_from_arc, pose_jacobian_floats, pose_j
 from .status import IKStatusCode
 
 TASKS = ("position", "pose")
+_SHAPE5 = (5,)
 
 
 @dataclass(frozen=True)
@@ -170,6 +171,38 @@ def _solve_sym3(a, b, c, d, e, f, r0, r1, r2) -> tuple[float, float, float]:
             (A02 * r0 + A12 * r1 + A22 * r2) * idet)  # fmt: skip
 
 
+def _cholesky_solve(A: list[list[float]], lam2: float, r: Sequence[float]) -> list[float]:
+    """(A + λ²I)⁻¹ r for a small symmetric positive (semi-)definite A, by Cholesky in plain floats."""
+    m = len(A)
+    L = [[0.0] * m for _ in range(m)]
+    for i in range(m):
+        Li = L[i]
+        Ai = A[i]
+        for j in range(i + 1):
+            Lj = L[j]
+            acc = Ai[j] + (lam2 if i == j else 0.0)
+            for k in range(j):
+                acc -= Li[k] * Lj[k]
+            if i == j:
+                Li[i] = math.sqrt(acc) if acc > 1e-300 else 1e-150
+            else:
+                Li[j] = acc / Lj[j]
+    z = [0.0] * m
+    for i in range(m):
+        acc = r[i]
+        Li = L[i]
+        for k in range(i):
+            acc -= Li[k] * z[k]
+        z[i] = acc / Li[i]
+    y = [0.0] * m
+    for i in range(m - 1, -1, -1):
+        acc = z[i]
+        for k in range(i + 1, m):
+            acc -= L[k][i] * y[k]
+        y[i] = acc / L[i][i]
+    return y
+
+
 def _damping(smin2: float, eps: float, lam_max: float) -> float:
     """λ² of the damped least squares from σ_min² (Maciejewski & Klein 1988 / Nakamura 1986)."""
     smin = math.sqrt(smin2) if smin2 > 0.0 else 0.0
@@ -227,6 +260,7 @@ class ResolvedRateIK:
         self._no_flags = np.zeros(n, dtype=bool)
         self._no_flags.flags.writeable = False
         self._zeros = (0.0,) * n
+        self._shape = (n,)
         self._fk = pose_jacobian_function(self._cg)
         self._eps2 = self.config.singular_value_threshold**2
 
@@ -266,19 +300,29 @@ class ResolvedRateIK:
         'position' task the tilt entries of x_desired / xdot_desired are ignored and may be NaN.
         """
         n = self._n
-        cfg = self.config
         position_task = self._position_task
-        l = self._checked(lengths, n, "lengths", False)  # noqa: E741
-        if min(l) <= 0.0:
-            i = min(range(n), key=l.__getitem__)
-            raise ValueError(f"lengths: {tube_label(i)} must be > 0 m, got {l[i]}")
-        xd = self._checked(x_desired, 5, "x_desired", position_task)
-        vd = self._checked(xdot_desired, 5, "xdot_desired", position_task)
+        # fast path: 1-D float arrays of the right size, all finite (x − x == 0 fails for NaN and inf)
+        nd = np.ndarray
+        if (
+            type(lengths) is nd and type(x_desired) is nd and type(xdot_desired) is nd
+            and lengths.shape == self._shape and x_desired.shape == _SHAPE5 and xdot_desired.shape == _SHAPE5
+        ):  # fmt: skip
+            l = lengths.tolist()  # noqa: E741
+            xd = x_desired.tolist()
+            vd = xdot_desired.tolist()
+            tl = sum(l)
+            tx = sum(xd) + sum(vd)
+            if tl - tl != 0.0 or tx - tx != 0.0 or min(l) <= 0.0:
+                # NaN/inf somewhere (allowed only as NaN tilt of the position task) or a length <= 0
+                l, xd, vd = self._check_slow(lengths, x_desired, xdot_desired)  # noqa: E741
+        else:
+            l, xd, vd = self._check_slow(lengths, x_desired, xdot_desired)  # noqa: E741
         dt = float(dt_s)
         if not (dt > 0.0 and dt < math.inf):
             raise ValueError(f"dt_s must be a finite number > 0, got {dt_s!r}")
         if position_task:
             return self._step_position(l, xd, vd, dt)
+        cfg = self.config
         chi, J = pose_jacobian_floats(self._cg, l, not position_task)
         err = [xd[0] - chi[0], xd[1] - chi[1], xd[2] - chi[2], xd[3] - chi[3], xd[4] - chi[4]]
         K = cfg.gains
@@ -310,8 +354,10 @@ class ResolvedRateIK:
             J0, J1, J2 = Jr
             rates = [l0[i] + winv[i] * (J0[i] * y0 + J1[i] * y1 + J2[i] * y2) for i in range(n)]
         else:
-            rates = [l0[i] + winv[i] * sum([Jrow[i] * yr for Jrow, yr in zip(Jr, y, strict=True)])
-                     for i in range(n)]  # fmt: skip
+            y0, y1, y2, y3, y4 = y
+            J0, J1, J2, J3, J4 = Jr
+            rates = [q + w * (a0 * y0 + a1 * y1 + a2 * y2 + a3 * y3 + a4 * y4)
+                     for q, w, a0, a1, a2, a3, a4 in zip(l0, winv, J0, J1, J2, J3, J4)]  # noqa: B905  # fmt: skip
         rmax = cfg.max_tube_rate_m_s
         peak = max(max(rates), -min(rates))
         scale = rmax / peak if peak > rmax else 1.0
@@ -467,17 +513,16 @@ class ResolvedRateIK:
         return IKStep(arr[:n], arr[n : 2 * n], arr[2 * n :], pos_err, cond, manip, lam, flags[:n], flags[n:],
                       scale, code, message)  # fmt: skip
 
-    def _checked(self, x: Any, size: int, name: str, nan_tilt: bool) -> list[float]:
-        """Fast input check -> list of floats (NaN allowed in entries 0-1 when ``nan_tilt``)."""
-        vals = x.tolist() if isinstance(x, np.ndarray) and x.ndim == 1 else None
-        if vals is None or len(vals) != size:
-            return _as_list(x, size, name, (0, 1) if nan_tilt else ())
-        tot = sum(vals[2:]) if nan_tilt else sum(vals)
-        if tot - tot != 0.0:  # NaN or inf somewhere
-            return _as_list(x, size, name, (0, 1) if nan_tilt else ())
-        if nan_tilt and not (math.isfinite(vals[0]) and math.isfinite(vals[1])):
-            return _as_list(x, size, name, (0, 1))
-        return vals
+    def _check_slow(self, lengths: Any, x_desired: Any, xdot_desired: Any):
+        """Full input check with messages naming the input (NaN tilt allowed for the position task)."""
+        n = self._n
+        nan_ok = (0, 1) if self._position_task else ()
+        l = _as_list(lengths, n, "lengths")  # noqa: E741
+        for i, v in enumerate(l):
+            if v <= 0.0:
+                raise ValueError(f"lengths: {tube_label(i)} must be > 0 m, got {v}")
+        xd = _as_list(x_desired, 5, "x_desired", nan_ok)
+        return l, xd, _as_list(xdot_desired, 5, "xdot_desired", nan_ok)
 
     def _active_set(self, Jr, winv, l0, v, l, rates, dt):  # noqa: E741
         """Fix tubes that would leave the limits on their bound and re-solve the task with the others."""
@@ -534,8 +579,10 @@ class ResolvedRateIK:
                 lam2 = 1e-18
             y = _solve_sym3(a + lam2, b, c, d + lam2, e, f + lam2, r[0], r[1], r[2])
             return y, lmax, lmin, lam2
-        Jf = np.array(Jr)[:, free]
-        Wf = np.array(winv)[free]
+        Jf = np.array(Jr)
+        Wf = np.array(winv)
+        if len(free) != self._n:
+            Jf, Wf = Jf[:, free], Wf[free]
         A = (Jf * Wf) @ Jf.T
         ev = np.linalg.eigvalsh(A)
         lmax, lmin = float(ev[-1]), float(ev[0])
@@ -543,8 +590,7 @@ class ResolvedRateIK:
         lam2 = _damping(lmin, cfg.singular_value_threshold, cfg.damping_max)
         if lam2 == 0.0 and lmin <= 1e-300:
             lam2 = 1e-18
-        y = np.linalg.solve(A + lam2 * np.eye(A.shape[0]), np.array(r))
-        return y.tolist(), lmax, lmin, lam2
+        return _cholesky_solve(A.tolist(), lam2, r), lmax, lmin, lam2
 
 
 # ----------------------------------------------------------------------------------------------------
