@@ -194,7 +194,7 @@ def main() -> int:
         CLOCK = time.perf_counter
     print(
         f"timing clock: {'wall (perf_counter)' if args.wall else 'process CPU time (process_time)'}, "
-        "best of 5"
+        "best of 20 short batches"
     )
     g = ManipulatorGeometry.default()
     print(f"geometry: r = {g.tube_circle_radius_m[0] * 1e3:.1f} mm, tubes {g.lower[0] * 1e3:.0f}-"
