@@ -283,7 +283,7 @@ class Run:
             overrides.setdefault("autostart", False)
         if name == "driver_node":
             overrides.setdefault("driver.autostart", True)
-        argv = [find_executable(name), *ros_args(self.files, overrides)]
+        argv = [find_executable(name), *ros_args(self.files, overrides, node=name)]
         return ChildProcess(name, argv, self.log_dir / f"{name}.log", child_environment(self.domain_id))
 
     def start(self, names: tuple[str, ...]) -> None:

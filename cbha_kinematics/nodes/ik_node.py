@@ -16,6 +16,7 @@ IKConfig / LoopSettings first: an invalid set is rejected with the reason, the r
 from __future__ import annotations
 
 import math
+import os
 import time
 from typing import Any
 
@@ -64,6 +65,8 @@ LOOP_PARAMETERS = [
     ParameterSpec("correction_limit_m", 0.005, "hybrid: bound of the outer correction [m]", 0.0, 0.1),
 ]
 NODE_PARAMETERS = [
+    ParameterSpec("realtime_priority", 0, "SCHED_FIFO priority of the cycle thread (1..99, needs "
+                  "CAP_SYS_NICE); 0 = normal scheduling", 0, 99, True),
     ParameterSpec("diagnostics_period_s", 1.0, "period of the /diagnostics status [s]", 0.05, 60.0),
     ParameterSpec("log_throttle_s", 1.0, "minimum period between repeated log lines of one kind [s]",
                   0.01, 3600.0),
@@ -147,6 +150,7 @@ class IkNode(Node):
         self.compute_max_s = 0.0
         self._compute_sum_s = 0.0
         self._log_times: dict[str, float] = {}
+        self.realtime = self._set_realtime(int(self.params["realtime_priority"]))
         self.timer = self.create_timer(settings.period_s, self.on_timer)
         self.create_timer(float(self.params["diagnostics_period_s"]), self.publish_diagnostics)
         self.get_logger().info(
@@ -155,6 +159,19 @@ class IkNode(Node):
             f"W {list(ik_config.joint_weights)}, K {list(ik_config.gains)}, feedback {settings.feedback}, "
             f"lead {settings.lead_time_s:g} s"
         )
+
+    def _set_realtime(self, priority: int) -> str:
+        """SCHED_FIFO for this (the executor's) thread, or a logged reason why not."""
+        if priority <= 0:
+            return "normal scheduling"
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        except (OSError, AttributeError) as exc:
+            self.get_logger().warning(f"realtime_priority {priority}: SCHED_FIFO refused ({exc}); "
+                                      "running with normal scheduling")
+            return f"normal scheduling (SCHED_FIFO refused: {exc})"
+        self.get_logger().info(f"cycle thread runs SCHED_FIFO priority {priority}")
+        return f"SCHED_FIFO {priority}"
 
     # --- parameters -------------------------------------------------------------------------------
     @staticmethod

@@ -192,14 +192,20 @@ def child_environment(domain_id: int | None = None, base: Mapping[str, str] | No
     return env
 
 
-def ros_args(params_files: Sequence[str | os.PathLike[str]], overrides: Mapping[str, object] | None = None
-             ) -> list[str]:
-    """``--ros-args --params-file F ... -p name:=value ...`` (later files win, -p wins over files)."""
+def ros_args(params_files: Sequence[str | os.PathLike[str]], overrides: Mapping[str, object] | None = None,
+             node: str | None = None) -> list[str]:
+    """``--ros-args --params-file F ... -p [node:]name:=value ...`` (later files win).
+
+    Give ``node``: a plain ``-p name:=value`` is a ``/**`` override, and rclpy lets a node-specific
+    section of a params file (``ik_node: ros__parameters: ...``) win over it; ``-p node:name:=value``
+    wins over both.
+    """
     args = ["--ros-args"]
     for path in params_files:
         args += ["--params-file", str(path)]
+    prefix = f"{node}:" if node else ""
     for name, value in (overrides or {}).items():
-        args += ["-p", f"{name}:={_param_text(value)}"]
+        args += ["-p", f"{prefix}{name}:={_param_text(value)}"]
     return args
 
 
