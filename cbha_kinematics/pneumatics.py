@@ -61,6 +61,11 @@ class DriverStatus(IntEnum):
     SUPPLY_LOSS = 8  # supply pressure below the minimum: chambers vent, tubes go to l_min
 
 
+def _clip(x: np.ndarray | float, lo: np.ndarray | float, hi: np.ndarray | float) -> np.ndarray:
+    """np.clip without its Python-level overhead (the 1 kHz loop calls this ~10 times per substep)."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
 # --- configuration ---------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class PneumaticsConfig:
@@ -179,6 +184,9 @@ class Faults:
         return self
 
 
+_NO_FAULTS = Faults()
+
+
 # --- static model --------------------------------------------------------------------------------
 class StaticTubeModel:
     """Rest length of a tube as a function of chamber gauge pressure, and its inverse (module docstring)."""
@@ -202,7 +210,7 @@ class StaticTubeModel:
 
     def pressure_for_length(self, length_m: np.ndarray | float) -> np.ndarray:
         """Inverse model p(l) = k·l·(l − l_min)/V(l) [Pa]; l is clipped to [l_min, l_max]."""
-        length = np.clip(np.asarray(length_m, dtype=float), self.l_min, self.l_max)
+        length = _clip(np.asarray(length_m, dtype=float), self.l_min, self.l_max)
         return self.stiffness * length * (length - self.l_min) / self.volume(length)
 
     def rest_length(self, pressure_pa: np.ndarray | float) -> np.ndarray:
@@ -223,7 +231,7 @@ class TubeBank:
         self.config = config
         self.static = static
         n = config.tube_count
-        lengths = np.clip(np.asarray(initial_lengths, dtype=float), config.length_min_m, config.length_max_m)
+        lengths = _clip(np.asarray(initial_lengths, dtype=float), config.length_min_m, config.length_max_m)
         self.pressure = static.pressure_for_length(lengths)
         self.length = static.rest_length(self.pressure)
         self.supply = float(config.supply_pressure_pa)
@@ -245,14 +253,14 @@ class TubeBank:
         self.supply += self._alpha_supply * (supply_goal - self.supply)
         self._delay.append(np.asarray(commanded_pa, dtype=float).copy())
         delayed = self._delay[0]
-        self.regulator_target = np.clip(delayed, 0.0, self.supply)
-        change = np.clip(self._alpha * (self.regulator_target - self.pressure), -self._max_step_pa,
+        self.regulator_target = _clip(delayed, 0.0, self.supply)
+        change = _clip(self._alpha * (self.regulator_target - self.pressure), -self._max_step_pa,
                          self._max_step_pa)
         self.pressure = self.pressure + change
         if faults.leak_tube >= 0:
             self.pressure[faults.leak_tube] *= math.exp(-faults.leak_rate_per_s * c.substep_s)
         # A chamber above the supply flows back through the regulator: never above supply, never below 0.
-        self.pressure = np.clip(self.pressure, 0.0, self.supply)
+        self.pressure = _clip(self.pressure, 0.0, self.supply)
         rest = self.static.rest_length(self.pressure)
         self.length = self.length + self._alpha_mech * (rest - self.length)
 
@@ -344,7 +352,7 @@ class PneumaticDriver:
         self.faults = (faults or Faults()).validated(n)
         self.time_s = 0.0
         self.mode = "track"  # "track" (inner loop), "hold" (commands frozen), "vent" (commands 0)
-        self.setpoint = np.clip(initial, c.length_min_m, c.length_max_m)
+        self.setpoint = _clip(initial, c.length_min_m, c.length_max_m)
         self.setpoint_time_s: float | None = None  # model time of the newest setpoint (None: none yet)
         self._setpoint_stamp_s: float | None = None
         self._interval_s = c.max_extrapolation_s
@@ -374,6 +382,7 @@ class PneumaticDriver:
         self._alpha_leak = 1.0 - math.exp(-c.substep_s / c.leak_detect_tau_s)
         self._rate_raw = np.zeros(n)
         self._carry_s = 0.0
+        self._lead1, self._lead2 = c.effective_lead_s, c.effective_lead2_s2
 
     # -- inputs --
     def _check_array(self, values: Sequence[float] | np.ndarray, what: str) -> np.ndarray:
@@ -400,7 +409,7 @@ class PneumaticDriver:
         except ValueError:
             self.invalid_count += 1
             raise
-        applied = np.clip(requested, c.length_min_m, c.length_max_m)
+        applied = _clip(requested, c.length_min_m, c.length_max_m)
         result = SetpointResult(applied, requested < c.length_min_m, requested > c.length_max_m)
         now = self.time_s
         if self.setpoint_time_s is not None:
@@ -409,7 +418,7 @@ class PneumaticDriver:
             if stamp_s is not None and previous_stamp is not None and 1e-4 < stamp_s - previous_stamp < 1.0:
                 dt = stamp_s - previous_stamp
             if 1e-4 < dt < c.setpoint_timeout_s:
-                self._rate_raw = np.clip((applied - self.setpoint) / dt, -c.max_setpoint_rate_m_s,
+                self._rate_raw = _clip((applied - self.setpoint) / dt, -c.max_setpoint_rate_m_s,
                                          c.max_setpoint_rate_m_s)
                 self._interval_s = min(1.5 * dt, c.max_extrapolation_s)
                 self._setpoint_dt = dt
@@ -434,7 +443,7 @@ class PneumaticDriver:
             raise ValueError(f"driver mode: expected track, hold or vent, got {mode!r}")
         if mode == "track" and self.mode != "track":
             # Bumpless: restart from the measured state, the integrator reset.
-            self.setpoint = np.clip(self.measured, self.config.length_min_m, self.config.length_max_m)
+            self.setpoint = _clip(self.measured, self.config.length_min_m, self.config.length_max_m)
             self.setpoint_time_s = None
             self.rate[:] = 0.0
             self.accel[:] = 0.0
@@ -497,7 +506,7 @@ class PneumaticDriver:
         if self.setpoint_time_s is None or self.stale():
             return self.setpoint.copy(), np.zeros(c.tube_count)
         ahead = min(self.setpoint_age_s(), self._interval_s)
-        reference = np.clip(self.setpoint + self.rate * ahead, c.length_min_m, c.length_max_m)
+        reference = _clip(self.setpoint + self.rate * ahead, c.length_min_m, c.length_max_m)
         return reference, self.rate.copy()
 
     def _substep(self) -> None:
@@ -512,19 +521,19 @@ class PneumaticDriver:
             self.reference = reference
             # The rate estimate lags the true rate by its filter plus half a setpoint interval (finite
             # difference of held samples): add that lag x T1 to the acceleration term.
-            lead2 = c.effective_lead2_s2
+            lead1, lead2 = self._lead1, self._lead2
             if lead2 > 0.0:
-                lead2 += c.effective_lead_s * (c.rate_filter_tau_s + 0.5 * self._setpoint_dt)
-            lead = reference + c.effective_lead_s * rate + lead2 * self.accel * (rate != 0.0)
-            lead_target = np.clip(lead, c.length_min_m, c.length_max_m)
+                lead2 += lead1 * (c.rate_filter_tau_s + 0.5 * self._setpoint_dt)
+            lead = reference + lead1 * rate + lead2 * self.accel * (rate != 0.0)
+            lead_target = _clip(lead, c.length_min_m, c.length_max_m)
             feedforward = self.static.pressure_for_length(lead_target)
             error = self.nominal.length - measured  # both at the previous substep's end
-            self.nominal.step(feedforward, Faults())
+            self.nominal.step(feedforward, _NO_FAULTS)
             # A stuck sensor's tube runs on feedforward alone (its feedback would wind the loop up).
             error = np.where(self.sensor_stuck, 0.0, error)
             upper = min(c.supply_pressure_pa, self.bank.supply)
             unsaturated = feedforward + c.kp_pa_per_m * error + self.integrator
-            command = np.clip(unsaturated, 0.0, upper)
+            command = _clip(unsaturated, 0.0, upper)
             high = unsaturated >= upper
             low = unsaturated <= 0.0
             # Reported saturation: the loop asks for > 1 kPa beyond a bound (holding l_max = 2 bar is not).
@@ -533,7 +542,7 @@ class PneumaticDriver:
             # Anti-windup (conditional integration): no integration that pushes further into a limit.
             integrate = ~((high & (error > 0.0)) | (low & (error < 0.0)))
             increment = np.where(integrate, c.ki_pa_per_m_s * error * dt, 0.0)
-            self.integrator = np.clip(self.integrator + increment, -c.full_pressure_pa, c.full_pressure_pa)
+            self.integrator = _clip(self.integrator + increment, -c.full_pressure_pa, c.full_pressure_pa)
             self.commanded = command
         elif self.mode == "vent":
             self.commanded = np.zeros(c.tube_count)
