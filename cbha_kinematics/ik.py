@@ -166,6 +166,8 @@ def _solve_sym3(a, b, c, d, e, f, r0, r1, r2) -> tuple[float, float, float]:
     A12 = b * c - a * e
     A22 = a * d - b * b
     det = a * A00 + b * A01 + c * A02
+    if det == 0.0:  # only with damping_max = 0 and a rank-deficient active set: no motion
+        return 0.0, 0.0, 0.0
     idet = 1.0 / det
     return ((A00 * r0 + A01 * r1 + A02 * r2) * idet, (A01 * r0 + A11 * r1 + A12 * r2) * idet,
             (A02 * r0 + A12 * r1 + A22 * r2) * idet)  # fmt: skip

@@ -335,7 +335,7 @@ def _pose_jacobian_floats(cg: _Compiled, l, want_tilt_jac: bool = True):  # noqa
 
 
 def _two_segment_fast(cg: _Compiled, l, want_tilt_jac: bool):  # noqa: E741
-    """Hand-unrolled χ and J for two torsion-free segments without a mount (the IK's default path).
+    """Hand-unrolled χ and J for two torsion-free segments, any mount (the IK's default path).
 
     Same formulas as ``_chain`` (tested equal); about twice as fast in CPython.
     """
@@ -410,14 +410,31 @@ def _two_segment_fast(cg: _Compiled, l, want_tilt_jac: bool):  # noqa: E741
     J2 = [sx - 2.0 * ux, ux - vx + sx, ux + vx + sx, Sx - 2.0 * Ux, Ux - Vx + Sx, Ux + Vx + Sx]
     J3 = [sy - 2.0 * uy, uy - vy + sy, uy + vy + sy, Sy - 2.0 * Uy, Uy - Vy + Sy, Uy + Vy + Sy]
     J4 = [sz - 2.0 * uz, uz - vz + sz, uz + vz + sz, Sz - 2.0 * Uz, Uz - Vz + Sz, Uz + Vz + Sz]
+    M = cg.mount
+    if M is not None:  # world <- base: rotate p, a and the position rows, add the offset
+        o = cg.offset
+        px, py, pz = (M[0] * px + M[1] * py + M[2] * pz + o[0], M[3] * px + M[4] * py + M[5] * pz + o[1],
+                      M[6] * px + M[7] * py + M[8] * pz + o[2])  # fmt: skip
+        ax, ay, az = (M[0] * ax + M[1] * ay + M[2] * az, M[3] * ax + M[4] * ay + M[5] * az,
+                      M[6] * ax + M[7] * ay + M[8] * az)  # fmt: skip
+        J2, J3, J4 = (
+            [M[0] * x + M[1] * y + M[2] * z for x, y, z in zip(J2, J3, J4)],  # noqa: B905
+            [M[3] * x + M[4] * y + M[5] * z for x, y, z in zip(J2, J3, J4)],  # noqa: B905
+            [M[6] * x + M[7] * y + M[8] * z for x, y, z in zip(J2, J3, J4)],  # noqa: B905
+        )
     g, h, m = _tilt_terms(ax, ay, az)
     chi = (g * ax, g * ay, px, py, pz)
     if not want_tilt_jac:
         return chi, [None, None, J2, J3, J4]
-    # tip z-axis derivatives
+    # tip z-axis derivatives (base frame) and the tilt map's derivative (world frame) · mount rotation
     hx, hy = h * ax, h * ay
     T0 = (g + hx * ax, hx * ay, -ax * m)
     T1 = (hy * ax, g + hy * ay, -ay * m)
+    if M is not None:
+        T0 = (T0[0] * M[0] + T0[1] * M[3] + T0[2] * M[6], T0[0] * M[1] + T0[1] * M[4] + T0[2] * M[7],
+              T0[0] * M[2] + T0[1] * M[5] + T0[2] * M[8])  # fmt: skip
+        T1 = (T1[0] * M[0] + T1[1] * M[3] + T1[2] * M[6], T1[0] * M[1] + T1[1] * M[4] + T1[2] * M[7],
+              T1[0] * M[2] + T1[1] * M[5] + T1[2] * M[8])  # fmt: skip
     au = (m00u * a2x + m01u * a2y + m02u * a2z, m01u * a2x + m11u * a2y + m12u * a2z,
           -m02u * a2x - m12u * a2y + m22u * a2z)  # fmt: skip
     av = (m00v * a2x + m01v * a2y + m02v * a2z, m01v * a2x + m11v * a2y + m12v * a2z,
@@ -444,7 +461,7 @@ def pose_jacobian_floats(cg: _Compiled, l, want_tilt_jac: bool = True):  # noqa:
 
 def pose_jacobian_function(cg: _Compiled):
     """The fastest implementation for this geometry: f(cg, lengths_list, want_tilt_jac) -> (χ, J)."""
-    if cg.n == 2 and cg.torsion_free and cg.mount is None:
+    if cg.n == 2 and cg.torsion_free:
         return _two_segment_fast
     return _pose_jacobian_floats
 

@@ -266,10 +266,11 @@ def test_jacobian_exact_at_and_near_straight_pose(eps):
         assert J[0, 0] == pytest.approx(-2 * c1, rel=1e-12)
 
 
-def test_fast_two_segment_path_equals_general_chain():
+@pytest.mark.parametrize("geometry", [G, G.replace(mount_pitch_rad=0.8378, mount_offset_m=(0.1, 0.0, 0.3))])
+def test_fast_two_segment_path_equals_general_chain(geometry):
     rng = np.random.default_rng(7)
-    cg = kin.compiled(G)
-    for lengths in [*rng.uniform(0.09, 0.125, (20, 6)), G.home_lengths()]:
+    cg = kin.compiled(geometry)
+    for lengths in [*rng.uniform(0.09, 0.125, (20, 6)), geometry.home_lengths()]:
         c1, J1 = kin._pose_jacobian_floats(cg, lengths.tolist())
         c2, J2 = kin._two_segment_fast(cg, lengths.tolist(), True)
         np.testing.assert_allclose(c1, c2, atol=1e-16)
