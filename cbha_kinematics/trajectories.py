@@ -191,7 +191,7 @@ class WaypointTrajectory(Trajectory):
         return TrajectorySample(self._p[i] + s * dp, dp * ds / dt, tilt, tilt_rate)
 
 
-def _line(start_m: Any = (0.05, -0.005, 0.18), end_m: Any = (-0.05, -0.005, 0.18), duration_s: float = 6.0,
+def _line(start_m: Any = (0.06, -0.005, 0.20), end_m: Any = (-0.06, -0.005, 0.20), duration_s: float = 6.0,
           back_and_forth: bool = True) -> WaypointTrajectory:  # fmt: skip
     start, end = _vec(start_m, 3, "start_m"), _vec(end_m, 3, "end_m")
     T = _positive(duration_s, "duration_s")
@@ -211,7 +211,7 @@ class FigureEightTrajectory(Trajectory):
 
     period_s: float = 12.0
     amplitude_m: float = 0.06
-    center_m: tuple[float, float, float] = (0.0, -0.005, 0.180)
+    center_m: tuple[float, float, float] = (0.0, -0.005, 0.200)  # z = 180 mm is unreachable near the axis
     duration: float | None = None
     name: str = field(default="figure_eight", init=False)
     params: dict[str, Any] = field(default_factory=dict, init=False)

@@ -152,6 +152,12 @@ def test_paper_circle_is_reachable_with_derived_radius():
     assert rep.tube_min_m >= 0.090 and rep.tube_max_m <= 0.125
 
 
+@pytest.mark.parametrize("name", ["circle", "line", "figure_eight"])
+def test_default_trajectories_are_reachable(name):
+    rep = check_reachable(make_trajectory(name), G, samples=30, margin_m=0.0005)
+    assert rep.reachable, rep.message
+
+
 def test_paper_circle_is_unreachable_with_53_9_mm_radius():
     rep = check_reachable(make_trajectory("circle"), G.replace(tube_circle_radius_m=0.0539), samples=24)
     assert not rep.reachable
