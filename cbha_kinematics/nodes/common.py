@@ -203,3 +203,44 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> in
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def make_fast_executor(context: Any = None) -> rclpy.executors.Executor:
+    """rclpy's C++ EventsExecutor (rclpy.experimental, in Jazzy's rclpy 7.1.x) when available, else
+    a SingleThreadedExecutor. The events executor cuts the per-callback overhead (fk_node latency)."""
+    try:
+        from rclpy.experimental import EventsExecutor
+    except ImportError:  # pragma: no cover - older rclpy
+        return rclpy.executors.SingleThreadedExecutor(context=context)
+    return EventsExecutor(context=context)
+
+
+def run_node_fast(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
+    """As run_node, spinning with make_fast_executor() (for latency-critical nodes such as fk_node).
+
+    The events executor's spin() never returns to Python (so no Python signal handler runs): spin_once
+    with a short timeout in a loop keeps SIGTERM/SIGINT working.
+    """
+    rclpy.init(args=args if args is not None else sys.argv)
+    signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
+    node: Node | None = None
+    try:
+        node = make_node()
+        executor = make_fast_executor()
+        executor.add_node(node)
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.2)
+    except ValueError as exc:
+        logger = node.get_logger() if node else rclpy.logging.get_logger("cbha")
+        logger.fatal(str(exc))
+        return 2
+    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            close = getattr(node, "close", None)
+            if callable(close):
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

@@ -1,0 +1,170 @@
+"""fk_node latency: measurement stamp -> TipPose received, over real Fast DDS (two OS processes).
+
+Starts the installed fk_node as its own process (``--ros-args --params-file config/cbha.yaml``), publishes
+measured TubeLengths (a slow sweep inside the tube limits) at 200 Hz and 1 kHz with header.stamp = the
+system time at publish, and records receive time - header.stamp of every TipPose (both clocks are the
+same system clock). Prints median / p90 / p99 / max latency, loss, and fk_node's own compute time
+(from its /diagnostics). Target: median <= 1 ms.
+
+    python bench/bench_fk_latency.py [--seconds 5] [--rates 200 1000] [--domain 99]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+TARGET_MEDIAN_S = 1e-3
+
+
+def fk_executable() -> str:
+    """The installed fk_node (where `ros2 run cbha_kinematics fk_node` looks), else PATH."""
+    candidate = REPO / "install/cbha_kinematics/lib/cbha_kinematics/fk_node"
+    if candidate.is_file():
+        return str(candidate)
+    found = shutil.which("fk_node")
+    if not found:
+        raise SystemExit("fk_node not found: run `bash scripts/setup.sh` and `source env.sh`")
+    return found
+
+
+def run(rates: list[float], seconds: float, domain: int) -> int:
+    os.environ["ROS_DOMAIN_ID"] = str(domain)
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from cbha_kinematics import topics
+    from cbha_kinematics.geometry import ManipulatorGeometry
+    from cbha_kinematics.nodes.common import (
+        DIAGNOSTICS_QOS,
+        STREAM_QOS,
+        make_fast_executor,
+        stamp_to_nanoseconds,
+    )
+    from cbha_msgs.msg import TipPose, TubeLengths
+
+    log = tempfile.NamedTemporaryFile(prefix="bench_fk_", suffix=".log", delete=False)  # noqa: SIM115
+    fk = subprocess.Popen(
+        [fk_executable(), "--ros-args", "--params-file", str(REPO / "config/cbha.yaml")],
+        stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ),
+    )
+    rclpy.init()
+    node = rclpy.create_node("bench_fk_latency")
+    executor = make_fast_executor()
+    executor.add_node(node)
+    latencies: list[int] = []
+    phase_start_ns = [0]
+    diag: dict[str, str] = {}
+
+    def on_pose(msg: TipPose) -> None:
+        stamp = stamp_to_nanoseconds(msg.header.stamp)
+        if stamp >= phase_start_ns[0]:  # ignore answers to the warm-up of an earlier phase
+            latencies.append(time.time_ns() - stamp)
+
+    def on_diag(msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            if status.name.startswith("fk_node"):
+                diag.update({kv.key: kv.value for kv in status.values})
+
+    node.create_subscription(TipPose, topics.TIP_POSE, on_pose, STREAM_QOS)
+    node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, DIAGNOSTICS_QOS)
+    pub = node.create_publisher(TubeLengths, topics.LENGTH_MEASURED, STREAM_QOS)
+    geometry = ManipulatorGeometry.default()
+    lo, hi = geometry.lower, geometry.upper
+    phase = np.arange(geometry.tube_count) * 2.0 * math.pi / geometry.tube_count
+    msg = TubeLengths()
+    msg.header.frame_id = topics.BASE_FRAME
+
+    def publish(t: float) -> None:
+        msg.lengths = (lo + (hi - lo) * (0.5 + 0.45 * np.sin(2.0 * math.pi * 0.5 * t + phase))).tolist()
+        now = time.time_ns()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(now, 1_000_000_000)
+        pub.publish(msg)
+
+    code = 1
+    try:
+        # Discovery and warm-up: wait until fk_node answers a measurement.
+        deadline = time.monotonic() + 30.0
+        while not latencies and time.monotonic() < deadline:
+            if fk.poll() is not None:
+                raise SystemExit(f"fk_node exited ({fk.returncode}); log: {log.name}")
+            publish(0.0)
+            executor.spin_once(timeout_sec=0.1)
+        if not latencies:
+            raise SystemExit(f"fk_node never answered; log: {log.name}")
+        for _ in range(200):  # warm-up at 1 kHz, not measured
+            publish(0.0)
+            executor.spin_once(timeout_sec=0.001)
+        print(f"fk_node latency (stamp of TubeLengths -> TipPose received), {seconds:g} s per rate, "
+              f"Fast DDS loopback, two processes")
+        print(f"{'rate':>8} {'sent':>6} {'recv':>6} {'median':>9} {'p90':>9} {'p99':>9} {'max':>9}")
+        results = []
+        for rate in rates:
+            latencies.clear()
+            phase_start_ns[0] = time.time_ns()
+            count = int(rate * seconds)
+            period = 1.0 / rate
+            start = time.monotonic()
+            for i in range(count):
+                target = start + i * period
+                while (wait := target - time.monotonic()) > 0:
+                    executor.spin_once(timeout_sec=wait)
+                publish(i * period)
+            drain = time.monotonic() + 1.0
+            while len(latencies) < count and time.monotonic() < drain:
+                executor.spin_once(timeout_sec=0.05)
+            ms = np.asarray(latencies, dtype=float) * 1e-6
+            med, p90, p99, worst = np.percentile(ms, [50, 90, 99, 100]) if ms.size else [math.nan] * 4
+            results.append(med)
+            print(f"{rate:>6g}Hz {count:>6} {ms.size:>6} {med:>7.3f}ms {p90:>7.3f}ms {p99:>7.3f}ms "
+                  f"{worst:>7.3f}ms")
+        wait = time.monotonic() + 2.5
+        while "compute_time_mean_s" not in diag and time.monotonic() < wait:
+            executor.spin_once(timeout_sec=0.1)
+        if diag:
+            print(f"fk_node compute per input (its /diagnostics): mean "
+                  f"{float(diag['compute_time_mean_s']) * 1e3:.3f} ms, max "
+                  f"{float(diag['compute_time_max_s']) * 1e3:.3f} ms; received {diag.get('received')}, "
+                  f"published {diag.get('published')}, rejected {diag.get('rejected')}")
+        ok = all(m <= TARGET_MEDIAN_S * 1e3 for m in results)
+        print(f"target median <= {TARGET_MEDIAN_S * 1e3:g} ms: {'met' if ok else 'NOT met'}")
+        code = 0
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        fk.send_signal(2)
+        try:
+            fk.wait(10)
+        except subprocess.TimeoutExpired:
+            fk.kill()
+            fk.wait(5)
+        log.close()
+        if code == 0:
+            os.unlink(log.name)
+        else:
+            print(f"fk_node log kept: {log.name}", file=sys.stderr)
+    return code
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=5.0, help="duration per rate [s]")
+    parser.add_argument("--rates", type=float, nargs="+", default=[200.0, 1000.0], help="publish rates [Hz]")
+    parser.add_argument("--domain", type=int, default=99, help="ROS_DOMAIN_ID (fk's range is 80..99)")
+    args = parser.parse_args(argv)
+    return run(args.rates, args.seconds, args.domain)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

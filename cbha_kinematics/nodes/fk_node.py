@@ -1,0 +1,281 @@
+"""fk_node: measured tube lengths -> tip pose (TipPose + PoseStamped) and backbone markers.
+
+Thin node: every formula is in the core (``geometry.validate_lengths``, ``kinematics.tip_transform``,
+``kinematics.tip_pose``, ``kinematics.backbone_points``). The pose is published for every valid input, with
+the input's header stamp, so latency is measurable end to end; markers are published from a timer at
+``marker_rate_hz`` (newest valid input only), so visualisation never loads the hot path.
+
+QoS: TipPose, PoseStamped and the markers are all published RELIABLE (``common.STREAM_QOS``). A reliable
+publisher matches both reliable subscribers (the recorder, RViz's default) and best-effort ones
+(Foxglove, ``VISUALIZATION_QOS``); a best-effort publisher would be invisible to the recorder.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Point, PoseStamped
+from rclpy.node import Node
+from scipy.spatial.transform import Rotation
+from std_msgs.msg import ColorRGBA
+from visualization_msgs.msg import Marker, MarkerArray
+
+from cbha_kinematics import topics
+from cbha_kinematics.geometry import validate_lengths
+from cbha_kinematics.kinematics import backbone_points, tip_pose, tip_transform
+from cbha_kinematics.nodes.common import (
+    DIAGNOSTICS_QOS,
+    STREAM_QOS,
+    ParameterSpec,
+    declare_geometry,
+    declare_parameters,
+    finite_array,
+    run_node_fast,
+)
+from cbha_msgs.msg import TipPose, TubeLengths
+
+NODE_NAME = "fk_node"
+
+PARAMETERS = [
+    ParameterSpec("marker_rate_hz", 20.0, "backbone MarkerArray publish rate [Hz] (0 = no markers)",
+                  0.0, 1000.0),
+    ParameterSpec("backbone_points_per_segment", 16, "points per segment arc in the markers [-]", 2, 512),
+    ParameterSpec("diagnostics_period_s", 1.0, "period of the /diagnostics status [s]", 0.05, 60.0),
+    ParameterSpec("log_throttle_s", 1.0, "minimum period between repeated bad-input log lines [s]",
+                  0.01, 3600.0),
+]
+
+# Marker look (RViz/Foxglove): line widths and sphere diameter [m], colours RGBA.
+BACKBONE_WIDTH_M = 0.004
+TUBE_WIDTH_M = 0.002
+PLATE_DIAMETER_M = 0.02
+SEGMENT_COLORS = (ColorRGBA(r=0.1, g=0.5, b=1.0, a=1.0), ColorRGBA(r=1.0, g=0.5, b=0.1, a=1.0))
+TUBE_COLOR = ColorRGBA(r=0.6, g=0.6, b=0.6, a=0.8)
+PLATE_COLOR = ColorRGBA(r=0.2, g=0.8, b=0.2, a=1.0)
+
+# Reasons an input is rejected (diagnostics counter keys).
+REJECT_REASONS = ("wrong_size", "non_finite", "invalid", "fk_error")
+
+
+def _color(index: int) -> ColorRGBA:
+    return SEGMENT_COLORS[index % len(SEGMENT_COLORS)]
+
+
+class FkNode(Node):
+    """Measured TubeLengths -> TipPose, PoseStamped (every input) and MarkerArray (at marker_rate_hz)."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        self.geometry = declare_geometry(self)
+        p = declare_parameters(self, PARAMETERS)
+        self.points_per_segment = int(p["backbone_points_per_segment"])
+        self.throttle_s = float(p["log_throttle_s"])
+        self.tube_count = int(self.geometry.tube_count)
+
+        self.pose_pub = self.create_publisher(TipPose, topics.TIP_POSE, STREAM_QOS)
+        self.pose_stamped_pub = self.create_publisher(PoseStamped, topics.TIP_POSE_STAMPED, STREAM_QOS)
+        self.marker_pub = self.create_publisher(MarkerArray, topics.BACKBONE_MARKERS, STREAM_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
+        self.create_subscription(TubeLengths, topics.LENGTH_MEASURED, self.on_lengths, STREAM_QOS)
+
+        # Reused messages (publish serialises at once): no per-message allocation on the hot path.
+        self._tip = TipPose(child_frame_id=topics.TIP_FRAME)
+        self._pose = PoseStamped()
+
+        self.received = 0
+        self.published = 0
+        self.rejected = dict.fromkeys(REJECT_REASONS, 0)
+        self.last_error = ""
+        self._rejected_at_last_diag = 0
+        self.compute_time_max_s = 0.0
+        self._compute_time_sum_s = 0.0
+        self._latest: tuple[np.ndarray, TubeLengths] | None = None
+        self._latest_drawn = True
+
+        rate = float(p["marker_rate_hz"])
+        if rate > 0.0:
+            self.create_timer(1.0 / rate, self.publish_markers)
+        self.create_timer(float(p["diagnostics_period_s"]), self.publish_diagnostics)
+        self.get_logger().info(
+            f"fk_node: {topics.LENGTH_MEASURED} ({self.tube_count} tubes) -> {topics.TIP_POSE}, "
+            f"{topics.TIP_POSE_STAMPED}; markers on {topics.BACKBONE_MARKERS} at {rate:g} Hz"
+        )
+
+    # --- hot path ---------------------------------------------------------------------------------
+    def on_lengths(self, msg: TubeLengths) -> None:
+        """One measurement -> one TipPose and one PoseStamped with the same header stamp (or a rejection)."""
+        start = time.perf_counter()
+        self.received += 1
+        lengths = self._checked(msg)
+        if lengths is None:
+            return
+        try:
+            transform = tip_transform(lengths, self.geometry)
+            pose = tip_pose(lengths, self.geometry)
+            if not (np.all(np.isfinite(transform)) and np.all(np.isfinite(pose))):
+                raise FloatingPointError("forward kinematics returned a non-finite pose")
+        except (ValueError, FloatingPointError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            text = self._reject("fk_error", f"FK failed for lengths {np.round(lengths, 6).tolist()}: {exc}")
+            self.get_logger().error(text, throttle_duration_sec=self.throttle_s)
+            return
+        frame = msg.header.frame_id or topics.BASE_FRAME
+
+        tip = self._tip
+        tip.header.stamp = msg.header.stamp
+        tip.header.frame_id = frame
+        tip.theta_x = float(pose[0])
+        tip.theta_y = float(pose[1])
+        tip.position.x, tip.position.y, tip.position.z = (float(v) for v in pose[2:5])
+        tip.z_axis.x, tip.z_axis.y, tip.z_axis.z = (float(v) for v in transform[:3, 2])
+        self.pose_pub.publish(tip)  # first: the 5-DOF pose is the latency-critical output
+
+        try:
+            quaternion = Rotation.from_matrix(transform[:3, :3]).as_quat()  # x, y, z, w
+        except ValueError as exc:
+            text = self._reject("fk_error", f"tip rotation is not a rotation matrix: {exc}")
+            self.get_logger().error(text, throttle_duration_sec=self.throttle_s)
+            return
+        stamped = self._pose
+        stamped.header = tip.header
+        stamped.pose.position.x, stamped.pose.position.y, stamped.pose.position.z = (
+            float(v) for v in transform[:3, 3]
+        )
+        o = stamped.pose.orientation
+        o.x, o.y, o.z, o.w = (float(v) for v in quaternion)
+        self.pose_stamped_pub.publish(stamped)
+
+        self.published += 1
+        self._latest = (lengths, msg)
+        self._latest_drawn = False
+        elapsed = time.perf_counter() - start
+        self._compute_time_sum_s += elapsed
+        self.compute_time_max_s = max(self.compute_time_max_s, elapsed)
+
+    def _checked(self, msg: TubeLengths) -> np.ndarray | None:
+        """The lengths as an array, or None after counting and logging (throttled) why they are rejected.
+
+        Each reason logs from its own call site, so rclpy throttles each reason on its own.
+        """
+        log = self.get_logger()
+        if len(msg.lengths) != self.tube_count:
+            detail = f"expected {self.tube_count} tube lengths, got {len(msg.lengths)}"
+            text = self._reject("wrong_size", detail)
+            log.warning(text, throttle_duration_sec=self.throttle_s)
+            return None
+        try:
+            lengths = finite_array(msg.lengths, self.tube_count, "measured tube lengths")
+        except ValueError as exc:
+            log.warning(self._reject("non_finite", str(exc)), throttle_duration_sec=self.throttle_s)
+            return None
+        try:
+            # Measured lengths may overshoot the limits a little (sensor noise): FK is still defined there.
+            return validate_lengths(lengths, self.geometry, name="measured tube lengths", check_limits=False)
+        except ValueError as exc:
+            log.warning(self._reject("invalid", str(exc)), throttle_duration_sec=self.throttle_s)
+            return None
+
+    def _reject(self, reason: str, detail: str) -> str:
+        """Count a rejected input; return the log line."""
+        self.rejected[reason] += 1
+        self.last_error = f"rejected {topics.LENGTH_MEASURED} ({reason}): {detail}; no pose published"
+        return self.last_error
+
+    # --- visualisation ----------------------------------------------------------------------------
+    def publish_markers(self) -> None:
+        """Backbone arcs (LINE_STRIP per segment), tube lines (LINE_LIST) and end plates (SPHERE_LIST)."""
+        if self._latest is None or self._latest_drawn:
+            return
+        lengths, source = self._latest
+        self._latest_drawn = True
+        try:
+            markers = self.build_markers(lengths, source)
+        except (ValueError, FloatingPointError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            self.get_logger().error(f"backbone markers failed: {exc}", throttle_duration_sec=self.throttle_s)
+            return
+        self.marker_pub.publish(markers)
+
+    def build_markers(self, lengths: np.ndarray, source: TubeLengths) -> MarkerArray:
+        """MarkerArray for RViz/Foxglove from the core's backbone points (metres, frame of the pose)."""
+        backbone = np.asarray(backbone_points(lengths, self.geometry, self.points_per_segment), dtype=float)
+        header = source.header
+        frame = header.frame_id or topics.BASE_FRAME
+        array = MarkerArray()
+
+        def marker(ns: str, marker_id: int, kind: int, width: float, color: ColorRGBA) -> Marker:
+            m = Marker(ns=ns, id=marker_id, type=kind, action=Marker.ADD)
+            m.header.stamp = header.stamp
+            m.header.frame_id = frame
+            m.pose.orientation.w = 1.0
+            m.scale.x = width
+            m.scale.y = width
+            m.scale.z = width
+            m.color = color
+            return m
+
+        for i, arc in enumerate(backbone):
+            strip = marker("backbone", i, Marker.LINE_STRIP, BACKBONE_WIDTH_M, _color(i))
+            strip.points = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in arc]
+            array.markers.append(strip)
+
+        tubes = self._tube_lines(lengths)
+        if tubes is not None:
+            lines = marker("tubes", 0, Marker.LINE_LIST, TUBE_WIDTH_M, TUBE_COLOR)
+            for curve in tubes:
+                for a, b in itertools.pairwise(curve):
+                    lines.points.append(Point(x=float(a[0]), y=float(a[1]), z=float(a[2])))
+                    lines.points.append(Point(x=float(b[0]), y=float(b[1]), z=float(b[2])))
+            array.markers.append(lines)
+
+        plates = marker("end_plates", 0, Marker.SPHERE_LIST, PLATE_DIAMETER_M, PLATE_COLOR)
+        plates.points = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in backbone[:, -1, :]]
+        array.markers.append(plates)
+        return array
+
+    def _tube_lines(self, lengths: np.ndarray) -> np.ndarray | None:
+        """Tube centre lines (tube_count, points, 3) from the core, or None if it has no tube_points."""
+        from cbha_kinematics import kinematics
+
+        tube_points = getattr(kinematics, "tube_points", None)
+        if tube_points is None:
+            return None
+        points = np.asarray(tube_points(lengths, self.geometry, self.points_per_segment), dtype=float)
+        return points.reshape(-1, points.shape[-2], 3)
+
+    # --- diagnostics ------------------------------------------------------------------------------
+    def publish_diagnostics(self) -> None:
+        """Counters (received, published, rejected per reason) and compute time on /diagnostics."""
+        rejected = sum(self.rejected.values())
+        new_rejections = rejected - self._rejected_at_last_diag
+        self._rejected_at_last_diag = rejected
+        status = DiagnosticStatus(name=f"{NODE_NAME}: forward kinematics", hardware_id="cbha")
+        if self.received == 0:
+            status.level, status.message = DiagnosticStatus.WARN, f"no input on {topics.LENGTH_MEASURED}"
+        elif new_rejections:
+            status.level = DiagnosticStatus.WARN
+            status.message = f"{new_rejections} inputs rejected since the last status: {self.last_error}"
+        else:
+            status.level, status.message = DiagnosticStatus.OK, "ok"
+        mean = self._compute_time_sum_s / self.published if self.published else 0.0
+        values = {
+            "received": self.received,
+            "published": self.published,
+            "rejected": rejected,
+            **{f"rejected_{k}": v for k, v in self.rejected.items()},
+            "compute_time_mean_s": f"{mean:.6f}",
+            "compute_time_max_s": f"{self.compute_time_max_s:.6f}",
+        }
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+        diag = DiagnosticArray(status=[status])
+        diag.header.stamp = self.get_clock().now().to_msg()
+        self.diag_pub.publish(diag)
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node_fast(FkNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

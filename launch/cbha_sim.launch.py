@@ -1,0 +1,95 @@
+"""The simulated CBHA closed loop on a real ROS 2 Jazzy install: every node in its own process.
+
+    ros2 launch cbha_kinematics cbha_sim.launch.py
+    ros2 launch cbha_kinematics cbha_sim.launch.py autostart_trajectory:=true bag_name:=circle_01
+    ros2 launch cbha_kinematics cbha_sim.launch.py params_file:=/path/my.yaml gains_preset:=''
+
+Nodes (package cbha_kinematics): recorder_node, driver_node, fk_node, ik_node, trajectory_node. Each gets
+the same parameter files, in this order (later files win): ``params_file`` (default
+share/cbha_kinematics/config/cbha.yaml), then ``gains_preset`` (default config/paper_gains.yaml, the
+paper's W and K; '' for none). Then per-node overrides from the launch arguments: recorder_node
+``bag_path`` = <bag_dir>/<bag_name> (empty name: the recorder picks bags/run_<date>_<time>) and
+``params_file`` (stored in the bag's metadata); trajectory_node ``autostart``.
+
+The recorder starts first, so the bag holds the run from its first message.
+"""
+
+from __future__ import annotations
+
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+from launch import LaunchContext, LaunchDescription
+
+PACKAGE = "cbha_kinematics"
+# Start order: the recorder first (it records everything), the producers last.
+NODES = ("recorder_node", "driver_node", "fk_node", "ik_node", "trajectory_node")
+
+
+def _config(name: str) -> str:
+    return os.path.join(get_package_share_directory(PACKAGE), "config", name)
+
+
+def _nodes(context: LaunchContext) -> list[Node]:
+    """One Node action per executable, all with the same params files (resolved launch arguments)."""
+    params_file = LaunchConfiguration("params_file").perform(context)
+    gains_preset = LaunchConfiguration("gains_preset").perform(context)
+    bag_name = LaunchConfiguration("bag_name").perform(context)
+    bag_dir = LaunchConfiguration("bag_dir").perform(context)
+    autostart = LaunchConfiguration("autostart_trajectory").perform(context).strip().lower()
+    if autostart not in ("true", "false"):
+        raise ValueError(f"autostart_trajectory must be true or false, got {autostart!r}")
+    files = [params_file] + ([gains_preset] if gains_preset else [])
+    for path in files:
+        if not os.path.isfile(path):
+            raise FileNotFoundError(f"cbha_sim.launch.py: parameter file not found: {path}")
+
+    overrides: dict[str, dict[str, object]] = {
+        "recorder_node": {
+            "bag_path": os.path.join(bag_dir, bag_name) if bag_name else "",
+            "params_file": params_file,
+        },
+        "trajectory_node": {"autostart": autostart == "true"},
+    }
+    return [
+        Node(
+            package=PACKAGE,
+            executable=name,
+            name=name,
+            output="screen",
+            emulate_tty=True,
+            parameters=[*files, *([overrides[name]] if name in overrides else [])],
+        )
+        for name in NODES
+    ]
+
+
+def generate_launch_description() -> LaunchDescription:
+    """Launch arguments (params_file, gains_preset, bag_name, bag_dir, autostart_trajectory) and the nodes."""
+    return LaunchDescription(
+        [
+            DeclareLaunchArgument(
+                "params_file", default_value=_config("cbha.yaml"),
+                description="ROS 2 params file every node reads (the suite's single source of defaults)",
+            ),
+            DeclareLaunchArgument(
+                "gains_preset", default_value=_config("paper_gains.yaml"),
+                description="params file with the IK weights/gains, applied after params_file ('' = none)",
+            ),
+            DeclareLaunchArgument(
+                "bag_name", default_value="",
+                description="name of the bag the recorder writes under bag_dir ('' = run_<date>_<time>)",
+            ),
+            DeclareLaunchArgument("bag_dir", default_value="bags", description="folder of the bags"),
+            DeclareLaunchArgument(
+                "autostart_trajectory", default_value="false",
+                description="true: trajectory_node starts its trajectory at once (else call "
+                            "/cbha/trajectory/start)",
+            ),
+            OpaqueFunction(function=_nodes),
+        ]
+    )
