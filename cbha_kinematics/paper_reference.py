@@ -3,8 +3,9 @@
 Kept for the benchmark (``bench/bench_kinematics.py``) and to document the printed equations; the product
 code is ``kinematics.py`` / ``ik.py``. Everything here is exactly as printed, including its flaws:
 
-* eq. 1 divides by zero at the straight pose (κ = 0 -> eq. 2 gives 0/0 = NaN) and its κ radicand
-  l1² + l2² + l3² − l1l2 − l2l3 − l3l1 can round below zero for equal lengths (math domain error);
+* eq. 2 divides by κ: at the straight pose (κ = 0) it raises ZeroDivisionError, and the κ radicand
+  of eq. 1, l1² + l2² + l3² − l1l2 − l2l3 − l3l1, rounds to ±1e-17 for equal lengths (κ ≈ 1e-7 instead
+  of 0, or a math domain error);
 * eq. 2 as printed is Rz(β)·Ry(κs) (no Rz(−β)): the segment's end plate is twisted by β about its axis,
   so for two segments the tip differs from the torsion-free model (``torsion_free=True`` inserts Rz(−β));
 * eq. 4 as printed reads θx = atan2(−H(2,3), H(2,3)) (a typo: the same entry twice); we use

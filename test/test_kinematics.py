@@ -365,3 +365,30 @@ def test_limits_checked_only_on_request():
 def test_arc_to_lengths_to_arc_round_trip(tx1, ty1, s1, tx2, ty2):
     arc = np.array([[tx1, ty1, s1], [tx2, ty2, 0.11]])
     np.testing.assert_allclose(kin.arc_parameters(kin.lengths_from_arc(arc, G), G), arc, atol=1e-14)
+
+
+@settings(max_examples=30, deadline=None)
+@given(lengths_in_limits)
+def test_paper_transcription_agrees_with_both_torsion_models(lengths):
+    from cbha_kinematics import paper_reference as paper
+
+    r = G.tube_circle_radius_m[0]
+    if np.any(kin.arc_parameters_skb(lengths, G)[:, 1] < 1e-3):
+        return  # the transcription is 0/0 at the straight pose
+    np.testing.assert_allclose(
+        paper.eq3(lengths, r, torsion_free=True), kin.tip_transform(lengths, G), atol=1e-12
+    )
+    np.testing.assert_allclose(
+        paper.eq3(lengths, r), kin.tip_transform(lengths, G.replace(torsion_free=False)), atol=1e-12
+    )
+    # its numerical Jacobian of the position rows matches our analytic one (printed model)
+    Jp = paper.numerical_jacobian(lengths, r, h=1e-6, torsion_free=True)[2:]
+    np.testing.assert_allclose(Jp, kin.pose_and_jacobian(lengths, G)[1][2:], atol=1e-6)
+
+
+def test_paper_transcription_fails_at_the_straight_pose_where_ours_is_exact():
+    from cbha_kinematics import paper_reference as paper
+
+    with pytest.raises(ZeroDivisionError):
+        paper.eq2(0.1, 0.0, 0.0)  # κ = 0: (1 − cos 0)/0
+    np.testing.assert_allclose(kin.segment_transform(0.0, 0.0, 0.1)[:3, 3], [0, 0, 0.1], atol=0)
