@@ -102,6 +102,10 @@ def add_replay_arguments(parser: argparse.ArgumentParser) -> None:
         "--delay", type=float, default=0.5, help="wait before the first message [s] (discovery)"
     )
     parser.add_argument("--clock", action="store_true", help="also publish /clock with the bag time")
+    parser.add_argument(
+        "--wait-for-subscribers", type=float, default=0.0, metavar="S",
+        help="first wait up to S seconds until every topic has a subscriber (0: do not wait)",
+    )
 
 
 def cmd_record(args: argparse.Namespace) -> int:

@@ -2,8 +2,11 @@
 
 Used by ``cbha replay BAG [--rate X] [--topics ...] [--delay S] [--clock]``. Messages are published as the
 recorded CDR bytes (no decode/encode), at wall time ``start + (log_time - first_log_time) / rate``.
-Publisher QoS = the recorded offer of the topic's first publisher (reliability, durability), keep-last
-100, as rosbag2 adapts its offer to the recorded offers. Header stamps are the recorded ones; with
+Publisher QoS = the recorded offers' reliability and durability (as rosbag2 adapts its offer to the
+recorded offers), keep-last 1000: DDS discovery is asymmetric (a publisher can see a subscription before
+that subscription has matched the publisher); a reliable reader that matches late then fetches what it
+missed from the writer's history, which must therefore hold a few seconds of messages. Header stamps
+are the recorded ones; with
 ``--clock`` a /clock topic (rosgraph_msgs/Clock) carries the bag time for nodes run with use_sim_time.
 """
 
@@ -36,7 +39,7 @@ def offered_qos(offers: Sequence[Any]) -> QoSProfile:
         transient = all(getattr(o.durability, "name", "") == "TRANSIENT_LOCAL" for o in offers)
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
-        depth=100,
+        depth=1000,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE,
     )
@@ -55,6 +58,7 @@ def replay(
     topics: Sequence[str] | None = None,
     delay_s: float = 0.5,
     clock: bool = False,
+    wait_for_subscribers_s: float = 0.0,
     stop: list[bool] | None = None,
     node_name: str = "bag_player",
 ) -> ReplayResult:
@@ -86,6 +90,15 @@ def replay(
 
                 clock_pub = node.create_publisher(Clock, "/clock", 10)
             counts = {t: 0 for t in by_topic}
+            if wait_for_subscribers_s > 0:  # every publisher matched by at least one subscription
+                deadline = time.monotonic() + wait_for_subscribers_s
+                while any(p.get_subscription_count() == 0 for p in by_topic.values()) and not stop[0]:
+                    if time.monotonic() > deadline:
+                        lonely = sorted(t for t, p in by_topic.items() if p.get_subscription_count() == 0)
+                        raise ValueError(
+                            f"no subscriber on {', '.join(lonely)} after {wait_for_subscribers_s} s"
+                        )
+                    time.sleep(0.02)
             time.sleep(max(0.0, delay_s))  # let subscribers discover the publishers
             wall0 = time.monotonic()
             first = None
