@@ -77,6 +77,16 @@ def _tilt_terms(ax: float, ay: float, az: float) -> tuple[float, float, float]:
     return g, h, 1.0 / n2
 
 
+def _tilt_gain(ax: float, ay: float, az: float) -> float:
+    """g = φ/ρ of the tilt map only (see ``_tilt_terms``)."""
+    rho2 = ax * ax + ay * ay
+    if az > 0.0 and rho2 < _SERIES_Q * az * az:
+        q = rho2 / (az * az)
+        return (1.0 + q * (-1 / 3 + q * (1 / 5 + q * (-1 / 7 + q * (1 / 9))))) / az
+    rho = math.sqrt(rho2)
+    return math.atan2(rho, az) / rho
+
+
 def tilt_from_z_axis(a: Any) -> np.ndarray:
     """Tilt vector (θx, θy) of a unit z axis a (the χ angles of eq. 4 as defined in this module)."""
     ax, ay, az = (float(v) for v in a)
@@ -348,16 +358,18 @@ def _two_segment_fast(cg: _Compiled, l, want_tilt_jac: bool):  # noqa: E741
     t = u * u + v * v
     A, B, dA, dB = sinc_terms(t)
     e, f = 2.0 * dB, 2.0 * dA
-    euv, fuv = e * u * v, f * u * v
-    w = dB * t + B
+    euv = e * u * v
     p2x, p2y, p2z = s * B * u, s * B * v, s * A
     a2x, a2y, a2z = A * u, A * v, 1.0 - B * t
-    # d/du, d/dv, d/ds of p2 and d/du, d/dv of a2 (segment-2 base frame)
+    # d/du, d/dv, d/ds of p2 (segment-2 base frame)
     q2u = (s * (e * u * u + B), s * euv, s * f * u)
     q2v = (s * euv, s * (e * v * v + B), s * f * v)
     q2s = (B * u, B * v, A)
-    b2u = (f * u * u + A, fuv, -2.0 * u * w)
-    b2v = (fuv, f * v * v + A, -2.0 * v * w)
+    if want_tilt_jac:  # d/du, d/dv of a2
+        fuv = f * u * v
+        w = dB * t + B
+        b2u = (f * u * u + A, fuv, -2.0 * u * w)
+        b2v = (fuv, f * v * v + A, -2.0 * v * w)
     # segment 1: full R1 and derivatives
     u = (l2 + l3 - 2.0 * l1) * c1[0]
     v = (l3 - l2) * c2[0]
@@ -422,10 +434,11 @@ def _two_segment_fast(cg: _Compiled, l, want_tilt_jac: bool):  # noqa: E741
             [M[3] * x + M[4] * y + M[5] * z for x, y, z in zip(J2, J3, J4)],  # noqa: B905
             [M[6] * x + M[7] * y + M[8] * z for x, y, z in zip(J2, J3, J4)],  # noqa: B905
         )
+    if not want_tilt_jac:
+        g = _tilt_gain(ax, ay, az)
+        return (g * ax, g * ay, px, py, pz), [None, None, J2, J3, J4]
     g, h, m = _tilt_terms(ax, ay, az)
     chi = (g * ax, g * ay, px, py, pz)
-    if not want_tilt_jac:
-        return chi, [None, None, J2, J3, J4]
     # tip z-axis derivatives (base frame) and the tilt map's derivative (world frame) · mount rotation
     hx, hy = h * ax, h * ay
     T0 = (g + hx * ax, hx * ay, -ax * m)

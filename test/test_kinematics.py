@@ -275,6 +275,9 @@ def test_fast_two_segment_path_equals_general_chain(geometry):
         c2, J2 = kin._two_segment_fast(cg, lengths.tolist(), True)
         np.testing.assert_allclose(c1, c2, atol=1e-16)
         np.testing.assert_allclose(J1, J2, atol=1e-14)
+        c3, J3 = kin._two_segment_fast(cg, lengths.tolist(), False)  # position rows only
+        np.testing.assert_allclose(c3, c2, atol=1e-16)
+        np.testing.assert_allclose(J3[2:], J2[2:], atol=0)
 
 
 # ---------------------------------------------------------------------------------------------- batch
