@@ -85,3 +85,44 @@ ik_node:
       nullspace_gain: 1.0             # position task: centring motion k * (home - l) in the null space [1/s]
       unreachable_error_m: 0.002      # tubes on a limit and error above this -> UNREACHABLE
       rate_hz: 200.0                  # control rate [Hz] (ik_node timer; cbha track step)
+
+# fk_node: measured tube lengths -> tip pose (TipPose + PoseStamped, every input) and backbone markers.
+fk_node:
+  ros__parameters:
+    marker_rate_hz: 20.0              # MarkerArray rate [Hz] (newest valid input; 0 = no markers)
+    backbone_points_per_segment: 16   # points per segment arc in the markers [-]
+    diagnostics_period_s: 1.0         # /diagnostics period [s]: received/published/rejected counters
+    log_throttle_s: 1.0               # bad-input log lines at most once per this period per reason [s]
+
+# trajectory_node: desired setpoints from cbha_kinematics/trajectories.py; services /cbha/trajectory/{start,stop,select}.
+trajectory_node:
+  ros__parameters:
+    rate_hz: 100.0          # setpoint rate [Hz]
+    lead_s: 0.0             # stamp = now + lead_s, position = trajectory(stamp - start) [s]
+    autostart: false        # false: `cbha run` / a user calls /cbha/trajectory/start
+    loop: false             # restart at t = 0 after duration_s
+    hold_at_end: true       # after the end: keep publishing the final point at rest (IK holds there)
+    frame_id: cbha_base
+    reachability_samples: 120   # point-IK samples checked before every start
+    trajectory:
+      name: circle          # circle | line | figure_eight | waypoints
+      # Eq. 10: x = 0.09 cos(2 pi t / 12), y = -0.005 + 0.09 sin(2 pi t / 12), z = 0.18 m (paper: 0.52 rad/s).
+      circle:
+        period_s: 12.0
+        radius_m: 0.09
+        center_m: [0.0, -0.005, 0.18]
+        phase_rad: 0.0
+        duration_s: 12.0
+      line:
+        start_m: [0.05, -0.005, 0.18]
+        end_m: [-0.05, -0.005, 0.18]
+        duration_s: 6.0
+        back_and_forth: true
+      figure_eight:
+        period_s: 12.0
+        amplitude_m: 0.06
+        center_m: [0.0, -0.005, 0.18]
+        duration_s: 12.0
+      waypoints:
+        file: ''            # YAML/CSV waypoint file (config/waypoints_example.yaml); wins over the list below
+        waypoints: [0.0, 0.0, 0.0, 0.215, 1.0, 0.0, 0.0, 0.215]   # flat [t, x, y, z, ...] [s, m]
