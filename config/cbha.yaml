@@ -68,6 +68,19 @@ driver_node:
 # ik_node: resolved-rate IK (cbha_kinematics/ik.py, docs/kinematics.md). The same defaults drive `cbha ik/track`.
 ik_node:
   ros__parameters:
+    # The cycle around the IK step (cbha_kinematics/ik_loop.py, docs/nodes.md); the rate is ik.rate_hz.
+    setpoint_timeout_s: 0.2       # setpoint older than this (header stamp): decelerate, hold, STALE_SETPOINT [s]
+    feedback_timeout_s: 0.1       # measured lengths older than this (arrival): hold, NO_FEEDBACK [s]
+    stop_ramp_s: 0.1              # stale/invalid input: tube rates ramp to zero over this time [s]
+    max_extrapolation_s: 0.1      # x_d extrapolated along the setpoint velocity by its age, at most this [s]
+    lead_time_s: 0.0              # task-space lead; 0: the driver's inner-loop lead compensates the lag [s]
+    feedback: commanded           # x of eq. 7: commanded = FK(l_cmd) | measured | hybrid (docs/nodes.md)
+    correction_gain: 0.0          # hybrid only: outer integral gain on the measured tip error [1/s]
+    correction_limit_m: 0.005     # hybrid only: bound of that correction [m]
+    following_error_warn_m: 0.005 # warn when a measured length is this far from the command [m]
+    realtime_priority: 50         # SCHED_FIFO priority of the cycle thread (0 = normal; refused -> warning)
+    diagnostics_period_s: 1.0     # /diagnostics period [s]
+    log_throttle_s: 1.0           # repeated log lines of one kind at most once per this period [s]
     ik:
       # position: track (x, y, z) only, the 3 redundant DOF keep the tubes centred (default);
       # pose: the paper's 5-DOF chi = [theta_x, theta_y, x, y, z] (eq. 4).

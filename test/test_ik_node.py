@@ -163,7 +163,7 @@ def test_stale_setpoint_decelerates_then_holds_and_fresh_ones_resume(ros):
     rig, start_ik = ros
     rig.plant = "echo"
     rig.measured_override = L_BENT.tolist()
-    proc = start_ik("-p", "setpoint_timeout_s:=0.2", "-p", "stop_ramp_s:=0.1")
+    proc = start_ik("-p", "ik_node:setpoint_timeout_s:=0.2", "-p", "ik_node:stop_ramp_s:=0.1")
     wait_code(rig, proc, C.WAITING_FOR_SETPOINT, 20)
     rig.measured_override = None
     start = tip_pose(L_BENT, GEOMETRY)[2:]
@@ -278,7 +278,7 @@ def test_lost_feedback_holds_the_command(ros):
     rig, start_ik = ros
     rig.plant = "echo"
     rig.measured_override = L_BENT.tolist()
-    proc = start_ik("-p", "feedback_timeout_s:=0.1")
+    proc = start_ik("-p", "ik_node:feedback_timeout_s:=0.1")
     wait_code(rig, proc, C.WAITING_FOR_SETPOINT, 20)
     rig.measured_override = None
     rig.static_setpoint(TARGET)

@@ -291,6 +291,7 @@ class Run:
             child = self._child(name)
             self.children[name] = child
             child.start()
+            self.summary.setdefault("pids", {})[name] = child.pid
 
     def check_alive(self) -> None:
         for child in self.children.values():

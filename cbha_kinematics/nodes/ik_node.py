@@ -67,6 +67,9 @@ LOOP_PARAMETERS = [
 NODE_PARAMETERS = [
     ParameterSpec("realtime_priority", 0, "SCHED_FIFO priority of the cycle thread (1..99, needs "
                   "CAP_SYS_NICE); 0 = normal scheduling", 0, 99, True),
+    ParameterSpec("following_error_warn_m", 0.005, "warn (log + diagnostics) when a measured tube length is "
+                  "this far from the command: the driver is not following (supply loss, fault) [m]",
+                  0.0001, 0.1),
     ParameterSpec("diagnostics_period_s", 1.0, "period of the /diagnostics status [s]", 0.05, 60.0),
     ParameterSpec("log_throttle_s", 1.0, "minimum period between repeated log lines of one kind [s]",
                   0.01, 3600.0),
@@ -141,6 +144,9 @@ class IkNode(Node):
         self._no_flags = [False] * n
         self._zeros5 = [0.0] * 5
 
+        self.following_warn_m = float(self.params["following_error_warn_m"])
+        self.following_error_m = 0.0
+        self.following_warnings = 0
         self.cycles = 0
         self.code_counts: dict[int, int] = {}
         self.rejected = {"setpoint": 0, "measurement": 0}
@@ -239,6 +245,14 @@ class IkNode(Node):
         except ValueError as exc:
             self._reject("measurement", f"rejected {topics.LENGTH_MEASURED}: {exc}")
             return
+        cmd = self.loop.command
+        if cmd is not None and self.loop.measured is not None:
+            deviation = float(np.max(np.abs(self.loop.measured - cmd)))
+            self.following_error_m = deviation
+            if deviation > self.following_warn_m:
+                self.following_warnings += 1
+                self._log("warning", "following", f"driver not following: a measured tube length is "
+                          f"{deviation * 1e3:.1f} mm from the command (supply loss or a driver fault?)")
         if self.loop.initialised_from_measurement:
             self.loop.initialised_from_measurement = False
             cmd = self.loop.command
@@ -332,6 +346,8 @@ class IkNode(Node):
     def publish_diagnostics(self) -> None:
         code = self.last_code if self.last_code is not None else IKStatusCode.NO_FEEDBACK
         level = _LEVEL.get(code, DiagnosticStatus.WARN)
+        if self.following_error_m > self.following_warn_m:
+            level = max(level, DiagnosticStatus.WARN)
         if code == IKStatusCode.INVALID_INPUT:
             level = DiagnosticStatus.ERROR
         mean_compute = self._compute_sum_s / self.cycles if self.cycles else 0.0
@@ -345,6 +361,8 @@ class IkNode(Node):
             "rejected_setpoints": self.rejected["setpoint"],
             "rejected_measurements": self.rejected["measurement"],
             "feedback": self.loop.settings.feedback,
+            "following_error_m": f"{self.following_error_m:.6f}",
+            "following_warnings": self.following_warnings,
             "task": self.ik_config.task,
             **{f"count_{IKStatusCode(k).name}": v for k, v in sorted(self.code_counts.items())},
         }

@@ -1,0 +1,218 @@
+"""The simulated closed loop over real DDS: driver_node + ik_node + fk_node as processes (and `cbha run`).
+
+Truth is outside the nodes: the paper's eq. 10 circle written out here, the kinematics core's FK of the
+*measured* lengths (what the string sensors report) at their stamps, and the tube limits. The test process
+publishes the setpoints (helpers.ik_rig.Rig), so the loop is trajectory -> ik -> driver -> fk exactly.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import time
+import uuid
+
+import numpy as np
+import pytest
+from helpers.ik_rig import NodeProcess, Rig
+from helpers.ros_env import REPO, child_env
+
+from cbha_kinematics.geometry import ManipulatorGeometry
+from cbha_kinematics.kinematics import batch_tip_pose, tip_pose
+from cbha_kinematics.status import IKStatusCode as C
+
+pytestmark = pytest.mark.ros
+
+GEOMETRY = ManipulatorGeometry.default()
+DOMAIN = 30
+# Eq. 10: x = 90 cos(0.52 t), y = -5 + 90 sin(0.52 t), z = 180 (mm); one circle in 12 s (ω = 2π/12).
+RADIUS, CENTRE, OMEGA, PERIOD = 0.090, np.array([0.0, -0.005, 0.180]), 2.0 * math.pi / 12.0, 12.0
+L_TARGET = np.array([0.111, 0.101, 0.106, 0.109, 0.098, 0.113])
+
+
+def circle(t: float) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. 10 position and velocity at t; before t = 0 the start point at rest."""
+    if t < 0.0:
+        return CENTRE + RADIUS * np.array([1.0, 0.0, 0.0]), np.zeros(3)
+    c, s = math.cos(OMEGA * t), math.sin(OMEGA * t)
+    return CENTRE + RADIUS * np.array([c, s, 0.0]), RADIUS * OMEGA * np.array([-s, c, 0.0])
+
+
+@pytest.fixture(scope="module")
+def loop(tmp_path_factory):
+    """driver_node, fk_node, ik_node processes and the rig, shared by the tests of this module."""
+    logs = tmp_path_factory.mktemp("closed_loop")
+    rig = Rig(DOMAIN)
+    procs = {exe: NodeProcess(exe, DOMAIN, logs) for exe in ("driver_node", "fk_node", "ik_node")}
+    yield rig, procs, logs
+    rig.setpoint_fn = None
+    for proc in procs.values():
+        proc.stop()
+    rig.close()
+
+
+def measured_since(rig: Rig, t: float) -> tuple[np.ndarray, np.ndarray]:
+    with rig.lock:
+        rows = [(m.stamp, m.values) for m in rig.measured if m.t >= t]
+    return np.array([r[0] for r in rows]), np.array([r[1] for r in rows])
+
+
+def wait_for_measured(rig: Rig, procs: dict, timeout_s: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if rig.measured and rig.status:
+            return
+        time.sleep(0.05)
+    logs = "\n".join(f"--- {k}:\n{p.log()[-1500:]}" for k, p in procs.items())
+    raise AssertionError(f"loop not up:\n{logs}")
+
+
+def assert_all_alive(procs: dict) -> None:
+    for name, proc in procs.items():
+        assert proc.alive(), f"{name} died (exit {proc.proc.returncode}):\n{proc.log()[-3000:]}"
+
+
+def settle_on(rig: Rig, target: np.ndarray, seconds: float = 3.0) -> float:
+    """Static setpoint at ``target``; |mean FK(measured) - target| over the last 0.5 s [m]."""
+    rig.static_setpoint(target)
+    time.sleep(seconds)
+    _, lengths = measured_since(rig, time.monotonic() - 0.5)
+    return float(np.linalg.norm(batch_tip_pose(lengths, GEOMETRY)[:, 2:].mean(axis=0) - target))
+
+
+def test_closed_loop_converges_on_a_static_target(loop):
+    rig, procs, _ = loop
+    wait_for_measured(rig, procs)
+    target = tip_pose(L_TARGET, GEOMETRY)[2:]
+    error = settle_on(rig, target, 4.0)
+    assert error < 1e-4, f"static error {error * 1e3:.3f} mm"  # sensor noise 0.05 mm per tube, averaged
+    assert rig.last_status().code in (C.OK, C.RATE_LIMITED)
+    assert_all_alive(procs)
+
+
+def test_one_circle_of_eq10_tracks_within_1mm_mean_3mm_max(loop):
+    rig, procs, _ = loop
+    wait_for_measured(rig, procs)
+    start_point, _ = circle(0.0)
+    assert settle_on(rig, start_point, 3.0) < 5e-4
+    t0_wall = time.time() + 0.2
+    t0 = time.monotonic() + 0.2
+    rig.setpoint_fn = lambda t: circle(t - t0)
+    time.sleep(PERIOD + 0.6)
+    rig.static_setpoint(circle(PERIOD)[0])
+    stamps, lengths = measured_since(rig, t0 - 0.5)
+    inside = (stamps >= t0_wall) & (stamps <= t0_wall + PERIOD)
+    assert inside.sum() > 0.5 * 200 * PERIOD, f"only {inside.sum()} measurements during the circle"
+    actual = batch_tip_pose(lengths[inside], GEOMETRY)[:, 2:]
+    desired = np.array([circle(t - t0_wall)[0] for t in stamps[inside]])
+    error = np.linalg.norm(desired - actual, axis=1)
+    print(f"eq. 10 circle, closed loop: mean {error.mean() * 1e3:.3f} mm, max {error.max() * 1e3:.3f} mm, "
+          f"{error.size} samples")
+    assert error.mean() <= 1.0e-3
+    assert error.max() <= 3.0e-3
+    # The arm really went round: the measured tip covers the circle's extent in x and y.
+    assert np.ptp(actual[:, 0]) > 1.9 * RADIUS * 0.95 and np.ptp(actual[:, 1]) > 1.9 * RADIUS * 0.95
+    assert_all_alive(procs)
+
+
+def test_driver_supply_loss_keeps_commands_bounded_and_the_loop_recovers(loop):
+    rig, procs, _ = loop
+    wait_for_measured(rig, procs)
+    target = tip_pose(L_TARGET, GEOMETRY)[2:]
+    assert settle_on(rig, target, 2.0) < 5e-4
+    t = time.monotonic()
+    assert rig.set_parameters("driver_node", {"fault.supply_loss": True}) == [(True, "")]
+    time.sleep(2.5)
+    _, lengths = measured_since(rig, time.monotonic() - 0.3)
+    assert np.all(lengths.mean(axis=0) < L_TARGET - 0.003), "tubes did not deflate on supply loss"
+    commands = np.array([c.values for c in rig.commands_since(t)])
+    assert np.all(np.isfinite(commands))
+    assert np.all(commands >= GEOMETRY.lower) and np.all(commands <= GEOMETRY.upper)
+    assert "SUPPLY_LOSS" in procs["driver_node"].log()
+    assert "driver not following" in procs["ik_node"].log()
+    assert rig.set_parameters("driver_node", {"fault.supply_loss": False}) == [(True, "")]
+    error = settle_on(rig, target, 4.0)
+    assert error < 5e-4, f"did not recover after the supply came back: {error * 1e3:.3f} mm"
+    assert_all_alive(procs)
+
+
+def test_ik_node_killed_mid_motion_restarts_from_the_measured_lengths(loop):
+    rig, procs, logs = loop
+    wait_for_measured(rig, procs)
+    start_point, _ = circle(0.0)
+    assert settle_on(rig, start_point, 2.0) < 5e-4
+    t0 = time.monotonic()
+    rig.setpoint_fn = lambda t: circle(t - t0)
+    time.sleep(2.0)
+    procs["ik_node"].kill()  # SIGKILL mid-circle
+    time.sleep(0.5)
+    t_restart = time.monotonic()
+    procs["ik_node"] = NodeProcess("ik_node", DOMAIN, logs, tag="_restarted")
+    got = rig.wait_status(lambda s: s.code in (C.OK, C.TUBE_LIMIT, C.RATE_LIMITED), 20.0, t_restart)
+    assert got is not None, procs["ik_node"].log()
+    commands = rig.commands_since(t_restart)
+    with rig.lock:
+        recent = np.array([m.values for m in rig.measured if m.t >= t_restart - 1.0])
+    # The first command is one of the measured samples exactly (initialised from the measurement) ...
+    assert np.min(np.max(np.abs(recent - commands[0].values), axis=1)) < 1e-12
+    # ... and then moves at most at the IK's tube-rate limit: no jump.
+    max_rate = rig.get_parameters("ik_node", ["ik.max_tube_rate_m_s"])["ik.max_tube_rate_m_s"]
+    steps = np.max(np.abs(np.diff([c.values for c in commands[:200]], axis=0)), axis=1)
+    dt = np.diff([c.stamp for c in commands[:200]])
+    assert np.all(steps <= max_rate * np.maximum(dt, 1e-3) * 1.5 + 1e-9)
+    time.sleep(2.0)  # tracking again
+    stamps, lengths = measured_since(rig, time.monotonic() - 1.0)
+    actual = batch_tip_pose(lengths, GEOMETRY)[:, 2:]
+    t_wall0 = time.time() - (time.monotonic() - t0)
+    desired = np.array([circle(s - t_wall0)[0] for s in stamps])
+    assert np.linalg.norm(desired - actual, axis=1).mean() < 1.0e-3
+    rig.setpoint_fn = None
+    assert_all_alive(procs)
+
+
+def _run_cbha(tmp_path, domain: int, *extra: str) -> subprocess.Popen:
+    name = f"test_{uuid.uuid4().hex[:8]}"
+    cmd = ["cbha", "run", "--name", name, "--domain-id", str(domain), "--bags-dir", str(tmp_path / "bags"),
+           "--log-dir", str(tmp_path / "logs"), "--json", str(tmp_path / "run.json"), *extra]
+    env = child_env(domain)
+    return subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, start_new_session=True)
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def test_cbha_run_is_stopped_cleanly_by_ctrl_c(tmp_path):
+    proc = _run_cbha(tmp_path, DOMAIN + 2, "--no-recorder")
+    try:
+        lines = []
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            lines.append(line)
+            if "[2/5]" in line:
+                break
+        assert any("[2/5]" in line for line in lines), "".join(lines)
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    text = "".join(lines) + out
+    assert proc.returncode == 130, text
+    summary = json.loads((tmp_path / "run.json").read_text())
+    assert set(summary["stop"]) == {"driver_node", "fk_node", "ik_node", "trajectory_node"}, text
+    assert all(v["clean"] for v in summary["stop"].values()), summary["stop"]
+    assert not any(_pid_alive(pid) for pid in summary["pids"].values()), summary["pids"]
