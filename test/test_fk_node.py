@@ -1,0 +1,238 @@
+"""fk_node over real Fast DDS (fk_node is a separate OS process, the installed executable).
+
+Truth is the core: every TipPose / PoseStamped published must equal kinematics.tip_pose / tip_transform of
+the tube lengths that were sent, carry that input's header stamp, and the markers must be the core's
+backbone_points. Bad input (wrong size, NaN/Inf, non-positive) must publish nothing, be counted per reason
+in /diagnostics and logged, and never stop the node.
+"""
+
+from __future__ import annotations
+
+import random
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+from ament_index_python.packages import get_package_prefix
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped
+from helpers.ros_env import REPO, spawn, stop, wait_until
+from scipy.spatial.transform import Rotation
+from visualization_msgs.msg import Marker, MarkerArray
+
+from cbha_kinematics import topics
+from cbha_kinematics.config import load_parameters, subtree
+from cbha_kinematics.geometry import ManipulatorGeometry
+from cbha_kinematics.kinematics import backbone_points, tip_pose, tip_transform
+from cbha_kinematics.nodes.common import DIAGNOSTICS_QOS, RECORDER_QOS, STREAM_QOS, VISUALIZATION_QOS
+from cbha_msgs.msg import TipPose, TubeLengths
+
+PARAMS_FILE = REPO / "config/cbha.yaml"
+MOUNT_PITCH = 0.837758  # the Robotino-XT's 48 deg mount
+
+
+def executable(name: str) -> str:
+    return str(Path(get_package_prefix("cbha_kinematics")) / "lib" / "cbha_kinematics" / name)
+
+
+def configured_geometry(**overrides: object) -> ManipulatorGeometry:
+    """The geometry fk_node builds from the params file (+ -p overrides): the independent truth's input."""
+    params = subtree(load_parameters("fk_node", PARAMS_FILE), "geometry")
+    params.update(overrides)
+    return ManipulatorGeometry.from_parameters(params)
+
+
+class Probe:
+    """Test-side ROS node in its own context: publishes TubeLengths, collects every fk_node output."""
+
+    def __init__(self, domain: int) -> None:
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain)
+        self.node = rclpy.create_node("fk_test_probe", context=self.context)
+        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.poses: list[TipPose] = []
+        self.stamped: list[PoseStamped] = []
+        self.markers: list[MarkerArray] = []
+        self.diagnostics: dict[str, str] = {}
+        n = self.node
+        n.create_subscription(TipPose, topics.TIP_POSE, self.poses.append, STREAM_QOS)
+        n.create_subscription(PoseStamped, topics.TIP_POSE_STAMPED, self.stamped.append, RECORDER_QOS)
+        # Best effort on purpose: fk_node's reliable publisher must serve RViz/Foxglove-style readers too.
+        n.create_subscription(MarkerArray, topics.BACKBONE_MARKERS, self.markers.append, VISUALIZATION_QOS)
+        n.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, DIAGNOSTICS_QOS)
+        self.pub = n.create_publisher(TubeLengths, topics.LENGTH_MEASURED, STREAM_QOS)
+
+    def _on_diag(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            if status.name.startswith("fk_node"):
+                self.diagnostics = {kv.key: kv.value for kv in status.values}
+
+    def spin(self) -> None:
+        self.executor.spin_once(timeout_sec=0.01)
+
+    def wait(self, predicate, timeout_s: float = 15.0) -> bool:
+        return wait_until(predicate, timeout_s, self.spin)
+
+    def send(self, lengths: list[float], sec: int, nanosec: int = 0) -> None:
+        msg = TubeLengths(lengths=[float(v) for v in lengths])
+        msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
+        msg.header.frame_id = topics.BASE_FRAME
+        self.pub.publish(msg)
+        for _ in range(3):
+            self.spin()
+
+    def connected(self) -> bool:
+        n = self.node
+        return (self.pub.get_subscription_count() > 0 and n.count_publishers(topics.TIP_POSE) > 0
+                and n.count_publishers(topics.TIP_POSE_STAMPED) > 0)
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+@pytest.fixture
+def fk_run(tmp_path):
+    """Start fk_node (params file + extra -p args) on a domain; returns (probe, process, log path)."""
+    started: list[tuple[Probe, object]] = []
+
+    def run(domain: int, *extra: str):
+        log = tmp_path / f"fk_node_{domain}.log"
+        cmd = [executable("fk_node"), "--ros-args", "--params-file", str(PARAMS_FILE)]
+        for arg in extra:
+            cmd += ["-p", arg]
+        proc = spawn(cmd, domain, log)
+        probe = Probe(domain)
+        started.append((probe, proc))
+        assert probe.wait(probe.connected, 30.0), f"fk_node never matched:\n{log.read_text()}"
+        return probe, proc, log
+
+    yield run
+    for probe, proc in started:
+        probe.close()
+        stop(proc)
+
+
+def _stamp_key(msg) -> tuple[int, int]:
+    return msg.header.stamp.sec, msg.header.stamp.nanosec
+
+
+def random_lengths(rng: random.Random, geometry: ManipulatorGeometry, count: int) -> list[list[float]]:
+    return [[rng.uniform(lo, hi) for lo, hi in zip(geometry.lower, geometry.upper, strict=True)]
+            for _ in range(count)]
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize(
+    ("domain", "overrides"),
+    [(80, {}), (81, {"mount_pitch_rad": MOUNT_PITCH, "torsion_free": False})],
+    ids=["default_geometry", "robotino_mount_printed_eq2"],
+)
+def test_every_input_gives_the_core_pose_with_its_stamp(fk_run, domain, overrides):
+    extra = [f"geometry.{k}:={str(v).lower() if isinstance(v, bool) else v}" for k, v in overrides.items()]
+    probe, proc, log = fk_run(domain, *extra)
+    geometry = configured_geometry(**overrides)
+    seed = random.randrange(1 << 30)
+    inputs = random_lengths(random.Random(seed), geometry, 40)
+    sent = {(1000 + i, 7 * i): lengths for i, lengths in enumerate(inputs)}
+    for (sec, nsec), lengths in sent.items():
+        probe.send(lengths, sec, nsec)
+    assert probe.wait(lambda: len(probe.poses) >= len(sent) and len(probe.stamped) >= len(sent)), (
+        f"seed {seed}: got {len(probe.poses)} TipPose, {len(probe.stamped)} PoseStamped of {len(sent)}"
+        f"\n{log.read_text()}")
+
+    poses = {_stamp_key(m): m for m in probe.poses}
+    stamped = {_stamp_key(m): m for m in probe.stamped}
+    assert set(poses) == set(sent) and set(stamped) == set(sent), "stamps not copied from the inputs"
+    for key, lengths in sent.items():
+        chi = tip_pose(lengths, geometry)
+        H = tip_transform(lengths, geometry)
+        p = poses[key]
+        got = [p.theta_x, p.theta_y, p.position.x, p.position.y, p.position.z]
+        np.testing.assert_allclose(got, chi, rtol=0, atol=1e-12, err_msg=f"seed {seed}, input {key}")
+        np.testing.assert_allclose([p.z_axis.x, p.z_axis.y, p.z_axis.z], H[:3, 2], rtol=0, atol=1e-12)
+        assert p.header.frame_id == topics.BASE_FRAME and p.child_frame_id == topics.TIP_FRAME
+        s = stamped[key]
+        np.testing.assert_allclose([s.pose.position.x, s.pose.position.y, s.pose.position.z], H[:3, 3],
+                                   rtol=0, atol=1e-12)
+        q = s.pose.orientation
+        np.testing.assert_allclose(Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix(), H[:3, :3],
+                                   rtol=0, atol=1e-9, err_msg=f"orientation, seed {seed}, input {key}")
+        assert s.header.frame_id == topics.BASE_FRAME
+    if overrides:  # the mounted pose must differ from the unmounted one: the parameters reached the node
+        key, lengths = next(iter(sent.items()))
+        assert not np.allclose(tip_pose(lengths, configured_geometry()), tip_pose(lengths, geometry))
+    assert proc.poll() is None
+
+
+@pytest.mark.ros
+def test_bad_inputs_publish_nothing_are_counted_and_logged_and_the_node_survives(fk_run):
+    probe, proc, log = fk_run(82)
+    geometry = configured_geometry()
+    good = list(geometry.home_lengths())
+    bad = {
+        (10, 0): ("wrong_size", good[:5]),
+        (11, 0): ("wrong_size", [*good, 0.1]),
+        (12, 0): ("non_finite", [*good[:2], float("nan"), *good[3:]]),
+        (13, 0): ("non_finite", [*good[:5], float("inf")]),
+        (14, 0): ("invalid", [-0.1, *good[1:]]),
+    }
+    for (sec, nsec), (_, lengths) in bad.items():
+        probe.send(lengths, sec, nsec)
+    flood = 60  # a burst of NaN inputs: counted one by one, logged only a few times (throttled)
+    for i in range(flood):
+        probe.send([float("nan")] * geometry.tube_count, 20, i)
+    probe.send(good, 30, 0)  # a valid sentinel after the bad ones
+    assert probe.wait(lambda: any(_stamp_key(m) == (30, 0) for m in probe.poses)), log.read_text()
+
+    expected = {"wrong_size": 2, "non_finite": 2 + flood, "invalid": 1}
+
+    def counted() -> bool:
+        d = probe.diagnostics
+        counts_match = all(d.get(f"rejected_{k}") == str(n) for k, n in expected.items())
+        return d.get("published") == "1" and counts_match
+
+    assert probe.wait(counted, 10.0), f"diagnostics {probe.diagnostics}, expected rejections {expected}"
+    assert probe.diagnostics["rejected"] == str(sum(expected.values()))
+    assert probe.diagnostics["received"] == str(len(bad) + flood + 1)
+
+    assert [_stamp_key(m) for m in probe.poses] == [(30, 0)], "a pose was published for a bad input"
+    assert [_stamp_key(m) for m in probe.stamped] == [(30, 0)]
+    assert proc.poll() is None, "fk_node died on bad input"
+    text = log.read_text()
+    assert "expected 6 tube lengths, got 5" in text
+    assert "non-finite value at index 2 (nan)" in text
+    assert "must be > 0 m" in text
+    nan_lines = [line for line in text.splitlines() if "(non_finite)" in line]
+    assert 1 <= len(nan_lines) < flood // 4, f"{len(nan_lines)} non-finite log lines for {flood + 2} inputs"
+
+
+@pytest.mark.ros
+def test_markers_are_the_core_backbone_and_are_decimated(fk_run):
+    probe, proc, log = fk_run(83, "marker_rate_hz:=5.0")
+    geometry = configured_geometry()
+    rng = random.Random(4)
+    inputs = random_lengths(rng, geometry, 100)
+    for i, lengths in enumerate(inputs):
+        probe.send(lengths, 100 + i)
+    last_key = (100 + len(inputs) - 1, 0)
+    newest_drawn = lambda: any(_stamp_key(m.markers[0]) == last_key for m in probe.markers if m.markers)  # noqa: E731
+    assert probe.wait(newest_drawn), (
+        f"no MarkerArray for the newest input (got {len(probe.markers)})\n{log.read_text()}")
+    assert len(probe.poses) == len(inputs)
+    assert 1 <= len(probe.markers) < len(inputs) / 2, "markers are not decimated from the input"
+
+    for array in probe.markers:  # every MarkerArray shows the backbone of the input it is stamped with
+        sec = array.markers[0].header.stamp.sec
+        expected = backbone_points(inputs[sec - 100], geometry, 16)
+        strips = [m for m in array.markers if m.ns == "backbone"]
+        assert [m.type for m in strips] == [Marker.LINE_STRIP] * geometry.segment_count
+        for strip, arc in zip(strips, expected, strict=True):
+            np.testing.assert_allclose([[p.x, p.y, p.z] for p in strip.points], arc, rtol=0, atol=1e-12)
+        (plates,) = [m for m in array.markers if m.ns == "end_plates"]
+        assert plates.type == Marker.SPHERE_LIST
+        np.testing.assert_allclose([[p.x, p.y, p.z] for p in plates.points], expected[:, -1, :], atol=1e-12)
+        assert all(m.header.frame_id == topics.BASE_FRAME for m in array.markers)
+    assert proc.poll() is None
