@@ -226,3 +226,23 @@ def test_cli_json_and_plots(straight_bag, tmp_path: Path) -> None:
     assert {p.name for p in plots.iterdir()} == names
     for p in plots.iterdir():
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 5000
+
+
+@pytest.mark.parametrize("frame_len", range(9))
+@pytest.mark.parametrize("count", [0, 1, 6, 7])
+def test_fast_tube_lengths_decoder_equals_the_generic_decoder(frame_len: int, count: int) -> None:
+    """Every CDR alignment case: frame_id lengths 0..8, empty and odd-sized length arrays."""
+    from cbha_kinematics.bag.reader import decode_tube_lengths
+
+    store = F.store
+    msg = F.t["cbha_msgs/msg/TubeLengths"](
+        header=F.t["std_msgs/msg/Header"](stamp=F.time(ns(12.345678901)), frame_id="f" * frame_len),
+        lengths=np.linspace(0.09, 0.125, count),
+    )
+    raw = bytes(store.serialize_cdr(msg, "cbha_msgs/msg/TubeLengths"))
+    stamp, lengths = decode_tube_lengths(raw)
+    back = store.deserialize_cdr(raw, "cbha_msgs/msg/TubeLengths")
+    assert stamp == back.header.stamp.sec * 10**9 + back.header.stamp.nanosec == ns(12.345678901)
+    assert lengths.tolist() == back.lengths.tolist()
+    big_endian = bytes(store.serialize_cdr(msg, "cbha_msgs/msg/TubeLengths", little_endian=False))
+    assert decode_tube_lengths(big_endian) is None  # left to the generic decoder

@@ -14,7 +14,7 @@ import numpy as np
 if TYPE_CHECKING:
     from cbha_kinematics.bag.validate import ValidationReport
 
-MAX_POINTS = 4000  # per line: enough for a 60 s run, keeps plotting fast
+MAX_POINTS = 2500  # per line: enough for a 60 s run, keeps plotting fast
 TUBE_LABELS = ("l11", "l12", "l13", "l21", "l22", "l23")
 
 

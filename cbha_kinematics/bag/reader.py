@@ -7,6 +7,7 @@ decoded messages; ``load_run`` extracts the arrays offline validation needs from
 from __future__ import annotations
 
 import json
+import struct
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -229,7 +230,6 @@ class RunData:
     pressures: Series  # chamber pressures [Pa] (n)
     supply_pressure: Series  # supply [Pa] (1)
     ik_status: Series  # columns: code, position_error [m], cycle_period [s], compute_time [s]
-    tip_pose: Series  # fk_node's live pose [θx, θy, x, y, z]
     message_counts: dict[str, int]
     start_ns: int
     end_ns: int
@@ -253,11 +253,33 @@ _EXTRACT = {
         "cbha_msgs/msg/IKStatus",
         lambda m: (m.code, m.position_error, m.cycle_period, m.compute_time),
     ),
-    names.TIP_POSE: (
-        "cbha_msgs/msg/TipPose",
-        lambda m: (m.theta_x, m.theta_y, m.position.x, m.position.y, m.position.z),
-    ),
 }
+
+
+_HEAD = struct.Struct("<iII")  # header.stamp.sec, .nanosec, frame_id length
+_U32 = struct.Struct("<I")
+
+
+def decode_tube_lengths(raw: bytes | memoryview) -> tuple[int, np.ndarray] | None:
+    """(stamp_ns, lengths) of a little-endian CDR cbha_msgs/TubeLengths, without building a message.
+
+    The two most frequent validation topics are TubeLengths; this is ~10x faster than a generic decode.
+    Returns None for anything but plain little-endian CDR (then the generic decoder is used).
+    """
+    if len(raw) < 20 or raw[0] != 0 or raw[1] != 1:
+        return None
+    sec, nsec, slen = _HEAD.unpack_from(raw, 4)
+    o = 16 + slen  # past frame_id (its bytes include the NUL)
+    o = 4 + ((o - 4 + 3) & ~3)  # CDR aligns relative to the end of the 4-byte encapsulation header
+    if o + 4 > len(raw):
+        return None
+    (n,) = _U32.unpack_from(raw, o)
+    o += 4
+    if n:
+        o = 4 + ((o - 4 + 7) & ~7)
+    if o + 8 * n > len(raw):
+        return None
+    return sec * 1_000_000_000 + nsec, np.frombuffer(raw, dtype="<f8", count=n, offset=o)
 
 
 def load_run(path: str | Path, progress: bool = False) -> RunData:
@@ -280,14 +302,20 @@ def load_run(path: str | Path, progress: bool = False) -> RunData:
         deserialize = reader.deserialize
         for conn, t_ns, raw in reader.messages(connections=conns) if conns else ():  # [] would mean all
             topic = conn.topic
+            if bar is not None:
+                bar.update(1)
+            fast = decode_tube_lengths(raw) if conn.msgtype == "cbha_msgs/msg/TubeLengths" else None
+            if fast is not None:
+                stamps[topic].append(fast[0])
+                logs[topic].append(t_ns)
+                values[topic].append(fast[1])
+                continue
             msg = deserialize(raw, conn.msgtype)
             stamps[topic].append(_stamp(msg))
             logs[topic].append(t_ns)
             values[topic].append(_EXTRACT[topic][1](msg))
             if topic == names.PRESSURES:
                 supply.append(msg.supply_pressure)
-            if bar is not None:
-                bar.update(1)
         if bar is not None:
             bar.close()
         start = int(reader.start_time) if reader.message_count else 0
@@ -314,7 +342,6 @@ def load_run(path: str | Path, progress: bool = False) -> RunData:
             pressures.stamp_s, pressures.log_s, np.asarray(supply, dtype=float).reshape(-1, 1)
         ),
         ik_status=series(names.IK_STATUS, 4),
-        tip_pose=series(names.TIP_POSE, 5),
         message_counts=counts,
         start_ns=start,
         end_ns=end,

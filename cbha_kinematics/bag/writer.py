@@ -16,6 +16,7 @@ Pure: no rclpy. The rclpy side (raw subscriptions) is ``cbha_kinematics.nodes.re
 
 from __future__ import annotations
 
+import struct
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -28,6 +29,7 @@ from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, W
 
 from cbha_kinematics.bag.typestore import message_definition
 
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # MCAP Message record: opcode, length, channel, sequence, 2 times
 METADATA_VERSION = 8  # Jazzy's rosbag2 reads v8 (offered_qos_profiles as a YAML string); v9 is post-Jazzy.
 CUSTOM_DATA_FILE = "cbha_custom_data.yaml"
 DEFAULT_CHUNK_SIZE_BYTES = 256 * 1024
@@ -102,7 +104,7 @@ class BagWriter:
         self._connections: dict[tuple[str, str], Connection] = {}
         self.counts: dict[str, int] = {}
         self._chunk_opened = time.monotonic()
-        self._chunks_flushed = 0
+        self._chunk_deadline = self._chunk_opened + self.max_chunk_age_s
 
     # -- lifecycle ------------------------------------------------------------------------------
     def open(self) -> BagWriter:
@@ -117,6 +119,7 @@ class BagWriter:
             (self.path / CUSTOM_DATA_FILE).write_text(yaml.safe_dump(self.custom_data, sort_keys=True))
         self._storage.bio.flush()
         self._chunk_opened = time.monotonic()
+        self._chunk_deadline = self._chunk_opened + self.max_chunk_age_s
         return self
 
     def __enter__(self) -> BagWriter:
@@ -165,23 +168,35 @@ class BagWriter:
         self.write_connection(conn, t_ns, data)
 
     def write_connection(self, conn: Connection, t_ns: int, data: bytes | memoryview) -> None:
-        """Fast path for callers holding the Connection from add_topic()."""
+        """Fast path for callers holding the Connection from add_topic().
+
+        Appends the MCAP Message record to rosbags' open chunk directly (what McapWriter.write does,
+        without its per-field BytesIO), keeping rosbags' bookkeeping (times, counts, chunk index) exact.
+        """
         writer = self._writer
         if writer is None:
             raise RuntimeError(f"bag {self.path} is not open")
         storage = writer.storage
-        storage.write(conn, t_ns, data)
-        writer.counts[conn.id] += 1
-        if t_ns < writer.min_timestamp:
-            writer.min_timestamp = t_ns
-        if t_ns > writer.max_timestamp:
-            writer.max_timestamp = t_ns
+        chunk = storage.chunk
+        bio = chunk.bio
+        cid = conn.id
+        chunk.msgs[cid].append((t_ns, bio.tell()))
+        bio.write(_MESSAGE_HEAD.pack(0x05, 22 + len(data), cid, 0, t_ns, t_ns))
+        bio.write(data)
+        if t_ns < chunk.message_start_time:
+            chunk.message_start_time = t_ns
+            if t_ns < storage.message_start_time:
+                storage.message_start_time = t_ns
+                writer.min_timestamp = t_ns
+        if t_ns > chunk.message_end_time:
+            chunk.message_end_time = t_ns
+            if t_ns > storage.message_end_time:
+                storage.message_end_time = t_ns
+                writer.max_timestamp = t_ns
+        storage.channel_stats[cid] += 1
+        writer.counts[cid] += 1
         self.counts[conn.topic] += 1
-        if (
-            storage.chunk.bio.tell() >= self.chunk_size_bytes
-            or len(storage.chunks) != self._chunks_flushed  # rosbags closed a 1 MiB chunk itself
-            or time.monotonic() - self._chunk_opened >= self.max_chunk_age_s
-        ):
+        if bio.tell() >= self.chunk_size_bytes or time.monotonic() >= self._chunk_deadline:
             self.flush()
 
     def flush(self) -> None:
@@ -190,8 +205,8 @@ class BagWriter:
         if storage.chunk.msgs:
             storage.close_chunk()
         storage.bio.flush()
-        self._chunks_flushed = len(storage.chunks)
         self._chunk_opened = time.monotonic()
+        self._chunk_deadline = self._chunk_opened + self.max_chunk_age_s
 
     def poll(self) -> None:
         """Call periodically when idle: closes a chunk older than max_chunk_age_s."""
