@@ -45,6 +45,7 @@ TABLE1_VOLUME_MIN_M3 = 1.52e-4  # 1.52e5 mm³
 TABLE1_VOLUME_MAX_M3 = 2.046e-4  # 2.046e5 mm³
 COMPRESSOR_MAX_PA = 2.0e5  # "maximum allowable pressure of 2 bar" (gauge)
 SATURATION_MARGIN_PA = 1.0e3
+DETECT_EVERY = 10  # substeps between leak / stuck-sensor detector updates
 
 
 class DriverStatus(IntEnum):
@@ -274,10 +275,18 @@ class StringSensors:
         self.rng = np.random.default_rng(config.seed)
         self.reading = np.zeros(config.tube_count)
         self._stuck_tube = -1
+        self._block = np.zeros((0, config.tube_count))  # noise drawn 1000 substeps at a time (speed)
+        self._next = 0
+
+    def _noise(self, n: int) -> np.ndarray:
+        if self._next >= len(self._block):
+            self._block = self.rng.normal(0.0, self.noise_std, (1000, n))
+            self._next = 0
+        self._next += 1
+        return self._block[self._next - 1]
 
     def read(self, true_lengths: np.ndarray, stuck_tube: int) -> np.ndarray:
-        raw = true_lengths + (self.rng.normal(0.0, self.noise_std, true_lengths.shape) if self.noise_std > 0
-                              else 0.0)
+        raw = true_lengths + self._noise(len(true_lengths)) if self.noise_std > 0 else true_lengths.copy()
         if self.quantum > 0.0:
             raw = np.round(raw / self.quantum) * self.quantum
         if stuck_tube >= 0 and stuck_tube == self._stuck_tube:
@@ -379,7 +388,9 @@ class PneumaticDriver:
         self._slope_weights = k / (np.sum(k * k) * c.substep_s)
         self._alpha_rate = (1.0 - math.exp(-c.substep_s / c.rate_filter_tau_s) if c.rate_filter_tau_s > 0
                             else 1.0)
-        self._alpha_leak = 1.0 - math.exp(-c.substep_s / c.leak_detect_tau_s)
+        self._alpha_leak = 1.0 - math.exp(-DETECT_EVERY * c.substep_s / c.leak_detect_tau_s)
+        self._substeps = 0
+        self._detect_reading = self.measured.copy()
         self._rate_raw = np.zeros(n)
         self._carry_s = 0.0
         self._lead1, self._lead2 = c.effective_lead_s, c.effective_lead2_s2
@@ -551,20 +562,23 @@ class PneumaticDriver:
             self.saturated[:] = False
         self.bank.step(self.commanded, self.faults)
         self.time_s += dt
-        previous = self.measured
         self.measured = self.sensors.read(self.bank.length, self.faults.stuck_sensor_tube)
         self._history[self._history_index] = self.measured
         self._history_index = (self._history_index + 1) % len(self._history)
-        self._detect(previous)
+        self._substeps += 1
+        if self._substeps % DETECT_EVERY == 0:
+            self._detect()
 
-    def _detect(self, previous: np.ndarray) -> None:
+    def _detect(self) -> None:
+        """Leak and stuck-sensor detection, every DETECT_EVERY substeps (their time scales are ~0.5 s)."""
         c = self.config
         deficit = self.bank.regulator_target - self.bank.pressure
         self._deficit += self._alpha_leak * (deficit - self._deficit)
-        unchanged = self.measured == previous
+        unchanged = self.measured == self._detect_reading
+        self._detect_reading = self.measured
         moved = np.abs(self.bank.pressure - self._pressure_at_change) > 1.0e4
         self._pressure_at_change = np.where(unchanged, self._pressure_at_change, self.bank.pressure)
-        self._unchanged_s = np.where(unchanged, self._unchanged_s + c.substep_s, 0.0)
+        self._unchanged_s = np.where(unchanged, self._unchanged_s + DETECT_EVERY * c.substep_s, 0.0)
         frozen = self._unchanged_s >= c.stuck_detect_s
         self.sensor_stuck = frozen & ((c.noise_std_m > 0.0) | moved) | (self.sensor_stuck & unchanged)
 

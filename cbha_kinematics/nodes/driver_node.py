@@ -343,38 +343,48 @@ class DriverNode(LifecycleNode):
         self.pub_pressures.publish(pressures)
 
     def _log_transitions(self) -> None:
-        """One log line when a condition starts or ends (not one per tick)."""
+        """One log line when a condition starts or ends (not one per tick); text built only then."""
         d = self.driver
         assert d is not None
+        leak = d.leak_suspected()
+        states = {"supply": d.supply_lost(), "stale": d.stale()}
+        for i in range(len(self.names)):
+            states[f"leak{i}"] = bool(leak[i])
+            states[f"stuck{i}"] = bool(d.sensor_stuck[i])
+        if states == self._flags:
+            return
         log = self.get_logger()
-        conditions = {
-            "supply": (d.supply_lost(),
-                       f"SUPPLY_LOSS: supply {d.bank.supply / 1e5:.2f} bar below "
-                       f"{d.config.supply_min_pa / 1e5:.2f} bar: chambers venting, tubes going to the "
-                       "shortest length",
-                       "supply pressure restored"),
-            "stale": (d.stale(),
-                      f"STALE_SETPOINT: no length setpoint for {d.config.setpoint_timeout_s} s, "
-                      "holding the last one",
-                      "length setpoints resumed"),
-        }
-        for i, name in enumerate(self.names):
-            conditions[f"leak{i}"] = (bool(d.leak_suspected()[i]),
-                                      f"LEAK_SUSPECTED on {name}: chamber pressure persistently below the "
-                                      "regulator target", f"{name}: leak no longer detected")
-            conditions[f"stuck{i}"] = (bool(d.sensor_stuck[i]),
-                                       f"SENSOR_STUCK on {name}: reading frozen, tube on feedforward only",
-                                       f"{name}: sensor reading moving again")
-        for key, (now_on, on_text, off_text) in conditions.items():
+        for key, now_on in states.items():
             was_on = self._flags.get(key, False)
+            if now_on == was_on:
+                continue
+            on_text, off_text = self._condition_texts(key)
             # (rclpy ties a severity to each call site: one call per severity.)
-            if now_on and not was_on and (key == "supply" or key.startswith("stuck")):
+            if now_on and (key == "supply" or key.startswith("stuck")):
                 log.error(on_text)
-            elif now_on and not was_on:
+            elif now_on:
                 log.warn(on_text)
-            elif was_on and not now_on:
+            else:
                 log.info(off_text)
-            self._flags[key] = now_on
+        self._flags = states
+
+    def _condition_texts(self, key: str) -> tuple[str, str]:
+        """(onset, end) log lines of a condition key of _log_transitions."""
+        d = self.driver
+        assert d is not None
+        if key == "supply":
+            minimum = d.config.supply_min_pa / 1e5
+            return (f"SUPPLY_LOSS: supply {d.bank.supply / 1e5:.2f} bar below {minimum:.2f} bar: chambers "
+                    "venting, tubes going to the shortest length", "supply pressure restored")
+        if key == "stale":
+            return (f"STALE_SETPOINT: no length setpoint for {d.config.setpoint_timeout_s} s, holding the "
+                    "last one", "length setpoints resumed")
+        name = self.names[int(key[5:]) if key.startswith("stuck") else int(key[4:])]
+        if key.startswith("leak"):
+            return (f"LEAK_SUSPECTED on {name}: chamber pressure persistently below the regulator target",
+                    f"{name}: leak no longer detected")
+        return (f"SENSOR_STUCK on {name}: reading frozen, tube on feedforward only",
+                f"{name}: sensor reading moving again")
 
     def current_code(self) -> DriverStatus:
         assert self.driver is not None
