@@ -67,6 +67,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, default=None,
                    help="trajectory duration [s] to wait for (default: from the params files, else 12)")
     p.add_argument("--settle", type=float, default=1.0, help="time after the trajectory before stopping [s]")
+    p.add_argument("--approach", type=float, default=3.0,
+                   help="min-jerk approach from the current tip to the trajectory's start point before it "
+                        "starts (a 'waypoints' run of trajectory_node) [s]; 0 = start at once")
     p.add_argument("--startup-timeout", type=float, default=30.0, help="time for all nodes to come up [s]")
     p.add_argument("--stop-timeout", type=float, default=10.0, help="SIGINT -> SIGTERM escalation time [s]")
     p.add_argument("--no-recorder", action="store_true", help="do not record (and so not validate)")
@@ -152,6 +155,7 @@ class Observer:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.seen = Observed()
+        self.tip_position: tuple[float, float, float] | None = None
         self.recording_errors = False
         n = self.node
         n.create_subscription(TubeLengths, topics.LENGTH_MEASURED, self._on_measured, STREAM_QOS)
@@ -170,6 +174,7 @@ class Observer:
 
     def _on_tip(self, msg: Any) -> None:
         self.seen.tip_pose += 1
+        self.tip_position = (msg.position.x, msg.position.y, msg.position.z)
         if self.recording_errors:
             p = msg.position
             self.seen.tip_xyz.append((self._stamp(msg), p.x, p.y, p.z))
@@ -208,6 +213,32 @@ class Observer:
             return False
         names = {name for name, _ in subs}
         return topics.SETPOINT in names and topics.LENGTH_MEASURED in names
+
+    def set_parameters(self, node: str, values: dict[str, Any], timeout_s: float = 5.0) -> str:
+        """SetParameters on a node; '' when all were accepted, else the reasons."""
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+
+        client = self.node.create_client(SetParameters, f"/{node}/set_parameters")
+        try:
+            if not client.wait_for_service(timeout_sec=timeout_s):
+                return f"/{node}/set_parameters not available"
+            request = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
+                                                        for k, v in values.items()])
+            future = client.call_async(request)
+            deadline = time.monotonic() + timeout_s
+            while not future.done() and time.monotonic() < deadline:
+                self.executor.spin_once(timeout_sec=0.05)
+            if not future.done():
+                return f"no answer from /{node}/set_parameters"
+            return "; ".join(r.reason or "refused" for r in future.result().results if not r.successful)
+        finally:
+            self.node.destroy_client(client)
+
+    def reset_trajectory_progress(self) -> None:
+        s = self.seen
+        s.first_setpoint_monotonic = s.last_setpoint_monotonic = None
+        s.trajectory_time, s.trajectory_name = -1.0, ""
 
     def call_start(self, timeout_s: float = 5.0) -> tuple[bool, str]:
         future = self.start_client.call_async(self._trigger.Request())
@@ -267,6 +298,7 @@ class Run:
         if self.bag_path.exists() and not args.no_recorder:
             raise ValueError(f"bag {self.bag_path} exists already: choose another --name")
         self.children: dict[str, ChildProcess] = {}
+        self.trajectory_name = "circle"
         self.observer: Observer | None = None
         self.stop_results: list[StopResult] = []
         self.summary: dict[str, Any] = {"run": self.name, "domain_id": self.domain_id,
@@ -341,14 +373,18 @@ class Run:
         self.say(f"[2/5] driver_node, fk_node, ik_node, trajectory_node up ({took:.1f} s); ik status: "
                  f"{obs.seen.last_ik_message or obs.seen.last_ik_code}")
 
+        name, trajectory = self.configured_trajectory()
+        if a.approach > 0.0:
+            self.approach(trajectory, a.approach)
         obs.recording_errors = True
+        obs.reset_trajectory_progress()
         ok, message = obs.call_start()
         if not ok:
             raise RunError(f"trajectory_node refused {START_SERVICE}: {message}")
+        self.say(f"      {message}")
         started = time.monotonic()
-        duration = self.wait_trajectory(started)
-        self.say(f"[3/5] trajectory {obs.seen.trajectory_name or '?'} done ({duration:.1f} s + "
-                 f"{a.settle:g} s settle)")
+        duration = self.wait_trajectory(started, name, trajectory)
+        self.say(f"[3/5] trajectory {name} done ({duration:.1f} s + {a.settle:g} s settle)")
         obs.spin_for(a.settle)
         obs.recording_errors = False
         mean_mm, max_mm, count = obs.live_error_mm()
@@ -360,11 +396,42 @@ class Run:
         self.check_alive()
         return 0
 
-    def wait_trajectory(self, started: float) -> float:
+    def approach(self, trajectory: Any, seconds: float) -> None:
+        """Min-jerk from the current tip to the trajectory's start ('waypoints' run of trajectory_node)."""
+        assert self.observer is not None
+        obs = self.observer
+        if trajectory is None or obs.tip_position is None:
+            self.say("      approach skipped (trajectory or tip pose unknown)")
+            return
+        start = [float(v) for v in trajectory.sample(0.0).position]
+        tip = [float(v) for v in obs.tip_position]
+        flat = [0.0, *tip, float(seconds), *start]
+        problem = obs.set_parameters("trajectory_node", {"trajectory.name": "waypoints",
+                                                         "trajectory.waypoints.file": "",
+                                                         "trajectory.waypoints.waypoints": flat})
+        if problem:
+            raise RunError(f"trajectory_node refused the approach parameters: {problem}")
+        obs.reset_trajectory_progress()
+        ok, message = obs.call_start()
+        if not ok:
+            raise RunError(f"trajectory_node refused the approach: {message}")
+        distance = sum((a - b) ** 2 for a, b in zip(start, tip, strict=True)) ** 0.5
+        self.say(f"      approach: {distance * 1e3:.1f} mm in {seconds:g} s to the start point "
+                 f"({', '.join(f'{v * 1e3:.1f}' for v in start)}) mm")
+        self.wait_trajectory(time.monotonic(), "waypoints", None, seconds, quiet=True)
+        obs.spin_for(0.5)
+        problem = obs.set_parameters("trajectory_node", {"trajectory.name": self.trajectory_name})
+        if problem:
+            raise RunError(f"trajectory_node refused trajectory.name {self.trajectory_name!r}: {problem}")
+
+    def wait_trajectory(self, started: float, name: str, trajectory: Any, duration: float | None = None,
+                        quiet: bool = False) -> float:
         """Until the trajectory's duration has passed (setpoints' trajectory_time) or setpoints stop."""
         assert self.observer is not None
         obs, a = self.observer, self.args
-        duration = a.duration if a.duration is not None else self.configured_duration()
+        if duration is None:
+            duration = a.duration if a.duration is not None else (
+                float(trajectory.duration_s) if trajectory is not None else 12.0)
         hard_deadline = started + duration + 30.0
         last_print = started
         while True:
@@ -372,7 +439,7 @@ class Run:
             self.check_alive()
             now = time.monotonic()
             seen = obs.seen
-            if seen.first_setpoint_monotonic is not None:
+            if seen.first_setpoint_monotonic is not None and seen.trajectory_name == name:
                 if seen.trajectory_time >= duration - 1e-3:
                     return now - started
                 if seen.last_setpoint_monotonic is not None and now - seen.last_setpoint_monotonic > 1.0 \
@@ -383,23 +450,32 @@ class Run:
             if now > hard_deadline:
                 raise RunError(f"trajectory did not finish within {duration + 30.0:.0f} s "
                                f"(trajectory_time {seen.trajectory_time:.2f} s)")
-            if now - last_print >= 3.0:
+            if now - last_print >= 3.0 and not quiet:
                 last_print = now
                 mean_mm, max_mm, _ = obs.live_error_mm()
                 self.say(f"      t = {seen.trajectory_time:5.1f} / {duration:.1f} s, live tip error mean "
                          f"{mean_mm:.2f} mm, max {max_mm:.2f} mm, ik: {_code_name(seen.last_ik_code)}")
 
-    def configured_duration(self) -> float:
-        """Duration of the trajectory the trajectory_node will run, from the params files (else 12 s)."""
-        try:
-            from cbha_kinematics.trajectories import trajectory_from_parameters
+    def configured_trajectory(self) -> tuple[str, Any]:
+        """(name, Trajectory) the trajectory_node is configured to run, from the params files + --set.
 
-            params = config.load_parameters("trajectory_node", *self.files)
-            name = str(params.get("trajectory.name", params.get("trajectory", "circle")))
-            sub = config.subtree(params, f"trajectory.{name}") or config.subtree(params, name)
-            return float(trajectory_from_parameters(name, sub).duration_s)
-        except Exception:
-            return 12.0
+        The Trajectory is None when it cannot be built here (the node then reports why at start).
+        """
+        from cbha_kinematics.trajectories import trajectory_from_parameters
+
+        params = config.load_parameters("trajectory_node", *self.files)
+        params.update(self.overrides.get("trajectory_node", {}))
+        name = str(params.get("trajectory.name", "circle"))
+        self.trajectory_name = name
+        sub = config.subtree(params, f"trajectory.{name}")
+        if name == "waypoints" and sub.get("file"):
+            sub.pop("waypoints", None)
+        try:
+            return name, trajectory_from_parameters(name, sub)
+        except (ValueError, FileNotFoundError, OSError) as exc:
+            self.say(f"      cannot build trajectory {name!r} here ({exc}): no approach, "
+                     "duration from --duration")
+            return name, None
 
     def stop(self) -> bool:
         """SIGINT every node (recorder last); True when all stopped cleanly."""
