@@ -246,3 +246,14 @@ def test_fast_tube_lengths_decoder_equals_the_generic_decoder(frame_len: int, co
     assert lengths.tolist() == back.lengths.tolist()
     big_endian = bytes(store.serialize_cdr(msg, "cbha_msgs/msg/TubeLengths", little_endian=False))
     assert decode_tube_lengths(big_endian) is None  # left to the generic decoder
+
+
+def test_lag_is_reported_as_a_diagnostic_not_subtracted(tmp_path: Path) -> None:
+    """Desired path built 50 ms ahead of the arm: the lag is found, the headline error keeps it."""
+    from cbha_kinematics.bag.synthetic import synthetic_run
+
+    rates = {SETPOINT: 100.0, LENGTH_MEASURED: 200.0}
+    write_bag(tmp_path / "lag", synthetic_run(4.0, rates=rates, lag_s=0.05))
+    r = validate_bag(tmp_path / "lag")
+    assert r.tracking_lag_s == pytest.approx(0.05, abs=0.0011)
+    assert r.rms_error_lag_compensated_m < 1e-5 < r.rms_error_m

@@ -209,27 +209,38 @@ def _rate(series: Series) -> RateStats | None:
     )
 
 
-def _desired_at(setpoint: Series, t: np.ndarray) -> np.ndarray:
+def _sorted_setpoints(setpoint: Series) -> tuple[np.ndarray, np.ndarray]:
     order = np.argsort(setpoint.stamp_s, kind="stable")
     ts, pos = setpoint.stamp_s[order], setpoint.values[order]
     keep = np.concatenate([[True], np.diff(ts) > 0])
-    ts, pos = ts[keep], pos[keep]
-    return np.column_stack([np.interp(t, ts, pos[:, k]) for k in range(3)])
+    return ts[keep], pos[keep]
+
+
+def _interp(ts: np.ndarray, pos: np.ndarray, t: np.ndarray) -> np.ndarray:
+    return np.column_stack([np.interp(t, ts, pos[:, k]) for k in range(pos.shape[1])])
+
+
+def _desired_at(setpoint: Series, t: np.ndarray) -> np.ndarray:
+    """Desired position at stamps t: linear interpolation of the setpoints by their stamps."""
+    return _interp(*_sorted_setpoints(setpoint), t)
 
 
 def _best_lag(setpoint: Series, t: np.ndarray, actual: np.ndarray) -> tuple[float, float]:
-    """Lag τ in [0, MAX_LAG_S] minimising RMS |desired(t - τ) - actual(t)| (diagnostic)."""
-    lo, hi = setpoint.stamp_s.min(), setpoint.stamp_s.max()
-    best = (0.0, math.inf)
-    for lag in np.arange(0.0, MAX_LAG_S + 1e-9, 0.005):
+    """Lag τ in [0, MAX_LAG_S] minimising RMS |desired(t - τ) - actual(t)| (diagnostic; 1 ms resolution)."""
+    ts, pos = _sorted_setpoints(setpoint)
+    lo, hi = ts[0], ts[-1]
+
+    def rms(lag: float) -> float:
         m = (t - lag >= lo) & (t - lag <= hi)
         if m.sum() < max(10, 0.5 * len(t)):
-            break
-        e = np.linalg.norm(_desired_at(setpoint, t[m] - lag) - actual[m], axis=1)
-        rms = float(np.sqrt(np.mean(e * e)))
-        if rms < best[1]:
-            best = (float(lag), rms)
-    return best
+            return math.inf
+        e = _interp(ts, pos, t[m] - lag) - actual[m]
+        return float(np.sqrt(np.mean(np.einsum("ij,ij->i", e, e))))
+
+    coarse = min(np.arange(0.0, MAX_LAG_S + 1e-9, 0.02), key=rms)
+    fine = np.arange(max(0.0, coarse - 0.02), coarse + 0.02 + 1e-9, 0.001)
+    lag = float(min(fine, key=rms))
+    return lag, rms(lag)
 
 
 def _limit_hits(values: np.ndarray, g: ManipulatorGeometry) -> dict[str, list[int]]:
