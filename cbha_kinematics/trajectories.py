@@ -351,8 +351,8 @@ def check_reachable(
     """Is every sampled point of ``trajectory`` reachable with tubes inside limits (± margin)?
 
     Runs the point IK at ``samples`` evenly spaced times (warm start from the previous solution, cold
-    restarts when that fails); a point counts as unreachable when its closest reachable point is
-    farther than ``tolerance_m``.
+    restarts when that fails; solved to 1e-9 m); a point counts as unreachable when its closest
+    reachable point is farther than ``tolerance_m``.
     """
     from .ik import solve_point_ik
 
@@ -365,7 +365,7 @@ def check_reachable(
     for i, t in enumerate(times):
         target = trajectory.sample(float(t)).position
         res = solve_point_ik(
-            target, geometry, initial_lengths=seed, margin_m=margin_m, tolerance_m=tolerance_m
+            target, geometry, initial_lengths=seed, margin_m=margin_m, tolerance_m=min(tolerance_m, 1e-9)
         )
         errors[i] = res.position_error_m
         sols[i] = res.lengths
