@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import time
+from array import array
 from dataclasses import fields
 from typing import Any
 
@@ -115,6 +116,13 @@ def joint_names(tube_count: int) -> list[str]:
     return [f"tube_{i // 3 + 1}_{i % 3 + 1}" for i in range(tube_count)]
 
 
+def _doubles(values: np.ndarray) -> array:
+    """float64 ndarray -> array('d'), which rclpy assigns to float64[] fields without a per-item check."""
+    out = array("d")
+    out.frombytes(np.ascontiguousarray(values, dtype=np.float64).tobytes())
+    return out
+
+
 _LEVEL = {
     DriverStatus.OK: DiagnosticStatus.OK,
     DriverStatus.WAITING_FOR_SETPOINT: DiagnosticStatus.OK,
@@ -168,6 +176,10 @@ class DriverNode(LifecycleNode):
         self.pub_pressures = self.create_lifecycle_publisher(TubePressures, topics.PRESSURES, STREAM_QOS)
         self.pub_diag = self.create_lifecycle_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
         self._pubs = [self.pub_lengths, self.pub_joints, self.pub_pressures, self.pub_diag]
+        self._msgs = (TubeLengths(), JointState(), TubePressures())
+        for msg in self._msgs:
+            msg.header.frame_id = topics.BASE_FRAME
+        self._msgs[1].name = self.names
         self._sub = self.create_subscription(TubeLengths, topics.LENGTH_SETPOINT, self._on_setpoint,
                                              STREAM_QOS)
         self._last_tick = time.monotonic()
@@ -321,23 +333,16 @@ class DriverNode(LifecycleNode):
         self._log_transitions()
         if not self.active:
             return
-        snap = self.driver.snapshot()
+        d = self.driver
+        # Message objects are reused and float64[] fields set from array('d') (rclpy's fast path).
+        lengths, joints, pressures = self._msgs
         stamp = self.get_clock().now().to_msg()
-        lengths = TubeLengths()
-        lengths.header.stamp = stamp
-        lengths.header.frame_id = topics.BASE_FRAME
-        lengths.lengths = snap.measured_lengths.tolist()
-        joints = JointState()
-        joints.header = lengths.header
-        joints.name = self.names
-        joints.position = lengths.lengths
-        joints.velocity = snap.measured_rates.tolist()
-        joints.effort = snap.pressures.tolist()
-        pressures = TubePressures()
-        pressures.header = lengths.header
-        pressures.pressures = joints.effort
-        pressures.commanded_pressures = snap.commanded_pressures.tolist()
-        pressures.supply_pressure = snap.supply_pressure
+        lengths.header.stamp = joints.header.stamp = pressures.header.stamp = stamp
+        lengths.lengths = joints.position = _doubles(d.measured)
+        joints.velocity = _doubles(d.measured_rate())
+        joints.effort = pressures.pressures = _doubles(d.bank.pressure)
+        pressures.commanded_pressures = _doubles(d.commanded)
+        pressures.supply_pressure = float(d.bank.supply)
         self.pub_lengths.publish(lengths)
         self.pub_joints.publish(joints)
         self.pub_pressures.publish(pressures)
