@@ -440,18 +440,29 @@ class ResolvedRateIK:
             if lam2 == 0.0 and lmin_e <= 1e-300:
                 lam2 = 1e-18
         y0, y1, y2 = _solve_sym3(a + lam2, b, c, d + lam2, e, f + lam2, v0, v1, v2)
-        rates = [q + wi * (j0 * y0 + j1 * y1 + j2 * y2) for q, wi, j0, j1, j2 in zip(l0, winv, J0, J1, J2)]  # noqa: B905
-        peak = max(max(rates), -min(rates))
-        rmax = cfg.max_tube_rate_m_s
-        scale = rmax / peak if peak > rmax else 1.0
-        if scale < 1.0:
-            rates = [r * scale for r in rates]
-        new = [li + r * dt for li, r in zip(l, rates)]  # noqa: B905
+        # rates, peak rate, next lengths and the limit check in one pass (assuming no rate scaling)
+        rates = []
+        new = []
+        peak = 0.0
         clamped = False
-        for x, lo_i, hi_i in zip(new, self._lo, self._hi):  # noqa: B905
+        for q, wi, j0, j1, j2, li, lo_i, hi_i in zip(l0, winv, J0, J1, J2, l, self._lo, self._hi):  # noqa: B905
+            r = q + wi * (j0 * y0 + j1 * y1 + j2 * y2)
+            rates.append(r)
+            if r > peak:
+                peak = r
+            elif -r > peak:
+                peak = -r
+            x = li + r * dt
+            new.append(x)
             if x > hi_i or x < lo_i:
                 clamped = True
-                break
+        rmax = cfg.max_tube_rate_m_s
+        scale = 1.0
+        if peak > rmax:  # scale the whole step, then re-check the limits
+            scale = rmax / peak
+            rates = [r * scale for r in rates]
+            new = [li + r * dt for li, r in zip(l, rates)]  # noqa: B905
+            clamped = any(x > hi_i or x < lo_i for x, lo_i, hi_i in zip(new, self._lo, self._hi))  # noqa: B905
         pos_err = math.sqrt(ex * ex + ey * ey + ez * ez)
         cond = math.sqrt(lmax_e / lmin_e) if lmin_e > 0.0 else math.inf
         manip = math.sqrt(det) if det > 0.0 else 0.0
