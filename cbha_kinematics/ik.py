@@ -139,13 +139,14 @@ def _eig_sym3(a: float, b: float, c: float, d: float, e: float, f: float) -> tup
     """Largest, smallest eigenvalue and determinant of [[a, b, c], [b, d, e], [c, e, f]] (Smith 1961)."""
     p1 = b * b + c * c + e * e
     q = (a + d + f) / 3.0
-    p2 = (a - q) ** 2 + (d - q) ** 2 + (f - q) ** 2 + 2.0 * p1
+    aq, dq, fq = a - q, d - q, f - q
+    p2 = aq * aq + dq * dq + fq * fq + 2.0 * p1
     det = a * (d * f - e * e) - b * (b * f - e * c) + c * (b * e - d * c)
     if p2 <= 1e-300:
         return q, q, det
     p = math.sqrt(p2 / 6.0)
     ip = 1.0 / p
-    A, D, F, Bb, C, E = (a - q) * ip, (d - q) * ip, (f - q) * ip, b * ip, c * ip, e * ip
+    A, D, F, Bb, C, E = aq * ip, dq * ip, fq * ip, b * ip, c * ip, e * ip
     r = 0.5 * (A * (D * F - E * E) - Bb * (Bb * F - E * C) + C * (Bb * E - D * C))
     r = -1.0 if r < -1.0 else (1.0 if r > 1.0 else r)
     phi = math.acos(r) / 3.0
