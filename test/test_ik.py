@@ -267,3 +267,21 @@ def test_general_geometries_use_the_same_eq7(geometry):
         np.testing.assert_allclose(
             step.rates, _weighted_min_norm(J[2:], vel, np.ones(geometry.tube_count)), atol=1e-12
         )
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.floats(-3, 3), min_size=9, max_size=9), st.floats(1e-6, 1.0))
+def test_closed_form_3x3_eigenvalues_and_solve_match_numpy(entries, shrink):
+    from cbha_kinematics.ik import _eig_sym3, _solve_sym3
+
+    M = np.array(entries).reshape(3, 3)
+    A = M @ M.T + shrink * np.eye(3)  # symmetric positive definite, condition up to ~1e7
+    lmax, lmin, det = _eig_sym3(A[0, 0], A[0, 1], A[0, 2], A[1, 1], A[1, 2], A[2, 2])
+    ev = np.linalg.eigvalsh(A)
+    # the trig closed form loses ~√eps near repeated eigenvalues: ample for the damping threshold / cond
+    assert lmax == pytest.approx(ev[-1], rel=1e-7)
+    assert lmin == pytest.approx(ev[0], rel=1e-6, abs=1e-7 * ev[-1])
+    assert det == pytest.approx(np.linalg.det(A), rel=1e-9, abs=1e-12 * ev[-1] ** 3)
+    r = np.array([0.3, -1.0, 2.0])
+    y = _solve_sym3(A[0, 0], A[0, 1], A[0, 2], A[1, 1], A[1, 2], A[2, 2], *r)
+    np.testing.assert_allclose(A @ np.array(y), r, atol=1e-9 * np.abs(A).max() * max(1.0, np.abs(y).max()))
