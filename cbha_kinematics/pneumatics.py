@@ -88,7 +88,7 @@ class PneumaticsConfig:
     slew_rate_pa_s: float = 2.0e6
     mechanical_tau_s: float = 0.02
     substep_s: float = 0.001
-    max_elapsed_s: float = 0.1  # a late timer advances the model by at most this much per call
+    max_elapsed_s: float = 0.25  # a stalled process advances the model by at most this much per call
     # Inner length loop.
     kp_pa_per_m: float = 1.1e7  # loop gain kp·dl/dp ≈ 2 (dl/dp ≈ 35 mm / 2 bar)
     ki_pa_per_m_s: float = 5.5e7  # integral time kp/ki = 0.2 s

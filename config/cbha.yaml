@@ -41,7 +41,7 @@ driver_node:
       slew_rate_pa_s: 2000000.0    # 20 bar/s
       mechanical_tau_s: 0.02       # tube length lags its pressure rest length
       substep_s: 0.001             # 1 kHz physics + inner loop
-      max_elapsed_s: 0.1
+      max_elapsed_s: 0.25           # longest stall replayed in one callback (250 substeps)
       # Inner length loop: feedforward (inverse static model) + lead + PI with anti-windup.
       kp_pa_per_m: 1.1e7           # loop gain kp * dl/dp ~ 2 (dl/dp ~ 35 mm / 2 bar)
       ki_pa_per_m_s: 5.5e7         # integral time 0.2 s
