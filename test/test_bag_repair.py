@@ -218,3 +218,22 @@ def test_cli_reports_the_problem_and_exits_2(tmp_path: Path) -> None:
         assert str(bag) in proc.stderr and (
             "metadata.yaml is missing" in proc.stderr or "not an MCAP" in proc.stderr
         )
+
+
+def test_flipped_bytes_inside_a_compressed_chunk_are_reported_not_ignored(tmp_path: Path) -> None:
+    """rosbags skips an undecodable chunk silently; validation compares with the index and says so."""
+    bag = tmp_path / "run"
+    write_bag(bag, synthetic_run(4.0))
+    mcap = bag / "run.mcap"
+    start, end = _chunk_ends(mcap)[1]
+    data = bytearray(mcap.read_bytes())
+    for i in range(start + 200, min(end, start + 600)):
+        data[i] ^= 0x5A
+    mcap.write_bytes(bytes(data))
+    with pytest.raises(
+        BagError, match=r"read \d+ of the \d+ messages the index lists .* corrupt .*cbha bag repair"
+    ):
+        validate_bag(bag)
+    report = repair_bag(bag)
+    assert any("corrupt" in p for p in report.problems)
+    assert validate_bag(bag).samples > 0

@@ -318,6 +318,12 @@ def load_run(path: str | Path, progress: bool = False) -> RunData:
                 supply.append(msg.supply_pressure)
         if bar is not None:
             bar.close()
+        for topic in _EXTRACT:
+            if topic in counts and len(stamps[topic]) != counts[topic]:
+                raise BagError(
+                    f"{path}: read {len(stamps[topic])} of the {counts[topic]} messages the index lists on "
+                    f"{topic}: the file is corrupt (`cbha bag repair {path}` keeps the readable chunks)"
+                )
         start = int(reader.start_time) if reader.message_count else 0
         end = int(reader.end_time) if reader.message_count else 0
 
