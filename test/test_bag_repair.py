@@ -237,3 +237,21 @@ def test_flipped_bytes_inside_a_compressed_chunk_are_reported_not_ignored(tmp_pa
     report = repair_bag(bag)
     assert any("corrupt" in p for p in report.problems)
     assert validate_bag(bag).samples > 0
+
+
+def test_a_chunk_that_does_not_decompress_is_named(tmp_path: Path) -> None:
+    bag = tmp_path / "run"
+    write_bag(bag, synthetic_run(4.0))
+    mcap = bag / "run.mcap"
+    start, _ = _chunk_ends(mcap)[1]
+    data = bytearray(mcap.read_bytes())
+    # Chunk record: opcode+length (9), start/end time, uncompressed size (24), crc (4), "zstd" (8), size (8).
+    zstd_at = start + 9 + 24 + 4 + 8 + 8
+    assert bytes(data[zstd_at : zstd_at + 4]) == b"\x28\xb5\x2f\xfd"  # the zstd frame magic
+    data[zstd_at : zstd_at + 4] = b"JUNK"
+    mcap.write_bytes(bytes(data))
+    with pytest.raises(BagError, match=r"corrupt"):
+        validate_bag(bag)
+    report = repair_bag(bag)
+    assert any(f"byte {start} is corrupt (zstd data does not decompress" in p for p in report.problems)
+    assert validate_bag(bag).samples > 0

@@ -20,7 +20,7 @@ from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.rosbag2 import ReaderError
 
 from cbha_kinematics import topics as names
-from cbha_kinematics.bag.repair import MAGIC, BagError
+from cbha_kinematics.bag.repair import MAGIC, BagError, decode_errors
 from cbha_kinematics.bag.typestore import jazzy_typestore
 
 
@@ -78,8 +78,10 @@ def open_bag(path: str | Path) -> Iterator[AnyReader]:
         raise BagError(f"{path}: cannot read as a rosbag2 bag: {exc}") from exc
     try:
         yield reader
-    except (AnyReaderError, ReaderError) as exc:
-        raise BagError(f"{path}: read failed: {exc}") from exc
+    except BagError:
+        raise
+    except (AnyReaderError, ReaderError, *decode_errors()) as exc:
+        raise BagError(f"{path}: read failed, the file is corrupt: {type(exc).__name__}: {exc}") from exc
     finally:
         reader.close()
 

@@ -121,21 +121,33 @@ def _parse_channel(b: bytes | memoryview) -> Channel:
     return Channel(cid, sid, topic, enc, meta)
 
 
+def _zstd():  # the zstd module (Python >= 3.14 stdlib, else backports.zstd)
+    try:
+        from compression import zstd
+    except ImportError:
+        from backports import zstd
+    return zstd
+
+
 def decompress(compression: str, data: bytes | memoryview, size: int) -> bytes:
-    """Decompress an MCAP chunk's records ('', 'zstd' or 'lz4')."""
+    """Decompress an MCAP chunk's records ('', 'zstd' or 'lz4'); ValueError if the data is corrupt."""
     if compression == "":
         return bytes(data)
-    if compression == "zstd":
-        try:
-            from compression import zstd  # Python >= 3.14
-        except ImportError:
-            from backports import zstd
-        return zstd.decompress(bytes(data))
-    if compression == "lz4":
-        import lz4.frame
+    try:
+        if compression == "zstd":
+            return _zstd().decompress(bytes(data))
+        if compression == "lz4":
+            import lz4.frame
 
-        return lz4.frame.decompress(bytes(data))
+            return lz4.frame.decompress(bytes(data))
+    except Exception as exc:  # zstd.ZstdError, lz4's RuntimeError: corrupt compressed data
+        raise ValueError(f"{compression} data does not decompress ({exc})") from exc
     raise ValueError(f"unsupported chunk compression {compression!r}")
+
+
+def decode_errors() -> tuple[type[BaseException], ...]:
+    """Exceptions a reader raises on corrupt chunk data (for callers that turn them into BagError)."""
+    return (_zstd().ZstdError, struct.error, EOFError)
 
 
 @dataclass
