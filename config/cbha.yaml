@@ -27,6 +27,7 @@ driver_node:
       diagnostics_rate_hz: 1.0   # /diagnostics rate [Hz]
       deactivate_mode: hold      # hold: keep the regulator pressures; vent: pressures -> 0, tubes -> l_min
       initial_length_m: 0.0      # initial length of every tube [m]; 0 = geometry home (mid-range 107.5 mm)
+      realtime_priority: 45      # SCHED_FIFO priority (0 = normal; refused -> warning); below ik_node's 50
     pneumatics:
       # Static pressure -> length model, Table 1: V = 1.52e5 mm^3 at 90 mm, 2.046e5 mm^3 at 125 mm.
       volume_min_m3: 1.52e-4

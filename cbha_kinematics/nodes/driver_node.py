@@ -22,6 +22,7 @@ Faults (fault.*) can be changed at run time; the change is validated and logged.
 from __future__ import annotations
 
 import math
+import os
 import time
 from array import array
 from dataclasses import fields
@@ -96,6 +97,9 @@ _DRIVER_SPECS = [
                   1.0, 1000.0),
     ParameterSpec("driver.diagnostics_rate_hz", 1.0, "diagnostics publish rate [Hz]", 0.1, 10.0),
     ParameterSpec("driver.deactivate_mode", "hold", "on deactivate: 'hold' or 'vent' the pressures"),
+    ParameterSpec("driver.realtime_priority", 0, "SCHED_FIFO priority of the executor thread (1..99, needs "
+                  "CAP_SYS_NICE; keeps the simulated plant on time when the CPU is contended); 0 = normal",
+                  0, 99, True),
     ParameterSpec("driver.initial_length_m", 0.0, "initial length of every tube [m]; 0 = geometry home",
                   0.0, 2.0),
 ]
@@ -158,11 +162,26 @@ class DriverNode(LifecycleNode):
         self._last_invalid_reason = ""
         self._flags: dict[str, Any] = {}
         self.faults = self._faults_from(self.params)
+        self.scheduling = self._set_realtime(int(self.params["driver.realtime_priority"]))
         self.add_on_set_parameters_callback(self._on_parameters)
         if self.params["driver.autostart"]:
             if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
                 raise ValueError("driver_node: configure failed (see the log line above); not starting")
             self.trigger_activate()
+
+    def _set_realtime(self, priority: int) -> str:
+        """SCHED_FIFO for this (the executor's) thread, or a logged reason why not (as ik_node does).
+        TODO(team): one shared helper in nodes/common.py for ik_node and driver_node."""
+        if priority <= 0:
+            return "normal scheduling"
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        except (OSError, AttributeError) as exc:
+            self.get_logger().warning(f"driver.realtime_priority {priority}: SCHED_FIFO refused ({exc}); "
+                                      "running with normal scheduling")
+            return f"normal scheduling (SCHED_FIFO refused: {exc})"
+        self.get_logger().info(f"executor thread runs SCHED_FIFO priority {priority}")
+        return f"SCHED_FIFO {priority}"
 
     # --- lifecycle -------------------------------------------------------------------------------
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -412,6 +431,7 @@ class DriverNode(LifecycleNode):
             KeyValue(key="code", value=str(int(code))),
             KeyValue(key="code_name", value=code.name),
             KeyValue(key="mode", value=self.driver.mode),
+            KeyValue(key="scheduling", value=self.scheduling),
             KeyValue(key="supply_pressure_pa", value=f"{snap.supply_pressure:.1f}"),
             KeyValue(key="setpoint_age_s", value="none" if math.isinf(age) else f"{age:.3f}"),
             KeyValue(key="invalid_setpoints", value=str(self.driver.invalid_count)),
