@@ -264,6 +264,7 @@ class ResolvedRateIK:
         self._no_flags.flags.writeable = False
         self._zeros = (0.0,) * n
         self._shape = (n,)
+        self._eye5 = np.eye(5)
         self._fk = pose_jacobian_function(self._cg)
         self._eps2 = self.config.singular_value_threshold**2
 
@@ -302,7 +303,6 @@ class ResolvedRateIK:
         positivity are checked; the command is always inside [min + margin, max − margin]. With the
         'position' task the tilt entries of x_desired / xdot_desired are ignored and may be NaN.
         """
-        n = self._n
         position_task = self._position_task
         # fast path: 1-D float arrays of the right size, all finite (x − x == 0 fails for NaN and inf)
         nd = np.ndarray
@@ -325,54 +325,41 @@ class ResolvedRateIK:
             raise ValueError(f"dt_s must be a finite number > 0, got {dt_s!r}")
         if position_task:
             return self._step_position(l, xd, vd, dt)
+        return self._step_pose(l, xd, vd, dt)
+
+    def _step_pose(self, l, xd, vd, dt):  # noqa: E741
+        """The paper's 5-DOF task χ: FK/J in floats, the 5×5 algebra in numpy (same maths as eq. 7)."""
         cfg = self.config
-        chi, J = pose_jacobian_floats(self._cg, l, not position_task)
+        chi, J = self._fk(self._cg, l, True)
         err = [xd[0] - chi[0], xd[1] - chi[1], xd[2] - chi[2], xd[3] - chi[3], xd[4] - chi[4]]
         K = cfg.gains
-        if position_task:
-            if err[0] != err[0]:
-                err[0] = 0.0
-            if err[1] != err[1]:
-                err[1] = 0.0
-            v = [vd[2] + K[2] * err[2], vd[3] + K[3] * err[3], vd[4] + K[4] * err[4]]
-            Jr = [J[2], J[3], J[4]]
-        else:
-            v = [vd[i] + K[i] * err[i] for i in range(5)]
-            Jr = J
+        v = [vd[0] + K[0] * err[0], vd[1] + K[1] * err[1], vd[2] + K[2] * err[2], vd[3] + K[3] * err[3],
+             vd[4] + K[4] * err[4]]  # fmt: skip
         winv = self._weights_inv(l)
-        kn = self._kn
-        if kn > 0.0:
-            home = self._home
-            l0 = [kn * (home[i] - l[i]) for i in range(n)]
-            for Jrow, row in zip(Jr, range(len(v)), strict=True):
-                v[row] -= sum([a * b for a, b in zip(Jrow, l0, strict=True)])
-        else:
-            l0 = [0.0] * n
-        # first solve: all tubes free
-        y, lmax_e, lmin_e, lam2 = self._solve(Jr, winv, self._all, v)
-        cond = math.sqrt(lmax_e / lmin_e) if lmin_e > 0.0 else math.inf
-        manip = math.sqrt(self._last_det) if self._last_det > 0.0 else 0.0
-        if len(y) == 3:
-            y0, y1, y2 = y
-            J0, J1, J2 = Jr
-            rates = [l0[i] + winv[i] * (J0[i] * y0 + J1[i] * y1 + J2[i] * y2) for i in range(n)]
-        else:
-            y0, y1, y2, y3, y4 = y
-            J0, J1, J2, J3, J4 = Jr
-            rates = [q + w * (a0 * y0 + a1 * y1 + a2 * y2 + a3 * y3 + a4 * y4)
-                     for q, w, a0, a1, a2, a3, a4 in zip(l0, winv, J0, J1, J2, J3, J4)]  # noqa: B905  # fmt: skip
-        rmax = cfg.max_tube_rate_m_s
+        Jn = np.array(J)
+        WJt = (Jn * winv).T  # W⁻¹Jᵀ (n, 5)
+        A = Jn @ WJt
+        ev = np.linalg.eigvalsh(A)
+        lmax_e, lmin_e = float(ev[-1]), float(ev[0])
+        det = float(ev[0] * ev[1] * ev[2] * ev[3] * ev[4])
+        lam2 = 0.0
+        if lmin_e < self._eps2:
+            lam2 = _damping(lmin_e, cfg.singular_value_threshold, cfg.damping_max)
+            if lam2 == 0.0 and lmin_e <= 1e-300:
+                lam2 = 1e-18
+        if lam2 > 0.0:
+            A = A + lam2 * self._eye5
+        rates = (WJt @ np.linalg.solve(A, v)).tolist()
         peak = max(max(rates), -min(rates))
+        rmax = cfg.max_tube_rate_m_s
         scale = rmax / peak if peak > rmax else 1.0
-        lo, hi = self._lo, self._hi
-        step = scale * dt
-        clamped = False
-        for i in range(n):
-            x = l[i] + rates[i] * step
-            if x > hi[i] or x < lo[i]:
-                rates, scale = self._active_set(Jr, winv, l0, v, l, rates, dt)
-                clamped = True
-                break
+        clamped = any(not lo_i <= li + r * scale * dt <= hi_i
+                      for li, r, lo_i, hi_i in zip(l, rates, self._lo, self._hi))  # noqa: B905  # fmt: skip
+        if clamped:
+            self._last_det = det
+            rates, scale = self._active_set(J, winv, self._zeros, v, l, rates, dt)
+        cond = math.sqrt(lmax_e / lmin_e) if lmin_e > 0.0 else math.inf
+        manip = math.sqrt(det) if det > 0.0 else 0.0
         pos_err = math.sqrt(err[2] * err[2] + err[3] * err[3] + err[4] * err[4])
         return self._finish(l, rates, scale, dt, err, pos_err, cond, manip, lam2, clamped)
 
