@@ -40,7 +40,7 @@ class LoopSettings:
 
     rate_hz: float = 100.0
     setpoint_timeout_s: float = 0.2
-    feedback_timeout_s: float = 0.1
+    feedback_timeout_s: float = 0.25
     stop_ramp_s: float = 0.1
     max_extrapolation_s: float = 0.1
     lead_time_s: float = 0.0

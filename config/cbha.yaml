@@ -71,7 +71,7 @@ ik_node:
   ros__parameters:
     # The cycle around the IK step (cbha_kinematics/ik_loop.py, docs/nodes.md); the rate is ik.rate_hz.
     setpoint_timeout_s: 0.2       # setpoint older than this (header stamp): decelerate, hold, STALE_SETPOINT [s]
-    feedback_timeout_s: 0.1       # measured lengths older than this (arrival): hold, NO_FEEDBACK [s]
+    feedback_timeout_s: 0.25      # measured lengths older than this (arrival): hold, NO_FEEDBACK [s]
     stop_ramp_s: 0.1              # stale/invalid input: tube rates ramp to zero over this time [s]
     max_extrapolation_s: 0.1      # x_d extrapolated along the setpoint velocity by its age, at most this [s]
     lead_time_s: 0.0              # task-space lead; 0: the driver's inner-loop lead compensates the lag [s]

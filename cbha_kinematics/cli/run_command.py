@@ -72,6 +72,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "starts (a 'waypoints' run of trajectory_node) [s]; 0 = start at once")
     p.add_argument("--startup-timeout", type=float, default=30.0, help="time for all nodes to come up [s]")
     p.add_argument("--stop-timeout", type=float, default=10.0, help="SIGINT -> SIGTERM escalation time [s]")
+    p.add_argument("--realtime-priority", type=int, default=0, metavar="PRIO",
+                   help="SCHED_FIFO priority for every node process, like chrt -f (default 0 = normal "
+                        "scheduling; ik_node's cycle thread uses its realtime_priority parameter anyway)")
     p.add_argument("--no-recorder", action="store_true", help="do not record (and so not validate)")
     p.add_argument("--validate", action="store_true", help="validate the recorded bag and print its table")
     p.add_argument("--plots", action="store_true", help="with --validate: PNG plots in bags/<name>/plots")
@@ -299,6 +302,7 @@ class Run:
             raise ValueError(f"bag {self.bag_path} exists already: choose another --name")
         self.children: dict[str, ChildProcess] = {}
         self.trajectory_name = "circle"
+        self._realtime_warned = False
         self.observer: Observer | None = None
         self.stop_results: list[StopResult] = []
         self.summary: dict[str, Any] = {"run": self.name, "domain_id": self.domain_id,
@@ -324,6 +328,11 @@ class Run:
             self.children[name] = child
             child.start()
             self.summary.setdefault("pids", {})[name] = child.pid
+            problem = child.set_realtime(self.args.realtime_priority)
+            if problem and not self._realtime_warned:
+                self._realtime_warned = True
+                self.say(f"      note: SCHED_FIFO {self.args.realtime_priority} refused ({problem}): "
+                         "nodes run with normal scheduling")
 
     def check_alive(self) -> None:
         for child in self.children.values():
@@ -442,8 +451,7 @@ class Run:
             if seen.first_setpoint_monotonic is not None and seen.trajectory_name == name:
                 if seen.trajectory_time >= duration - 1e-3:
                     return now - started
-                if seen.last_setpoint_monotonic is not None and now - seen.last_setpoint_monotonic > 1.0 \
-                        and now - started > 1.0:
+                if seen.last_setpoint_monotonic is not None and now - seen.last_setpoint_monotonic > 3.0:
                     return now - started
             elif now - started > 5.0:
                 raise RunError("trajectory_node accepted the start but published no setpoint within 5 s")

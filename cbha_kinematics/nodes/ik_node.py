@@ -49,7 +49,7 @@ NODE_NAME = "ik_node"
 LOOP_PARAMETERS = [
     ParameterSpec("setpoint_timeout_s", 0.2, "a setpoint older than this (header stamp vs now) is stale: "
                   "decelerate and hold [s]", 0.001, 60.0),
-    ParameterSpec("feedback_timeout_s", 0.1, "measured lengths older than this (arrival time): hold the "
+    ParameterSpec("feedback_timeout_s", 0.25, "measured lengths older than this (arrival time): hold the "
                   "command, NO_FEEDBACK [s]", 0.001, 60.0),
     ParameterSpec("stop_ramp_s", 0.1, "stale/invalid setpoint: the tube rates ramp linearly to zero over "
                   "this time [s]", 0.0, 10.0),

@@ -82,6 +82,19 @@ class ChildProcess:
             preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
         )
 
+    def set_realtime(self, priority: int) -> str:
+        """SCHED_FIFO ``priority`` for the child (as ``chrt -f -p``; threads it creates later inherit it).
+
+        Returns '' on success, else the reason (e.g. no CAP_SYS_NICE); the child keeps running either way.
+        """
+        if self.process is None or priority <= 0:
+            return "not started" if self.process is None else ""
+        try:
+            os.sched_setscheduler(self.process.pid, os.SCHED_FIFO, os.sched_param(priority))
+        except (OSError, AttributeError) as exc:
+            return str(exc)
+        return ""
+
     @property
     def pid(self) -> int | None:
         return self.process.pid if self.process else None
