@@ -206,8 +206,7 @@ class TrajectoryNode(Node):
 
     def _on_start(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         response.success, response.message = self.start()
-        log = self.get_logger().info if response.success else self.get_logger().error
-        log(f"{START_SERVICE}: {response.message}")
+        self._log_result(response.success, f"{START_SERVICE}: {response.message}")
         return response
 
     def _on_stop(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
@@ -225,9 +224,15 @@ class TrajectoryNode(Node):
         self.last_refused = not response.success
         response.message = f"selected {message}; call {START_SERVICE}" if response.success else message
         self.last_message = response.message
-        log = self.get_logger().info if response.success else self.get_logger().error
-        log(f"{SELECT_SERVICE}: {response.message}")
+        self._log_result(response.success, f"{SELECT_SERVICE}: {response.message}")
         return response
+
+    def _log_result(self, ok: bool, text: str) -> None:
+        # One call site per severity: rclpy refuses a severity change at one call site.
+        if ok:
+            self.get_logger().info(text)
+        else:
+            self.get_logger().error(text)
 
     # --- publishing -------------------------------------------------------------------------------
     def _on_tick(self) -> None:
