@@ -431,7 +431,6 @@ def _type_hash(channel: Channel, schema: Schema | None) -> str:
 
 def rosbag2_metadata(scan: ScanResult, file_name: str, custom_data: dict[str, str] | None) -> dict:
     """The rosbag2_bagfile_information mapping (v8) describing a scanned MCAP file."""
-    compression = {c.compression for c in scan.chunks} - {""}
     duration = max(0, scan.end_ns - scan.start_ns)
     topics = []
     for cid, ch in sorted(scan.channels.items()):
@@ -448,7 +447,7 @@ def rosbag2_metadata(scan: ScanResult, file_name: str, custom_data: dict[str, st
                 "message_count": int(scan.counts.get(cid, 0)),
             }
         )
-    del compression  # chunk compression is storage-internal: rosbag2 lists it as '' (as rosbags does)
+    # Chunk compression is storage-internal in MCAP: rosbag2 lists compression_format/mode as ''.
     return {
         "version": METADATA_VERSION,
         "storage_identifier": "mcap",
@@ -522,6 +521,7 @@ def repair_bag(bag: str | Path, *, backup: bool = True) -> RepairReport:
     mcap_path = find_mcap(bag)
     bag_dir = mcap_path.parent
     scan = scan_mcap(mcap_path)
+    original_size = mcap_path.stat().st_size
     if not scan.channels and not scan.chunks:
         raise BagError(
             f"{mcap_path}: no readable chunk or channel (file has {mcap_path.stat().st_size} bytes)"
@@ -564,9 +564,7 @@ def repair_bag(bag: str | Path, *, backup: bool = True) -> RepairReport:
         had_metadata=had_metadata,
         chunks_kept=len(scan.chunks),
         messages_recovered=scan.message_count,
-        bytes_dropped=(backup_path or mcap_path).stat().st_size - scan.scanned_bytes
-        if not scan.complete
-        else 0,
+        bytes_dropped=0 if scan.complete else original_size - scan.scanned_bytes,
         message_counts=counts,
         problems=list(scan.problems),
         backup=backup_path,
