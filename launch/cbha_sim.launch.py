@@ -2,12 +2,13 @@
 
     ros2 launch cbha_kinematics cbha_sim.launch.py
     ros2 launch cbha_kinematics cbha_sim.launch.py autostart_trajectory:=true bag_name:=circle_01
-    ros2 launch cbha_kinematics cbha_sim.launch.py params_file:=/path/my.yaml gains_preset:=''
+    ros2 launch cbha_kinematics cbha_sim.launch.py params_file:=/path/my.yaml gains_preset:=paper
 
 Nodes (package cbha_kinematics): recorder_node, driver_node, fk_node, ik_node, trajectory_node. Each gets
 the same parameter files, in this order (later files win): ``params_file`` (default
-share/cbha_kinematics/config/cbha.yaml), then ``gains_preset`` (default config/paper_gains.yaml, the
-paper's W and K; '' for none). Then per-node overrides from the launch arguments: recorder_node
+share/cbha_kinematics/config/cbha.yaml), then the ``gains_preset`` file, as in ``cbha run --gains``:
+'none' (default: cbha.yaml's gains), 'paper' (config/paper_gains.yaml, the paper's W and K), any
+config/<PRESET>.yaml name, or a path. Then per-node overrides from the launch arguments: recorder_node
 ``bag_path`` = <bag_dir>/<bag_name> (empty name: the recorder picks bags/run_<date>_<time>) and
 ``params_file`` (stored in the bag's metadata); trajectory_node ``autostart``.
 
@@ -26,6 +27,8 @@ from launch_ros.actions import Node
 from launch import LaunchContext, LaunchDescription
 
 PACKAGE = "cbha_kinematics"
+# Same names as `cbha run --gains` (cli/run_command.py).
+GAIN_PRESETS = {"paper": "paper_gains", "none": ""}
 # Start order: the recorder first (it records everything), the producers last.
 NODES = ("recorder_node", "driver_node", "fk_node", "ik_node", "trajectory_node")
 
@@ -34,10 +37,18 @@ def _config(name: str) -> str:
     return os.path.join(get_package_share_directory(PACKAGE), "config", name)
 
 
+def _preset_file(preset: str) -> str:
+    """'' for none; an existing path as is; else share/cbha_kinematics/config/<preset>.yaml."""
+    name = GAIN_PRESETS.get(preset, preset)
+    if not name or os.path.isfile(name):
+        return name
+    return _config(f"{name}.yaml")
+
+
 def _nodes(context: LaunchContext) -> list[Node]:
     """One Node action per executable, all with the same params files (resolved launch arguments)."""
     params_file = LaunchConfiguration("params_file").perform(context)
-    gains_preset = LaunchConfiguration("gains_preset").perform(context)
+    gains_preset = _preset_file(LaunchConfiguration("gains_preset").perform(context).strip())
     bag_name = LaunchConfiguration("bag_name").perform(context)
     bag_dir = LaunchConfiguration("bag_dir").perform(context)
     autostart = LaunchConfiguration("autostart_trajectory").perform(context).strip().lower()
@@ -77,8 +88,9 @@ def generate_launch_description() -> LaunchDescription:
                 description="ROS 2 params file every node reads (the suite's single source of defaults)",
             ),
             DeclareLaunchArgument(
-                "gains_preset", default_value=_config("paper_gains.yaml"),
-                description="params file with the IK weights/gains, applied after params_file ('' = none)",
+                "gains_preset", default_value="none",
+                description="IK gains preset applied after params_file: none, paper "
+                            "(config/paper_gains.yaml), a config/<PRESET>.yaml name, or a path",
             ),
             DeclareLaunchArgument(
                 "bag_name", default_value="",

@@ -1,0 +1,160 @@
+"""launch/cbha_sim.launch.py is right for a real Jazzy install (launch/launch_ros do not exist here).
+
+Two checks without the launch packages: the file's syntax tree (what it imports, declares and names), and
+running it against minimal stand-ins for launch/launch_ros that record the Node actions it creates, so
+the executables, parameter files and per-node overrides it would hand to each process are checked
+against setup.py, the installed share/ directory and the parameters the nodes declare.
+"""
+
+from __future__ import annotations
+
+import ast
+import importlib.util
+import sys
+import types
+from pathlib import Path
+
+import pytest
+from ament_index_python.packages import get_package_share_directory
+from helpers.ros_env import REPO
+
+from cbha_kinematics.nodes.trajectory_node import PARAMETERS as TRAJECTORY_PARAMETERS
+
+LAUNCH_FILE = REPO / "launch/cbha_sim.launch.py"
+PACKAGE = "cbha_kinematics"
+ARGUMENTS = {"params_file", "gains_preset", "bag_name", "autostart_trajectory"}
+
+
+def setup_executables() -> set[str]:
+    tree = ast.parse((REPO / "setup.py").read_text())
+    for node in ast.walk(tree):
+        names = [getattr(t, "id", "") for t in getattr(node, "targets", [])]
+        if isinstance(node, ast.Assign) and "CONSOLE_SCRIPTS" in names:
+            return {entry.split("=")[0].strip() for entry in ast.literal_eval(node.value)}
+    raise AssertionError("setup.py has no CONSOLE_SCRIPTS")
+
+
+def test_launch_file_syntax_imports_and_declarations():
+    tree = ast.parse(LAUNCH_FILE.read_text(), filename=str(LAUNCH_FILE))
+    functions = {n.name: n for n in tree.body if isinstance(n, ast.FunctionDef)}
+    assert "generate_launch_description" in functions
+    assert not functions["generate_launch_description"].args.args, "launch calls it with no arguments"
+
+    imported = {(n.module or "").split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    imported |= {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    assert imported <= {"__future__", "os", "launch", "launch_ros", "ament_index_python"}, (
+        f"imports beyond a stock Jazzy install: {imported}")
+
+    declared = {c.args[0].value for c in ast.walk(tree) if isinstance(c, ast.Call)
+                and getattr(c.func, "id", "") == "DeclareLaunchArgument"}
+    assert declared >= ARGUMENTS
+    nodes = next(ast.literal_eval(n.value) for n in tree.body if isinstance(n, ast.Assign)
+                 and getattr(n.targets[0], "id", "") == "NODES")
+    assert set(nodes) == {e for e in setup_executables() if e.endswith("_node")}
+    assert nodes[0] == "recorder_node", "the recorder must start first to record the whole run"
+
+
+# --- stand-ins for launch / launch_ros: record what the launch file builds --------------------------
+class _Action:
+    def __init__(self, *args, **kwargs):
+        self.args, self.kwargs = args, kwargs
+
+
+class _LaunchConfiguration:
+    def __init__(self, name: str):
+        self.name = name
+
+    def perform(self, context) -> str:
+        return context.values[self.name]
+
+
+def _stub_modules() -> dict[str, types.ModuleType]:
+    launch = types.ModuleType("launch")
+    launch.LaunchDescription = type("LaunchDescription", (_Action,), {})
+    launch.LaunchContext = object
+    actions = types.ModuleType("launch.actions")
+    actions.DeclareLaunchArgument = type("DeclareLaunchArgument", (_Action,), {})
+    actions.OpaqueFunction = type("OpaqueFunction", (_Action,), {})
+    substitutions = types.ModuleType("launch.substitutions")
+    substitutions.LaunchConfiguration = _LaunchConfiguration
+    launch_ros = types.ModuleType("launch_ros")
+    ros_actions = types.ModuleType("launch_ros.actions")
+    ros_actions.Node = type("Node", (_Action,), {})
+    return {"launch": launch, "launch.actions": actions, "launch.substitutions": substitutions,
+            "launch_ros": launch_ros, "launch_ros.actions": ros_actions}
+
+
+@pytest.fixture
+def launch_nodes(monkeypatch):
+    """Run the launch file on stand-ins; returns f(**launch_args) -> {node name: Node kwargs}."""
+    for name, module in _stub_modules().items():
+        monkeypatch.setitem(sys.modules, name, module)
+    spec = importlib.util.spec_from_file_location("cbha_sim_launch", LAUNCH_FILE)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    description = module.generate_launch_description()
+    entities = description.args[0]
+    defaults = {a.args[0]: a.kwargs["default_value"] for a in entities
+                if type(a).__name__ == "DeclareLaunchArgument"}
+    (opaque,) = [a for a in entities if type(a).__name__ == "OpaqueFunction"]
+
+    def run(**arguments: str) -> dict[str, dict]:
+        unknown = set(arguments) - set(defaults)
+        assert not unknown, f"not launch arguments: {unknown}"
+        context = types.SimpleNamespace(values={**defaults, **arguments})
+        return {n.kwargs["name"]: n.kwargs for n in opaque.kwargs["function"](context)}
+
+    return run, defaults
+
+
+def test_every_node_gets_the_installed_params_file(launch_nodes):
+    run, defaults = launch_nodes
+    share = Path(get_package_share_directory(PACKAGE))
+    installed = share / "config/cbha.yaml"
+    assert Path(defaults["params_file"]) == installed
+    assert installed.read_bytes() == (REPO / "config/cbha.yaml").read_bytes()
+
+    nodes = run()
+    assert set(nodes) == {e for e in setup_executables() if e.endswith("_node")}
+    for name, kwargs in nodes.items():
+        assert kwargs["package"] == PACKAGE and kwargs["executable"] == name
+        files = [p for p in kwargs["parameters"] if isinstance(p, str)]
+        assert files == [str(installed)], f"{name} gets {files}"
+    assert nodes["trajectory_node"]["parameters"][-1] == {"autostart": False}
+    assert nodes["recorder_node"]["parameters"][-1] == {"bag_path": "", "params_file": str(installed)}
+
+
+def test_launch_arguments_reach_the_nodes(launch_nodes, tmp_path):
+    run, _ = launch_nodes
+    share = Path(get_package_share_directory(PACKAGE))
+    mine = tmp_path / "mine.yaml"
+    mine.write_text((REPO / "config/cbha.yaml").read_text())
+    nodes = run(params_file=str(mine), gains_preset="paper", bag_name="circle_01",
+                autostart_trajectory="true")
+    paper = share / "config/paper_gains.yaml"
+    assert paper.is_file()
+    for name, kwargs in nodes.items():
+        files = [p for p in kwargs["parameters"] if isinstance(p, str)]
+        assert files == [str(mine), str(paper)], f"{name} gets {files}"
+    assert nodes["trajectory_node"]["parameters"][-1] == {"autostart": True}
+    assert nodes["recorder_node"]["parameters"][-1] == {"bag_path": "bags/circle_01",
+                                                        "params_file": str(mine)}
+    # a preset given as a path is used as is
+    ik_files = [p for p in run(gains_preset=str(mine))["ik_node"]["parameters"] if isinstance(p, str)]
+    assert ik_files[-1] == str(mine)
+
+    with pytest.raises(ValueError, match="autostart_trajectory"):
+        run(autostart_trajectory="yes")
+    with pytest.raises(FileNotFoundError, match=r"no_such\.yaml"):
+        run(params_file=str(tmp_path / "no_such.yaml"))
+
+
+def test_per_node_overrides_are_parameters_the_nodes_declare(launch_nodes):
+    run, _ = launch_nodes
+    nodes = run()
+    assert set(nodes["trajectory_node"]["parameters"][-1]) <= {s.name for s in TRAJECTORY_PARAMETERS}
+    recorder = ast.parse((REPO / "cbha_kinematics/nodes/recorder_node.py").read_text())
+    declared = {c.args[0].value for c in ast.walk(recorder)
+                if isinstance(c, ast.Call) and getattr(c.func, "attr", "") == "declare_parameter"
+                and isinstance(c.args[0], ast.Constant)}
+    assert set(nodes["recorder_node"]["parameters"][-1]) <= declared, declared
