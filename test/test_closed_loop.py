@@ -156,10 +156,13 @@ def test_ik_node_killed_mid_motion_restarts_from_the_measured_lengths(loop):
     commands = rig.commands_since(t_restart)
     with rig.lock:
         recent = np.array([m.values for m in rig.measured if m.t >= t_restart - 1.0])
-    # The first command is one of the measured samples exactly (initialised from the measurement) ...
-    assert np.min(np.max(np.abs(recent - commands[0].values), axis=1)) < 1e-12
+    # The first command is at most one rate-limited step from a measured sample (initialised from the
+    # measurement, then possibly one eq. 7 step in the same cycle) ...
+    got = rig.get_parameters("ik_node", ["ik.max_tube_rate_m_s", "ik.rate_hz"])
+    max_rate, period = got["ik.max_tube_rate_m_s"], 1.0 / got["ik.rate_hz"]
+    assert np.min(np.max(np.abs(recent - commands[0].values), axis=1)) <= max_rate * period * 1.5 + 1e-12
+    assert "initialised from the measured lengths" in procs["ik_node"].log()
     # ... and then moves at most at the IK's tube-rate limit: no jump.
-    max_rate = rig.get_parameters("ik_node", ["ik.max_tube_rate_m_s"])["ik.max_tube_rate_m_s"]
     steps = np.max(np.abs(np.diff([c.values for c in commands[:200]], axis=0)), axis=1)
     dt = np.diff([c.stamp for c in commands[:200]])
     assert np.all(steps <= max_rate * np.maximum(dt, 1e-3) * 1.5 + 1e-9)

@@ -315,11 +315,12 @@ def test_restart_resumes_from_the_measured_lengths_without_a_jump(ros):
     second = start_ik()
     wait_code(rig, second, C.OK, 20, t_restart)
     commands = rig.commands_since(t_restart)
-    # The new process's first command is the measured lengths (clipped to the limits, which they are in).
-    assert np.max(np.abs(commands[0].values - measured_at_restart)) < 1e-12
+    got = rig.get_parameters("ik_node", ["ik.max_tube_rate_m_s", "ik.rate_hz"])
+    max_step = got["ik.max_tube_rate_m_s"] / got["ik.rate_hz"]
+    # The new process starts from the measured lengths: its first command is at most one rate-limited
+    # eq. 7 step away from them (a step happens in the first cycle when a setpoint is already there).
+    assert np.max(np.abs(commands[0].values - measured_at_restart)) <= 1.5 * max_step + 1e-12
     steps = np.max(np.abs(np.diff([c.values for c in commands[:50]], axis=0)), axis=1)
-    max_rate = rig.get_parameters("ik_node", ["ik.max_tube_rate_m_s"])["ik.max_tube_rate_m_s"]
-    period = 1.0 / rig.get_parameters("ik_node", ["ik.rate_hz"])["ik.rate_hz"]
-    assert steps.max() <= max_rate * period * 5.0 + 1e-9  # bounded by the rate limit: no jump
+    assert steps.max() <= max_step * 5.0 + 1e-9  # bounded by the rate limit: no jump
     assert "initialised from the measured lengths" in second.log()
     assert_alive(second)
