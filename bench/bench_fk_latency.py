@@ -38,6 +38,15 @@ def fk_executable() -> str:
     return found
 
 
+def cpu_seconds(pid: int) -> float:
+    """utime + stime of a process [s] (Linux /proc), NaN elsewhere."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return math.nan
+
+
 def run(rates: list[float], seconds: float, domain: int) -> int:
     os.environ["ROS_DOMAIN_ID"] = str(domain)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -108,13 +117,16 @@ def run(rates: list[float], seconds: float, domain: int) -> int:
             executor.spin_once(timeout_sec=0.001)
         print(f"fk_node latency (stamp of TubeLengths -> TipPose received), {seconds:g} s per rate, "
               f"Fast DDS loopback, two processes")
-        print(f"{'rate':>8} {'sent':>6} {'recv':>6} {'median':>9} {'p90':>9} {'p99':>9} {'max':>9}")
+        print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs (other processes add latency)")
+        print(f"{'rate':>8} {'sent':>6} {'recv':>6} {'median':>9} {'p90':>9} {'p99':>9} {'max':>9} "
+              f"{'fk CPU/msg':>11}")
         results = []
         for rate in rates:
             latencies.clear()
             phase_start_ns[0] = time.time_ns()
             count = int(rate * seconds)
             period = 1.0 / rate
+            cpu_before = cpu_seconds(fk.pid)
             start = time.monotonic()
             for i in range(count):
                 target = start + i * period
@@ -124,11 +136,12 @@ def run(rates: list[float], seconds: float, domain: int) -> int:
             drain = time.monotonic() + 1.0
             while len(latencies) < count and time.monotonic() < drain:
                 executor.spin_once(timeout_sec=0.05)
+            cpu_per_msg_ms = (cpu_seconds(fk.pid) - cpu_before) / count * 1e3
             ms = np.asarray(latencies, dtype=float) * 1e-6
             med, p90, p99, worst = np.percentile(ms, [50, 90, 99, 100]) if ms.size else [math.nan] * 4
             results.append(med)
             print(f"{rate:>6g}Hz {count:>6} {ms.size:>6} {med:>7.3f}ms {p90:>7.3f}ms {p99:>7.3f}ms "
-                  f"{worst:>7.3f}ms")
+                  f"{worst:>7.3f}ms {cpu_per_msg_ms:>9.3f}ms")
         wait = time.monotonic() + 2.5
         while "compute_time_mean_s" not in diag and time.monotonic() < wait:
             executor.spin_once(timeout_sec=0.1)

@@ -132,7 +132,9 @@ class TrajectoryNode(Node):
         self.last_refused = False
         self._msg = TrajectorySetpoint()
 
-        self.create_timer(1.0 / float(self.values["rate_hz"]), self._on_tick)
+        # The tick timer runs only while a trajectory runs (no idle wake-ups).
+        self.tick_timer = self.create_timer(1.0 / float(self.values["rate_hz"]), self._on_tick)
+        self.tick_timer.cancel()
         self.create_timer(float(self.values["diagnostics_period_s"]), self.publish_diagnostics)
         if self.values["autostart"]:
             ok, message = self.start()
@@ -201,6 +203,7 @@ class TrajectoryNode(Node):
         self.t0 = self.get_clock().now()
         self.t = 0.0
         self.running, self.finished = True, False
+        self.tick_timer.reset()
         self.last_message = f"started {message}"
         return True, self.last_message
 
@@ -237,6 +240,7 @@ class TrajectoryNode(Node):
     # --- publishing -------------------------------------------------------------------------------
     def _on_tick(self) -> None:
         if not self.running or self.trajectory is None or self.t0 is None:
+            self.tick_timer.cancel()  # stopped, finished or refused: no more idle ticks until a start
             return
         trajectory = self.trajectory
         lead_ns = round(float(self.values["lead_s"]) * 1e9)
