@@ -19,7 +19,7 @@ import pytest
 
 from cbha_kinematics.bag.reader import bag_info, iter_messages
 from cbha_kinematics.bag.repair import BagError, repair_bag
-from cbha_kinematics.topics import BACKBONE_MARKERS, TIP_POSE_STAMPED, TOPIC_TYPES
+from cbha_kinematics.topics import BACKBONE_MARKERS, DIAGNOSTICS, TIP_POSE_STAMPED, TOPIC_TYPES
 
 pytestmark = pytest.mark.ros
 
@@ -68,6 +68,16 @@ PUBLISHER = textwrap.dedent(
             msg.markers = [marker]
         pub.publish(msg)
         counts[topic] += 1
+    # A second /diagnostics publisher joining late (as nodes do): its messages carry stamps 1000 + i.
+    late = node.create_publisher(message_class(TOPIC_TYPES["/diagnostics"]), "/diagnostics", 10)
+    while "/diagnostics" in wait_for and late.get_subscription_count() == 0:
+        time.sleep(0.02)
+    time.sleep(0.5)
+    for i in range(3 if "/diagnostics" in wait_for else 0):
+        msg = message_class(TOPIC_TYPES["/diagnostics"])()
+        msg.header.stamp.sec = 1000 + i
+        late.publish(msg)
+        counts["/diagnostics"] += 1
     time.sleep(0.3)
     print(json.dumps(counts), flush=True)
     """
@@ -116,6 +126,11 @@ def _sequence(bag: Path, topic: str) -> list[int]:
     return out
 
 
+def _expected(topic: str, n: int) -> list[int]:
+    """Message numbers published on a topic: 0..n-1, for /diagnostics the late publisher's 1000..1002."""
+    return [*range(n - 3), 1000, 1001, 1002] if topic == DIAGNOSTICS else list(range(n))
+
+
 def test_recorder_loses_nothing_at_suite_rates_and_closes_on_sigint(tmp_path: Path) -> None:
     bag = tmp_path / "run"
     log = tmp_path / "recorder.log"
@@ -127,7 +142,7 @@ def test_recorder_loses_nothing_at_suite_rates_and_closes_on_sigint(tmp_path: Pa
     assert info.counts() == published  # every message published was recorded
     assert sum(published.values()) > 3500
     for topic, n in published.items():
-        assert _sequence(bag, topic) == list(range(n)), topic  # no gap, duplicate or reordering
+        assert _sequence(bag, topic) == _expected(topic, n), topic  # no gap, duplicate or reordering
     text = log.read_text()
     assert f"recorded {sum(published.values())} messages to {bag}" in text
     for topic, n in published.items():

@@ -153,11 +153,11 @@ class RecorderNode(Node):
         offers = self._offers[topic]
         for info in infos:
             gid = bytes(info.endpoint_gid)
-            if gid not in offers:
+            if gid not in offers and topic not in self._conns:
+                # Offers are fixed when the topic's connection is written (first message), as rosbag2
+                # does: metadata.yaml and the MCAP channel must list the same profiles (readers match
+                # connections on them), so a publisher appearing later is not added.
                 offers[gid] = to_rosbags_qos(info.qos_profile)
-                conn = self._conns.get(topic)
-                if conn is not None:  # a late publisher: metadata.yaml lists its offer too
-                    conn.ext.offered_qos_profiles.append(offers[gid])
         best_effort = any(i.qos_profile.reliability != ReliabilityPolicy.RELIABLE for i in infos)
         if best_effort and self._reliable[topic]:
             self.get_logger().info(f"{topic}: a publisher offers best effort; subscribing best effort")
