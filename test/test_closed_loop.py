@@ -93,29 +93,61 @@ def test_closed_loop_converges_on_a_static_target(loop):
     assert_all_alive(procs)
 
 
-def test_one_circle_of_eq10_tracks_within_1mm_mean_3mm_max(loop):
-    rig, procs, _ = loop
-    wait_for_measured(rig, procs)
-    start_point, _ = circle(0.0)
-    assert settle_on(rig, start_point, 3.0) < 5e-4
-    t0_wall = time.time() + 0.2
-    t0 = time.monotonic() + 0.2
-    rig.setpoint_fn = lambda t: circle(t - t0)
-    time.sleep(PERIOD + 0.6)
-    rig.static_setpoint(circle(PERIOD)[0])
-    stamps, lengths = measured_since(rig, t0 - 0.5)
-    inside = (stamps >= t0_wall) & (stamps <= t0_wall + PERIOD)
+def read_bag(path) -> tuple[list[tuple[float, float, str]], np.ndarray, np.ndarray]:
+    """Straight from the MCAP with rosbags (not the project's reader): setpoints (stamp, trajectory_time,
+    name) and measured lengths (stamps, (N, 6))."""
+    from pathlib import Path
+
+    from rosbags.highlevel import AnyReader
+
+    setpoints, stamps, lengths = [], [], []
+    with AnyReader([Path(path)]) as reader:
+        topics = ("/cbha/setpoint", "/cbha/tube_lengths/measured")
+        wanted = [c for c in reader.connections if c.topic in topics]
+        for conn, _, raw in reader.messages(connections=wanted):
+            msg = reader.deserialize(raw, conn.msgtype)
+            stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+            if conn.topic == "/cbha/setpoint":
+                setpoints.append((stamp, msg.trajectory_time, msg.trajectory_name))
+            else:
+                stamps.append(stamp)
+                lengths.append(np.array(msg.lengths))
+    return setpoints, np.array(stamps), np.array(lengths)
+
+
+def test_make_run_path_one_circle_tracks_within_1mm_mean_3mm_max(tmp_path):
+    """`cbha run --validate` (what `make run` calls): all five nodes, one 12 s circle, recorded, validated;
+    then the bag is checked independently against eq. 10 written out in this file."""
+    proc = _run_cbha(tmp_path, DOMAIN + 1, "--validate", "--max-mean-error-mm", "1.0",
+                     "--max-max-error-mm", "3.0")
+    try:
+        out, _ = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    print(out)
+    assert proc.returncode == 0, out
+    summary = json.loads((tmp_path / "run.json").read_text())
+    assert all(v["clean"] for v in summary["stop"].values()), summary["stop"]
+    assert set(summary["stop"]) == {"recorder_node", "driver_node", "fk_node", "ik_node", "trajectory_node"}
+    assert summary["validation"]["mean_error_m"] <= 1.0e-3 and summary["validation"]["max_error_m"] <= 3.0e-3
+
+    setpoints, stamps, lengths = read_bag(summary["bag"])
+    circle_sp = [(stamp - t) for stamp, t, name in setpoints if name == "circle" and 0.0 <= t < PERIOD]
+    assert len(circle_sp) > 0.8 * 100 * PERIOD, f"{len(circle_sp)} circle setpoints recorded"
+    t0 = float(np.median(circle_sp))  # stamp - trajectory_time = the circle's start time
+    inside = (stamps >= t0) & (stamps <= t0 + PERIOD)
     assert inside.sum() > 0.5 * 200 * PERIOD, f"only {inside.sum()} measurements during the circle"
     actual = batch_tip_pose(lengths[inside], GEOMETRY)[:, 2:]
-    desired = np.array([circle(t - t0_wall)[0] for t in stamps[inside]])
+    desired = np.array([circle(t - t0)[0] for t in stamps[inside]])
     error = np.linalg.norm(desired - actual, axis=1)
-    print(f"eq. 10 circle, closed loop: mean {error.mean() * 1e3:.3f} mm, max {error.max() * 1e3:.3f} mm, "
+    print(f"eq. 10 circle from the bag: mean {error.mean() * 1e3:.3f} mm, max {error.max() * 1e3:.3f} mm, "
           f"{error.size} samples")
     assert error.mean() <= 1.0e-3
     assert error.max() <= 3.0e-3
-    # The arm really went round: the measured tip covers the circle's extent in x and y.
-    assert np.ptp(actual[:, 0]) > 1.9 * RADIUS * 0.95 and np.ptp(actual[:, 1]) > 1.9 * RADIUS * 0.95
-    assert_all_alive(procs)
+    # The arm really went round: the measured tip spans the circle's diameter in x and y.
+    assert np.ptp(actual[:, 0]) > 0.95 * 2 * RADIUS and np.ptp(actual[:, 1]) > 0.95 * 2 * RADIUS
 
 
 def test_driver_supply_loss_keeps_commands_bounded_and_the_loop_recovers(loop):
