@@ -83,16 +83,6 @@ def settle_on(rig: Rig, target: np.ndarray, seconds: float = 3.0) -> float:
     return float(np.linalg.norm(batch_tip_pose(lengths, GEOMETRY)[:, 2:].mean(axis=0) - target))
 
 
-def test_closed_loop_converges_on_a_static_target(loop):
-    rig, procs, _ = loop
-    wait_for_measured(rig, procs)
-    target = tip_pose(L_TARGET, GEOMETRY)[2:]
-    error = settle_on(rig, target, 4.0)
-    assert error < 1e-4, f"static error {error * 1e3:.3f} mm"  # sensor noise 0.05 mm per tube, averaged
-    assert rig.last_status().code in (C.OK, C.RATE_LIMITED)
-    assert_all_alive(procs)
-
-
 def read_bag(path) -> tuple[list[tuple[float, float, str]], np.ndarray, np.ndarray]:
     """Straight from the MCAP with rosbags (not the project's reader): setpoints (stamp, trajectory_time,
     name) and measured lengths (stamps, (N, 6))."""
@@ -148,6 +138,63 @@ def test_make_run_path_one_circle_tracks_within_1mm_mean_3mm_max(tmp_path):
     assert error.max() <= 3.0e-3
     # The arm really went round: the measured tip spans the circle's diameter in x and y.
     assert np.ptp(actual[:, 0]) > 0.95 * 2 * RADIUS and np.ptp(actual[:, 1]) > 0.95 * 2 * RADIUS
+
+
+def _run_cbha(tmp_path, domain: int, *extra: str) -> subprocess.Popen:
+    name = f"test_{uuid.uuid4().hex[:8]}"
+    cmd = ["cbha", "run", "--name", name, "--domain-id", str(domain), "--bags-dir", str(tmp_path / "bags"),
+           "--log-dir", str(tmp_path / "logs"), "--json", str(tmp_path / "run.json"), *extra]
+    env = child_env(domain)
+    return subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, start_new_session=True)
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def test_cbha_run_is_stopped_cleanly_by_ctrl_c(tmp_path):
+    proc = _run_cbha(tmp_path, DOMAIN + 2, "--no-recorder")
+    try:
+        lines = []
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            lines.append(line)
+            if "[2/5]" in line:
+                break
+        assert any("[2/5]" in line for line in lines), "".join(lines)
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    text = "".join(lines) + out
+    assert proc.returncode == 130, text
+    summary = json.loads((tmp_path / "run.json").read_text())
+    assert set(summary["stop"]) == {"driver_node", "fk_node", "ik_node", "trajectory_node"}, text
+    assert all(v["clean"] for v in summary["stop"].values()), summary["stop"]
+    assert not any(_pid_alive(pid) for pid in summary["pids"].values()), summary["pids"]
+
+
+# --- driver + fk + ik processes shared by the tests below (module fixture `loop`, started after the
+# `cbha run` tests above so the two never compete for the 2 cores) ---------------------------------------
+def test_closed_loop_converges_on_a_static_target(loop):
+    rig, procs, _ = loop
+    wait_for_measured(rig, procs)
+    target = tip_pose(L_TARGET, GEOMETRY)[2:]
+    error = settle_on(rig, target, 4.0)
+    assert error < 1e-4, f"static error {error * 1e3:.3f} mm"  # sensor noise 0.05 mm per tube, averaged
+    assert rig.last_status().code in (C.OK, C.RATE_LIMITED)
+    assert_all_alive(procs)
 
 
 def test_driver_supply_loss_keeps_commands_bounded_and_the_loop_recovers(loop):
@@ -206,48 +253,3 @@ def test_ik_node_killed_mid_motion_restarts_from_the_measured_lengths(loop):
     assert np.linalg.norm(desired - actual, axis=1).mean() < 1.0e-3
     rig.setpoint_fn = None
     assert_all_alive(procs)
-
-
-def _run_cbha(tmp_path, domain: int, *extra: str) -> subprocess.Popen:
-    name = f"test_{uuid.uuid4().hex[:8]}"
-    cmd = ["cbha", "run", "--name", name, "--domain-id", str(domain), "--bags-dir", str(tmp_path / "bags"),
-           "--log-dir", str(tmp_path / "logs"), "--json", str(tmp_path / "run.json"), *extra]
-    env = child_env(domain)
-    return subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True, start_new_session=True)
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    return True
-
-
-def test_cbha_run_is_stopped_cleanly_by_ctrl_c(tmp_path):
-    proc = _run_cbha(tmp_path, DOMAIN + 2, "--no-recorder")
-    try:
-        lines = []
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            line = proc.stdout.readline()
-            if not line:
-                break
-            lines.append(line)
-            if "[2/5]" in line:
-                break
-        assert any("[2/5]" in line for line in lines), "".join(lines)
-        time.sleep(1.0)
-        proc.send_signal(signal.SIGINT)
-        out, _ = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-    text = "".join(lines) + out
-    assert proc.returncode == 130, text
-    summary = json.loads((tmp_path / "run.json").read_text())
-    assert set(summary["stop"]) == {"driver_node", "fk_node", "ik_node", "trajectory_node"}, text
-    assert all(v["clean"] for v in summary["stop"].values()), summary["stop"]
-    assert not any(_pid_alive(pid) for pid in summary["pids"].values()), summary["pids"]
