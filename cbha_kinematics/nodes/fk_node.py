@@ -19,7 +19,6 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point, PoseStamped
 from rclpy.node import Node
-from scipy.spatial.transform import Rotation
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -33,6 +32,7 @@ from cbha_kinematics.nodes.common import (
     declare_geometry,
     declare_parameters,
     finite_array,
+    rotation_to_quaternion,
     run_node_fast,
 )
 from cbha_msgs.msg import TipPose, TubeLengths
@@ -133,8 +133,8 @@ class FkNode(Node):
         self.pose_pub.publish(tip)  # first: the 5-DOF pose is the latency-critical output
 
         try:
-            quaternion = Rotation.from_matrix(transform[:3, :3]).as_quat()  # x, y, z, w
-        except ValueError as exc:
+            quaternion = rotation_to_quaternion(transform)  # x, y, z, w
+        except ArithmeticError as exc:
             text = self._reject("fk_error", f"tip rotation is not a rotation matrix: {exc}")
             self.get_logger().error(text, throttle_duration_sec=self.throttle_s)
             return
