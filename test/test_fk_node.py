@@ -80,8 +80,13 @@ class Probe:
         msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
         msg.header.frame_id = topics.BASE_FRAME
         self.pub.publish(msg)
-        for _ in range(3):
-            self.spin()
+        self.executor.spin_once(timeout_sec=0.0)
+
+    def confirm(self, sec: int, nanosec: int = 0) -> None:
+        """Wait for the pose of input (sec, nanosec): sending in bursts below the queue depth (10) and
+        confirming each burst keeps every input (reliable keep-last queues drop when a reader lags)."""
+        assert self.wait(lambda: any(_stamp_key(m) == (sec, nanosec) for m in self.poses)), (
+            f"no pose for input {(sec, nanosec)}")
 
     def connected(self) -> bool:
         n = self.node
@@ -137,8 +142,10 @@ def test_every_input_gives_the_core_pose_with_its_stamp(fk_run, domain, override
     seed = random.randrange(1 << 30)
     inputs = random_lengths(random.Random(seed), geometry, 40)
     sent = {(1000 + i, 7 * i): lengths for i, lengths in enumerate(inputs)}
-    for (sec, nsec), lengths in sent.items():
+    for i, ((sec, nsec), lengths) in enumerate(sent.items()):
         probe.send(lengths, sec, nsec)
+        if i % 5 == 4:
+            probe.confirm(sec, nsec)
     assert probe.wait(lambda: len(probe.poses) >= len(sent) and len(probe.stamped) >= len(sent)), (
         f"seed {seed}: got {len(probe.poses)} TipPose, {len(probe.stamped)} PoseStamped of {len(sent)}"
         f"\n{log.read_text()}")
@@ -181,25 +188,30 @@ def test_bad_inputs_publish_nothing_are_counted_and_logged_and_the_node_survives
     }
     for (sec, nsec), (_, lengths) in bad.items():
         probe.send(lengths, sec, nsec)
-    flood = 60  # a burst of NaN inputs: counted one by one, logged only a few times (throttled)
+    probe.send(good, 30, 0)  # a valid sentinel after each burst of bad ones
+    probe.confirm(30, 0)
+    flood = 60  # NaN inputs in bursts of 5: counted one by one, logged only a few times (throttled)
     for i in range(flood):
         probe.send([float("nan")] * geometry.tube_count, 20, i)
-    probe.send(good, 30, 0)  # a valid sentinel after the bad ones
-    assert probe.wait(lambda: any(_stamp_key(m) == (30, 0) for m in probe.poses)), log.read_text()
+        if i % 5 == 4:
+            probe.send(good, 31, i)
+            probe.confirm(31, i)
+    sentinels = {(30, 0)} | {(31, i) for i in range(4, flood, 5)}
 
     expected = {"wrong_size": 2, "non_finite": 2 + flood, "invalid": 1}
 
     def counted() -> bool:
         d = probe.diagnostics
         counts_match = all(d.get(f"rejected_{k}") == str(n) for k, n in expected.items())
-        return d.get("published") == "1" and counts_match
+        return d.get("published") == str(len(sentinels)) and counts_match
 
     assert probe.wait(counted, 10.0), f"diagnostics {probe.diagnostics}, expected rejections {expected}"
     assert probe.diagnostics["rejected"] == str(sum(expected.values()))
-    assert probe.diagnostics["received"] == str(len(bad) + flood + 1)
+    assert probe.diagnostics["received"] == str(len(bad) + flood + len(sentinels))
 
-    assert [_stamp_key(m) for m in probe.poses] == [(30, 0)], "a pose was published for a bad input"
-    assert [_stamp_key(m) for m in probe.stamped] == [(30, 0)]
+    assert sorted(_stamp_key(m) for m in probe.poses) == sorted(sentinels), "a pose for a bad input"
+    assert probe.wait(lambda: len(probe.stamped) >= len(sentinels))
+    assert sorted(_stamp_key(m) for m in probe.stamped) == sorted(sentinels)
     assert proc.poll() is None, "fk_node died on bad input"
     text = log.read_text()
     assert "expected 6 tube lengths, got 5" in text
@@ -217,6 +229,8 @@ def test_markers_are_the_core_backbone_and_are_decimated(fk_run):
     inputs = random_lengths(rng, geometry, 100)
     for i, lengths in enumerate(inputs):
         probe.send(lengths, 100 + i)
+        if i % 5 == 4:
+            probe.confirm(100 + i)
     last_key = (100 + len(inputs) - 1, 0)
     newest_drawn = lambda: any(_stamp_key(m.markers[0]) == last_key for m in probe.markers if m.markers)  # noqa: E731
     assert probe.wait(newest_drawn), (
