@@ -512,7 +512,12 @@ class Run:
 
         a = self.args
         plots = self.bag_path / "plots" if a.plots else None
-        report = validate_bag(self.bag_path, plots_dir=plots)
+        try:
+            report = validate_bag(self.bag_path, plots_dir=plots)
+        except Exception as exc:  # a bad bag or a validator bug: report it, do not hide the run's result
+            self.say(f"[5/5] validation of {self.bag_path} FAILED: {type(exc).__name__}: {exc}")
+            self.summary["validation_error"] = f"{type(exc).__name__}: {exc}"
+            return False
         self.say(f"[5/5] validation of {self.bag_path}:")
         self.say(report.table())
         self.summary["validation"] = report.to_json_dict()
