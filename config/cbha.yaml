@@ -107,6 +107,7 @@ fk_node:
     backbone_points_per_segment: 16   # points per segment arc in the markers [-]
     diagnostics_period_s: 1.0         # /diagnostics period [s]: received/published/rejected counters
     log_throttle_s: 1.0               # bad-input log lines at most once per this period per reason [s]
+    frame_id: ''                      # '' = the input's frame (cbha_base); with a mount, the world frame's name
 
 # trajectory_node: desired setpoints from cbha_kinematics/trajectories.py; services /cbha/trajectory/{start,stop,select}.
 trajectory_node:

@@ -238,6 +238,13 @@ def test_unreachable_trajectory_is_refused_then_select_and_start_a_valid_one(tra
     assert probe.setpoints == []
     assert probe.wait(lambda: probe.level == 1), "no WARN in /diagnostics after a refused start"
 
+    missing = probe.set(trajectory__name="waypoints", trajectory__waypoints__file="/no/such/waypoints.yaml")
+    assert all(r.successful for r in missing)
+    refused = probe.call(START)
+    assert not refused.success and "waypoints file not found: /no/such/waypoints.yaml" in refused.message
+    probe.spin_for(0.2)
+    assert probe.setpoints == []
+
     [rejected] = probe.set(trajectory__name="no_such_trajectory")
     assert not rejected.successful and "unknown trajectory" in rejected.reason
 

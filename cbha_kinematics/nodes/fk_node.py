@@ -43,6 +43,8 @@ PARAMETERS = [
     ParameterSpec("marker_rate_hz", 20.0, "backbone MarkerArray publish rate [Hz] (0 = no markers)",
                   0.0, 1000.0),
     ParameterSpec("backbone_points_per_segment", 16, "points per segment arc in the markers [-]", 2, 512),
+    ParameterSpec("frame_id", "", "frame of the poses and markers ('' = the input's frame_id, else "
+                  "cbha_base; set the world frame's name when geometry.mount_pitch_rad is set)"),
     ParameterSpec("diagnostics_period_s", 1.0, "period of the /diagnostics status [s]", 0.05, 60.0),
     ParameterSpec("log_throttle_s", 1.0, "minimum period between repeated bad-input log lines [s]",
                   0.01, 3600.0),
@@ -74,6 +76,7 @@ class FkNode(Node):
         self.points_per_segment = int(p["backbone_points_per_segment"])
         self.throttle_s = float(p["log_throttle_s"])
         self.tube_count = int(self.geometry.tube_count)
+        self.frame_id = str(p["frame_id"])
 
         self.pose_pub = self.create_publisher(TipPose, topics.TIP_POSE, STREAM_QOS)
         self.pose_stamped_pub = self.create_publisher(PoseStamped, topics.TIP_POSE_STAMPED, STREAM_QOS)
@@ -121,7 +124,7 @@ class FkNode(Node):
             text = self._reject("fk_error", f"FK failed for lengths {np.round(lengths, 6).tolist()}: {exc}")
             self.get_logger().error(text, throttle_duration_sec=self.throttle_s)
             return
-        frame = msg.header.frame_id or topics.BASE_FRAME
+        frame = self.frame_id or msg.header.frame_id or topics.BASE_FRAME
 
         tip = self._tip
         tip.header.stamp = msg.header.stamp
@@ -201,7 +204,7 @@ class FkNode(Node):
         """MarkerArray for RViz/Foxglove from the core's backbone points (metres, frame of the pose)."""
         backbone = np.asarray(backbone_points(lengths, self.geometry, self.points_per_segment), dtype=float)
         header = source.header
-        frame = header.frame_id or topics.BASE_FRAME
+        frame = self.frame_id or header.frame_id or topics.BASE_FRAME
         array = MarkerArray()
 
         def marker(ns: str, marker_id: int, kind: int, width: float, color: ColorRGBA) -> Marker:
