@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cbha_kinematics.bag.repair import BagError
 from cbha_kinematics.bag.synthetic import MessageFactory, write_bag
 from cbha_kinematics.bag.validate import PAPER_TABLE2, validate_bag
 from cbha_kinematics.topics import (
@@ -257,3 +258,24 @@ def test_lag_is_reported_as_a_diagnostic_not_subtracted(tmp_path: Path) -> None:
     r = validate_bag(tmp_path / "lag")
     assert r.tracking_lag_s == pytest.approx(0.05, abs=0.0011)
     assert r.rms_error_lag_compensated_m < 1e-5 < r.rms_error_m
+
+
+def test_validation_can_be_limited_to_one_trajectory(tmp_path: Path) -> None:
+    """An approach move (10 mm off) then a 'circle' part (1 mm off): --trajectory circle sees only 1 mm."""
+    items = []
+    for i in range(201):
+        t = 0.01 * i
+        name, off = ("approach", 0.010) if t < 1.0 else ("circle", 0.001)
+        items.append(item(SETPOINT, t, F.setpoint(ns(t), (off, 0.0, 0.21), name=name)))
+    items += [
+        item(LENGTH_MEASURED, 0.005 * i, F.tube_lengths(ns(0.005 * i), [0.105] * 6)) for i in range(401)
+    ]
+    items.sort(key=lambda x: x[2])
+    write_bag(tmp_path / "two", items)
+    circle = validate_bag(tmp_path / "two", trajectory="circle")
+    assert circle.mean_error_m == pytest.approx(0.001, abs=1e-12)
+    assert circle.trajectories == {"approach": 100, "circle": 101}
+    everything = validate_bag(tmp_path / "two")
+    assert everything.max_error_m == pytest.approx(0.010, abs=1e-12)
+    with pytest.raises(BagError, match=r"no setpoints of trajectory 'line' .*'approach': 100"):
+        validate_bag(tmp_path / "two", trajectory="line")

@@ -237,6 +237,7 @@ class RunData:
     end_ns: int
     custom_data: dict[str, str]
     types: dict[str, str]
+    setpoint_names: list[str] = field(default_factory=list)  # trajectory_name of every setpoint
 
     @property
     def duration_s(self) -> float:
@@ -300,6 +301,7 @@ def load_run(path: str | Path, progress: bool = False) -> RunData:
         logs: dict[str, list[int]] = {t: [] for t in _EXTRACT}
         values: dict[str, list[Any]] = {t: [] for t in _EXTRACT}
         supply: list[float] = []
+        setpoint_names: list[str] = []
         bar = _progress(sum(c.msgcount for c in conns), progress, "decoding")
         deserialize = reader.deserialize
         for conn, t_ns, raw in reader.messages(connections=conns) if conns else ():  # [] would mean all
@@ -318,6 +320,8 @@ def load_run(path: str | Path, progress: bool = False) -> RunData:
             values[topic].append(_EXTRACT[topic][1](msg))
             if topic == names.PRESSURES:
                 supply.append(msg.supply_pressure)
+            elif topic == names.SETPOINT:
+                setpoint_names.append(msg.trajectory_name)
         if bar is not None:
             bar.close()
         for topic in _EXTRACT:
@@ -355,6 +359,7 @@ def load_run(path: str | Path, progress: bool = False) -> RunData:
         end_ns=end,
         custom_data=_custom_data(path),
         types=types,
+        setpoint_names=setpoint_names,
     )
 
 

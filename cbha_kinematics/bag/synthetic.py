@@ -60,7 +60,14 @@ class MessageFactory:
             header=self.header(t_ns), lengths=np.asarray(lengths, float)
         )
 
-    def setpoint(self, t_ns: int, position: Any, velocity: Any = (0, 0, 0), traj_time: float = 0.0) -> Any:
+    def setpoint(
+        self,
+        t_ns: int,
+        position: Any,
+        velocity: Any = (0, 0, 0),
+        traj_time: float = 0.0,
+        name: str = "synthetic",
+    ) -> Any:
         return self.t["cbha_msgs/msg/TrajectorySetpoint"](
             header=self.header(t_ns),
             position=self.point(position),
@@ -70,7 +77,7 @@ class MessageFactory:
             theta_y=0.0,
             theta_x_rate=0.0,
             theta_y_rate=0.0,
-            trajectory_name="synthetic",
+            trajectory_name=name,
             trajectory_time=float(traj_time),
         )
 

@@ -89,6 +89,8 @@ class ValidationReport:
     rates: dict[str, RateStats]
     ik_cycle: dict[str, float]
     invalid_measurements: int = 0
+    trajectory: str = ""  # the trajectory_name validated ("" = every setpoint)
+    trajectories: dict[str, int] = field(default_factory=dict)  # setpoints per trajectory_name in the bag
     # Per-sample arrays for plots (not in JSON).
     series: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 
@@ -133,6 +135,11 @@ class ValidationReport:
             "",
             f"bag {self.bag}: {self.duration_s:.2f} s, {self.samples} aligned samples over "
             f"[{self.interval_s[0]:.2f}, {self.interval_s[1]:.2f}] s; geometry from {self.geometry_source}",
+            "setpoints validated: "
+            + (f"trajectory {self.trajectory!r}" if self.trajectory else "all")
+            + " (in the bag: "
+            + ", ".join(f"{k or '<unnamed>'} {v}" for k, v in self.trajectories.items())
+            + ")",
             f"tip error (mm):  mean {self.mean_error_m * mm:.3f}  max {self.max_error_m * mm:.3f}  "
             f"RMS {self.rms_error_m * mm:.3f}  median {self.median_error_m * mm:.3f}  "
             f"p95 {self.p95_error_m * mm:.3f}",
@@ -254,10 +261,25 @@ def _limit_hits(values: np.ndarray, g: ManipulatorGeometry) -> dict[str, list[in
 
 
 def validate_run(
-    run: RunData, geometry: ManipulatorGeometry, geometry_source: str = "given"
+    run: RunData, geometry: ManipulatorGeometry, geometry_source: str = "given", trajectory: str | None = None
 ) -> ValidationReport:
-    """The report for decoded run data (see module doc)."""
+    """The report for decoded run data (see module doc).
+
+    ``trajectory``: validate only over the setpoints with this trajectory_name (e.g. 'circle', leaving
+    out an approach move); None = every setpoint.
+    """
     meas, sp = run.measured, run.setpoint
+    names_in_bag: dict[str, int] = {}
+    for name in run.setpoint_names:
+        names_in_bag[name] = names_in_bag.get(name, 0) + 1
+    if trajectory:
+        if len(run.setpoint_names) != len(sp) or trajectory not in names_in_bag:
+            raise BagError(
+                f"{run.path}: no setpoints of trajectory {trajectory!r} "
+                f"(trajectories in the bag: {names_in_bag or 'none'})"
+            )
+        keep = np.array([n == trajectory for n in run.setpoint_names])
+        sp = Series(sp.stamp_s[keep], sp.log_s[keep], sp.values[keep])
     if len(meas) == 0:
         raise BagError(
             f"{run.path}: no messages on {names.LENGTH_MEASURED} (topics: {sorted(run.message_counts)})"
@@ -369,6 +391,8 @@ def validate_run(
         rates=rates,
         ik_cycle=ik_cycle,
         invalid_measurements=invalid,
+        trajectory=trajectory or "",
+        trajectories=names_in_bag,
         series={
             "t": t - t0,
             "desired": desired,
@@ -394,11 +418,15 @@ def validate_bag(
     params_file: str | None = None,
     plots_dir: str | Path | None = None,
     progress: bool = False,
+    trajectory: str | None = None,
 ) -> ValidationReport:
-    """Load a bag, validate it and (with plots_dir) write the PNG figures. BagError on bad bags."""
+    """Load a bag, validate it and (with plots_dir) write the PNG figures. BagError on bad bags.
+
+    ``trajectory``: only the setpoints with this trajectory_name (see validate_run).
+    """
     run = load_run(path, progress=progress)
     geometry, source = resolve_geometry(run, params_file)
-    report = validate_run(run, geometry, source)
+    report = validate_run(run, geometry, source, trajectory=trajectory)
     if plots_dir is not None:
         from cbha_kinematics.bag.plots import write_plots
 

@@ -73,6 +73,12 @@ def register(subparsers: Any) -> None:
         default=None,
         help="geometry parameters (default: those stored in the bag, else config/cbha.yaml)",
     )
+    p.add_argument(
+        "--trajectory",
+        metavar="NAME",
+        default=None,
+        help="validate only the setpoints of this trajectory_name (e.g. circle: no approach move)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_validate)
 
@@ -103,9 +109,22 @@ def add_replay_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--clock", action="store_true", help="also publish /clock with the bag time")
     parser.add_argument(
-        "--wait-for-subscribers", type=float, default=0.0, metavar="S",
+        "--wait-for-subscribers",
+        type=float,
+        default=0.0,
+        metavar="S",
         help="first wait up to S seconds until every topic has a subscriber (0: do not wait)",
     )
+
+
+def _print(text: str) -> None:
+    """print, tolerating a closed pipe (`cbha validate BAG | head`)."""
+    try:
+        print(text, flush=True)
+    except BrokenPipeError:
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
 
 
 def cmd_record(args: argparse.Namespace) -> int:
@@ -147,16 +166,15 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
     report = validate_bag(
         args.bag,
+        trajectory=args.trajectory,
         params_file=args.params_file,
         plots_dir=args.plots,
         progress=not args.no_progress and not args.json and sys.stderr.isatty(),
     )
     if args.json:
-        print(json.dumps(report.to_json_dict(), indent=2))
+        _print(json.dumps(report.to_json_dict(), indent=2))
     else:
-        print(report.table())
-        if args.plots:
-            print(f"plots written to {args.plots}/")
+        _print(report.table() + (f"\nplots written to {args.plots}/" if args.plots else ""))
     return 0
 
 
@@ -181,12 +199,12 @@ def cmd_info(args: argparse.Namespace) -> int:
             )
         )
     else:
-        print(info.format())
+        _print(info.format())
     return 0
 
 
 def cmd_repair(args: argparse.Namespace) -> int:
     from cbha_kinematics.bag.repair import repair_bag
 
-    print(repair_bag(args.bag, backup=not args.no_backup).summary())
+    _print(repair_bag(args.bag, backup=not args.no_backup).summary())
     return 0
