@@ -4,7 +4,8 @@ The field list and types below are transcribed from rosbag2 (Jazzy) rosbag2_stor
 (``convert<BagMetadata>::decode``: fields required from version 3/5/6/7/8) and qos.cpp
 (``convert<Rosbag2QoS>::decode``: for version <= 8 the policies are read with ``as<int>()``).
 The MCAP side follows the MCAP ros2 profile: header profile 'ros2', schema encoding 'ros2msg',
-channel encoding 'cdr', channel metadata 'offered_qos_profiles'.
+channel encoding 'cdr', channel metadata 'offered_qos_profiles' (and, as Jazzy's plugin writes,
+'topic_type_hash').
 """
 
 from __future__ import annotations
@@ -122,6 +123,10 @@ def test_mcap_follows_the_ros2_profile_and_embeds_dependencies(suite_bag) -> Non
         t["topic_metadata"]["name"]: t["topic_metadata"]["offered_qos_profiles"]
         for t in info["topics_with_message_count"]
     }
+    hash_by_topic = {
+        t["topic_metadata"]["name"]: t["topic_metadata"]["type_description_hash"]
+        for t in info["topics_with_message_count"]
+    }
     with open(path / info["relative_file_paths"][0], "rb") as f:
         reader = make_reader(f)
         assert reader.get_header().profile == "ros2"
@@ -132,6 +137,7 @@ def test_mcap_follows_the_ros2_profile_and_embeds_dependencies(suite_bag) -> Non
             assert channel.message_encoding == "cdr"
             assert schema.encoding == "ros2msg"
             assert channel.metadata["offered_qos_profiles"] == qos_by_topic[channel.topic]
+            assert channel.metadata["topic_type_hash"] == hash_by_topic[channel.topic]  # as Jazzy writes
             if schema.name.startswith("cbha_msgs/"):
                 assert b"MSG: std_msgs/Header" in schema.data  # dependencies embedded
         assert all(ci.compression in ("zstd", "") for ci in summary.chunk_indexes)

@@ -72,6 +72,33 @@ def qos_profile(
     )
 
 
+def _add_type_hash_to_channels(storage: object) -> None:
+    """Make rosbags' MCAP writer put 'topic_type_hash' (RIHS01) next to 'offered_qos_profiles' in each
+    channel's metadata, as Jazzy's rosbag2 MCAP plugin writes it (readers ignore keys they do not know)."""
+    from io import BytesIO
+
+    from rosbags.rosbag2 import storage_mcap as sm
+
+    def add_connection(connection: Connection, offered_qos_profiles: str) -> None:
+        meta = BytesIO()
+        sm.write_string(meta, "offered_qos_profiles")
+        sm.write_string(meta, offered_qos_profiles)
+        sm.write_string(meta, "topic_type_hash")
+        sm.write_string(meta, connection.digest)
+        channel = sm.Channel(
+            connection.id,
+            connection.msgtype,
+            connection.topic,
+            connection.ext.serialization_format,
+            meta.getvalue(),
+        )
+        storage.channels.append(channel)
+        storage.channel_stats[connection.id] = 0
+        sm.write_channel(storage.chunk.bio, channel, storage.schemas)
+
+    storage.add_connection = add_connection
+
+
 class BagWriter:
     """A rosbag2 MCAP bag being written; use as a context manager or call open()/close().
 
@@ -115,6 +142,7 @@ class BagWriter:
             writer.set_custom_data(key, value)
         writer.open()
         self._writer = writer
+        _add_type_hash_to_channels(writer.storage)
         if self.custom_data:
             (self.path / CUSTOM_DATA_FILE).write_text(yaml.safe_dump(self.custom_data, sort_keys=True))
         self._storage.bio.flush()
