@@ -77,6 +77,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "scheduling; ik_node's cycle thread uses its realtime_priority parameter anyway)")
     p.add_argument("--no-recorder", action="store_true", help="do not record (and so not validate)")
     p.add_argument("--validate", action="store_true", help="validate the recorded bag and print its table")
+    p.add_argument("--validate-all", action="store_true",
+                   help="validate over every setpoint, approach included (default: the trajectory's only)")
     p.add_argument("--plots", action="store_true", help="with --validate: PNG plots in bags/<name>/plots")
     p.add_argument("--max-mean-error-mm", type=float, default=None, help="validation fails above this mean")
     p.add_argument("--max-max-error-mm", type=float, default=None, help="validation fails above this maximum")
@@ -513,12 +515,15 @@ class Run:
         a = self.args
         plots = self.bag_path / "plots" if a.plots else None
         try:
-            report = validate_bag(self.bag_path, plots_dir=plots)
+            only = None if a.validate_all else self.trajectory_name
+            report = validate_bag(self.bag_path, plots_dir=plots, trajectory=only)
         except Exception as exc:  # a bad bag or a validator bug: report it, do not hide the run's result
             self.say(f"[5/5] validation of {self.bag_path} FAILED: {type(exc).__name__}: {exc}")
             self.summary["validation_error"] = f"{type(exc).__name__}: {exc}"
             return False
-        self.say(f"[5/5] validation of {self.bag_path}:")
+        scope = "every setpoint (approach included)" if a.validate_all else \
+            f"the {self.trajectory_name} setpoints (the approach excluded; --validate-all to include it)"
+        self.say(f"[5/5] validation of {self.bag_path} over {scope}:")
         self.say(report.table())
         self.summary["validation"] = report.to_json_dict()
         failures = []
