@@ -210,7 +210,9 @@ class IKLoop:
         tau = min(max(age, -s.max_extrapolation_s), s.max_extrapolation_s) + s.lead_time_s
         x_d = sp.chi + sp.chi_rate * tau
         if not sp.has_tilt:
-            x_d[:2] = 0.0
+            # No desired tilt: the position task ignores it; the pose task keeps the current tilt.
+            pose_task = getattr(getattr(self.ik, "config", None), "task", "position") == "pose"
+            x_d[:2] = tip_pose(self.command, self.geometry)[:2] if pose_task else 0.0
         if s.feedback == "hybrid" and s.correction_gain > 0.0:
             lim = s.max_extrapolation_s
             tau_m = min(max(self.measured_stamp_s - sp.stamp_s, -lim), lim)

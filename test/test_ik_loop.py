@@ -177,3 +177,20 @@ def test_non_finite_setpoint_fields_are_named():
     # tilt fields are ignored when has_tilt is false
     sp = parse_setpoint((0.0, 0.0, 0.2), (0.0, 0.0, 0.0), False, (math.nan, 0.0), (0.0, 0.0), 1.0)
     assert sp.chi[0] == 0.0
+
+
+def test_pose_task_without_a_desired_tilt_keeps_the_current_tilt():
+    ik = StubIK(np.zeros(6))
+    ik.config = IKConfig(task="pose")
+    loop = make(LoopSettings(rate_hz=100.0), ik)
+    loop.on_measurement(L0, 0.0, 0.0)
+    loop.on_setpoint(setpoint((0.05, 0.0, 0.2), stamp=0.0))
+    loop.cycle(0.01)
+    assert ik.calls[-1][1][:2] == pytest.approx(tip_pose(L0, G)[:2], abs=1e-15)
+    assert np.any(np.abs(tip_pose(L0, G)[:2]) > 1e-3)  # a bent pose: the tilt is not trivially zero
+    plain = StubIK(np.zeros(6))  # no config: position task, tilt entries unused (0)
+    loop = make(LoopSettings(rate_hz=100.0), plain)
+    loop.on_measurement(L0, 0.0, 0.0)
+    loop.on_setpoint(setpoint((0.05, 0.0, 0.2), stamp=0.0))
+    loop.cycle(0.01)
+    assert np.all(plain.calls[-1][1][:2] == 0.0)
