@@ -6,7 +6,11 @@ system time at publish, and records receive time - header.stamp of every TipPose
 same system clock). Prints median / p90 / p99 / max latency, loss, and fk_node's own compute time
 (from its /diagnostics). Target: median <= 1 ms.
 
-    python bench/bench_fk_latency.py [--seconds 5] [--rates 200 1000] [--domain 99]
+Run twice by default: normal scheduling, and with ``realtime_priority`` 40 (config/cbha.yaml's value:
+SCHED_FIFO for fk_node's threads, and for this process's), which keeps the latency low on a machine
+loaded by other work.
+
+    python bench/bench_fk_latency.py [--seconds 5] [--rates 200 1000] [--priorities 0 40] [--domain 99]
 """
 
 from __future__ import annotations
@@ -47,7 +51,7 @@ def cpu_seconds(pid: int) -> float:
         return math.nan
 
 
-def run(rates: list[float], seconds: float, domain: int) -> int:
+def run(rates: list[float], seconds: float, domain: int, priority: int) -> int:
     os.environ["ROS_DOMAIN_ID"] = str(domain)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     import rclpy
@@ -59,19 +63,22 @@ def run(rates: list[float], seconds: float, domain: int) -> int:
         DIAGNOSTICS_QOS,
         STREAM_QOS,
         make_fast_executor,
+        set_realtime_priority,
         stamp_to_nanoseconds,
     )
     from cbha_msgs.msg import TipPose, TubeLengths
 
     log = tempfile.NamedTemporaryFile(prefix="bench_fk_", suffix=".log", delete=False)  # noqa: SIM115
     fk = subprocess.Popen(
-        [fk_executable(), "--ros-args", "--params-file", str(REPO / "config/cbha.yaml")],
+        [fk_executable(), "--ros-args", "--params-file", str(REPO / "config/cbha.yaml"),
+         "-p", f"fk_node:realtime_priority:={priority}"],  # node-scoped: beats the file's fk_node section
         stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ),
     )
     rclpy.init()
     node = rclpy.create_node("bench_fk_latency")
     executor = make_fast_executor()
     executor.add_node(node)
+    scheduling = set_realtime_priority(priority)  # the measuring side too (after its DDS threads exist)
     latencies: list[int] = []
     phase_start_ns = [0]
     diag: dict[str, str] = {}
@@ -116,7 +123,7 @@ def run(rates: list[float], seconds: float, domain: int) -> int:
             publish(0.0)
             executor.spin_once(timeout_sec=0.001)
         print(f"fk_node latency (stamp of TubeLengths -> TipPose received), {seconds:g} s per rate, "
-              f"Fast DDS loopback, two processes")
+              f"Fast DDS loopback, two processes; realtime_priority {priority}: {scheduling}")
         print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs (other processes add latency)")
         print(f"{'rate':>8} {'sent':>6} {'recv':>6} {'median':>9} {'p90':>9} {'p99':>9} {'max':>9} "
               f"{'fk CPU/msg':>11}")
@@ -175,8 +182,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=5.0, help="duration per rate [s]")
     parser.add_argument("--rates", type=float, nargs="+", default=[200.0, 1000.0], help="publish rates [Hz]")
     parser.add_argument("--domain", type=int, default=99, help="ROS_DOMAIN_ID (fk's range is 80..99)")
+    parser.add_argument("--priorities", type=int, nargs="+", default=[0, 40],
+                        help="realtime_priority of each run (0 = normal scheduling)")
+    parser.add_argument("--priority", type=int, default=None, help=argparse.SUPPRESS)  # one run, in a child
     args = parser.parse_args(argv)
-    return run(args.rates, args.seconds, args.domain)
+    if args.priority is not None:
+        return run(args.rates, args.seconds, args.domain, args.priority)
+    code = 0
+    for priority in args.priorities:  # each in its own process: a SCHED_FIFO process stays SCHED_FIFO
+        cmd = [sys.executable, __file__, "--seconds", str(args.seconds), "--domain", str(args.domain),
+               "--priority", str(priority), "--rates", *(str(r) for r in args.rates)]
+        code |= subprocess.call(cmd)
+        print(flush=True)
+    return code
 
 
 if __name__ == "__main__":

@@ -108,6 +108,7 @@ fk_node:
     diagnostics_period_s: 1.0         # /diagnostics period [s]: received/published/rejected counters
     log_throttle_s: 1.0               # bad-input log lines at most once per this period per reason [s]
     frame_id: ''                      # '' = the input's frame (cbha_base); with a mount, the world frame's name
+    realtime_priority: 40             # SCHED_FIFO for fk_node's threads (below ik_node's 50; 0 = normal; refused -> warning)
 
 # trajectory_node: desired setpoints from cbha_kinematics/trajectories.py; services /cbha/trajectory/{start,stop,select}.
 trajectory_node:

@@ -272,3 +272,26 @@ def rotation_to_quaternion(rotation: Any) -> tuple[float, float, float, float]:
     if w < 0.0:
         norm = -norm
     return x / norm, y / norm, z / norm, w / norm
+
+
+def set_realtime_priority(priority: int) -> str:
+    """SCHED_FIFO ``priority`` (1..99) for every thread of this process that exists now (the executor's and
+    the DDS receive threads); threads created later inherit the caller's policy. 0: leave scheduling alone.
+
+    Returns what happened, for a log line; a refusal (no CAP_SYS_NICE / rtprio limit) is reported, not
+    raised, so the node runs on with normal scheduling.
+    """
+    if priority <= 0:
+        return "normal scheduling"
+    import os
+
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        tids = [0]
+    try:
+        for tid in tids:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:
+        return f"normal scheduling (SCHED_FIFO {priority} refused: {exc})"
+    return f"SCHED_FIFO priority {priority} on {len(tids)} threads"

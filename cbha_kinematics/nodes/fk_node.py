@@ -34,6 +34,7 @@ from cbha_kinematics.nodes.common import (
     finite_array,
     rotation_to_quaternion,
     run_node_fast,
+    set_realtime_priority,
 )
 from cbha_msgs.msg import TipPose, TubeLengths
 
@@ -45,6 +46,8 @@ PARAMETERS = [
     ParameterSpec("backbone_points_per_segment", 16, "points per segment arc in the markers [-]", 2, 512),
     ParameterSpec("frame_id", "", "frame of the poses and markers ('' = the input's frame_id, else "
                   "cbha_base; set the world frame's name when geometry.mount_pitch_rad is set)"),
+    ParameterSpec("realtime_priority", 0, "SCHED_FIFO priority of the node's threads (1..99, needs "
+                  "CAP_SYS_NICE or an rtprio limit; 0 = normal scheduling)", 0, 99, True),
     ParameterSpec("diagnostics_period_s", 1.0, "period of the /diagnostics status [s]", 0.05, 60.0),
     ParameterSpec("log_throttle_s", 1.0, "minimum period between repeated bad-input log lines [s]",
                   0.01, 3600.0),
@@ -102,9 +105,13 @@ class FkNode(Node):
         if rate > 0.0:
             self.create_timer(1.0 / rate, self.publish_markers)
         self.create_timer(float(p["diagnostics_period_s"]), self.publish_diagnostics)
+        self.scheduling = set_realtime_priority(int(p["realtime_priority"]))
+        if "refused" in self.scheduling:
+            self.get_logger().warning(f"realtime_priority: {self.scheduling}")
         self.get_logger().info(
-            f"fk_node: {topics.LENGTH_MEASURED} ({self.tube_count} tubes) -> {topics.TIP_POSE}, "
-            f"{topics.TIP_POSE_STAMPED}; markers on {topics.BACKBONE_MARKERS} at {rate:g} Hz"
+            f"fk_node ({self.scheduling}): {topics.LENGTH_MEASURED} ({self.tube_count} tubes) -> "
+            f"{topics.TIP_POSE}, {topics.TIP_POSE_STAMPED}; markers on {topics.BACKBONE_MARKERS} "
+            f"at {rate:g} Hz"
         )
 
     # --- hot path ---------------------------------------------------------------------------------
