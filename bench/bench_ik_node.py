@@ -56,6 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     logs = Path(tempfile.mkdtemp(prefix="bench_ik_node_"))
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
 
     from cbha_kinematics import topics
     from cbha_kinematics.nodes.common import STREAM_QOS
@@ -67,14 +68,17 @@ def main(argv: list[str] | None = None) -> int:
              spawn("ik_node", ik_args, logs / "ik_node.log", env)]
     rclpy.init()
     node = rclpy.create_node("bench_ik_node")
-    rows: list[tuple[float, float, float, int]] = []
+    rows: list[tuple[float, float, float, int, float]] = []
     recording = [False]
 
     def on_status(msg: IKStatus) -> None:
         if recording[0]:
-            rows.append((time.perf_counter(), msg.cycle_period, msg.compute_time, msg.code))
+            stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+            rows.append((time.perf_counter(), msg.cycle_period, msg.compute_time, msg.code, stamp))
 
-    node.create_subscription(IKStatus, topics.IK_STATUS, on_status, STREAM_QOS)
+    # A deep queue: this (normal-priority) process may be descheduled; statuses wait instead of dropping.
+    deep = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
+    node.create_subscription(IKStatus, topics.IK_STATUS, on_status, deep)
     pub = node.create_publisher(TrajectorySetpoint, topics.SETPOINT, STREAM_QOS)
     R, w, cx, cy, cz = 0.09, 2 * math.pi / 12.0, 0.0, -0.005, 0.18
     t_start = time.time() + 3.0
@@ -126,8 +130,13 @@ def main(argv: list[str] | None = None) -> int:
     data = np.array(rows)
     nominal = 1.0 / args.rate
     expected = args.duration * args.rate
-    print(f"  statuses received {len(data)} of {expected:.0f} expected "
-          f"({100.0 * len(data) / expected:.2f} %), sustained rate {len(data) / args.duration:.1f} Hz")
+    span = data[-1, 4] - data[0, 4]
+    node_cycles = round(span / nominal) + 1
+    print(f"  ik_node cycles (status stamps over {span:.2f} s): {node_cycles}, sustained "
+          f"{(node_cycles - 1) / span:.1f} Hz (nominal {args.rate:g}); statuses received here {len(data)} of "
+          f"{expected:.0f} ({100.0 * len(data) / expected:.2f} %)")
+    stamps = np.diff(data[:, 4])
+    stats("node cycle stamps (header)", stamps[stamps > 0], nominal)
     stats("node timer period (cycle_period)", data[:, 1], nominal)
     stats("arrival period here (+ DDS)", np.diff(data[:, 0]), nominal)
     comp = data[:, 2] * 1e3
