@@ -255,3 +255,26 @@ def test_a_chunk_that_does_not_decompress_is_named(tmp_path: Path) -> None:
     report = repair_bag(bag)
     assert any(f"byte {start} is corrupt (zstd data does not decompress" in p for p in report.problems)
     assert validate_bag(bag).samples > 0
+
+
+def test_bag_check_finds_a_topic_the_index_lists_but_nobody_can_read(
+    small_chunk_bag: Path, tmp_path: Path
+) -> None:
+    """metadata.yaml whose QoS of a topic differs from the MCAP channel's: rosbags cannot match it."""
+    from cbha_kinematics.bag.reader import check_bag
+
+    bag = tmp_path / "run"
+    shutil.copytree(small_chunk_bag, bag)
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())
+    topic = meta["rosbag2_bagfile_information"]["topics_with_message_count"][0]["topic_metadata"]
+    topic["offered_qos_profiles"] = topic["offered_qos_profiles"].replace("depth: 10", "depth: 11")
+    (bag / "metadata.yaml").write_text(yaml.safe_dump(meta))
+    with pytest.raises(BagError, match=rf"{topic['name']}: 0 of \d+ readable; `cbha bag repair"):
+        check_bag(bag)
+    proc = subprocess.run(
+        ["cbha", "bag", "info", str(bag), "--check"], capture_output=True, text=True, timeout=60
+    )
+    assert proc.returncode == 2 and "0 of" in proc.stderr
+    repair_bag(bag, backup=False)
+    counts = check_bag(bag)
+    assert all(n == r > 0 for n, r in counts.values())

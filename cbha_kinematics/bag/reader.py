@@ -169,6 +169,29 @@ def bag_info(path: str | Path) -> BagInfo:
         )
 
 
+def check_bag(path: str | Path, progress: bool = False) -> dict[str, tuple[int, int]]:
+    """Read every message: topic -> (count the index lists, count readable). BagError if they differ."""
+    path = Path(path)
+    with open_bag(path) as reader:
+        listed: dict[str, int] = {}
+        for c in reader.connections:
+            listed[c.topic] = listed.get(c.topic, 0) + c.msgcount
+        readable = dict.fromkeys(listed, 0)
+        bar = _progress(sum(listed.values()), progress, "checking")
+        for conn, _, _ in reader.messages():
+            readable[conn.topic] += 1
+            if bar is not None:
+                bar.update(1)
+        if bar is not None:
+            bar.close()
+    result = {t: (listed[t], readable[t]) for t in listed}
+    bad = {t: v for t, v in result.items() if v[0] != v[1]}
+    if bad:
+        lines = ", ".join(f"{t}: {r} of {n} readable" for t, (n, r) in bad.items())
+        raise BagError(f"{path}: {lines}; `cbha bag repair {path}` rebuilds the index from what is readable")
+    return result
+
+
 def iter_messages(
     path: str | Path, topics: Iterable[str] | None = None, progress: bool = False
 ) -> Iterator[tuple[str, str, int, Any]]:

@@ -87,6 +87,7 @@ def register(subparsers: Any) -> None:
     q = sub.add_parser("info", help="topics, types, counts, duration (like `ros2 bag info`)")
     q.add_argument("bag")
     q.add_argument("--json", action="store_true")
+    q.add_argument("--check", action="store_true", help="also read every message and compare with the index")
     q.set_defaults(func=cmd_info)
     q = sub.add_parser(
         "repair", help="rebuild metadata.yaml, indexes and summary of a bag whose recorder died"
@@ -182,6 +183,10 @@ def cmd_info(args: argparse.Namespace) -> int:
     from cbha_kinematics.bag.reader import bag_info
 
     info = bag_info(args.bag)
+    if args.check:
+        from cbha_kinematics.bag.reader import check_bag
+
+        check_bag(args.bag, progress=sys.stderr.isatty())  # BagError (exit 2) names unreadable topics
     if args.json:
         print(
             json.dumps(
