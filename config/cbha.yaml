@@ -121,7 +121,7 @@ trajectory_node:
     frame_id: cbha_base
     reachability_samples: 120   # point-IK samples checked before every start
     trajectory:
-      name: circle          # circle | line | figure_eight | waypoints
+      name: circle          # circle | line | figure_eight | waypoints | hold
       # Eq. 10: x = 0.09 cos(2 pi t / 12), y = -0.005 + 0.09 sin(2 pi t / 12), z = 0.18 m (paper: 0.52 rad/s).
       circle:
         period_s: 12.0
@@ -142,3 +142,6 @@ trajectory_node:
       waypoints:
         file: ''            # YAML/CSV waypoint file (config/waypoints_example.yaml); wins over the list below
         waypoints: [0.0, 0.0, 0.0, 0.215, 1.0, 0.0, 0.0, 0.215]   # flat [t, x, y, z, ...] [s, m]
+      hold:                 # a fixed point for duration_s (then hold_at_end / loop)
+        position_m: [0.0, 0.0, 0.215]
+        duration_s: 1.0

@@ -269,3 +269,18 @@ def test_autostart_plays_the_waypoint_file(trajectory_run):
     assert_setpoints_follow(probe.setpoints, load_waypoints(WAYPOINTS_FILE), "waypoints")
     assert "autostart: started waypoints" in log.read_text()
     assert proc.poll() is None
+
+
+@pytest.mark.ros
+def test_hold_publishes_the_point_at_rest(trajectory_run):
+    point = [0.03, -0.02, 0.2]
+    probe, proc, log = trajectory_run(90, trajectory__name="hold", trajectory__hold__position_m=point,
+                                      trajectory__hold__duration_s=0.2)
+    response = probe.call(START)
+    assert response.success, response.message
+    assert probe.wait(lambda: sum(m.trajectory_time == 0.2 for m in probe.setpoints) >= 5), log.read_text()
+    for msg in probe.setpoints:
+        assert [msg.position.x, msg.position.y, msg.position.z] == pytest.approx(point, abs=1e-12)
+        assert (msg.velocity.x, msg.velocity.y, msg.velocity.z) == (0.0, 0.0, 0.0)
+        assert msg.trajectory_name == "hold"
+    assert proc.poll() is None
