@@ -131,10 +131,10 @@ def main(argv: list[str] | None = None) -> int:
     nominal = 1.0 / args.rate
     expected = args.duration * args.rate
     span = data[-1, 4] - data[0, 4]
-    node_cycles = round(span / nominal) + 1
-    print(f"  ik_node cycles (status stamps over {span:.2f} s): {node_cycles}, sustained "
-          f"{(node_cycles - 1) / span:.1f} Hz (nominal {args.rate:g}); statuses received here {len(data)} of "
-          f"{expected:.0f} ({100.0 * len(data) / expected:.2f} %)")
+    rate = 1.0 / data[:, 1].mean()
+    print(f"  ik_node sustained {rate:.1f} Hz (1 / mean cycle_period; nominal {args.rate:g})"
+          f" over {span:.2f} s of status stamps; statuses received here {len(data)} of {expected:.0f} "
+          f"({100.0 * len(data) / expected:.2f} %)")
     stamps = np.diff(data[:, 4])
     stats("node cycle stamps (header)", stamps[stamps > 0], nominal)
     stats("node timer period (cycle_period)", data[:, 1], nominal)
