@@ -17,6 +17,7 @@ from pathlib import Path
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=60.0, help="synthetic run length [s]")
+    parser.add_argument("--no-live", action="store_true", help="skip the live DDS recording figures")
     args = parser.parse_args()
 
     from cbha_kinematics.bag.reader import load_run
@@ -85,7 +86,89 @@ def main() -> int:
             f"`cbha validate BAG --plots DIR` wall time (process start, imports, table, plots): {t_cli:.2f} s"
             f"{'' if proc.returncode == 0 else ' (FAILED: ' + proc.stderr.strip() + ')'}"
         )
+        if not args.no_live:
+            live_recording(Path(tmp))
     return 0
+
+
+def live_recording(tmp: Path, rates: tuple[float, ...] = (1.0, 2.0, 4.0), domain: int = 79) -> None:
+    """recorder_node recording `cbha replay` of a 5 s suite-rate bag at 1x, 2x, 4x speed (two processes).
+
+    Prints, per speed: messages published, recorded, missing at the start of a topic (DDS late matching,
+    not throughput) and missing after a topic's first recorded message (= recorder loss).
+    """
+    import os
+    import signal
+
+    from rosbags.highlevel import AnyReader
+
+    from cbha_kinematics.bag.synthetic import synthetic_run, write_bag
+
+    src = tmp / "live_src"
+    items = list(synthetic_run(5.0))
+    write_bag(src, items)
+    want: dict[str, list[bytes]] = {}
+    for topic, _, _, data in items:
+        want.setdefault(topic, []).append(data)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    print(f"live recording (recorder_node <- cbha replay, ROS_DOMAIN_ID={domain}, {len(items)} messages):")
+    for rate in rates:
+        out = tmp / f"live_{rate:g}x"
+        rec = subprocess.Popen(
+            ["recorder_node", "--ros-args", "-p", f"bag_path:={out}"],
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        time.sleep(2.5)
+        play = subprocess.run(
+            [
+                "cbha",
+                "replay",
+                str(src),
+                "--rate",
+                str(rate),
+                "--wait-for-subscribers",
+                "20",
+                "--delay",
+                "1.5",
+            ],
+            env=env,
+            capture_output=True,
+            text=True,
+        )
+        time.sleep(0.5)
+        rec.send_signal(signal.SIGINT)
+        rec.wait(30)
+        got: dict[str, list[bytes]] = {}
+        with AnyReader([out]) as r:
+            for conn, _, raw in r.messages():
+                got.setdefault(conn.topic, []).append(bytes(raw))
+        start_missing = gaps = 0
+        for topic, msgs in want.items():
+            index = {m: i for i, m in enumerate(msgs)}
+            # DDS pads payloads to a multiple of 4 bytes: match on the original length.
+            pos = [i for d in got.get(topic, []) if (i := _find(index, msgs, d)) is not None]
+            first = pos[0] if pos else len(msgs)
+            start_missing += first
+            gaps += (len(msgs) - first) - len(pos)
+        recorded = sum(map(len, got.values()))
+        print(
+            f"  {rate:g}x ({rate * len(items) / 5.0:,.0f} msgs/s): published {len(items)}, "
+            f"recorded {recorded}; "
+            f"missing at topic starts {start_missing} (discovery), missing after {gaps} (loss)"
+            f"{'' if play.returncode == 0 else ' replay FAILED: ' + play.stderr.strip()}"
+        )
+
+
+def _find(index: dict[bytes, int], msgs: list[bytes], data: bytes) -> int | None:
+    """Position of a received payload among the originals (DDS may have padded it by 1-3 bytes)."""
+    if data in index:
+        return index[data]
+    for cut in (1, 2, 3):
+        if data[:-cut] in index:
+            return index[data[:-cut]]
+    return None
 
 
 if __name__ == "__main__":
