@@ -195,6 +195,11 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> in
         return 2
     except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
         pass
+    except RuntimeError:
+        # rclpy race: a SIGINT/SIGTERM shutdown between two spin iterations makes the next wait set
+        # raise RCLError ("context is not valid") instead of ExternalShutdownException: still a clean stop.
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             close = getattr(node, "close", None)
