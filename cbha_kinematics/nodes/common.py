@@ -184,7 +184,7 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> in
     exits with code 2.
     """
     rclpy.init(args=args if args is not None else sys.argv)
-    signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
+    signal.signal(signal.SIGTERM, lambda *_: safe_shutdown())
     node: Node | None = None
     try:
         node = make_node()
@@ -206,7 +206,7 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> in
             if callable(close):
                 close()
             node.destroy_node()
-        rclpy.try_shutdown()
+        safe_shutdown()
     return 0
 
 
@@ -227,7 +227,7 @@ def run_node_fast(make_node: Callable[[], Node], args: list[str] | None = None) 
     with a short timeout in a loop keeps SIGTERM/SIGINT working.
     """
     rclpy.init(args=args if args is not None else sys.argv)
-    signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
+    signal.signal(signal.SIGTERM, lambda *_: safe_shutdown())
     node: Node | None = None
     try:
         node = make_node()
@@ -247,7 +247,7 @@ def run_node_fast(make_node: Callable[[], Node], args: list[str] | None = None) 
             if callable(close):
                 close()
             node.destroy_node()
-        rclpy.try_shutdown()
+        safe_shutdown()
     return 0
 
 
@@ -300,3 +300,16 @@ def set_realtime_priority(priority: int) -> str:
     except (OSError, AttributeError) as exc:
         return f"normal scheduling (SCHED_FIFO {priority} refused: {exc})"
     return f"SCHED_FIFO priority {priority} on {len(tids)} threads"
+
+
+def safe_shutdown(context: Any = None) -> None:
+    """rclpy.try_shutdown that tolerates the race with rclpy's own SIGINT handler.
+
+    try_shutdown checks ``ok()`` and then shuts down; a signal arriving in between has already shut the
+    context down and the second shutdown raises RCLError ("rcl_shutdown already called"): harmless.
+    """
+    try:
+        rclpy.try_shutdown(context=context)
+    except RuntimeError:
+        if rclpy.ok(context=context):
+            raise
