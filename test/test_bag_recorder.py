@@ -79,6 +79,8 @@ PUBLISHER = textwrap.dedent(
         late.publish(msg)
         counts["/diagnostics"] += 1
     time.sleep(0.3)
+    hashes = {t: str(node.get_publishers_info_by_topic(t)[0].topic_type_hash) for t in TOPIC_TYPES}
+    print(json.dumps(hashes), flush=True)
     print(json.dumps(counts), flush=True)
     """
 )
@@ -104,10 +106,14 @@ def _publish(tmp: Path, domain: int, duration_s: float, wait_for: list[str]) -> 
     )
 
 
-def _published(proc: subprocess.Popen) -> dict[str, int]:
+def _published(proc: subprocess.Popen, hashes: dict[str, str] | None = None) -> dict[str, int]:
+    """Messages published per topic; ``hashes`` receives the type hashes the publishers advertise."""
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err
-    return json.loads(out.strip().splitlines()[-1])
+    lines = out.strip().splitlines()
+    if hashes is not None:
+        hashes.update(json.loads(lines[-2]))
+    return json.loads(lines[-1])
 
 
 def _recorder(bag: Path, domain: int, log: Path, *extra: str) -> subprocess.Popen:
@@ -135,7 +141,8 @@ def test_recorder_loses_nothing_at_suite_rates_and_closes_on_sigint(tmp_path: Pa
     bag = tmp_path / "run"
     log = tmp_path / "recorder.log"
     rec = _recorder(bag, 63, log)
-    published = _published(_publish(tmp_path, 63, 2.5, list(TOPIC_TYPES)))
+    advertised: dict[str, str] = {}
+    published = _published(_publish(tmp_path, 63, 2.5, list(TOPIC_TYPES)), advertised)
     rec.send_signal(signal.SIGINT)
     assert rec.wait(20) == 0, log.read_text()
     info = bag_info(bag)
@@ -157,6 +164,12 @@ def test_recorder_loses_nothing_at_suite_rates_and_closes_on_sigint(tmp_path: Pa
         want = 2 if t["topic_metadata"]["name"] in BEST_EFFORT else 1
         assert [o["reliability"] for o in offers] == [want]
     assert "cbha.geometry" in meta["custom_data"]
+    # The embedded definitions are those of the running types: RIHS01 = what rosidl's typesupport advertises.
+    recorded_hashes = {
+        t["topic_metadata"]["name"]: t["topic_metadata"]["type_description_hash"]
+        for t in meta["topics_with_message_count"]
+    }
+    assert recorded_hashes == advertised
 
 
 def test_cbha_record_with_topics_stops_on_sigterm(tmp_path: Path) -> None:
