@@ -175,8 +175,20 @@ class RecorderNode(Node):
             self._update_offers(topic)
             conn = self.writer.add_topic(topic, self._types[topic], list(self._offers[topic].values()))
             self._conns[topic] = conn
+            self._check_type_hash(topic, conn.digest)
         self.writer.write_connection(conn, t_ns, data)
         self.last_message_time = time.monotonic()
+
+    def _check_type_hash(self, topic: str, recorded: str) -> None:
+        """Warn when a publisher's advertised RIHS01 differs from the definition embedded in the bag
+        (e.g. cbha_msgs changed in the source tree but the workspace was not rebuilt)."""
+        for info in self.get_publishers_info_by_topic(topic):
+            advertised = str(info.topic_type_hash)
+            if advertised.startswith("RIHS01_") and advertised != recorded:
+                self.get_logger().warning(
+                    f"{topic}: publisher {info.node_name} advertises type hash {advertised}, the bag embeds "
+                    f"the definition with {recorded}: rebuild the workspace (colcon build) so they agree"
+                )
 
     def finish(self) -> dict[str, int]:
         """Close the bag; topics subscribed but silent are listed with 0 messages."""
