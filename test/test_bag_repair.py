@@ -106,6 +106,13 @@ def test_a_bag_cut_off_mid_file_is_recovered_up_to_the_last_complete_chunk(
     assert sorted((t, d) for _, t, d in got) == sorted((t, d) for _, t, d in truth)
     # Every recovered message is one of the original bag's, with its topic, time and bytes.
     assert set(got) <= set(_all_messages(small_chunk_bag))
+    from mcap.reader import make_reader
+
+    with open(mcap, "rb") as f:  # the mcap library's indexed reader: summary, chunk and message indexes
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary.statistics.message_count == len(truth) == sum(1 for _ in reader.iter_messages())
+        assert len(summary.chunk_indexes) == report.chunks_kept
     info = bag_info(bag)
     assert info.message_count == len(truth)
     assert info.custom_data == {"cbha.run_name": "run"}  # from the side-car file
