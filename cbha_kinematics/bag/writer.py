@@ -99,6 +99,12 @@ def _add_type_hash_to_channels(storage: object) -> None:
     storage.add_connection = add_connection
 
 
+def _rosbags_version() -> str:
+    from importlib.metadata import version
+
+    return version("rosbags")
+
+
 class BagWriter:
     """A rosbag2 MCAP bag being written; use as a context manager or call open()/close().
 
@@ -142,7 +148,18 @@ class BagWriter:
             writer.set_custom_data(key, value)
         writer.open()
         self._writer = writer
-        _add_type_hash_to_channels(writer.storage)
+        storage = writer.storage
+        missing = [
+            a
+            for a in ("chunk", "chunks", "channels", "schemas", "channel_stats", "bio", "close_chunk")
+            if not hasattr(storage, a)
+        ]
+        if missing:  # BagWriter drives rosbags' McapWriter internals (written against rosbags 0.11.9)
+            writer.abort()
+            raise RuntimeError(
+                f"rosbags {_rosbags_version()} McapWriter lacks {missing}: pin rosbags==0.11.9"
+            )
+        _add_type_hash_to_channels(storage)
         if self.custom_data:
             (self.path / CUSTOM_DATA_FILE).write_text(yaml.safe_dump(self.custom_data, sort_keys=True))
         self._storage.bio.flush()
