@@ -80,7 +80,7 @@ def test_straight_arm_error_equals_closed_form(straight_bag) -> None:
     assert r.per_axis["y"].max_abs_m == pytest.approx(0.0, abs=1e-9)
     assert r.per_axis["z"].bias_m == pytest.approx(DZ, abs=1e-7)
     assert r.per_axis["z"].mean_abs_m == pytest.approx(DZ, abs=1e-7)
-    assert r.interval_s[1] == pytest.approx(inside[-1] - inside[0], abs=1e-6)
+    assert r.interval_s[1] - r.interval_s[0] == pytest.approx(inside[-1] - inside[0], abs=1e-6)
     # The tubes' measured range: l(t) over the whole bag, all six tubes alike.
     all_l = 0.105 + 0.008 * np.sin(0.5 * meas_t)
     assert r.tube_min_m == pytest.approx([all_l.min()] * 6, abs=1e-12)

@@ -69,7 +69,7 @@ class ValidationReport:
     message_counts: dict[str, int]
     geometry_source: str
     samples: int
-    interval_s: tuple[float, float]
+    interval_s: tuple[float, float]  # validated span of measurement stamps, s after the first message
     mean_error_m: float
     max_error_m: float
     rms_error_m: float
@@ -371,7 +371,7 @@ def validate_run(
         message_counts=dict(run.message_counts),
         geometry_source=geometry_source,
         samples=len(t),
-        interval_s=(t0 - t0, float(t[-1] - t0)),
+        interval_s=(float(t[0]), float(t[-1])),
         mean_error_m=float(err.mean()),
         max_error_m=float(err.max()),
         rms_error_m=float(np.sqrt(np.mean(err * err))),
