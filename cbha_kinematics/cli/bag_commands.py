@@ -82,8 +82,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_validate)
 
-    p = subparsers.add_parser("bag", help="bag utilities: info, repair")
-    sub = p.add_subparsers(dest="bag_command", metavar="{info,repair}")
+    p = subparsers.add_parser("bag", help="bag utilities: info, repair, trim")
+    sub = p.add_subparsers(dest="bag_command", metavar="{info,repair,trim}")
     q = sub.add_parser("info", help="topics, types, counts, duration (like `ros2 bag info`)")
     q.add_argument("bag")
     q.add_argument("--json", action="store_true")
@@ -95,6 +95,14 @@ def register(subparsers: Any) -> None:
     q.add_argument("bag")
     q.add_argument("--no-backup", action="store_true", help="do not keep the damaged file as <file>.orig")
     q.set_defaults(func=cmd_repair)
+    q = sub.add_parser("trim", help="copy a time window and/or some topics of a bag into a new bag")
+    q.add_argument("bag")
+    q.add_argument("output", help="new bag directory")
+    q.add_argument("--topics", nargs="+", default=None, metavar="TOPIC", help="keep only these topics")
+    q.add_argument("--exclude", nargs="+", default=(), metavar="TOPIC", help="drop these topics")
+    q.add_argument("--start", type=float, default=None, help="from this time [s after the first message]")
+    q.add_argument("--end", type=float, default=None, help="up to this time [s after the first message]")
+    q.set_defaults(func=cmd_trim)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 
@@ -212,4 +220,16 @@ def cmd_repair(args: argparse.Namespace) -> int:
     from cbha_kinematics.bag.repair import repair_bag
 
     _print(repair_bag(args.bag, backup=not args.no_backup).summary())
+    return 0
+
+
+def cmd_trim(args: argparse.Namespace) -> int:
+    from cbha_kinematics.bag.trim import trim_bag
+
+    if Path(args.output).exists():
+        raise ValueError(f"{args.output} exists already")
+    report = trim_bag(
+        args.bag, args.output, topics=args.topics, exclude=args.exclude, start_s=args.start, end_s=args.end
+    )
+    _print(report.summary())
     return 0
