@@ -202,6 +202,7 @@ def child_environment(domain_id: int | None = None, base: Mapping[str, str] | No
         env["ROS_DOMAIN_ID"] = str(domain_id)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env["PYTHONUNBUFFERED"] = "1"
+    env.setdefault("PYTHONFAULTHANDLER", "1")  # a crashing child logs its Python stack
     return env
 
 
