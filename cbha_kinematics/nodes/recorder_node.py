@@ -4,7 +4,7 @@ Command line (also what ``cbha record`` runs in-process)::
 
     recorder_node --ros-args -p bag_path:=bags/run1 [-p topics:="['/cbha/setpoint']"]
         [-p params_file:=config/cbha.yaml] [-p compression:=zstd] [-p chunk_size_bytes:=262144]
-        [-p max_chunk_age_s:=0.5]
+        [-p max_chunk_age_s:=0.5] [--params-file FILE ...] [-p geometry.mount_pitch_rad:=...]
 
 Subscriptions are created at start with a reliable, keep-last-1000 profile (``RECORDER_QOS``); when a
 publisher on a topic offers best effort (the visualisation topics), the subscription is re-created
@@ -91,14 +91,27 @@ def to_rosbags_qos(profile: QoSProfile) -> Qos:
     )
 
 
-def run_custom_data(params_file: str, run_name: str) -> dict[str, str]:
-    """custom_data stored in the bag: geometry parameters (JSON), the params file text, the run name."""
+def run_custom_data(node: Node, params_file: str, run_name: str) -> dict[str, str]:
+    """custom_data stored in the bag: the run's geometry (JSON), the params file text, the run name.
+
+    The geometry is resolved as every node resolves it: the ``geometry.*`` parameters from the command
+    line (``--params-file``, ``-p``) win; the ones not given come from ``params_file`` (default
+    config/cbha.yaml). The recorder declares them too, so ``cbha run``'s parameter files reach it.
+    """
+    from cbha_kinematics.geometry import ManipulatorGeometry
+    from cbha_kinematics.nodes.common import declare_parameters, geometry_parameter_specs
+
     path = Path(params_file) if params_file else config.default_config_path()
-    params = config.load_parameters(NODE_NAME, path)
+    from_file = config.subtree(config.load_parameters(NODE_NAME, path), "geometry")
+    declared = declare_parameters(
+        node, geometry_parameter_specs(ManipulatorGeometry.from_parameters(from_file))
+    )
+    geometry = {**from_file, **{k.removeprefix("geometry."): v for k, v in declared.items()}}
+    ManipulatorGeometry.from_parameters(geometry)  # ValueError naming a bad value, before recording
     return {
         "cbha.run_name": run_name,
         "cbha.params_file": str(path),
-        "cbha.geometry": json.dumps(config.subtree(params, "geometry"), sort_keys=True),
+        "cbha.geometry": json.dumps(geometry, sort_keys=True),
         "cbha.parameters_yaml": path.read_text(),
     }
 
@@ -125,7 +138,7 @@ class RecorderNode(Node):
             compression=compression,
             chunk_size_bytes=chunk_size,
             max_chunk_age_s=max_age,
-            custom_data=run_custom_data(params_file, self.bag_path.name),
+            custom_data=run_custom_data(self, params_file, self.bag_path.name),
         ).open()
         self._types = {t: TOPIC_TYPES[t] for t in topics}
         self._subs: dict[str, Any] = {}
