@@ -191,7 +191,7 @@ def test_cbha_record_with_topics_stops_on_sigterm(tmp_path: Path) -> None:
 def test_sigkill_leaves_a_bag_that_repair_makes_complete(tmp_path: Path) -> None:
     # Killed while idle for > 2 x max_chunk_age: every message is already in a flushed chunk.
     bag = tmp_path / "killed_idle"
-    rec = _recorder(bag, 65, tmp_path / "r1.log")
+    rec = _recorder(bag, 65, tmp_path / "r1.log", "-p", "geometry.mount_pitch_rad:=0.3")
     published = _published(_publish(tmp_path, 65, 1.5, list(TOPIC_TYPES)))
     time.sleep(1.5)
     rec.send_signal(signal.SIGKILL)
@@ -202,6 +202,9 @@ def test_sigkill_leaves_a_bag_that_repair_makes_complete(tmp_path: Path) -> None
     report = repair_bag(bag)
     assert not report.was_complete
     assert bag_info(bag).counts() == published
+    # The run's geometry (command line over params file) survives in the side-car file.
+    geometry = json.loads(bag_info(bag).custom_data["cbha.geometry"])
+    assert geometry["mount_pitch_rad"] == 0.3 and geometry["tube_length_max_m"] == 0.125
 
     # Killed mid-stream: what was flushed is recovered, as a gap-free prefix of every topic.
     bag = tmp_path / "killed_busy"
