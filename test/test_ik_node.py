@@ -9,6 +9,7 @@ target, the limits of the tubes, the exact measured lengths.
 from __future__ import annotations
 
 import math
+import subprocess
 import time
 
 import numpy as np
@@ -54,6 +55,7 @@ def ros(request, tmp_path):
 DOMAINS = {
     "test_parameters_come_from_config_files_and_change_only_when_valid": 20,
     "test_absent_setpoint_waits_and_holds_the_measured_lengths": 21,
+    "test_invalid_parameters_stop_the_node_at_start_with_a_reason": 29,
     "test_static_target_is_reached_inside_the_limits": 22,
     "test_stale_setpoint_decelerates_then_holds_and_fresh_ones_resume": 23,
     "test_nan_and_wrong_sized_measurements_are_rejected_and_the_command_held": 24,
@@ -138,7 +140,31 @@ def test_absent_setpoint_waits_and_holds_the_measured_lengths(ros):
     assert np.max(np.abs(np.array([c.values for c in commands]) - L_BENT)) < 1e-12
     assert codes(rig.statuses_since(t)) == {C.WAITING_FOR_SETPOINT}
     assert "no setpoint" in rig.last_status().message
+    # /diagnostics (~1 Hz) says the same.
+    deadline = time.monotonic() + 3.0
+    while time.monotonic() < deadline and "ik_node: resolved-rate IK" not in rig.diagnostics:
+        time.sleep(0.05)
+    diag = rig.diagnostics.get("ik_node: resolved-rate IK")
+    assert diag is not None, f"no ik_node diagnostics; saw {sorted(rig.diagnostics)}"
+    values = {kv.key: kv.value for kv in diag.values}
+    assert values["code"] == "WAITING_FOR_SETPOINT" and int(values["cycles"]) > 0
     assert_alive(proc)
+
+
+@pytest.mark.parametrize("bad", ["ik_node:ik.gains:=[1.0, 1.0]", "ik_node:ik.joint_weights:=[1.0, 0.0, 1.0]",
+                                 "ik_node:feedback:=psychic", "ik_node:setpoint_timeout_s:=-1.0"])
+def test_invalid_parameters_stop_the_node_at_start_with_a_reason(ros, bad):
+    _, start_ik = ros
+    proc = start_ik("-p", bad)
+    try:
+        code = proc.proc.wait(30)
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"ik_node kept running with {bad}:\n{proc.log()}")
+    name = bad.split(":")[1]
+    assert code == 2, proc.log()  # run_node's "invalid parameters" exit, not a traceback
+    fatal = [line for line in proc.log().splitlines() if "[FATAL]" in line]
+    assert fatal and name in fatal[0], proc.log()  # one fatal line naming the parameter
+    assert "Traceback" not in proc.log()
 
 
 def test_static_target_is_reached_inside_the_limits(ros):

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -122,7 +123,11 @@ class IkNode(Node):
         n = self.geometry.tube_count
         self.ik_specs = {s.name: s for s in ik_parameter_specs(n)}
         self.loop_specs = {s.name: s for s in LOOP_PARAMETERS}
-        self.params = declare_parameters(self, [*self.ik_specs.values(), *LOOP_PARAMETERS, *NODE_PARAMETERS])
+        try:
+            self.params = declare_parameters(self, [*self.ik_specs.values(), *LOOP_PARAMETERS,
+                                                    *NODE_PARAMETERS])
+        except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
+            raise ValueError(f"invalid parameter: {exc}") from None  # run_node: fatal log line, exit 2
         self.throttle_s = float(self.params["log_throttle_s"])
         ik_config = self._ik_config(self.params)
         settings = self._settings(self.params, ik_config)

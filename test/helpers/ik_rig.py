@@ -106,6 +106,12 @@ class Rig:
         n.create_subscription(IKStatus, topics.IK_STATUS, self._on_status, STREAM_QOS)
         n.create_subscription(TubeLengths, topics.LENGTH_SETPOINT, self._on_command, STREAM_QOS)
         n.create_subscription(TubeLengths, topics.LENGTH_MEASURED, self._on_measured, STREAM_QOS)
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        from cbha_kinematics.nodes.common import DIAGNOSTICS_QOS
+
+        self.diagnostics: dict[str, Any] = {}  # status name -> newest DiagnosticStatus
+        n.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics, DIAGNOSTICS_QOS)
         n.create_timer(1.0 / measured_rate_hz, self._publish_measured)
         n.create_timer(1.0 / setpoint_rate_hz, self._publish_setpoint)
         self.executor = SingleThreadedExecutor(context=self.context)
@@ -129,6 +135,11 @@ class Rig:
         with self.lock:
             self.status.append(Sample(time.monotonic(), self._stamp(msg), np.array(msg.task_error),
                                       int(msg.code), msg.message))
+
+    def _on_diagnostics(self, msg: Any) -> None:
+        with self.lock:
+            for status in msg.status:
+                self.diagnostics[status.name] = status
 
     def _on_command(self, msg: Any) -> None:
         with self.lock:
