@@ -279,3 +279,23 @@ def test_validation_can_be_limited_to_one_trajectory(tmp_path: Path) -> None:
     assert everything.max_error_m == pytest.approx(0.010, abs=1e-12)
     with pytest.raises(BagError, match=r"no setpoints of trajectory 'line' .*'approach': 100"):
         validate_bag(tmp_path / "two", trajectory="line")
+
+
+def test_a_sqlite3_rosbag2_bag_validates_like_the_mcap_one(straight_bag, tmp_path: Path) -> None:
+    """Bags from a real `ros2 bag record` default to SQLite storage: same numbers as from MCAP."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from cbha_kinematics.bag.typestore import jazzy_typestore
+
+    src, _ = straight_bag
+    dst = tmp_path / "sqlite"
+    with AnyReader([src]) as r, Writer(dst, version=8, storage_plugin=StoragePlugin.SQLITE3) as w:
+        conns = {
+            c.id: w.add_connection(c.topic, c.msgtype, typestore=jazzy_typestore()) for c in r.connections
+        }
+        for c, t, raw in r.messages():
+            w.write(conns[c.id], t, raw)
+    assert list(dst.glob("*.db3"))
+    a, b = validate_bag(src), validate_bag(dst)
+    assert (b.samples, b.mean_error_m, b.max_error_m) == (a.samples, a.mean_error_m, a.max_error_m)
