@@ -185,6 +185,24 @@ def test_cbha_run_is_stopped_cleanly_by_ctrl_c(tmp_path):
     assert not any(_pid_alive(pid) for pid in summary["pids"].values()), summary["pids"]
 
 
+def test_cbha_run_names_a_node_that_dies_at_start_and_stops_the_others(tmp_path):
+    proc = _run_cbha(tmp_path, DOMAIN + 2, "--no-recorder", "--set", "ik_node:ik.gains=[1.0, 1.0]",
+                     "--startup-timeout", "30")
+    try:
+        out, _ = proc.communicate(timeout=90)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 1, out
+    assert "ik_node exited with code 2" in out, out
+    assert "ik.gains: expected 5 finite values" in out, out  # the tail of its log is printed
+    summary = json.loads((tmp_path / "run.json").read_text())
+    assert not any(_pid_alive(pid) for pid in summary["pids"].values()), summary["pids"]
+    others = {k: v for k, v in summary["stop"].items() if k != "ik_node"}
+    assert others and all(v["clean"] for v in others.values()), summary["stop"]
+
+
 # --- driver + fk + ik processes shared by the tests below (module fixture `loop`, started after the
 # `cbha run` tests above so the two never compete for the 2 cores) ---------------------------------------
 def test_closed_loop_converges_on_a_static_target(loop):
