@@ -109,7 +109,7 @@ def test_a_bag_cut_off_mid_file_is_recovered_up_to_the_last_complete_chunk(
     from mcap.reader import make_reader
 
     with open(mcap, "rb") as f:  # the mcap library's indexed reader: summary, chunk and message indexes
-        reader = make_reader(f)
+        reader = make_reader(f, validate_crcs=True)
         summary = reader.get_summary()
         assert summary.statistics.message_count == len(truth) == sum(1 for _ in reader.iter_messages())
         assert len(summary.chunk_indexes) == report.chunks_kept
@@ -227,22 +227,35 @@ def test_cli_reports_the_problem_and_exits_2(tmp_path: Path) -> None:
         )
 
 
-def test_flipped_bytes_inside_a_compressed_chunk_are_reported_not_ignored(tmp_path: Path) -> None:
-    """rosbags skips an undecodable chunk silently; validation compares with the index and says so."""
+@pytest.mark.parametrize("with_crc", [True, False])
+def test_flipped_bytes_inside_a_compressed_chunk_are_reported_not_ignored(
+    tmp_path: Path, with_crc: bool
+) -> None:
+    """Our chunks carry a CRC-32: a bit flip is a checksum error. Without one (rosbags' own writer),
+    rosbags skips the undecodable chunk silently; validation compares with the index and says so."""
     bag = tmp_path / "run"
     write_bag(bag, synthetic_run(4.0))
     mcap = bag / "run.mcap"
     start, end = _chunk_ends(mcap)[1]
     data = bytearray(mcap.read_bytes())
+    crc_at = start + 9 + 24
+    assert data[crc_at : crc_at + 4] != b"\0\0\0\0"  # the writer stored a CRC
+    if not with_crc:
+        data[crc_at : crc_at + 4] = b"\0\0\0\0"  # 0 = "not computed"
     for i in range(start + 200, min(end, start + 600)):
         data[i] ^= 0x5A
     mcap.write_bytes(bytes(data))
-    with pytest.raises(
-        BagError, match=r"read \d+ of the \d+ messages the index lists .* corrupt .*cbha bag repair"
-    ):
+    expected = (
+        r"read failed, the file is corrupt: ReaderError: Chunk checksum mismatch"
+        if with_crc
+        else r"read \d+ of the \d+ messages the index lists .* corrupt .*cbha bag repair"
+    )
+    with pytest.raises(BagError, match=expected):
         validate_bag(bag)
     report = repair_bag(bag)
     assert any("corrupt" in p for p in report.problems)
+    if with_crc:
+        assert any("CRC-32 mismatch" in p for p in report.problems)
     assert validate_bag(bag).samples > 0
 
 

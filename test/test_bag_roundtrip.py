@@ -143,7 +143,7 @@ def test_mcap_ros2_decoder_reads_back_identical_values(roundtrip_bag) -> None:
     path, originals = roundtrip_bag
     got: dict[str, list[Any]] = {}
     with open(next(path.glob("*.mcap")), "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])  # chunk CRC-32s
         summary = reader.get_summary()
         assert summary is not None and summary.chunk_indexes, "summary with chunk indexes expected"
         assert {c.compression for c in summary.chunk_indexes} == {"zstd"}

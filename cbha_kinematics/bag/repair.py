@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import struct
+import zlib
 from collections import defaultdict
 from dataclasses import dataclass, field
 from io import BytesIO
@@ -262,7 +263,7 @@ def _scan_chunk(res: ScanResult, raw: bytes, body: bytes | memoryview) -> None:
     start, o = _u64(body, 0)
     end, o = _u64(body, o)
     usize, o = _u64(body, o)
-    _crc, o = _u32(body, o)
+    crc, o = _u32(body, o)
     comp, o = _str(body, o)
     csize, o = _u64(body, o)
     if o + csize > len(body):
@@ -270,6 +271,8 @@ def _scan_chunk(res: ScanResult, raw: bytes, body: bytes | memoryview) -> None:
     records = decompress(comp, body[o : o + csize], usize)
     if len(records) != usize:
         raise ValueError(f"chunk decompresses to {len(records)} bytes, header says {usize}")
+    if crc and zlib.crc32(records) != crc:
+        raise ValueError(f"chunk CRC-32 mismatch (stored {crc:#010x}, data {zlib.crc32(records):#010x})")
     index: dict[int, list[tuple[int, int]]] = defaultdict(list)
     schemas, channels, counts = {}, {}, defaultdict(int)
     p = 0

@@ -99,6 +99,25 @@ def _add_type_hash_to_channels(storage: object) -> None:
     storage.add_connection = add_connection
 
 
+def _add_chunk_crcs(storage: object) -> None:
+    """Make rosbags' MCAP writer fill each chunk's uncompressed_crc (CRC-32 of its records; rosbags
+    writes 0 = "not computed"), so readers (rosbags, mcap, Foxglove) detect bit flips in the payload."""
+    from zlib import crc32
+
+    close_chunk = storage.close_chunk
+
+    def close_chunk_with_crc() -> None:
+        crc = crc32(storage.chunk.bio.getbuffer())
+        start = storage.bio.tell()
+        close_chunk()
+        end = storage.bio.tell()
+        storage.bio.seek(start + 9 + 24)  # opcode, length; message start/end time, uncompressed size
+        storage.bio.write(struct.pack("<I", crc))
+        storage.bio.seek(end)
+
+    storage.close_chunk = close_chunk_with_crc
+
+
 def _rosbags_version() -> str:
     from importlib.metadata import version
 
@@ -160,6 +179,7 @@ class BagWriter:
                 f"rosbags {_rosbags_version()} McapWriter lacks {missing}: pin rosbags==0.11.9"
             )
         _add_type_hash_to_channels(storage)
+        _add_chunk_crcs(storage)
         if self.custom_data:
             (self.path / CUSTOM_DATA_FILE).write_text(yaml.safe_dump(self.custom_data, sort_keys=True))
         self._storage.bio.flush()
