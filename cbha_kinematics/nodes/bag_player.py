@@ -119,8 +119,14 @@ def replay(
                     time.sleep(min(due - now, CLOCK_PERIOD_S))
                 pubs[conn.id].publish(bytes(raw))
                 counts[conn.topic] += 1
-            time.sleep(0.2)  # let reliable deliveries of the last messages complete
-            return ReplayResult(counts, time.monotonic() - wall0)
+            duration = time.monotonic() - wall0
+            # Reliable publishers: wait (bounded) until every subscriber acknowledged the last messages.
+            from rclpy.duration import Duration
+
+            for pub in by_topic.values():
+                if pub.qos_profile.reliability == ReliabilityPolicy.RELIABLE:
+                    pub.wait_for_all_acked(Duration(seconds=2.0))
+            return ReplayResult(counts, duration)
         finally:
             node.destroy_node()
 
