@@ -7,11 +7,12 @@ no formula lives in this module.
 from __future__ import annotations
 
 import math
+import os
 import signal
 import sys
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 import rclpy
@@ -176,23 +177,37 @@ def finite_array(values: Sequence[float], expected_size: int, what: str) -> np.n
 
 
 # --- process entry -----------------------------------------------------------------------------
-def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
-    """Standard main(): init, spin until Ctrl-C/SIGTERM, destroy, shutdown. Returns the exit code.
+def run_node(make_node: Callable[[], Node], args: list[str] | None = None, *, fast: bool = False) -> NoReturn:
+    """Standard main(): init, spin until Ctrl-C/SIGTERM, close, destroy, shut down; exits the process.
 
     SIGTERM is turned into a clean shutdown (as SIGINT), so `cbha run`, launch and systemd can stop
     nodes without losing what they were writing. A node whose parameters are invalid logs why and
-    exits with code 2.
+    exits with code 2. ``fast``: spin with make_fast_executor() (latency-critical nodes such as fk_node);
+    the events executor's spin() never returns to Python (no Python signal handler would run), so it is
+    driven by spin_once with a short timeout.
+
+    Once the node is closed and destroyed and rclpy is shut down, the process ends with os._exit: the
+    interpreter's own teardown of leftover rclpy/Fast DDS objects segfaulted now and then (exit -11 on
+    SIGINT in about 1 of 5 closed-loop runs, driver_node with SCHED_FIFO threads), and there is nothing
+    left for it to do; stdout/stderr are flushed first.
     """
     rclpy.init(args=args if args is not None else sys.argv)
     signal.signal(signal.SIGTERM, lambda *_: safe_shutdown())
     node: Node | None = None
+    code = 0
     try:
         node = make_node()
-        rclpy.spin(node)
+        if fast:
+            executor = make_fast_executor()
+            executor.add_node(node)
+            while rclpy.ok():
+                executor.spin_once(timeout_sec=0.2)
+        else:
+            rclpy.spin(node)
     except ValueError as exc:
         logger = node.get_logger() if node else rclpy.logging.get_logger("cbha")
         logger.fatal(str(exc))
-        return 2
+        code = 2
     except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
         pass
     except RuntimeError:
@@ -207,7 +222,9 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> in
                 close()
             node.destroy_node()
         safe_shutdown()
-    return 0
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 def make_fast_executor(context: Any = None) -> rclpy.executors.Executor:
@@ -220,35 +237,9 @@ def make_fast_executor(context: Any = None) -> rclpy.executors.Executor:
     return EventsExecutor(context=context)
 
 
-def run_node_fast(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
-    """As run_node, spinning with make_fast_executor() (for latency-critical nodes such as fk_node).
-
-    The events executor's spin() never returns to Python (so no Python signal handler runs): spin_once
-    with a short timeout in a loop keeps SIGTERM/SIGINT working.
-    """
-    rclpy.init(args=args if args is not None else sys.argv)
-    signal.signal(signal.SIGTERM, lambda *_: safe_shutdown())
-    node: Node | None = None
-    try:
-        node = make_node()
-        executor = make_fast_executor()
-        executor.add_node(node)
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.2)
-    except ValueError as exc:
-        logger = node.get_logger() if node else rclpy.logging.get_logger("cbha")
-        logger.fatal(str(exc))
-        return 2
-    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            close = getattr(node, "close", None)
-            if callable(close):
-                close()
-            node.destroy_node()
-        safe_shutdown()
-    return 0
+def run_node_fast(make_node: Callable[[], Node], args: list[str] | None = None) -> NoReturn:
+    """run_node with the events executor (fast=True)."""
+    return run_node(make_node, args, fast=True)
 
 
 def rotation_to_quaternion(rotation: Any) -> tuple[float, float, float, float]:
@@ -288,7 +279,6 @@ def set_realtime_priority(priority: int) -> str:
     """
     if priority <= 0:
         return "normal scheduling"
-    import os
 
     try:
         tids = [int(t) for t in os.listdir("/proc/self/task")]
