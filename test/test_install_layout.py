@@ -14,7 +14,11 @@ import time
 from pathlib import Path
 
 import pytest
-from ament_index_python.packages import get_package_prefix, get_package_share_directory, get_packages_with_prefixes
+from ament_index_python.packages import (
+    get_package_prefix,
+    get_package_share_directory,
+    get_packages_with_prefixes,
+)
 from catkin_pkg.package import parse_package
 from helpers.ros_env import REPO, child_env, spawn, stop
 
@@ -26,7 +30,9 @@ def declared_console_scripts() -> dict[str, str]:
     """name -> 'module:function' from setup.py's CONSOLE_SCRIPTS (parsed, not imported)."""
     tree = ast.parse((REPO / "setup.py").read_text())
     for node in ast.walk(tree):
-        if isinstance(node, ast.Assign) and any(getattr(t, "id", "") == "CONSOLE_SCRIPTS" for t in node.targets):
+        if isinstance(node, ast.Assign) and any(
+            getattr(t, "id", "") == "CONSOLE_SCRIPTS" for t in node.targets
+        ):
             entries = ast.literal_eval(node.value)
             return dict(entry.replace(" ", "").split("=", 1) for entry in entries)
     raise AssertionError("setup.py declares no CONSOLE_SCRIPTS")
@@ -54,8 +60,16 @@ def test_package_manifest_is_format_3_and_declares_runtime_dependencies():
     assert manifest.package_format == 3
     assert manifest.get_build_type() == "ament_python"
     exec_deps = {d.name for d in manifest.exec_depends + manifest.build_export_depends} | {
-        d.name for d in manifest.run_depends}
-    for dep in ("rclpy", "cbha_msgs", "geometry_msgs", "sensor_msgs", "visualization_msgs", "diagnostic_msgs"):
+        d.name for d in manifest.run_depends
+    }
+    for dep in (
+        "rclpy",
+        "cbha_msgs",
+        "geometry_msgs",
+        "sensor_msgs",
+        "visualization_msgs",
+        "diagnostic_msgs",
+    ):
         assert dep in exec_deps, f"package.xml lacks a runtime dependency on {dep}"
 
 
@@ -75,8 +89,13 @@ def test_every_executable_resolves_as_ros2_run_would(exe):
 
 
 def test_cbha_command_answers_help():
-    result = subprocess.run([str(ros2_run_path("cbha")), "--help"], capture_output=True, text=True,
-                            env=child_env(NODE_DOMAIN_ID), timeout=60)
+    result = subprocess.run(
+        [str(ros2_run_path("cbha")), "--help"],
+        capture_output=True,
+        text=True,
+        env=child_env(NODE_DOMAIN_ID),
+        timeout=60,
+    )
     assert result.returncode == 0, result.stderr
     assert "usage: cbha" in result.stdout
 
@@ -109,4 +128,6 @@ def test_every_node_starts_joins_the_graph_and_stops_on_sigint(exe, tmp_path):
     finally:
         rclpy.try_shutdown(context=context)
         code = stop(proc, timeout_s=10)
-    assert code == 0, f"{exe} did not stop cleanly on SIGINT (exit {code}):\n{(tmp_path / 'node.log').read_text()}"
+    assert code == 0, (
+        f"{exe} did not stop cleanly on SIGINT (exit {code}):\n{(tmp_path / 'node.log').read_text()}"
+    )

@@ -24,8 +24,11 @@ DOMAIN_ID = 101
 @pytest.mark.ros
 def test_every_cbha_message_crosses_processes_unchanged(tmp_path):
     seed = random.randrange(1 << 30)
-    publisher = spawn([PYTHON, str(REPO / "test/helpers/publish_samples.py"), str(seed)], DOMAIN_ID,
-                      tmp_path / "publisher.log")
+    publisher = spawn(
+        [PYTHON, str(REPO / "test/helpers/publish_samples.py"), str(seed)],
+        DOMAIN_ID,
+        tmp_path / "publisher.log",
+    )
     os.environ["ROS_DOMAIN_ID"] = str(DOMAIN_ID)
     context = rclpy.Context()
     rclpy.init(context=context)
@@ -36,11 +39,18 @@ def test_every_cbha_message_crosses_processes_unchanged(tmp_path):
         received: dict[str, object] = {}
         qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         for name in CBHA_TYPES:
-            node.create_subscription(message_class(name), f"/cbha_test/{name}",
-                                     lambda msg, n=name: received.setdefault(n, msg), qos)
-        ok = wait_until(lambda: len(received) == len(CBHA_TYPES), 20.0,
-                        spin=lambda: executor.spin_once(timeout_sec=0.05))
-        assert ok, f"received only {sorted(received)}; publisher log:\n{(tmp_path / 'publisher.log').read_text()}"
+            node.create_subscription(
+                message_class(name),
+                f"/cbha_test/{name}",
+                lambda msg, n=name: received.setdefault(n, msg),
+                qos,
+            )
+        ok = wait_until(
+            lambda: len(received) == len(CBHA_TYPES), 20.0, spin=lambda: executor.spin_once(timeout_sec=0.05)
+        )
+        assert ok, (
+            f"received only {sorted(received)}; publisher log:\n{(tmp_path / 'publisher.log').read_text()}"
+        )
         for name in CBHA_TYPES:
             assert as_plain(received[name]) == as_plain(sample_message(name, seed)), name
     finally:

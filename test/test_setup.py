@@ -9,7 +9,9 @@ from helpers.ros_env import REPO
 
 def run_bash(script: str, clean_env: bool = False) -> subprocess.CompletedProcess:
     env = {"HOME": "/root", "PATH": "/usr/local/bin:/usr/bin:/bin"} if clean_env else None
-    return subprocess.run(["bash", "-c", script], cwd=REPO, capture_output=True, text=True, env=env, timeout=600)
+    return subprocess.run(
+        ["bash", "-c", script], cwd=REPO, capture_output=True, text=True, env=env, timeout=600
+    )
 
 
 def test_setup_rerun_changes_nothing():
@@ -27,9 +29,10 @@ def test_env_file_alone_gives_rclpy_cbha_msgs_and_the_executables():
     """From a bare environment (no venv, no ROS variables), sourcing env.sh is all it takes."""
     script = (
         "set -euo pipefail; source ./env.sh; "
-        "python -c 'import rclpy, cbha_msgs.msg, cbha_kinematics; rclpy.init(); rclpy.shutdown(); print(\"ok\")'; "
+        "python -c 'import rclpy, cbha_msgs.msg, cbha_kinematics; "
+        "rclpy.init(); rclpy.shutdown(); print(\"ok\")'; "
         "command -v cbha; command -v ik_node; echo $ROS_AUTOMATIC_DISCOVERY_RANGE $RMW_IMPLEMENTATION "
-        "$_ROS_WHEELS_BOOTSTRAP_COMPLETE; test -w \"$ROS_LOG_DIR\" && echo log-writable"
+        '$_ROS_WHEELS_BOOTSTRAP_COMPLETE; test -w "$ROS_LOG_DIR" && echo log-writable'
     )
     result = run_bash(script, clean_env=True)
     assert result.returncode == 0, result.stderr

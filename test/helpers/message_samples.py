@@ -38,7 +38,7 @@ def _value(type_name: str, rng: random.Random) -> Any:
 def _fill(msg: Any, rng: random.Random) -> Any:
     for field, type_name in msg.get_fields_and_field_types().items():
         if type_name.startswith("sequence<"):
-            inner = type_name[len("sequence<"):-1]
+            inner = type_name[len("sequence<") : -1]
             values = [_value(inner, rng) for _ in range(rng.randint(1, 7))]
             if inner == "boolean":
                 values = [bool(rng.getrandbits(1)) for _ in values] + [True]

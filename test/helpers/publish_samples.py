@@ -18,7 +18,9 @@ def main() -> None:
     rclpy.init()
     node = rclpy.create_node("cbha_sample_publisher")
     qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-    pubs = {name: node.create_publisher(message_class(name), f"/cbha_test/{name}", qos) for name in CBHA_TYPES}
+    pubs = {
+        name: node.create_publisher(message_class(name), f"/cbha_test/{name}", qos) for name in CBHA_TYPES
+    }
     msgs = {name: sample_message(name, seed) for name in CBHA_TYPES}
     node.create_timer(0.05, lambda: [pubs[n].publish(msgs[n]) for n in CBHA_TYPES])
     try:

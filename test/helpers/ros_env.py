@@ -41,7 +41,9 @@ def stop(proc: subprocess.Popen, timeout_s: float = 5.0) -> int:
     return proc.returncode
 
 
-def wait_until(predicate: Callable[[], bool], timeout_s: float, spin: Callable[[], None] | None = None) -> bool:
+def wait_until(
+    predicate: Callable[[], bool], timeout_s: float, spin: Callable[[], None] | None = None
+) -> bool:
     """Poll ``predicate`` (calling ``spin`` between polls) until true or ``timeout_s`` passes."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
