@@ -52,7 +52,7 @@ class IKConfig:
     limit_avoidance_gain: float = 1.0
     nullspace_gain: float = 1.0
     unreachable_error_m: float = 0.002
-    rate_hz: float = 200.0
+    rate_hz: float = 100.0
 
     def __post_init__(self) -> None:
         if self.task not in TASKS:

@@ -98,7 +98,7 @@ ik_node:
       limit_avoidance_gain: 1.0       # w_i = 1 + gain * |dH/dx_i| (x = normalised length)
       nullspace_gain: 1.0             # position task: centring motion k * (home - l) in the null space [1/s]
       unreachable_error_m: 0.002      # tubes on a limit and error above this -> UNREACHABLE
-      rate_hz: 200.0                  # control rate [Hz] (ik_node timer; cbha track step)
+      rate_hz: 100.0                  # control rate [Hz] (ik_node timer; cbha track step)
 
 # fk_node: measured tube lengths -> tip pose (TipPose + PoseStamped, every input) and backbone markers.
 fk_node:
