@@ -270,26 +270,41 @@ def rotation_to_quaternion(rotation: Any) -> tuple[float, float, float, float]:
     return x / norm, y / norm, z / norm, w / norm
 
 
-def set_realtime_priority(priority: int) -> str:
-    """SCHED_FIFO ``priority`` (1..99) for every thread of this process that exists now (the executor's and
-    the DDS receive threads); threads created later inherit the caller's policy. 0: leave scheduling alone.
+def set_realtime_priority(priority: int, *, all_threads: bool = True) -> str:
+    """SCHED_FIFO ``priority`` (1..99) for the calling thread (``all_threads=False``: the executor's thread
+    when called from a node's constructor) or for every thread of this process that exists now (the
+    executor's and the DDS receive threads); threads created later inherit the caller's policy.
+    0: leave scheduling alone.
 
     Returns what happened, for a log line; a refusal (no CAP_SYS_NICE / rtprio limit) is reported, not
     raised, so the node runs on with normal scheduling.
     """
     if priority <= 0:
         return "normal scheduling"
-
-    try:
-        tids = [int(t) for t in os.listdir("/proc/self/task")]
-    except OSError:
-        tids = [0]
+    tids = [0]
+    if all_threads:
+        try:
+            tids = [int(t) for t in os.listdir("/proc/self/task")]
+        except OSError:
+            tids = [0]
     try:
         for tid in tids:
             os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
     except (OSError, AttributeError) as exc:
         return f"normal scheduling (SCHED_FIFO {priority} refused: {exc})"
-    return f"SCHED_FIFO priority {priority} on {len(tids)} threads"
+    where = f"{len(tids)} threads" if all_threads else "the executor thread"
+    return f"SCHED_FIFO priority {priority} on {where}"
+
+
+def apply_realtime_priority(node: Node, parameter: str, priority: int, *, all_threads: bool = True) -> str:
+    """set_realtime_priority with the node's log line: info when granted, a warning naming the
+    parameter when refused. Returns the description (for /diagnostics)."""
+    scheduling = set_realtime_priority(priority, all_threads=all_threads)
+    if "refused" in scheduling:
+        node.get_logger().warning(f"{parameter} {priority}: {scheduling}")
+    elif priority > 0:
+        node.get_logger().info(scheduling)
+    return scheduling
 
 
 def safe_shutdown(context: Any = None) -> None:

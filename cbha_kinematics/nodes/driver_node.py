@@ -22,7 +22,6 @@ Faults (fault.*) can be changed at run time; the change is validated and logged.
 from __future__ import annotations
 
 import math
-import os
 import time
 from array import array
 from dataclasses import fields
@@ -41,6 +40,7 @@ from cbha_kinematics.nodes.common import (
     DIAGNOSTICS_QOS,
     STREAM_QOS,
     ParameterSpec,
+    apply_realtime_priority,
     declare_geometry,
     declare_parameters,
     reject_change,
@@ -162,26 +162,14 @@ class DriverNode(LifecycleNode):
         self._last_invalid_reason = ""
         self._flags: dict[str, Any] = {}
         self.faults = self._faults_from(self.params)
-        self.scheduling = self._set_realtime(int(self.params["driver.realtime_priority"]))
+        self.scheduling = apply_realtime_priority(
+            self, "driver.realtime_priority", int(self.params["driver.realtime_priority"]), all_threads=False
+        )
         self.add_on_set_parameters_callback(self._on_parameters)
         if self.params["driver.autostart"]:
             if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
                 raise ValueError("driver_node: configure failed (see the log line above); not starting")
             self.trigger_activate()
-
-    def _set_realtime(self, priority: int) -> str:
-        """SCHED_FIFO for this (the executor's) thread, or a logged reason why not (as ik_node does).
-        TODO(team): one shared helper in nodes/common.py for ik_node and driver_node."""
-        if priority <= 0:
-            return "normal scheduling"
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        except (OSError, AttributeError) as exc:
-            self.get_logger().warning(f"driver.realtime_priority {priority}: SCHED_FIFO refused ({exc}); "
-                                      "running with normal scheduling")
-            return f"normal scheduling (SCHED_FIFO refused: {exc})"
-        self.get_logger().info(f"executor thread runs SCHED_FIFO priority {priority}")
-        return f"SCHED_FIFO {priority}"
 
     # --- lifecycle -------------------------------------------------------------------------------
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:

@@ -29,12 +29,12 @@ from cbha_kinematics.nodes.common import (
     DIAGNOSTICS_QOS,
     STREAM_QOS,
     ParameterSpec,
+    apply_realtime_priority,
     declare_geometry,
     declare_parameters,
     finite_array,
     rotation_to_quaternion,
     run_node_fast,
-    set_realtime_priority,
 )
 from cbha_msgs.msg import TipPose, TubeLengths
 
@@ -105,9 +105,7 @@ class FkNode(Node):
         if rate > 0.0:
             self.create_timer(1.0 / rate, self.publish_markers)
         self.create_timer(float(p["diagnostics_period_s"]), self.publish_diagnostics)
-        self.scheduling = set_realtime_priority(int(p["realtime_priority"]))
-        if "refused" in self.scheduling:
-            self.get_logger().warning(f"realtime_priority: {self.scheduling}")
+        self.scheduling = apply_realtime_priority(self, "realtime_priority", int(p["realtime_priority"]))
         self.get_logger().info(
             f"fk_node ({self.scheduling}): {topics.LENGTH_MEASURED} ({self.tube_count} tubes) -> "
             f"{topics.TIP_POSE}, {topics.TIP_POSE_STAMPED}; markers on {topics.BACKBONE_MARKERS} "

@@ -16,7 +16,6 @@ IKConfig / LoopSettings first: an invalid set is rejected with the reason, the r
 from __future__ import annotations
 
 import math
-import os
 import time
 from typing import Any
 
@@ -35,6 +34,7 @@ from cbha_kinematics.nodes.common import (
     DIAGNOSTICS_QOS,
     STREAM_QOS,
     ParameterSpec,
+    apply_realtime_priority,
     declare_geometry,
     declare_parameters,
     reject_change,
@@ -161,7 +161,9 @@ class IkNode(Node):
         self.compute_max_s = 0.0
         self._compute_sum_s = 0.0
         self._log_times: dict[str, float] = {}
-        self.realtime = self._set_realtime(int(self.params["realtime_priority"]))
+        self.realtime = apply_realtime_priority(
+            self, "realtime_priority", int(self.params["realtime_priority"]), all_threads=False
+        )
         self.timer = self.create_timer(settings.period_s, self.on_timer)
         self.create_timer(float(self.params["diagnostics_period_s"]), self.publish_diagnostics)
         self.get_logger().info(
@@ -170,19 +172,6 @@ class IkNode(Node):
             f"W {list(ik_config.joint_weights)}, K {list(ik_config.gains)}, feedback {settings.feedback}, "
             f"lead {settings.lead_time_s:g} s"
         )
-
-    def _set_realtime(self, priority: int) -> str:
-        """SCHED_FIFO for this (the executor's) thread, or a logged reason why not."""
-        if priority <= 0:
-            return "normal scheduling"
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        except (OSError, AttributeError) as exc:
-            self.get_logger().warning(f"realtime_priority {priority}: SCHED_FIFO refused ({exc}); "
-                                      "running with normal scheduling")
-            return f"normal scheduling (SCHED_FIFO refused: {exc})"
-        self.get_logger().info(f"cycle thread runs SCHED_FIFO priority {priority}")
-        return f"SCHED_FIFO {priority}"
 
     # --- parameters -------------------------------------------------------------------------------
     @staticmethod
