@@ -521,26 +521,61 @@ def pose_and_jacobian(
     return np.array(chi), np.array(J)
 
 
+def _arc_frames(
+    lengths: Any, geometry: ManipulatorGeometry, points_per_segment: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Backbone frames along every arc: rotations (n, m, 3, 3) and positions (n, m, 3) in the world frame.
+
+    Frame i of segment k is H_base·Π_{j<k} H_j·H(σθx, σθy, σs) with σ = i/(m − 1): the segment transform
+    of eq. 2 (``_segment_rp``, torsion-free: the arc's own frame) at a fraction σ of the arc (constant
+    curvature: the bending grows linearly with the arc length), chained by eq. 3 (``geometry.torsion_free``
+    decides the next segment's base frame). The one code path of ``backbone_points`` and ``tube_points``.
+    """
+    if not isinstance(points_per_segment, (int, np.integer)) or points_per_segment < 2:
+        raise ValueError(f"points_per_segment must be an integer >= 2, got {points_per_segment!r}")
+    q = arc_parameters(lengths, geometry)
+    sig = np.linspace(0.0, 1.0, int(points_per_segment)).tolist()
+    rot = np.empty((geometry.segment_count, len(sig), 3, 3))
+    pos = np.empty((geometry.segment_count, len(sig), 3))
+    H = geometry.base_transform
+    for k, (u, v, s) in enumerate(q.tolist()):
+        local = [_segment_rp(f * u, f * v, f * s, True) for f in sig]
+        R_loc = np.array([R for R, _ in local]).reshape(-1, 3, 3)
+        p_loc = np.array([p for _, p in local])
+        rot[k] = H[:3, :3] @ R_loc
+        pos[k] = p_loc @ H[:3, :3].T + H[:3, 3]
+        H = H @ segment_transform(u, v, s, torsion_free=geometry.torsion_free)
+    return rot, pos
+
+
 def backbone_points(
     lengths: Any, geometry: ManipulatorGeometry, points_per_segment: int = 16
 ) -> np.ndarray:
     """Points along every arc, (segment_count, points_per_segment, 3) [m] in the world frame.
 
     Row k runs from the base of segment k to its tip (both included; points_per_segment >= 2), so the
-    last point of a segment equals the first of the next and the very last point is the tip.
+    last point of a segment equals the first of the next and the very last point is the tip
+    (eq. 2 at fractions of the arc, ``_arc_frames``).
     """
-    if not isinstance(points_per_segment, (int, np.integer)) or points_per_segment < 2:
-        raise ValueError(f"points_per_segment must be an integer >= 2, got {points_per_segment!r}")
-    q = arc_parameters(lengths, geometry)
-    sig = np.linspace(0.0, 1.0, int(points_per_segment))
-    out = np.empty((geometry.segment_count, sig.size, 3))
-    H = geometry.base_transform
-    for k, (u, v, s) in enumerate(q):
-        t = (sig * u) ** 2 + (sig * v) ** 2
-        A, B = _sinc_ab_vec(t)
-        local = np.stack([s * sig * B * sig * u, s * sig * B * sig * v, s * sig * A], axis=1)
-        out[k] = local @ H[:3, :3].T + H[:3, 3]
-        H = H @ segment_transform(u, v, s, torsion_free=geometry.torsion_free)
+    return _arc_frames(lengths, geometry, points_per_segment)[1]
+
+
+def tube_points(
+    lengths: Any, geometry: ManipulatorGeometry, points_per_segment: int = 16
+) -> np.ndarray:
+    """Tube centre lines, (tube_count, points_per_segment, 3) [m] in the world frame (as backbone_points).
+
+    Row 3k + j is tube j of segment k (tube order of the lengths): under the constant-curvature model it
+    runs parallel to segment k's backbone at the offset r_k·(cos φ_j, sin φ_j, 0), φ_j = 120°·j, in the
+    arc's torsion-free frame (``_arc_frames``), from the segment's base plate to its end plate. Its arc
+    length is then l_kj = s − r·(θx cos φ_j + θy sin φ_j), eq. 1 (the polyline approaches it from below).
+    """
+    rot, pos = _arc_frames(lengths, geometry, points_per_segment)
+    out = np.empty((geometry.tube_count, pos.shape[1], 3))
+    for k, r in enumerate(geometry.tube_circle_radius_m):
+        for j, phi in enumerate(TUBE_ANGLES_RAD):
+            offset = np.array([r * math.cos(phi), r * math.sin(phi), 0.0])
+            out[3 * k + j] = pos[k] + rot[k] @ offset
     return out
 
 

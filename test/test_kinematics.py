@@ -395,3 +395,78 @@ def test_paper_transcription_fails_at_the_straight_pose_where_ours_is_exact():
     with pytest.raises(ZeroDivisionError):
         paper.eq2(0.1, 0.0, 0.0)  # κ = 0: (1 − cos 0)/0
     np.testing.assert_allclose(kin.segment_transform(0.0, 0.0, 0.1)[:3, 3], [0, 0, 0.1], atol=0)
+
+
+# ---------------------------------------------------------------------------------------------- tubes
+def _plate_frames(lengths, geometry):
+    """End-plate frames (4, 4) of each segment by tip_transform of the truncated arm (not _arc_frames)."""
+    frames = []
+    for k in range(geometry.segment_count):
+        n = 3 * k + 3
+        radii = geometry.tube_circle_radius_m[: k + 1]
+        sub = geometry.replace(segment_count=k + 1, tube_circle_radius_m=radii,
+                               tube_length_min_m=geometry.tube_length_min_m[:n],
+                               tube_length_max_m=geometry.tube_length_max_m[:n])
+        frames.append(kin.tip_transform(lengths[:n], sub))
+    return frames
+
+
+@settings(max_examples=25, deadline=None)
+@given(lengths_in_limits, st.sampled_from([0.0, 0.837758]))
+def test_tube_points_sit_on_the_tube_circle_of_every_end_plate(lengths, mount):
+    geometry = G.replace(mount_pitch_rad=mount)
+    tubes = kin.tube_points(lengths, geometry, points_per_segment=7)
+    backbone = kin.backbone_points(lengths, geometry, points_per_segment=7)
+    assert tubes.shape == (6, 7, 3)
+    bases = [geometry.base_transform, *_plate_frames(lengths, geometry)]
+    for k, r in enumerate(geometry.tube_circle_radius_m):
+        for end, plate in ((0, bases[k]), (-1, bases[k + 1])):  # base plate and end plate of segment k
+            np.testing.assert_allclose(backbone[k, end], plate[:3, 3], atol=1e-14)
+            for j, phi in enumerate(TUBE_ANGLES_RAD):
+                d = tubes[3 * k + j, end] - plate[:3, 3]
+                assert np.linalg.norm(d) == pytest.approx(r, abs=1e-14)  # on the tube circle
+                assert abs(d @ plate[:3, 2]) < 1e-14  # in the plate's plane
+                # torsion-free: at the angle φ_j of the plate's own x, y axes
+                np.testing.assert_allclose(d @ plate[:3, :3], [r * math.cos(phi), r * math.sin(phi), 0.0],
+                                           atol=1e-14)
+
+
+def _polyline_length(points):
+    return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
+
+
+@settings(max_examples=25, deadline=None)
+@given(lengths_in_limits)
+def test_tube_polyline_length_converges_to_the_commanded_length(lengths):
+    """Tube j bends with the backbone on a circle of radius ρ = l_j/θ through the segment's angle θ, so
+    m points (m − 1 equal chords of angle Δ = θ/(m − 1)) give exactly l_j·sin(Δ/2)/(Δ/2): the polyline is
+    shorter than l_j by at most l_j·Δ²/24 (sin x ≥ x − x³/6), which → 0 as m grows."""
+    theta = np.hypot(*kin.arc_parameters(lengths, G)[:, :2].T)
+    previous = np.full(6, np.inf)
+    for m in (3, 9, 33, 129):
+        tubes = kin.tube_points(lengths, G, points_per_segment=m)
+        for i in range(6):
+            l_ij, delta = lengths[i], theta[i // 3] / (m - 1)
+            got = _polyline_length(tubes[i])
+            exact = l_ij * (math.sin(delta / 2) / (delta / 2) if delta > 0 else 1.0)
+            assert got == pytest.approx(exact, abs=1e-13)
+            assert l_ij - l_ij * delta**2 / 24 - 1e-13 <= got <= l_ij + 1e-13
+            assert l_ij - got <= previous[i] + 1e-15
+            previous[i] = l_ij - got
+    assert np.all(previous < 2e-6)  # 129 points: within 2 µm of every commanded length
+
+
+def test_tube_points_of_the_straight_arm_are_vertical_lines_on_the_tube_circle():
+    r = G.tube_circle_radius_m[0]
+    tubes = kin.tube_points([0.1] * 6, G, points_per_segment=5)
+    for k in range(2):
+        for j, phi in enumerate(TUBE_ANGLES_RAD):
+            expected = [[r * math.cos(phi), r * math.sin(phi), 0.1 * k + 0.025 * i] for i in range(5)]
+            np.testing.assert_allclose(tubes[3 * k + j], expected, rtol=0, atol=1e-16)
+
+
+def test_tube_points_reject_bad_input():
+    with pytest.raises(ValueError, match="points_per_segment"):
+        kin.tube_points(G.home_lengths(), G, points_per_segment=1)
+    with pytest.raises(ValueError, match="l22"):
+        kin.tube_points([0.1, 0.1, 0.1, 0.1, float("nan"), 0.1], G)
