@@ -2,8 +2,8 @@
 
 Truth is the core: every TipPose / PoseStamped published must equal kinematics.tip_pose / tip_transform of
 the tube lengths that were sent, carry that input's header stamp, and the markers must be the core's
-backbone_points. Bad input (wrong size, NaN/Inf, non-positive) must publish nothing, be counted per reason
-in /diagnostics and logged, and never stop the node.
+backbone_points and tube_points. Bad input (wrong size, NaN/Inf, non-positive) must publish nothing, be
+counted per reason in /diagnostics and logged, and never stop the node.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from cbha_kinematics import topics
 from cbha_kinematics.config import load_parameters, subtree
 from cbha_kinematics.geometry import ManipulatorGeometry
-from cbha_kinematics.kinematics import backbone_points, tip_pose, tip_transform
+from cbha_kinematics.kinematics import backbone_points, tip_pose, tip_transform, tube_points
 from cbha_kinematics.nodes.common import DIAGNOSTICS_QOS, RECORDER_QOS, STREAM_QOS, VISUALIZATION_QOS
 from cbha_msgs.msg import TipPose, TubeLengths
 
@@ -222,7 +222,7 @@ def test_bad_inputs_publish_nothing_are_counted_and_logged_and_the_node_survives
 
 
 @pytest.mark.ros
-def test_markers_are_the_core_backbone_and_are_decimated(fk_run):
+def test_markers_are_the_core_backbone_and_tubes_and_are_decimated(fk_run):
     probe, proc, log = fk_run(83, "marker_rate_hz:=5.0")
     geometry = configured_geometry()
     rng = random.Random(4)
@@ -245,6 +245,13 @@ def test_markers_are_the_core_backbone_and_are_decimated(fk_run):
         assert [m.type for m in strips] == [Marker.LINE_STRIP] * geometry.segment_count
         for strip, arc in zip(strips, expected, strict=True):
             np.testing.assert_allclose([[p.x, p.y, p.z] for p in strip.points], arc, rtol=0, atol=1e-12)
+        # one LINE_STRIP per tube (id 3k + j), equal to the core's tube_points; one colour per segment
+        tube_strips = sorted((m for m in array.markers if m.ns == "tubes"), key=lambda m: m.id)
+        assert [(m.id, m.type) for m in tube_strips] == [(t, Marker.LINE_STRIP) for t in range(6)]
+        for strip, curve in zip(tube_strips, tube_points(inputs[sec - 100], geometry, 16), strict=True):
+            np.testing.assert_allclose([[p.x, p.y, p.z] for p in strip.points], curve, rtol=0, atol=1e-12)
+        colors = [(m.color.r, m.color.g, m.color.b, m.color.a) for m in tube_strips]
+        assert len(set(colors[:3])) == 1 and len(set(colors[3:])) == 1 and colors[0] != colors[3]
         (plates,) = [m for m in array.markers if m.ns == "end_plates"]
         assert plates.type == Marker.SPHERE_LIST
         np.testing.assert_allclose([[p.x, p.y, p.z] for p in plates.points], expected[:, -1, :], atol=1e-12)

@@ -1,9 +1,10 @@
 """fk_node: measured tube lengths -> tip pose (TipPose + PoseStamped) and backbone markers.
 
 Thin node: every formula is in the core (``geometry.validate_lengths``, ``kinematics.tip_transform``,
-``kinematics.tip_pose``, ``kinematics.backbone_points``). The pose is published for every valid input, with
-the input's header stamp, so latency is measurable end to end; markers are published from a timer at
-``marker_rate_hz`` (newest valid input only), so visualisation never loads the hot path.
+``kinematics.tip_pose``, ``kinematics.backbone_points``, ``kinematics.tube_points``). The pose is published
+for every valid input, with the input's header stamp, so latency is measurable end to end; markers are
+published from a timer at ``marker_rate_hz`` (newest valid input only), so visualisation never loads the
+hot path.
 
 QoS: TipPose, PoseStamped and the markers are all published RELIABLE (``common.STREAM_QOS``). A reliable
 publisher matches both reliable subscribers (the recorder, RViz's default) and best-effort ones
@@ -12,7 +13,6 @@ publisher matches both reliable subscribers (the recorder, RViz's default) and b
 
 from __future__ import annotations
 
-import itertools
 import time
 
 import numpy as np
@@ -24,7 +24,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from cbha_kinematics import topics
 from cbha_kinematics.geometry import validate_lengths
-from cbha_kinematics.kinematics import backbone_points, tip_pose, tip_transform
+from cbha_kinematics.kinematics import backbone_points, tip_pose, tip_transform, tube_points
 from cbha_kinematics.nodes.common import (
     DIAGNOSTICS_QOS,
     STREAM_QOS,
@@ -58,15 +58,15 @@ BACKBONE_WIDTH_M = 0.004
 TUBE_WIDTH_M = 0.002
 PLATE_DIAMETER_M = 0.02
 SEGMENT_COLORS = (ColorRGBA(r=0.1, g=0.5, b=1.0, a=1.0), ColorRGBA(r=1.0, g=0.5, b=0.1, a=1.0))
-TUBE_COLOR = ColorRGBA(r=0.6, g=0.6, b=0.6, a=0.8)
+TUBE_COLORS = (ColorRGBA(r=0.55, g=0.75, b=1.0, a=0.8), ColorRGBA(r=1.0, g=0.75, b=0.55, a=0.8))  # segment
 PLATE_COLOR = ColorRGBA(r=0.2, g=0.8, b=0.2, a=1.0)
 
 # Reasons an input is rejected (diagnostics counter keys).
 REJECT_REASONS = ("wrong_size", "non_finite", "invalid", "fk_error")
 
 
-def _color(index: int) -> ColorRGBA:
-    return SEGMENT_COLORS[index % len(SEGMENT_COLORS)]
+def _color(index: int, colors: tuple[ColorRGBA, ...] = SEGMENT_COLORS) -> ColorRGBA:
+    return colors[index % len(colors)]
 
 
 class FkNode(Node):
@@ -193,7 +193,7 @@ class FkNode(Node):
 
     # --- visualisation ----------------------------------------------------------------------------
     def publish_markers(self) -> None:
-        """Backbone arcs (LINE_STRIP per segment), tube lines (LINE_LIST) and end plates (SPHERE_LIST)."""
+        """Backbone arcs and tube lines (a LINE_STRIP each) and end plates (SPHERE_LIST), newest input."""
         if self._latest is None or self._latest_drawn:
             return
         lengths, source = self._latest
@@ -206,7 +206,11 @@ class FkNode(Node):
         self.marker_pub.publish(markers)
 
     def build_markers(self, lengths: np.ndarray, source: TubeLengths) -> MarkerArray:
-        """MarkerArray for RViz/Foxglove from the core's backbone points (metres, frame of the pose)."""
+        """MarkerArray for RViz/Foxglove from the core's backbone and tube points (metres, frame of the pose).
+
+        ns ``backbone``: LINE_STRIP per segment (id = segment); ns ``tubes``: LINE_STRIP per tube (id = tube
+        index 3k + j, colour of segment k); ns ``end_plates``: SPHERE_LIST of the segment end plates.
+        """
         backbone = np.asarray(backbone_points(lengths, self.geometry, self.points_per_segment), dtype=float)
         header = source.header
         frame = self.frame_id or header.frame_id or topics.BASE_FRAME
@@ -228,29 +232,16 @@ class FkNode(Node):
             strip.points = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in arc]
             array.markers.append(strip)
 
-        tubes = self._tube_lines(lengths)
-        if tubes is not None:
-            lines = marker("tubes", 0, Marker.LINE_LIST, TUBE_WIDTH_M, TUBE_COLOR)
-            for curve in tubes:
-                for a, b in itertools.pairwise(curve):
-                    lines.points.append(Point(x=float(a[0]), y=float(a[1]), z=float(a[2])))
-                    lines.points.append(Point(x=float(b[0]), y=float(b[1]), z=float(b[2])))
-            array.markers.append(lines)
+        tubes = np.asarray(tube_points(lengths, self.geometry, self.points_per_segment), dtype=float)
+        for t, curve in enumerate(tubes):
+            strip = marker("tubes", t, Marker.LINE_STRIP, TUBE_WIDTH_M, _color(t // 3, TUBE_COLORS))
+            strip.points = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in curve]
+            array.markers.append(strip)
 
         plates = marker("end_plates", 0, Marker.SPHERE_LIST, PLATE_DIAMETER_M, PLATE_COLOR)
         plates.points = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in backbone[:, -1, :]]
         array.markers.append(plates)
         return array
-
-    def _tube_lines(self, lengths: np.ndarray) -> np.ndarray | None:
-        """Tube centre lines (tube_count, points, 3) from the core, or None if it has no tube_points."""
-        from cbha_kinematics import kinematics
-
-        tube_points = getattr(kinematics, "tube_points", None)
-        if tube_points is None:
-            return None
-        points = np.asarray(tube_points(lengths, self.geometry, self.points_per_segment), dtype=float)
-        return points.reshape(-1, points.shape[-2], 3)
 
     # --- diagnostics ------------------------------------------------------------------------------
     def publish_diagnostics(self) -> None:
