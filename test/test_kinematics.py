@@ -244,11 +244,16 @@ def test_jacobian_equals_central_differences(lengths, variant):
          "three": ManipulatorGeometry(segment_count=3, tube_circle_radius_m=0.03)}[variant]  # fmt: skip
     if variant == "three":
         lengths = np.concatenate([lengths, lengths[::-1][:3]])
-    if variant == "printed" and np.any(kin.arc_parameters_skb(lengths, g)[:, 1] < 1e-2):
-        return  # the printed form is not differentiable at κ = 0 (β jumps)
+    h = 1e-6
+    if variant == "printed":
+        skb = kin.arc_parameters_skb(lengths, g)
+        if np.any(skb[:, 1] < 1e-2):
+            return  # the printed form is not differentiable at κ = 0 (β jumps)
+        # near κ = 0 the twist β varies on the length scale θ·r: central differences err by ~(h/(θ·r))²
+        h = min(h, 1e-3 * float(np.min(skb[:, 0] * skb[:, 1])) * G.tube_circle_radius_m[0])
     chi, J = kin.pose_and_jacobian(lengths, g)
     np.testing.assert_allclose(chi, kin.tip_pose(lengths, g), atol=1e-15)
-    assert _rel_err(J, fd_jacobian(lengths, g)) <= 1e-6
+    assert _rel_err(J, fd_jacobian(lengths, g, h)) <= 1e-6
 
 
 @pytest.mark.parametrize("eps", [0.0, 1e-12, 1e-9, 1e-6])
