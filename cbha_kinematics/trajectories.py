@@ -235,6 +235,28 @@ class FigureEightTrajectory(Trajectory):
         )
 
 
+@dataclass
+class HoldTrajectory(Trajectory):
+    """Hold one point: position(t) = position_m, velocity(t) = 0 for every t (duration_s is the run length).
+
+    Default: the straight arm at mid-length tubes, (0, 0, 2·107.5 mm), reachable by construction.
+    """
+
+    position_m: tuple[float, float, float] = (0.0, 0.0, 0.215)
+    duration_s: float = 1.0
+    name: str = field(default="hold", init=False)
+    params: dict[str, Any] = field(default_factory=dict, init=False)
+
+    def __post_init__(self) -> None:
+        self.position_m = tuple(_vec(self.position_m, 3, "position_m").tolist())
+        self.duration_s = _positive(self.duration_s, "duration_s")
+        self.params = {"position_m": list(self.position_m), "duration_s": self.duration_s}
+
+    def sample(self, t_s: float) -> TrajectorySample:
+        _time(t_s)
+        return TrajectorySample(np.array(self.position_m), np.zeros(3))
+
+
 def _waypoints(waypoints: Any = None, file: str | None = None, tilts_rad: Any = None) -> WaypointTrajectory:
     if file:
         if waypoints:
@@ -257,6 +279,7 @@ TRAJECTORIES = {
     "line": _line,
     "figure_eight": lambda **kw: FigureEightTrajectory(**_rename(kw, {"duration_s": "duration"})),
     "waypoints": _waypoints,
+    "hold": HoldTrajectory,
 }
 _ALIASES = {"figure8": "figure_eight", "figure-eight": "figure_eight", "eight": "figure_eight"}
 
@@ -266,7 +289,7 @@ def _rename(kw: dict[str, Any], names: Mapping[str, str]) -> dict[str, Any]:
 
 
 def make_trajectory(name: str, **params: Any) -> Trajectory:
-    """Trajectory by name ('circle', 'line', 'figure_eight', 'waypoints') and keyword parameters."""
+    """Trajectory by name ('circle', 'line', 'figure_eight', 'waypoints', 'hold') and keyword parameters."""
     key = _ALIASES.get(name, name)
     if key not in TRAJECTORIES:
         raise ValueError(f"trajectory: unknown name {name!r} (known: {', '.join(TRAJECTORIES)})")

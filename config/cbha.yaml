@@ -129,15 +129,16 @@ trajectory_node:
         center_m: [0.0, -0.005, 0.18]
         phase_rad: 0.0
         duration_s: 12.0
+      # line, figure_eight at z = 0.2 m (= trajectories.py): at z = 0.18 m they pass the axis, 3.8 mm out of reach.
       line:
-        start_m: [0.05, -0.005, 0.18]
-        end_m: [-0.05, -0.005, 0.18]
+        start_m: [0.06, -0.005, 0.2]
+        end_m: [-0.06, -0.005, 0.2]
         duration_s: 6.0
         back_and_forth: true
       figure_eight:
         period_s: 12.0
         amplitude_m: 0.06
-        center_m: [0.0, -0.005, 0.18]
+        center_m: [0.0, -0.005, 0.2]
         duration_s: 12.0
       waypoints:
         file: ''            # YAML/CSV waypoint file (config/waypoints_example.yaml); wins over the list below

@@ -10,8 +10,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from cbha_kinematics import config
 from cbha_kinematics.geometry import ManipulatorGeometry
 from cbha_kinematics.trajectories import (
+    TRAJECTORIES,
     CircleTrajectory,
     check_reachable,
     load_waypoints,
@@ -41,7 +43,7 @@ def test_circle_is_eq_10():
 
 
 @settings(max_examples=30, deadline=None)
-@given(st.sampled_from(["circle", "line", "figure_eight", "waypoints"]), st.floats(0.01, 11.9))
+@given(st.sampled_from(["circle", "line", "figure_eight", "waypoints", "hold"]), st.floats(0.01, 11.9))
 def test_velocity_is_the_derivative_of_position(name, t):
     params = {"waypoints": [0, 0, 0, 0.2, 2, 0.02, 0, 0.19, 5, 0.0, 0.03, 0.2, 12, 0, 0, 0.2]}
     traj = make_trajectory(name, **(params if name == "waypoints" else {}))
@@ -93,6 +95,24 @@ def test_figure_eight_crosses_its_centre_twice_per_period():
     assert f.sample(2.0).position[0] == pytest.approx(0.04)
 
 
+def test_hold_is_the_point_at_rest_for_its_duration():
+    hold = make_trajectory("hold", position_m=[0.01, -0.02, 0.2], duration_s=2.5)
+    assert hold.name == "hold" and hold.duration_s == 2.5
+    for t in (-1.0, 0.0, 0.7, 2.5, 40.0):
+        sample = hold.sample(t)
+        assert sample.position.tolist() == [0.01, -0.02, 0.2]
+        assert sample.velocity.tolist() == [0.0, 0.0, 0.0] and sample.tilt is None
+    assert hold.positions(hold.times(2.0)).tolist() == [[0.01, -0.02, 0.2]] * 6  # t = 0, 0.5, ..., 2.5
+    # ROS parameters (as trajectory_node and cbha run build it) round-trip; defaults for the rest
+    again = trajectory_from_parameters("hold", hold.params)
+    assert again.params == hold.params == {"position_m": [0.01, -0.02, 0.2], "duration_s": 2.5}
+    default = trajectory_from_parameters("hold", {"position_m": [], "duration_s": None})
+    assert default.params == {"position_m": [0.0, 0.0, 0.215], "duration_s": 1.0}
+    # the default holds the straight arm at mid-length tubes (2 x 107.5 mm): reachable with those tubes
+    rep = check_reachable(default, G, samples=3)
+    assert rep.reachable and rep.lengths == pytest.approx(np.full((3, 6), 0.1075), abs=1e-9), rep.message
+
+
 def test_from_parameters_like_ros(tmp_path):
     t = trajectory_from_parameters("circle", {"period_s": 10.0, "radius_m": 0.05, "center_m": [0, 0, 0.2],
                                               "phase_rad": 0.0, "duration_s": 20.0})  # fmt: skip
@@ -133,6 +153,9 @@ def test_waypoints_from_yaml_and_csv(tmp_path):
         ("waypoints", {"waypoints": [0, 0, 0, 0.2, 0, 0, 0, 0.2]}, "strictly increasing"),
         ("waypoints", {"waypoints": [0, 0, 0]}, "groups"),
         ("line", {"duration_s": -1}, "duration_s"),
+        ("hold", {"position_m": [0.0, 0.2]}, "position_m"),
+        ("hold", {"duration_s": 0.0}, "duration_s"),
+        ("hold", {"speed": 1.0}, "bad parameters"),
     ],
 )
 def test_bad_parameters_name_the_parameter(name, params, fragment):
@@ -152,9 +175,24 @@ def test_paper_circle_is_reachable_with_derived_radius():
     assert rep.tube_min_m >= 0.090 and rep.tube_max_m <= 0.125
 
 
-@pytest.mark.parametrize("name", ["circle", "line", "figure_eight"])
+@pytest.mark.parametrize("name", ["circle", "line", "figure_eight", "hold"])
 def test_default_trajectories_are_reachable(name):
     rep = check_reachable(make_trajectory(name), G, samples=30, margin_m=0.0005)
+    assert rep.reachable, rep.message
+
+
+@pytest.mark.parametrize("name", sorted(TRAJECTORIES))
+def test_configured_trajectories_are_reachable(name):
+    """Every trajectory_node default of config/cbha.yaml, built as the node and ``cbha run`` build it, is
+    reachable with the configured geometry and the IK's 0.5 mm limit margin (the params file wins over the
+    core's defaults, so a stale copy there would be what actually runs)."""
+    params = config.load_parameters("trajectory_node")
+    sub = config.subtree(params, f"trajectory.{name}")
+    if name == "waypoints" and sub.get("file"):
+        sub.pop("waypoints", None)
+    trajectory = trajectory_from_parameters(name, sub)
+    geometry = ManipulatorGeometry.from_parameters(config.subtree(params, "geometry"))
+    rep = check_reachable(trajectory, geometry, samples=120, margin_m=0.0005)
     assert rep.reachable, rep.message
 
 

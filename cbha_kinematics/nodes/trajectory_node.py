@@ -59,11 +59,7 @@ START_SERVICE = "/cbha/trajectory/start"
 STOP_SERVICE = "/cbha/trajectory/stop"
 SELECT_SERVICE = "/cbha/trajectory/select"
 
-# The core's trajectories, plus 'hold' (a fixed point for duration_s): an adapter onto the core's waypoints
-# (two equal waypoints), until trajectories.py offers it (asked for in the fk/trajectory report).
-HOLD = "hold"
-HOLD_DEFAULTS = {"position_m": [0.0, 0.0, 0.215], "duration_s": 1.0}
-NAMES = (*TRAJECTORIES, HOLD)
+NAMES = tuple(TRAJECTORIES)  # the core's trajectories ('hold' included)
 
 PARAMETERS = [
     ParameterSpec("trajectory.name", "circle", f"trajectory to play: {', '.join(NAMES)}"),
@@ -108,25 +104,7 @@ def trajectory_parameter_specs() -> list[ParameterSpec]:
         for key, value in defaults.items():
             specs.append(ParameterSpec(f"trajectory.{name}.{key}", _ros_value(value),
                                        f"{name} trajectory parameter {key} (SI; trajectories.py)"))
-    specs.append(ParameterSpec("trajectory.hold.position_m", HOLD_DEFAULTS["position_m"],
-                               "hold trajectory: the point to hold [m]"))
-    specs.append(ParameterSpec("trajectory.hold.duration_s", HOLD_DEFAULTS["duration_s"],
-                               "hold trajectory: its duration (then hold_at_end / loop apply) [s]",
-                               1e-3, 1e6))
     return specs
-
-
-def build_trajectory(name: str, params: Mapping[str, Any]) -> Trajectory:
-    """The core's trajectory_from_parameters, plus 'hold' as two equal waypoints (ValueError if bad)."""
-    if name != HOLD:
-        return trajectory_from_parameters(name, params)
-    position = list(params.get("position_m", HOLD_DEFAULTS["position_m"]))
-    duration = float(params.get("duration_s", HOLD_DEFAULTS["duration_s"]))
-    if len(position) != 3:
-        raise ValueError(f"trajectory.hold.position_m: expected [x, y, z], got {position}")
-    trajectory = make_trajectory("waypoints", waypoints=[0.0, *position, duration, *position])
-    trajectory.name = HOLD
-    return trajectory
 
 
 class TrajectoryNode(Node):
@@ -206,7 +184,7 @@ class TrajectoryNode(Node):
             traj = self.trajectory
             return True, f"{traj.name}: {traj.duration_s:g} s, reachable (checked before)"
         try:
-            trajectory = build_trajectory(name, params)
+            trajectory = trajectory_from_parameters(name, params)
             samples = int(self.values["reachability_samples"])
             report = check_reachable(trajectory, self.geometry, samples=samples)
         except (ValueError, FileNotFoundError, OSError) as exc:
