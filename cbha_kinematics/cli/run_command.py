@@ -27,6 +27,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import yaml
+
 from cbha_kinematics import config, topics
 from cbha_kinematics.nodes.process_group import (
     ChildProcess,
@@ -101,14 +103,22 @@ def params_files(args: argparse.Namespace) -> list[Path]:
     return files
 
 
-def parse_overrides(items: list[str]) -> dict[str, dict[str, str]]:
-    """['ik_node:rate_hz=500'] -> {'ik_node': {'rate_hz': '500'}} (ValueError naming a bad item)."""
-    out: dict[str, dict[str, str]] = {}
+def parse_overrides(items: list[str]) -> dict[str, dict[str, object]]:
+    """['ik_node:ik.rate_hz=500.0'] -> {'ik_node': {'ik.rate_hz': 500.0}} (ValueError naming a bad item).
+
+    VALUE is read as YAML, as ROS reads ``-p name:=value``: ``[0.01, 0.0, 0.2]`` is a list, ``true`` a bool,
+    so the same value serves the child's command line and this process's own use (trajectory duration).
+    """
+    out: dict[str, dict[str, object]] = {}
     for item in items:
         node, sep, rest = item.partition(":")
-        name, eq, value = rest.partition("=")
+        name, eq, text = rest.partition("=")
         if not sep or not eq or not name or node not in NODES:
             raise ValueError(f"--set {item!r}: expected NODE:NAME=VALUE with NODE one of {', '.join(NODES)}")
+        try:
+            value = yaml.safe_load(text) if text.strip() else text
+        except yaml.YAMLError as exc:
+            raise ValueError(f"--set {item!r}: VALUE is not valid YAML ({exc})") from None
         out.setdefault(node, {})[name] = value
     return out
 

@@ -224,8 +224,15 @@ def ros_args(params_files: Sequence[str | os.PathLike[str]], overrides: Mapping[
 
 
 def _param_text(value: object) -> str:
+    """A parameter value as ROS's ``-p name:=value`` YAML reads it back with the same type."""
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, list | tuple):
         return "[" + ", ".join(_param_text(v) for v in value) + "]"
+    if isinstance(value, float):
+        text = repr(value)
+        if "e" in text and "." not in text:  # YAML 1.1 reads 1e-05 as a string, 1.0e-05 as a float
+            mantissa, exponent = text.split("e")
+            text = f"{mantissa}.0e{exponent}"
+        return text
     return str(value)

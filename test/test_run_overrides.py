@@ -1,0 +1,52 @@
+"""`cbha run --set NODE:NAME=VALUE`: VALUE is read as YAML (as ROS reads `-p name:=value`) and written back
+onto each child's command line so that ROS reads the same typed value again."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import yaml
+from hypothesis import given
+from hypothesis import strategies as st
+
+from cbha_kinematics.cli.run_command import parse_overrides
+from cbha_kinematics.nodes.process_group import ros_args
+
+scalars = st.one_of(
+    st.booleans(),
+    st.integers(-10**9, 10**9),
+    st.floats(allow_nan=False, allow_infinity=False),
+    st.text(alphabet="abcdefghij_", min_size=1, max_size=8).filter(
+        lambda s: s not in ("y", "n") and not isinstance(yaml.safe_load(s), bool)
+    ),
+)
+
+
+def test_values_are_typed_as_yaml():
+    parsed = parse_overrides(["trajectory_node:trajectory.hold.position_m=[0.01, 0.0, 0.2]",
+                              "ik_node:ik.rate_hz=500.0", "driver_node:fault.supply_loss=true",
+                              "trajectory_node:trajectory.name=hold"])
+    assert parsed["trajectory_node"]["trajectory.hold.position_m"] == [0.01, 0.0, 0.2]
+    assert parsed["ik_node"]["ik.rate_hz"] == 500.0 and isinstance(parsed["ik_node"]["ik.rate_hz"], float)
+    assert parsed["driver_node"]["fault.supply_loss"] is True
+    assert parsed["trajectory_node"]["trajectory.name"] == "hold"
+
+
+@given(value=st.one_of(scalars, st.lists(st.floats(allow_nan=False, allow_infinity=False), max_size=4)))
+def test_command_line_text_reads_back_as_the_same_typed_value(value):
+    args = ros_args([], {"x": value}, node="ik_node")
+    assert args[:2] == ["--ros-args", "-p"]
+    text = args[2].removeprefix("ik_node:x:=")
+    back = yaml.safe_load(text)
+    assert type(back) is type(value)
+    if isinstance(value, float):
+        assert back == value or (math.isnan(back) and math.isnan(value))
+    else:
+        assert back == value
+
+
+@pytest.mark.parametrize("bad", ["ik_node", "ik_node:rate", "nobody:x=1", "ik_node:x=[1, 2"])
+def test_bad_items_are_named(bad):
+    with pytest.raises(ValueError, match="--set"):
+        parse_overrides([bad])
