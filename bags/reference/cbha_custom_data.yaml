@@ -81,7 +81,7 @@ cbha.parameters_yaml: "# cbha: the single source of defaults for every node (ros
   \ 1.0       # w_i = 1 + gain * |dH/dx_i| (x = normalised length)\n      nullspace_gain:\
   \ 1.0             # position task: centring motion k * (home - l) in the null space\
   \ [1/s]\n      unreachable_error_m: 0.002      # tubes on a limit and error above\
-  \ this -> UNREACHABLE\n      rate_hz: 200.0                  # control rate [Hz]\
+  \ this -> UNREACHABLE\n      rate_hz: 100.0                  # control rate [Hz]\
   \ (ik_node timer; cbha track step)\n\n# fk_node: measured tube lengths -> tip pose\
   \ (TipPose + PoseStamped, every input) and backbone markers.\nfk_node:\n  ros__parameters:\n\
   \    marker_rate_hz: 20.0              # MarkerArray rate [Hz] (newest valid input;\
@@ -103,15 +103,16 @@ cbha.parameters_yaml: "# cbha: the single source of defaults for every node (ros
   \ | line | figure_eight | waypoints | hold\n      # Eq. 10: x = 0.09 cos(2 pi t\
   \ / 12), y = -0.005 + 0.09 sin(2 pi t / 12), z = 0.18 m (paper: 0.52 rad/s).\n \
   \     circle:\n        period_s: 12.0\n        radius_m: 0.09\n        center_m:\
-  \ [0.0, -0.005, 0.18]\n        phase_rad: 0.0\n        duration_s: 12.0\n      line:\n\
-  \        start_m: [0.05, -0.005, 0.18]\n        end_m: [-0.05, -0.005, 0.18]\n \
-  \       duration_s: 6.0\n        back_and_forth: true\n      figure_eight:\n   \
-  \     period_s: 12.0\n        amplitude_m: 0.06\n        center_m: [0.0, -0.005,\
-  \ 0.18]\n        duration_s: 12.0\n      waypoints:\n        file: ''          \
-  \  # YAML/CSV waypoint file (config/waypoints_example.yaml); wins over the list\
-  \ below\n        waypoints: [0.0, 0.0, 0.0, 0.215, 1.0, 0.0, 0.0, 0.215]   # flat\
-  \ [t, x, y, z, ...] [s, m]\n      hold:                 # a fixed point for duration_s\
-  \ (then hold_at_end / loop)\n        position_m: [0.0, 0.0, 0.215]\n        duration_s:\
-  \ 1.0\n"
+  \ [0.0, -0.005, 0.18]\n        phase_rad: 0.0\n        duration_s: 12.0\n      #\
+  \ line, figure_eight at z = 0.2 m (= trajectories.py): at z = 0.18 m they pass the\
+  \ axis, 3.8 mm out of reach.\n      line:\n        start_m: [0.06, -0.005, 0.2]\n\
+  \        end_m: [-0.06, -0.005, 0.2]\n        duration_s: 6.0\n        back_and_forth:\
+  \ true\n      figure_eight:\n        period_s: 12.0\n        amplitude_m: 0.06\n\
+  \        center_m: [0.0, -0.005, 0.2]\n        duration_s: 12.0\n      waypoints:\n\
+  \        file: ''            # YAML/CSV waypoint file (config/waypoints_example.yaml);\
+  \ wins over the list below\n        waypoints: [0.0, 0.0, 0.0, 0.215, 1.0, 0.0,\
+  \ 0.0, 0.215]   # flat [t, x, y, z, ...] [s, m]\n      hold:                 # a\
+  \ fixed point for duration_s (then hold_at_end / loop)\n        position_m: [0.0,\
+  \ 0.0, 0.215]\n        duration_s: 1.0\n"
 cbha.params_file: /work/main/config/cbha.yaml
-cbha.run_name: ref_raw
+cbha.run_name: ref_raw3

@@ -87,7 +87,7 @@ rosbag2_bagfile_information:
       (x = normalised length)\n      nullspace_gain: 1.0             # position task:
       centring motion k * (home - l) in the null space [1/s]\n      unreachable_error_m:
       0.002      # tubes on a limit and error above this -> UNREACHABLE\n      rate_hz:
-      200.0                  # control rate [Hz] (ik_node timer; cbha track step)\n\
+      100.0                  # control rate [Hz] (ik_node timer; cbha track step)\n\
       \n# fk_node: measured tube lengths -> tip pose (TipPose + PoseStamped, every
       input) and backbone markers.\nfk_node:\n  ros__parameters:\n    marker_rate_hz:
       20.0              # MarkerArray rate [Hz] (newest valid input; 0 = no markers)\n\
@@ -110,35 +110,37 @@ rosbag2_bagfile_information:
       \      # Eq. 10: x = 0.09 cos(2 pi t / 12), y = -0.005 + 0.09 sin(2 pi t / 12),
       z = 0.18 m (paper: 0.52 rad/s).\n      circle:\n        period_s: 12.0\n   \
       \     radius_m: 0.09\n        center_m: [0.0, -0.005, 0.18]\n        phase_rad:
-      0.0\n        duration_s: 12.0\n      line:\n        start_m: [0.05, -0.005,
-      0.18]\n        end_m: [-0.05, -0.005, 0.18]\n        duration_s: 6.0\n     \
-      \   back_and_forth: true\n      figure_eight:\n        period_s: 12.0\n    \
-      \    amplitude_m: 0.06\n        center_m: [0.0, -0.005, 0.18]\n        duration_s:
-      12.0\n      waypoints:\n        file: ''            # YAML/CSV waypoint file
-      (config/waypoints_example.yaml); wins over the list below\n        waypoints:
-      [0.0, 0.0, 0.0, 0.215, 1.0, 0.0, 0.0, 0.215]   # flat [t, x, y, z, ...] [s,
-      m]\n      hold:                 # a fixed point for duration_s (then hold_at_end
-      / loop)\n        position_m: [0.0, 0.0, 0.215]\n        duration_s: 1.0\n"
+      0.0\n        duration_s: 12.0\n      # line, figure_eight at z = 0.2 m (= trajectories.py):
+      at z = 0.18 m they pass the axis, 3.8 mm out of reach.\n      line:\n      \
+      \  start_m: [0.06, -0.005, 0.2]\n        end_m: [-0.06, -0.005, 0.2]\n     \
+      \   duration_s: 6.0\n        back_and_forth: true\n      figure_eight:\n   \
+      \     period_s: 12.0\n        amplitude_m: 0.06\n        center_m: [0.0, -0.005,
+      0.2]\n        duration_s: 12.0\n      waypoints:\n        file: ''         \
+      \   # YAML/CSV waypoint file (config/waypoints_example.yaml); wins over the
+      list below\n        waypoints: [0.0, 0.0, 0.0, 0.215, 1.0, 0.0, 0.0, 0.215]\
+      \   # flat [t, x, y, z, ...] [s, m]\n      hold:                 # a fixed point
+      for duration_s (then hold_at_end / loop)\n        position_m: [0.0, 0.0, 0.215]\n\
+      \        duration_s: 1.0\n"
     cbha.params_file: /work/main/config/cbha.yaml
-    cbha.run_name: ref_raw
+    cbha.run_name: ref_raw3
   duration:
-    nanoseconds: 13575227324
+    nanoseconds: 13117570977
   files:
   - duration:
-      nanoseconds: 13575227324
-    message_count: 20689
+      nanoseconds: 13117570977
+    message_count: 17171
     path: reference.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797197088695439589
-  message_count: 20689
+      nanoseconds_since_epoch: 1797197636657174821
+  message_count: 17171
   relative_file_paths:
   - reference.mcap
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 1797197088695439589
+    nanoseconds_since_epoch: 1797197636657174821
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 2716
+  - message_count: 2624
     topic_metadata:
       name: /cbha/tube_lengths/measured
       offered_qos_profiles: "- avoid_ros_namespace_conventions: false\n  deadline:
@@ -149,95 +151,7 @@ rosbag2_bagfile_information:
       type: cbha_msgs/msg/TubeLengths
       type_description_hash: 
         RIHS01_939ad237dc8881ab5e4c79151044f08259896fa44ffc7e41c6bf414dfe9908e6
-  - message_count: 2716
-    topic_metadata:
-      name: /cbha/joint_states
-      offered_qos_profiles: "- avoid_ros_namespace_conventions: false\n  deadline:
-        {nsec: 854775807, sec: 9223372036}\n  depth: 0\n  durability: 2\n  history:
-        3\n  lifespan: {nsec: 854775807, sec: 9223372036}\n  liveliness: 1\n  liveliness_lease_duration:
-        {nsec: 854775807, sec: 9223372036}\n  reliability: 1"
-      serialization_format: cdr
-      type: sensor_msgs/msg/JointState
-      type_description_hash: 
-        RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-  - message_count: 2716
-    topic_metadata:
-      name: /cbha/tube_pressures
-      offered_qos_profiles: "- avoid_ros_namespace_conventions: false\n  deadline:
-        {nsec: 854775807, sec: 9223372036}\n  depth: 0\n  durability: 2\n  history:
-        3\n  lifespan: {nsec: 854775807, sec: 9223372036}\n  liveliness: 1\n  liveliness_lease_duration:
-        {nsec: 854775807, sec: 9223372036}\n  reliability: 1"
-      serialization_format: cdr
-      type: cbha_msgs/msg/TubePressures
-      type_description_hash: 
-        RIHS01_69ab0c79ff008824731afe005f05f1e2212bd004279fe59ac501ee45cdd0a156
-  - message_count: 54
-    topic_metadata:
-      name: /diagnostics
-      offered_qos_profiles: "- avoid_ros_namespace_conventions: false\n  deadline:
-        {nsec: 854775807, sec: 9223372036}\n  depth: 0\n  durability: 2\n  history:
-        3\n  lifespan: {nsec: 854775807, sec: 9223372036}\n  liveliness: 1\n  liveliness_lease_duration:
-        {nsec: 854775807, sec: 9223372036}\n  reliability: 1"
-      serialization_format: cdr
-      type: diagnostic_msgs/msg/DiagnosticArray
-      type_description_hash: 
-        RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e
-  - message_count: 2716
-    topic_metadata:
-      name: /cbha/tip_pose
-      offered_qos_profiles: "- avoid_ros_namespace_conventions: false\n  deadline:
-        {nsec: 854775807, sec: 9223372036}\n  depth: 0\n  durability: 2\n  history:
-        3\n  lifespan: {nsec: 854775807, sec: 9223372036}\n  liveliness: 1\n  liveliness_lease_duration:
-        {nsec: 854775807, sec: 9223372036}\n  reliability: 1"
-      serialization_format: cdr
-      type: cbha_msgs/msg/TipPose
-      type_description_hash: 
-        RIHS01_3893ab62d543468d51055a6c7eeb45633de6be4866ff4b8b77fa55e1338b99dd
-  - message_count: 2716
-    topic_metadata:
-      name: /cbha/tip_pose_stamped
-      offered_qos_profiles: "- avoid_ros_namespace_conventions: false\n  deadline:
-        {nsec: 854775807, sec: 9223372036}\n  depth: 0\n  durability: 2\n  history:
-        3\n  lifespan: {nsec: 854775807, sec: 9223372036}\n  liveliness: 1\n  liveliness_lease_duration:
-        {nsec: 854775807, sec: 9223372036}\n  reliability: 1"
-      serialization_format: cdr
-      type: geometry_msgs/msg/PoseStamped
-      type_description_hash: 
-        RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8
-  - message_count: 2715
-    topic_metadata:
-      name: /cbha/tube_lengths/setpoint
-      offered_qos_profiles: "- avoid_ros_namespace_conventions: false\n  deadline:
-        {nsec: 854775807, sec: 9223372036}\n  depth: 0\n  durability: 2\n  history:
-        3\n  lifespan: {nsec: 854775807, sec: 9223372036}\n  liveliness: 1\n  liveliness_lease_duration:
-        {nsec: 854775807, sec: 9223372036}\n  reliability: 1"
-      serialization_format: cdr
-      type: cbha_msgs/msg/TubeLengths
-      type_description_hash: 
-        RIHS01_939ad237dc8881ab5e4c79151044f08259896fa44ffc7e41c6bf414dfe9908e6
-  - message_count: 2715
-    topic_metadata:
-      name: /cbha/ik/status
-      offered_qos_profiles: "- avoid_ros_namespace_conventions: false\n  deadline:
-        {nsec: 854775807, sec: 9223372036}\n  depth: 0\n  durability: 2\n  history:
-        3\n  lifespan: {nsec: 854775807, sec: 9223372036}\n  liveliness: 1\n  liveliness_lease_duration:
-        {nsec: 854775807, sec: 9223372036}\n  reliability: 1"
-      serialization_format: cdr
-      type: cbha_msgs/msg/IKStatus
-      type_description_hash: 
-        RIHS01_d61e531a548c6021e41e8eabbf8681b68d346f248967bc35feff6d910154782a
-  - message_count: 272
-    topic_metadata:
-      name: /cbha/backbone_markers
-      offered_qos_profiles: "- avoid_ros_namespace_conventions: false\n  deadline:
-        {nsec: 854775807, sec: 9223372036}\n  depth: 0\n  durability: 2\n  history:
-        3\n  lifespan: {nsec: 854775807, sec: 9223372036}\n  liveliness: 1\n  liveliness_lease_duration:
-        {nsec: 854775807, sec: 9223372036}\n  reliability: 1"
-      serialization_format: cdr
-      type: visualization_msgs/msg/MarkerArray
-      type_description_hash: 
-        RIHS01_86cb8800b6fb05b5eff1abd7a56f62a5641d3ae9a1c29e78e67e704f1d067dcf
-  - message_count: 1353
+  - message_count: 1309
     topic_metadata:
       name: /cbha/setpoint
       offered_qos_profiles: "- avoid_ros_namespace_conventions: false\n  deadline:
@@ -248,4 +162,103 @@ rosbag2_bagfile_information:
       type: cbha_msgs/msg/TrajectorySetpoint
       type_description_hash: 
         RIHS01_53d23752ed5c3f592350e88336542028bc8f8aa01bfe035b1c49e8bbc8f08726
+  - message_count: 1312
+    topic_metadata:
+      name: /cbha/tube_lengths/setpoint
+      offered_qos_profiles: "- avoid_ros_namespace_conventions: false\n  deadline:
+        {nsec: 854775807, sec: 9223372036}\n  depth: 0\n  durability: 2\n  history:
+        3\n  lifespan: {nsec: 854775807, sec: 9223372036}\n  liveliness: 1\n  liveliness_lease_duration:
+        {nsec: 854775807, sec: 9223372036}\n  reliability: 1"
+      serialization_format: cdr
+      type: cbha_msgs/msg/TubeLengths
+      type_description_hash: 
+        RIHS01_939ad237dc8881ab5e4c79151044f08259896fa44ffc7e41c6bf414dfe9908e6
+  - message_count: 2624
+    topic_metadata:
+      name: /cbha/joint_states
+      offered_qos_profiles: "- avoid_ros_namespace_conventions: false\n  deadline:
+        {nsec: 854775807, sec: 9223372036}\n  depth: 0\n  durability: 2\n  history:
+        3\n  lifespan: {nsec: 854775807, sec: 9223372036}\n  liveliness: 1\n  liveliness_lease_duration:
+        {nsec: 854775807, sec: 9223372036}\n  reliability: 1"
+      serialization_format: cdr
+      type: sensor_msgs/msg/JointState
+      type_description_hash: 
+        RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
+  - message_count: 2624
+    topic_metadata:
+      name: /cbha/tube_pressures
+      offered_qos_profiles: "- avoid_ros_namespace_conventions: false\n  deadline:
+        {nsec: 854775807, sec: 9223372036}\n  depth: 0\n  durability: 2\n  history:
+        3\n  lifespan: {nsec: 854775807, sec: 9223372036}\n  liveliness: 1\n  liveliness_lease_duration:
+        {nsec: 854775807, sec: 9223372036}\n  reliability: 1"
+      serialization_format: cdr
+      type: cbha_msgs/msg/TubePressures
+      type_description_hash: 
+        RIHS01_69ab0c79ff008824731afe005f05f1e2212bd004279fe59ac501ee45cdd0a156
+  - message_count: 1312
+    topic_metadata:
+      name: /cbha/ik/status
+      offered_qos_profiles: "- avoid_ros_namespace_conventions: false\n  deadline:
+        {nsec: 854775807, sec: 9223372036}\n  depth: 0\n  durability: 2\n  history:
+        3\n  lifespan: {nsec: 854775807, sec: 9223372036}\n  liveliness: 1\n  liveliness_lease_duration:
+        {nsec: 854775807, sec: 9223372036}\n  reliability: 1"
+      serialization_format: cdr
+      type: cbha_msgs/msg/IKStatus
+      type_description_hash: 
+        RIHS01_d61e531a548c6021e41e8eabbf8681b68d346f248967bc35feff6d910154782a
+  - message_count: 2624
+    topic_metadata:
+      name: /cbha/tip_pose
+      offered_qos_profiles: "- avoid_ros_namespace_conventions: false\n  deadline:
+        {nsec: 854775807, sec: 9223372036}\n  depth: 0\n  durability: 2\n  history:
+        3\n  lifespan: {nsec: 854775807, sec: 9223372036}\n  liveliness: 1\n  liveliness_lease_duration:
+        {nsec: 854775807, sec: 9223372036}\n  reliability: 1"
+      serialization_format: cdr
+      type: cbha_msgs/msg/TipPose
+      type_description_hash: 
+        RIHS01_3893ab62d543468d51055a6c7eeb45633de6be4866ff4b8b77fa55e1338b99dd
+  - message_count: 2624
+    topic_metadata:
+      name: /cbha/tip_pose_stamped
+      offered_qos_profiles: "- avoid_ros_namespace_conventions: false\n  deadline:
+        {nsec: 854775807, sec: 9223372036}\n  depth: 0\n  durability: 2\n  history:
+        3\n  lifespan: {nsec: 854775807, sec: 9223372036}\n  liveliness: 1\n  liveliness_lease_duration:
+        {nsec: 854775807, sec: 9223372036}\n  reliability: 1"
+      serialization_format: cdr
+      type: geometry_msgs/msg/PoseStamped
+      type_description_hash: 
+        RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8
+  - message_count: 66
+    topic_metadata:
+      name: /cbha/backbone_markers
+      offered_qos_profiles: "- avoid_ros_namespace_conventions: false\n  deadline:
+        {nsec: 854775807, sec: 9223372036}\n  depth: 0\n  durability: 2\n  history:
+        3\n  lifespan: {nsec: 854775807, sec: 9223372036}\n  liveliness: 1\n  liveliness_lease_duration:
+        {nsec: 854775807, sec: 9223372036}\n  reliability: 1"
+      serialization_format: cdr
+      type: visualization_msgs/msg/MarkerArray
+      type_description_hash: 
+        RIHS01_86cb8800b6fb05b5eff1abd7a56f62a5641d3ae9a1c29e78e67e704f1d067dcf
+  - message_count: 52
+    topic_metadata:
+      name: /diagnostics
+      offered_qos_profiles: "- avoid_ros_namespace_conventions: false\n  deadline:
+        {nsec: 854775807, sec: 9223372036}\n  depth: 0\n  durability: 2\n  history:
+        3\n  lifespan: {nsec: 854775807, sec: 9223372036}\n  liveliness: 1\n  liveliness_lease_duration:
+        {nsec: 854775807, sec: 9223372036}\n  reliability: 1\n- avoid_ros_namespace_conventions:
+        false\n  deadline: {nsec: 854775807, sec: 9223372036}\n  depth: 0\n  durability:
+        2\n  history: 3\n  lifespan: {nsec: 854775807, sec: 9223372036}\n  liveliness:
+        1\n  liveliness_lease_duration: {nsec: 854775807, sec: 9223372036}\n  reliability:
+        1\n- avoid_ros_namespace_conventions: false\n  deadline: {nsec: 854775807,
+        sec: 9223372036}\n  depth: 0\n  durability: 2\n  history: 3\n  lifespan: {nsec:
+        854775807, sec: 9223372036}\n  liveliness: 1\n  liveliness_lease_duration:
+        {nsec: 854775807, sec: 9223372036}\n  reliability: 1\n- avoid_ros_namespace_conventions:
+        false\n  deadline: {nsec: 854775807, sec: 9223372036}\n  depth: 0\n  durability:
+        2\n  history: 3\n  lifespan: {nsec: 854775807, sec: 9223372036}\n  liveliness:
+        1\n  liveliness_lease_duration: {nsec: 854775807, sec: 9223372036}\n  reliability:
+        1"
+      serialization_format: cdr
+      type: diagnostic_msgs/msg/DiagnosticArray
+      type_description_hash: 
+        RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e
   version: 8
