@@ -245,10 +245,13 @@ def test_flipped_bytes_inside_a_compressed_chunk_are_reported_not_ignored(
     for i in range(start + 200, min(end, start + 600)):
         data[i] ^= 0x5A
     mcap.write_bytes(bytes(data))
+    # Without a CRC the garbage either still parses (rosbags then skips the chunk: the counts disagree with
+    # the index) or breaks rosbags' record parser on the way (which error depends on the garbage).
     expected = (
         r"read failed, the file is corrupt: ReaderError: Chunk checksum mismatch"
         if with_crc
-        else r"read \d+ of the \d+ messages the index lists .* corrupt .*cbha bag repair"
+        else r"(read \d+ of the \d+ messages the index lists .* corrupt .*cbha bag repair)"
+        r"|(read failed, the file is corrupt: \w+)"
     )
     with pytest.raises(BagError, match=expected):
         validate_bag(bag)

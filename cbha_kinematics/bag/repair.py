@@ -147,8 +147,15 @@ def decompress(compression: str, data: bytes | memoryview, size: int) -> bytes:
 
 
 def decode_errors() -> tuple[type[BaseException], ...]:
-    """Exceptions a reader raises on corrupt chunk data (for callers that turn them into BagError)."""
-    return (_zstd().ZstdError, struct.error, EOFError)
+    """Exceptions a reader raises on corrupt chunk data (for callers that turn them into BagError).
+
+    Without a chunk CRC, garbage that still decompresses reaches rosbags' record parser, which then fails
+    on whatever the garbage says: a length past the end (EOFError, struct.error), a size too large to seek
+    (OverflowError) or to allocate (MemoryError), an unknown id (KeyError, IndexError), bad text
+    (UnicodeDecodeError, a ValueError).
+    """
+    return (_zstd().ZstdError, struct.error, EOFError, OverflowError, MemoryError, KeyError, IndexError,
+            ValueError)
 
 
 @dataclass
