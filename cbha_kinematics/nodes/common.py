@@ -47,13 +47,20 @@ VISUALIZATION_QOS = QoSProfile(
     reliability=ReliabilityPolicy.BEST_EFFORT,
     durability=DurabilityPolicy.VOLATILE,
 )
-# Recorder subscriptions: reliable with a deep queue, so bursts are buffered, not dropped.
-RECORDER_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1000,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+
+
+def recorder_qos(reliable: bool = True) -> QoSProfile:
+    """Recorder subscriptions: a deep keep-last queue, so bursts are buffered, not dropped; reliable, or
+    best effort when a publisher offers only that (recorder_node re-subscribes, as rosbag2 adapts)."""
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=1000,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.VOLATILE,
+    )
+
+
+RECORDER_QOS = recorder_qos()
 # Diagnostics: the ROS convention (reliable, keep last 10).
 DIAGNOSTICS_QOS = QoSProfile(depth=10)
 

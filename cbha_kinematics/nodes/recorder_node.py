@@ -29,7 +29,7 @@ from typing import Any
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
@@ -39,6 +39,8 @@ from cbha_kinematics.bag.writer import (
     DEFAULT_MAX_CHUNK_AGE_S,
     BagWriter,
 )
+from cbha_kinematics.geometry import ManipulatorGeometry
+from cbha_kinematics.nodes.common import declare_parameters, geometry_parameter_specs, recorder_qos
 from cbha_kinematics.topics import TOPIC_TYPES
 
 NODE_NAME = "recorder_node"
@@ -52,16 +54,6 @@ def message_class(msgtype: str) -> Any:
         return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
     except (ValueError, ImportError, AttributeError) as exc:
         raise ValueError(f"cannot import message type {msgtype!r}: {exc}") from exc
-
-
-def recorder_qos(reliable: bool = True) -> QoSProfile:
-    """Deep keep-last queue so bursts are buffered, not dropped."""
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
-        depth=1000,
-        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-        durability=DurabilityPolicy.VOLATILE,
-    )
 
 
 def _rb_time(duration: Any) -> QosTime:
@@ -98,9 +90,6 @@ def run_custom_data(node: Node, params_file: str, run_name: str) -> dict[str, st
     line (``--params-file``, ``-p``) win; the ones not given come from ``params_file`` (default
     config/cbha.yaml). The recorder declares them too, so ``cbha run``'s parameter files reach it.
     """
-    from cbha_kinematics.geometry import ManipulatorGeometry
-    from cbha_kinematics.nodes.common import declare_parameters, geometry_parameter_specs
-
     path = Path(params_file) if params_file else config.default_config_path()
     from_file = config.subtree(config.load_parameters(NODE_NAME, path), "geometry")
     declared = declare_parameters(
