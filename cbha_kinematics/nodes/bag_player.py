@@ -12,7 +12,6 @@ are the recorded ones; with
 
 from __future__ import annotations
 
-import signal
 import sys
 import time
 from collections.abc import Sequence
@@ -26,6 +25,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 
 from cbha_kinematics.bag.reader import open_bag
+from cbha_kinematics.nodes.common import stop_on_signals
 from cbha_kinematics.nodes.recorder_node import message_class
 
 CLOCK_PERIOD_S = 0.01
@@ -153,19 +153,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def run(args: Any) -> int:
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-    stop = [False]
-
-    def on_signal(signum: int, _frame: Any) -> None:
-        stop[0] = True
-
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        result = replay(
-            args.bag, rate=args.rate, topics=args.topics, delay_s=args.delay, clock=args.clock, stop=stop
-        )
+        with stop_on_signals() as stop:
+            result = replay(
+                args.bag, rate=args.rate, topics=args.topics, delay_s=args.delay, clock=args.clock, stop=stop
+            )
     finally:
-        for s, h in old.items():
-            signal.signal(s, h)
         rclpy.try_shutdown()
     total = sum(result.published.values())
     print(f"replayed {total} messages in {result.duration_s:.2f} s{' (interrupted)' if stop[0] else ''}")

@@ -10,7 +10,8 @@ import math
 import os
 import signal
 import sys
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, NoReturn
 
@@ -232,6 +233,25 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None, *, fa
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)
+
+
+@contextmanager
+def stop_on_signals() -> Iterator[list[bool]]:
+    """SIGINT and SIGTERM set ``stop[0] = True`` instead of interrupting, for a loop that must finish its
+    work first (recorder_node drains and closes its bag, bag_player stops between messages); the previous
+    handlers are back on exit. Pair with ``rclpy.init(signal_handler_options=SignalHandlerOptions.NO)``.
+    """
+    stop = [False]
+
+    def on_signal(_signum: int, _frame: Any) -> None:
+        stop[0] = True
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
 
 
 def make_fast_executor(context: Any = None) -> rclpy.executors.Executor:

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import importlib
 import json
-import signal
 import sys
 import time
 from pathlib import Path
@@ -40,7 +39,12 @@ from cbha_kinematics.bag.writer import (
     BagWriter,
 )
 from cbha_kinematics.geometry import ManipulatorGeometry
-from cbha_kinematics.nodes.common import declare_parameters, geometry_parameter_specs, recorder_qos
+from cbha_kinematics.nodes.common import (
+    declare_parameters,
+    geometry_parameter_specs,
+    recorder_qos,
+    stop_on_signals,
+)
 from cbha_kinematics.topics import TOPIC_TYPES
 
 NODE_NAME = "recorder_node"
@@ -222,34 +226,28 @@ def spin_until_stopped(
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``recorder_node``; exits 0 after a clean close on SIGINT/SIGTERM."""
     rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
-    stop = [False]
-
-    def on_signal(signum: int, _frame: Any) -> None:
-        stop[0] = True
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    node = None
-    try:
-        node = RecorderNode()
-        spin_until_stopped(node, stop)
-        counts = node.finish()
-        total = sum(counts.values())
-        lines = "\n".join(f"  {t}: {n}" for t, n in counts.items())
-        node.get_logger().info(f"bag {node.bag_path} closed: {total} messages\n{lines}")
-        print(f"recorded {total} messages to {node.bag_path}", flush=True)
-        for topic, n in counts.items():
-            print(f"  {topic}: {n}", flush=True)
-        return 0
-    except (ValueError, FileExistsError, FileNotFoundError) as exc:
-        print(f"recorder_node: error: {exc}", file=sys.stderr, flush=True)
-        return 2
-    finally:
-        if node is not None:
-            if node.writer.is_open:
-                node.writer.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
+    with stop_on_signals() as stop:
+        node = None
+        try:
+            node = RecorderNode()
+            spin_until_stopped(node, stop)
+            counts = node.finish()
+            total = sum(counts.values())
+            lines = "\n".join(f"  {t}: {n}" for t, n in counts.items())
+            node.get_logger().info(f"bag {node.bag_path} closed: {total} messages\n{lines}")
+            print(f"recorded {total} messages to {node.bag_path}", flush=True)
+            for topic, n in counts.items():
+                print(f"  {topic}: {n}", flush=True)
+            return 0
+        except (ValueError, FileExistsError, FileNotFoundError) as exc:
+            print(f"recorder_node: error: {exc}", file=sys.stderr, flush=True)
+            return 2
+        finally:
+            if node is not None:
+                if node.writer.is_open:
+                    node.writer.close()
+                node.destroy_node()
+            rclpy.try_shutdown()
 
 
 if __name__ == "__main__":
