@@ -252,12 +252,9 @@ class ResolvedRateIK:
         self._hi = tuple(x - m for x in hi)
         self._range_lo, self._range = lo, tuple(h - low for low, h in zip(lo, hi, strict=True))
         self._home = tuple(geometry.home_lengths().tolist())
-        self._rows = (2, 3, 4) if self.config.task == "position" else (0, 1, 2, 3, 4)
         self._prev_grad: list[float] | None = None
-        self._last_det = 0.0
         self._position_task = self.config.task == "position"
         self._kn = self.config.nullspace_gain if self._position_task else 0.0
-        self._all = list(range(n))
         self._irange = tuple(1.0 / r for r in self._range)
         self._wbinv = tuple(1.0 / x for x in self._w)
         self._no_flags = np.zeros(n, dtype=bool)
@@ -356,7 +353,6 @@ class ResolvedRateIK:
         clamped = any(not lo_i <= li + r * scale * dt <= hi_i
                       for li, r, lo_i, hi_i in zip(l, rates, self._lo, self._hi))  # noqa: B905  # fmt: skip
         if clamped:
-            self._last_det = det
             rates, scale = self._active_set(J, winv, self._zeros, v, l, rates, dt)
         cond = math.sqrt(lmax_e / lmin_e) if lmin_e > 0.0 else math.inf
         manip = math.sqrt(det) if det > 0.0 else 0.0
@@ -456,7 +452,6 @@ class ResolvedRateIK:
         manip = math.sqrt(det) if det > 0.0 else 0.0
         err = [e0, e1, ex, ey, ez]
         if clamped:
-            self._last_det = det
             v = [v0, v1, v2]
             if scale < 1.0:
                 rates = [r / scale for r in rates]
@@ -550,7 +545,7 @@ class ResolvedRateIK:
             r = list(v)
             for row, Jrow in enumerate(Jr):
                 r[row] -= sum(Jrow[i] * (rates[i] - l0[i]) for i in range(n) if i not in free)
-            y = self._solve(Jr, winv, free, r)[0]
+            y = self._solve(Jr, winv, free, r)
             for i in free:
                 rates[i] = l0[i] + winv[i] * sum(Jrow[i] * yr for Jrow, yr in zip(Jr, y, strict=True))
         peak = max(abs(x) for x in rates)
@@ -559,7 +554,7 @@ class ResolvedRateIK:
 
     # ------------------------------------------------------------------------------------------------
     def _solve(self, Jr: list[list[float]], winv: list[float], free: list[int], r: list[float]):
-        """y = (J_f W⁻¹ J_fᵀ + λ²I)⁻¹ r over the free tubes; also λ_max, λ_min of J_f W⁻¹ J_fᵀ and λ²."""
+        """y = (J_f W⁻¹ J_fᵀ + λ²I)⁻¹ r over the free tubes, λ² from its smallest eigenvalue."""
         cfg = self.config
         if len(Jr) == 3:
             J0, J1, J2 = Jr
@@ -574,24 +569,21 @@ class ResolvedRateIK:
                 d += wx1 * x1
                 e += wx1 * x2
                 f += w * x2 * x2
-            lmax, lmin, self._last_det = _eig_sym3(a, b, c, d, e, f)
+            lmin = _eig_sym3(a, b, c, d, e, f)[1]
             lam2 = _damping(lmin, cfg.singular_value_threshold, cfg.damping_max)
             if lam2 == 0.0 and lmin <= 1e-300:
                 lam2 = 1e-18
-            y = _solve_sym3(a + lam2, b, c, d + lam2, e, f + lam2, r[0], r[1], r[2])
-            return y, lmax, lmin, lam2
+            return _solve_sym3(a + lam2, b, c, d + lam2, e, f + lam2, r[0], r[1], r[2])
         Jf = np.array(Jr)
         Wf = np.array(winv)
         if len(free) != self._n:
             Jf, Wf = Jf[:, free], Wf[free]
         A = (Jf * Wf) @ Jf.T
-        ev = np.linalg.eigvalsh(A)
-        lmax, lmin = float(ev[-1]), float(ev[0])
-        self._last_det = float(np.prod(ev))
+        lmin = float(np.linalg.eigvalsh(A)[0])
         lam2 = _damping(lmin, cfg.singular_value_threshold, cfg.damping_max)
         if lam2 == 0.0 and lmin <= 1e-300:
             lam2 = 1e-18
-        return _cholesky_solve(A.tolist(), lam2, r), lmax, lmin, lam2
+        return _cholesky_solve(A.tolist(), lam2, r)
 
 
 # ----------------------------------------------------------------------------------------------------
