@@ -1,7 +1,8 @@
 """fk_node: measured tube lengths -> tip pose (TipPose + PoseStamped) and backbone markers.
 
 Thin node: every formula is in the core (``geometry.validate_lengths``, ``kinematics.tip_transform``,
-``kinematics.tip_pose``, ``kinematics.backbone_points``, ``kinematics.tube_points``). The pose is published
+``kinematics.tilt_from_z_axis`` (chi = tip_pose from that one frame), ``kinematics.backbone_points``,
+``kinematics.tube_points``). The pose is published
 for every valid input, with the input's header stamp, so latency is measurable end to end; markers are
 published from a timer at ``marker_rate_hz`` (newest valid input only), so visualisation never loads the
 hot path.
@@ -24,7 +25,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from cbha_kinematics import topics
 from cbha_kinematics.geometry import validate_lengths
-from cbha_kinematics.kinematics import backbone_points, tip_pose, tip_transform, tube_points
+from cbha_kinematics.kinematics import backbone_points, tilt_from_z_axis, tip_transform, tube_points
 from cbha_kinematics.nodes.common import (
     DIAGNOSTICS_QOS,
     STREAM_QOS,
@@ -122,8 +123,9 @@ class FkNode(Node):
             return
         try:
             transform = tip_transform(lengths, self.geometry)
-            pose = tip_pose(lengths, self.geometry)
-            if not (np.all(np.isfinite(transform)) and np.all(np.isfinite(pose))):
+            # chi of eq. 4 from the same frame (tilt of its z axis, position): one FK chain per message.
+            tilt = tilt_from_z_axis(transform[:3, 2])
+            if not (np.all(np.isfinite(transform)) and np.all(np.isfinite(tilt))):
                 raise FloatingPointError("forward kinematics returned a non-finite pose")
         except (ValueError, FloatingPointError, ArithmeticError, np.linalg.LinAlgError) as exc:
             text = self._reject("fk_error", f"FK failed for lengths {np.round(lengths, 6).tolist()}: {exc}")
@@ -134,9 +136,9 @@ class FkNode(Node):
         tip = self._tip
         tip.header.stamp = msg.header.stamp
         tip.header.frame_id = frame
-        tip.theta_x = float(pose[0])
-        tip.theta_y = float(pose[1])
-        tip.position.x, tip.position.y, tip.position.z = (float(v) for v in pose[2:5])
+        tip.theta_x = float(tilt[0])
+        tip.theta_y = float(tilt[1])
+        tip.position.x, tip.position.y, tip.position.z = (float(v) for v in transform[:3, 3])
         tip.z_axis.x, tip.z_axis.y, tip.z_axis.z = (float(v) for v in transform[:3, 2])
         self.pose_pub.publish(tip)  # first: the 5-DOF pose is the latency-critical output
 
