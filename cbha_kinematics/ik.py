@@ -207,12 +207,20 @@ def _cholesky_solve(A: list[list[float]], lam2: float, r: Sequence[float]) -> li
 
 
 def _damping(smin2: float, eps: float, lam_max: float) -> float:
-    """λ² of the damped least squares from σ_min² (Maciejewski & Klein 1988 / Nakamura 1986)."""
+    """λ² of the damped least squares from σ_min² (Maciejewski & Klein 1988 / Nakamura 1986).
+
+    A singular matrix (σ_min² ≤ 1e-300) that gets no damping (damping_max = 0) gets λ² = 1e-18, so the
+    solve stays finite.
+    """
     smin = math.sqrt(smin2) if smin2 > 0.0 else 0.0
     if smin >= eps:
-        return 0.0
-    x = smin / eps
-    return (1.0 - x * x) * lam_max * lam_max
+        lam2 = 0.0
+    else:
+        x = smin / eps
+        lam2 = (1.0 - x * x) * lam_max * lam_max
+    if lam2 == 0.0 and smin2 <= 1e-300:
+        return 1e-18
+    return lam2
 
 
 def _as_list(x: Any, size: int, name: str, allow_nan: tuple[int, ...] = ()) -> list[float]:
@@ -342,8 +350,6 @@ class ResolvedRateIK:
         lam2 = 0.0
         if lmin_e < self._eps2:
             lam2 = _damping(lmin_e, cfg.singular_value_threshold, cfg.damping_max)
-            if lam2 == 0.0 and lmin_e <= 1e-300:
-                lam2 = 1e-18
         if lam2 > 0.0:
             A = A + lam2 * self._eye5
         rates = (WJt @ np.linalg.solve(A, v)).tolist()
@@ -421,8 +427,6 @@ class ResolvedRateIK:
             lam2 = 0.0
         else:
             lam2 = _damping(lmin_e, cfg.singular_value_threshold, cfg.damping_max)
-            if lam2 == 0.0 and lmin_e <= 1e-300:
-                lam2 = 1e-18
         y0, y1, y2 = _solve_sym3(a + lam2, b, c, d + lam2, e, f + lam2, v0, v1, v2)
         # rates, peak rate, next lengths and the limit check in one pass (assuming no rate scaling)
         rates = []
@@ -571,8 +575,6 @@ class ResolvedRateIK:
                 f += w * x2 * x2
             lmin = _eig_sym3(a, b, c, d, e, f)[1]
             lam2 = _damping(lmin, cfg.singular_value_threshold, cfg.damping_max)
-            if lam2 == 0.0 and lmin <= 1e-300:
-                lam2 = 1e-18
             return _solve_sym3(a + lam2, b, c, d + lam2, e, f + lam2, r[0], r[1], r[2])
         Jf = np.array(Jr)
         Wf = np.array(winv)
@@ -581,8 +583,6 @@ class ResolvedRateIK:
         A = (Jf * Wf) @ Jf.T
         lmin = float(np.linalg.eigvalsh(A)[0])
         lam2 = _damping(lmin, cfg.singular_value_threshold, cfg.damping_max)
-        if lam2 == 0.0 and lmin <= 1e-300:
-            lam2 = 1e-18
         return _cholesky_solve(A.tolist(), lam2, r)
 
 
