@@ -656,8 +656,7 @@ def _seeds(target: Sequence[float], geometry: ManipulatorGeometry) -> list[list[
     """Deterministic restart configurations: both segments bent toward / away from the target azimuth."""
     psi = math.atan2(target[1], target[0])
     c, s = math.cos(psi), math.sin(psi)
-    mid = 0.5 * (np.array(geometry.tube_length_min_m) + np.array(geometry.tube_length_max_m))
-    s_mid = float(mid.mean())
+    s_mid = float(geometry.home_lengths().mean())
     seeds = []
     for b1, b2 in ((0.3, 0.3), (0.6, 0.6), (0.6, -0.3), (-0.3, 0.6), (0.15, 0.15), (0.7, 0.0)):
         arc = []
