@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -139,27 +139,11 @@ class ManipulatorGeometry:
     @classmethod
     def from_parameters(cls, params: Mapping[str, Any]) -> ManipulatorGeometry:
         """From the ``geometry.*`` parameters with the prefix removed (config.subtree(p, 'geometry'))."""
-        known = {
-            "segment_count",
-            "tube_circle_radius_m",
-            "tube_length_min_m",
-            "tube_length_max_m",
-            "mount_pitch_rad",
-            "torsion_free",
-            "mount_offset_m",
-        }
+        known = {f.name for f in fields(cls) if f.init}
         unknown = sorted(set(params) - known)
         if unknown:
             raise ValueError(f"unknown geometry parameter(s): {', '.join(unknown)} (known: {sorted(known)})")
-        kwargs: dict[str, Any] = {}
-        for key in known & set(params):
-            value = params[key]
-            if isinstance(value, list):
-                value = tuple(value)
-            kwargs[key] = value
-        if "segment_count" in kwargs and "tube_circle_radius_m" not in kwargs:
-            kwargs["tube_circle_radius_m"] = 0.0309
-        return cls(**kwargs)
+        return cls(**{key: tuple(v) if isinstance(v, list) else v for key, v in params.items()})
 
     @classmethod
     def default(cls, *paths: str) -> ManipulatorGeometry:
@@ -169,16 +153,11 @@ class ManipulatorGeometry:
         return cls.from_parameters(subtree(load_parameters("ik_node", *paths), "geometry"))
 
     def replace(self, **changes: Any) -> ManipulatorGeometry:
-        """A copy with some fields changed (dataclasses.replace for this class)."""
-        kwargs = {
-            "segment_count": self.segment_count,
-            "tube_circle_radius_m": self.tube_circle_radius_m,
-            "tube_length_min_m": self.tube_length_min_m,
-            "tube_length_max_m": self.tube_length_max_m,
-            "mount_pitch_rad": self.mount_pitch_rad,
-            "torsion_free": self.torsion_free,
-            "mount_offset_m": self.mount_offset_m,
-        }
+        """A copy with some fields changed (dataclasses.replace for this class).
+
+        A new ``segment_count`` without new radii or limits keeps their first value for every segment / tube.
+        """
+        kwargs = {f.name: getattr(self, f.name) for f in fields(self) if f.init}
         if "segment_count" in changes and "tube_circle_radius_m" not in changes:
             kwargs["tube_circle_radius_m"] = self.tube_circle_radius_m[0]
         if "segment_count" in changes:
