@@ -46,11 +46,21 @@ _SERIES_Q = 1e-4  # below (ρ/az)² = 1e-4 the tilt-map series are used
 # ----------------------------------------------------------------------------------------------------
 # scalar helpers (series-safe)
 # ----------------------------------------------------------------------------------------------------
+def _sinc_series(t):
+    """Taylor series of A = sin θ/θ and B = (1 − cos θ)/θ² in t = θ² < _SERIES_T (floats or arrays)."""
+    return (1.0 + t * (-1 / 6 + t * (1 / 120 + t * (-1 / 5040 + t * (1 / 362880 - t / 39916800)))),
+            0.5 + t * (-1 / 24 + t * (1 / 720 + t * (-1 / 40320 + t * (1 / 3628800 - t / 479001600)))))
+
+
+def _tilt_series(q):
+    """Taylor series of atan(√q)/√q in q < _SERIES_Q (floats or arrays): g = φ/ρ = this / az."""
+    return 1.0 + q * (-1 / 3 + q * (1 / 5 + q * (-1 / 7 + q * (1 / 9))))
+
+
 def sinc_terms(t: float) -> tuple[float, float, float, float]:
     """For t = θ²: A = sin θ/θ, B = (1 − cos θ)/θ² and their derivatives dA/dt, dB/dt (series near 0)."""
     if t < _SERIES_T:
-        A = 1.0 + t * (-1 / 6 + t * (1 / 120 + t * (-1 / 5040 + t * (1 / 362880 - t / 39916800))))
-        B = 0.5 + t * (-1 / 24 + t * (1 / 720 + t * (-1 / 40320 + t * (1 / 3628800 - t / 479001600))))
+        A, B = _sinc_series(t)
         dA = -1 / 6 + t * (1 / 60 + t * (-1 / 1680 + t * (1 / 90720 - t / 7983360)))
         dB = -1 / 24 + t * (1 / 360 + t * (-1 / 13440 + t * (1 / 907200 - t / 95800320)))
         return A, B, dA, dB
@@ -67,7 +77,7 @@ def _tilt_terms(ax: float, ay: float, az: float) -> tuple[float, float, float]:
     n2 = rho2 + az * az
     if az > 0.0 and rho2 < _SERIES_Q * az * az:
         q = rho2 / (az * az)
-        g = (1.0 + q * (-1 / 3 + q * (1 / 5 + q * (-1 / 7 + q * (1 / 9))))) / az
+        g = _tilt_series(q) / az
         h = (-2 / 3 + q * (4 / 5 + q * (-6 / 7 + q * (8 / 9 - q * (10 / 11))))) / (az * az * az)
         return g, h, 1.0 / n2
     rho = math.sqrt(rho2)
@@ -81,8 +91,7 @@ def _tilt_gain(ax: float, ay: float, az: float) -> float:
     """g = φ/ρ of the tilt map only (see ``_tilt_terms``)."""
     rho2 = ax * ax + ay * ay
     if az > 0.0 and rho2 < _SERIES_Q * az * az:
-        q = rho2 / (az * az)
-        return (1.0 + q * (-1 / 3 + q * (1 / 5 + q * (-1 / 7 + q * (1 / 9))))) / az
+        return _tilt_series(rho2 / (az * az)) / az
     rho = math.sqrt(rho2)
     return math.atan2(rho, az) / rho
 
@@ -90,15 +99,15 @@ def _tilt_gain(ax: float, ay: float, az: float) -> float:
 def tilt_from_z_axis(a: Any) -> np.ndarray:
     """Tilt vector (θx, θy) of a unit z axis a (the χ angles of eq. 4 as defined in this module)."""
     ax, ay, az = (float(v) for v in a)
-    g, _, _ = _tilt_terms(ax, ay, az)
+    g = _tilt_gain(ax, ay, az)
     return np.array([g * ax, g * ay])
 
 
 def z_axis_from_tilt(tilt: Any) -> np.ndarray:
     """Inverse of ``tilt_from_z_axis``: the unit z axis with tilt vector (θx, θy)."""
     tx, ty = (float(v) for v in tilt)
-    A, B, _, _ = sinc_terms(tx * tx + ty * ty)
     t = tx * tx + ty * ty
+    A, B, _, _ = sinc_terms(t)
     return np.array([A * tx, A * ty, 1.0 - B * t])
 
 
@@ -504,13 +513,8 @@ def tip_pose(lengths: Any, geometry: ManipulatorGeometry, *, check_limits: bool 
     """Eq. 4: χ = [θx, θy, x, y, z] (rad, rad, m, m, m); tilt as defined in the module docstring."""
     cg = compiled(geometry)
     (px, py, pz), (ax, ay, az), _, _ = _chain(cg, _as_floats(lengths, geometry, check_limits), False)
-    g, _, _ = _tilt_terms(ax, ay, az)
+    g = _tilt_gain(ax, ay, az)
     return np.array([g * ax, g * ay, px, py, pz])
-
-
-def tip_position(lengths: Any, geometry: ManipulatorGeometry) -> np.ndarray:
-    """Tip position (3,) [m] in the world frame."""
-    return tip_pose(lengths, geometry)[2:]
 
 
 def pose_and_jacobian(
@@ -592,11 +596,7 @@ def _sinc_ab_vec(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         half = np.sin(0.5 * th)
         B = 2.0 * half * half / t
     if small.any():
-        ts = t[small]
-        A[small] = 1.0 + ts * (-1 / 6 + ts * (1 / 120 + ts * (-1 / 5040 + ts * (1 / 362880 - ts / 39916800))))
-        B[small] = 0.5 + ts * (
-            -1 / 24 + ts * (1 / 720 + ts * (-1 / 40320 + ts * (1 / 3628800 - ts / 479001600)))
-        )
+        A[small], B[small] = _sinc_series(t[small])
     return A, B
 
 
@@ -648,8 +648,7 @@ def _batch_chunk(L: np.ndarray, cg: _Compiled) -> np.ndarray:
         g = np.arctan2(rho, Az) / rho
     small = (Az > 0.0) & (rho2 < _SERIES_Q * Az * Az)
     if small.any():
-        q = rho2[small] / (Az[small] * Az[small])
-        g[small] = (1.0 + q * (-1 / 3 + q * (1 / 5 + q * (-1 / 7 + q * (1 / 9))))) / Az[small]
+        g[small] = _tilt_series(rho2[small] / (Az[small] * Az[small])) / Az[small]
     out = np.empty((N, 5))
     out[:, 0] = g * Ax
     out[:, 1] = g * Ay
@@ -668,8 +667,3 @@ def batch_tip_pose(
     if L.shape[0] <= chunk:
         return _batch_chunk(L, cg)
     return np.concatenate([_batch_chunk(L[i : i + chunk], cg) for i in range(0, L.shape[0], chunk)])
-
-
-def batch_tip_position(lengths_2d: Any, geometry: ManipulatorGeometry) -> np.ndarray:
-    """(N, 3) tip positions [m]."""
-    return batch_tip_pose(lengths_2d, geometry)[:, 2:]
