@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
+from helpers.ros_env import child_env, spawn
 
 from cbha_kinematics.bag.reader import bag_info, iter_messages
 from cbha_kinematics.bag.repair import BagError, repair_bag
@@ -86,20 +87,12 @@ PUBLISHER = textwrap.dedent(
 )
 
 
-def _env(domain: int) -> dict[str, str]:
-    import os
-
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    env["PYTHONUNBUFFERED"] = "1"
-    return env
-
-
 def _publish(tmp: Path, domain: int, duration_s: float, wait_for: list[str]) -> subprocess.Popen:
     script = tmp / "publisher.py"
     script.write_text(PUBLISHER)
     return subprocess.Popen(
         [sys.executable, str(script), str(duration_s), ",".join(wait_for)],
-        env=_env(domain),
+        env=child_env(domain),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -117,12 +110,7 @@ def _published(proc: subprocess.Popen, hashes: dict[str, str] | None = None) -> 
 
 
 def _recorder(bag: Path, domain: int, log: Path, *extra: str) -> subprocess.Popen:
-    return subprocess.Popen(
-        ["recorder_node", "--ros-args", "-p", f"bag_path:={bag}", *extra],
-        env=_env(domain),
-        stdout=log.open("w"),
-        stderr=subprocess.STDOUT,
-    )
+    return spawn(["recorder_node", "--ros-args", "-p", f"bag_path:={bag}", *extra], domain, log)
 
 
 def _sequence(bag: Path, topic: str) -> list[int]:
@@ -176,12 +164,7 @@ def test_cbha_record_with_topics_stops_on_sigterm(tmp_path: Path) -> None:
     bag = tmp_path / "two"
     topics = ["/cbha/setpoint", "/cbha/tube_lengths/measured"]
     log = tmp_path / "record.log"
-    rec = subprocess.Popen(
-        ["cbha", "record", str(bag), "--topics", *topics, "--compression", "none"],
-        env=_env(64),
-        stdout=log.open("w"),
-        stderr=subprocess.STDOUT,
-    )
+    rec = spawn(["cbha", "record", str(bag), "--topics", *topics, "--compression", "none"], 64, log)
     published = _published(_publish(tmp_path, 64, 1.5, topics))
     rec.send_signal(signal.SIGTERM)
     assert rec.wait(20) == 0, log.read_text()
@@ -240,7 +223,7 @@ def test_replay_republishes_every_message_in_order(tmp_path: Path) -> None:
     # waits for subscribers and then lets discovery settle.
     play = subprocess.run(
         ["cbha", "replay", str(src), "--wait-for-subscribers", "20", "--delay", "1.0"],
-        env=_env(66),
+        env=child_env(66),
         capture_output=True,
         text=True,
         timeout=60,

@@ -24,9 +24,9 @@ def child_env(domain_id: int, **extra: str) -> dict[str, str]:
 
 
 def spawn(cmd: list[str], domain_id: int, log_path: Path, **extra: str) -> subprocess.Popen:
-    """Start a child process whose stdout+stderr go to ``log_path``."""
-    log = open(log_path, "wb")  # noqa: SIM115 - closed with the process by the caller's stop()
-    return subprocess.Popen(cmd, env=child_env(domain_id, **extra), stdout=log, stderr=subprocess.STDOUT)
+    """Start a child process whose stdout+stderr go to ``log_path`` (the child holds its own descriptor)."""
+    with open(log_path, "wb") as log:
+        return subprocess.Popen(cmd, env=child_env(domain_id, **extra), stdout=log, stderr=subprocess.STDOUT)
 
 
 def stop(proc: subprocess.Popen, timeout_s: float = 5.0) -> int:
