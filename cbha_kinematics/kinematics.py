@@ -170,15 +170,22 @@ def segment_transform(theta_x: float, theta_y: float, s: float, *, torsion_free:
     return H
 
 
+def _bend(u, v, s, t, A, B):
+    """Torsion-free R (row-major 9-tuple) and p of eq. 2 (module docstring) from A, B: floats or arrays."""
+    Bu, Bv, Au, Av = B * u, B * v, A * u, A * v
+    R = (1.0 - Bu * u, -Bu * v, Au, -Bu * v, 1.0 - Bv * v, Av, -Au, -Av, 1.0 - B * t)
+    return R, (s * Bu, s * Bv, s * A)
+
+
 def _segment_rp(
     u: float, v: float, s: float, torsion_free: bool
 ) -> tuple[tuple[float, ...], tuple[float, ...]]:
     t = u * u + v * v
     A, B, _, _ = sinc_terms(t)
-    R = (1.0 - B * u * u, -B * u * v, A * u, -B * u * v, 1.0 - B * v * v, A * v, -A * u, -A * v, 1.0 - B * t)
+    R, p = _bend(u, v, s, t, A, B)
     if not torsion_free:
         R = _post_rz(R, *_cos_sin_beta(u, v, t))
-    return R, (s * B * u, s * B * v, s * A)
+    return R, p
 
 
 def _cos_sin_beta(u: float, v: float, t: float) -> tuple[float, float]:
@@ -249,8 +256,7 @@ def _segment_with_derivs(u: float, v: float, s: float, torsion_free: bool):
     t = u * u + v * v
     A, B, dA, dB = sinc_terms(t)
     uu, vv, uv = u * u, v * v, u * v
-    Bu, Bv, Au, Av = B * u, B * v, A * u, A * v
-    R = (1.0 - Bu * u, -Bu * v, Au, -Bu * v, 1.0 - Bv * v, Av, -Au, -Av, 1.0 - B * t)
+    R, p = _bend(u, v, s, t, A, B)
     # d/du and d/dv with dA/du = 2u·A', dB/du = 2u·B'
     e = 2.0 * dB
     f = 2.0 * dA
@@ -260,10 +266,9 @@ def _segment_with_derivs(u: float, v: float, s: float, torsion_free: bool):
           -2.0 * u * (dB * t + B))  # fmt: skip
     Rv = (-e * v * uu, r12v, f * uv, r12v, -2.0 * v * (dB * vv + B), f * vv + A, -f * uv, -(f * vv + A),
           -2.0 * v * (dB * t + B))  # fmt: skip
-    p = (s * Bu, s * Bv, s * A)
     pu = (s * (e * uu + B), s * e * uv, s * f * u)
     pv = (s * e * uv, s * (e * vv + B), s * f * v)
-    ps = (Bu, Bv, A)
+    ps = (B * u, B * v, A)
     if not torsion_free:
         c, sn = _cos_sin_beta(u, v, t)
         Rt = _post_rz(R, c, sn)
@@ -616,32 +621,27 @@ def _batch_chunk(L: np.ndarray, cg: _Compiled) -> np.ndarray:
         s = (l1 + l2 + l3) * (1.0 / 3.0)
         t = u * u + v * v
         A, B = _sinc_ab_vec(t)
-        Bu, Bv, Au, Av = B * u, B * v, A * u, A * v
-        if first:  # P = p_n, A = third column of R_n
-            Px, Py, Pz = s * Bu, s * Bv, s * A
-            Ax, Ay, Az = Au, Av, 1.0 - B * t
+        if first:  # P = p_n, A = third column of R_n (as _bend)
+            Px, Py, Pz = s * (B * u), s * (B * v), s * A
+            Ax, Ay, Az = A * u, A * v, 1.0 - B * t
             first = False
             continue  # the last segment's own frame (and printed twist) does not move the tip
-        R = [1.0 - Bu * u, -Bu * v, Au, -Bu * v, 1.0 - Bv * v, Av, -Au, -Av, 1.0 - B * t]
+        R, p = _bend(u, v, s, t, A, B)
         if not cg.torsion_free:
             th = np.sqrt(t)
             with np.errstate(divide="ignore", invalid="ignore"):
                 c = np.where(t > 0.0, u / th, 1.0)
                 sn = np.where(t > 0.0, v / th, 0.0)
-            R = [R[0] * c + R[1] * sn, -R[0] * sn + R[1] * c, R[2],
-                 R[3] * c + R[4] * sn, -R[3] * sn + R[4] * c, R[5],
-                 R[6] * c + R[7] * sn, -R[6] * sn + R[7] * c, R[8]]  # fmt: skip
-        Px, Py, Pz = (s * Bu + R[0] * Px + R[1] * Py + R[2] * Pz, s * Bv + R[3] * Px + R[4] * Py + R[5] * Pz,
-                      s * A + R[6] * Px + R[7] * Py + R[8] * Pz)  # fmt: skip
-        Ax, Ay, Az = (R[0] * Ax + R[1] * Ay + R[2] * Az, R[3] * Ax + R[4] * Ay + R[5] * Az,
-                      R[6] * Ax + R[7] * Ay + R[8] * Az)  # fmt: skip
+            R = _post_rz(R, c, sn)
+        Px, Py, Pz = (p[0] + R[0] * Px + R[1] * Py + R[2] * Pz, p[1] + R[3] * Px + R[4] * Py + R[5] * Pz,
+                      p[2] + R[6] * Px + R[7] * Py + R[8] * Pz)  # fmt: skip
+        Ax, Ay, Az = _mv(R, Ax, Ay, Az)
     M = cg.mount
     if M is not None:
         o = cg.offset
-        Px, Py, Pz = (M[0] * Px + M[1] * Py + M[2] * Pz + o[0], M[3] * Px + M[4] * Py + M[5] * Pz + o[1],
-                      M[6] * Px + M[7] * Py + M[8] * Pz + o[2])  # fmt: skip
-        Ax, Ay, Az = (M[0] * Ax + M[1] * Ay + M[2] * Az, M[3] * Ax + M[4] * Ay + M[5] * Az,
-                      M[6] * Ax + M[7] * Ay + M[8] * Az)  # fmt: skip
+        Px, Py, Pz = _mv(M, Px, Py, Pz)
+        Px, Py, Pz = Px + o[0], Py + o[1], Pz + o[2]
+        Ax, Ay, Az = _mv(M, Ax, Ay, Az)
     rho2 = Ax * Ax + Ay * Ay
     rho = np.sqrt(rho2)
     with np.errstate(divide="ignore", invalid="ignore"):
