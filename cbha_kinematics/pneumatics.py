@@ -115,8 +115,8 @@ class PneumaticsConfig:
         if unknown:
             raise ValueError(f"unknown pneumatics parameter(s): {', '.join(unknown)}")
         values = {**params, **overrides}
-        kinds = {f.name: type(getattr(cls(), f.name)) for f in fields(cls)}
-        converted = {k: (int(v) if kinds[k] is int else float(v)) for k, v in values.items()}
+        ints = {name for name, value in vars(cls()).items() if type(value) is int}  # one default instance
+        converted = {k: (int(v) if k in ints else float(v)) for k, v in values.items()}
         return cls(**converted).validated()
 
     def validated(self) -> PneumaticsConfig:
