@@ -400,7 +400,8 @@ class PneumaticDriver:
         array = np.asarray(values, dtype=float)
         n = self.config.tube_count
         if array.shape != (n,):
-            raise ValueError(f"{what}: expected {n} values, got {array.size}")
+            got = array.size if array.ndim == 1 else f"shape {array.shape}"
+            raise ValueError(f"{what}: expected {n} values, got {got}")
         bad = np.flatnonzero(~np.isfinite(array))
         if bad.size:
             raise ValueError(f"{what}: non-finite value at index {int(bad[0])} ({array[bad[0]]})")
