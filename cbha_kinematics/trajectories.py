@@ -42,31 +42,25 @@ def _vec(value: Any, size: int, name: str) -> np.ndarray:
     return arr
 
 
-def _positive(value: Any, name: str) -> float:
+def _number(value: Any, name: str) -> float:
     try:
-        x = float(value)
+        return float(value)
     except (TypeError, ValueError):
         raise ValueError(f"{name}: expected a number, got {value!r}") from None
+
+
+def _positive(value: Any, name: str) -> float:
+    x = _number(value, name)
     if not math.isfinite(x) or x <= 0.0:
         raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
     return x
 
 
 def _finite(value: Any, name: str) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected a number, got {value!r}") from None
+    x = _number(value, name)
     if not math.isfinite(x):
         raise ValueError(f"{name} must be finite, got {value!r}")
     return x
-
-
-def _time(t_s: float) -> float:
-    t = float(t_s)
-    if not math.isfinite(t):
-        raise ValueError(f"t_s must be finite, got {t_s!r}")
-    return t
 
 
 class Trajectory:
@@ -117,7 +111,7 @@ class CircleTrajectory(Trajectory):
 
     def sample(self, t_s: float) -> TrajectorySample:
         w = 2.0 * math.pi / self.period_s
-        a = w * _time(t_s) + self.phase_rad
+        a = w * _finite(t_s, "t_s") + self.phase_rad
         c, s = math.cos(a), math.sin(a)
         cx, cy, cz = self.center_m
         R = self.radius_m
@@ -177,7 +171,7 @@ class WaypointTrajectory(Trajectory):
         self.params = {"waypoints": np.column_stack([t, p]).ravel().tolist()}
 
     def sample(self, t_s: float) -> TrajectorySample:
-        t = _time(t_s)
+        t = _finite(t_s, "t_s")
         T = self._t
         i = int(np.searchsorted(T, t, side="right")) - 1
         i = min(max(i, 0), T.size - 2)
@@ -226,7 +220,7 @@ class FigureEightTrajectory(Trajectory):
 
     def sample(self, t_s: float) -> TrajectorySample:
         w = 2.0 * math.pi / self.period_s
-        a = w * _time(t_s)
+        a = w * _finite(t_s, "t_s")
         cx, cy, cz = self.center_m
         A = self.amplitude_m
         return TrajectorySample(
@@ -253,7 +247,7 @@ class HoldTrajectory(Trajectory):
         self.params = {"position_m": list(self.position_m), "duration_s": self.duration_s}
 
     def sample(self, t_s: float) -> TrajectorySample:
-        _time(t_s)
+        _finite(t_s, "t_s")
         return TrajectorySample(np.array(self.position_m), np.zeros(3))
 
 
