@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
@@ -72,7 +72,7 @@ class LoopSettings:
     @classmethod
     def from_parameters(cls, params: Mapping[str, Any]) -> LoopSettings:
         """From node parameters (unknown keys ignored: the node holds other parameters too)."""
-        names = {f.name: f.type for f in fields(cls)}
+        names = {f.name for f in fields(cls)}
         kwargs = {k: (str(v) if k == "feedback" else float(v)) for k, v in params.items() if k in names}
         return cls(**kwargs).validated()
 
@@ -268,8 +268,3 @@ class IKLoop:
         if code != IKStatusCode.STALE_SETPOINT and code != IKStatusCode.INVALID_INPUT:
             self._stop_now()
         return CycleResult(code, message, self.command, self.rates, None, period, age)
-
-
-def settings_with(settings: LoopSettings, **changes: Any) -> LoopSettings:
-    """A validated copy with some fields changed."""
-    return replace(settings, **changes).validated()
