@@ -10,7 +10,7 @@ import math
 import os
 import signal
 import sys
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, NoReturn
@@ -20,6 +20,7 @@ import rclpy
 import rclpy.executors
 import rclpy.logging
 from builtin_interfaces.msg import Time as TimeMsg
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (
     FloatingPointRange,
     IntegerRange,
@@ -161,6 +162,20 @@ def declare_geometry(node: Node) -> ManipulatorGeometry:
 
 def reject_change(problem: str) -> SetParametersResult:
     return SetParametersResult(successful=False, reason=problem)
+
+
+# --- diagnostics -------------------------------------------------------------------------------
+def diagnostic_status(name: str, level: Any, message: str, values: Mapping[str, Any]) -> DiagnosticStatus:
+    """One /diagnostics status of the arm (hardware_id ``cbha``); every value as its ``str()``."""
+    return DiagnosticStatus(level=level, name=name, message=message, hardware_id="cbha",
+                            values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+
+
+def diagnostic_array(node: Node, statuses: Iterable[DiagnosticStatus]) -> DiagnosticArray:
+    """The statuses as a DiagnosticArray stamped with the node's clock now."""
+    array = DiagnosticArray(status=list(statuses))
+    array.header.stamp = node.get_clock().now().to_msg()
+    return array
 
 
 # --- time and arrays ---------------------------------------------------------------------------

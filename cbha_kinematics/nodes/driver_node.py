@@ -28,7 +28,7 @@ from dataclasses import fields
 from typing import Any
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.exceptions import ParameterException
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -43,6 +43,8 @@ from cbha_kinematics.nodes.common import (
     apply_realtime_priority,
     declare_geometry,
     declare_parameters,
+    diagnostic_array,
+    diagnostic_status,
     reject_change,
     run_node,
     stamp_to_seconds,
@@ -410,23 +412,18 @@ class DriverNode(LifecycleNode):
             return
         snap = self.driver.snapshot()
         code = self.current_code()
-        array = DiagnosticArray()
-        array.header.stamp = self.get_clock().now().to_msg()
-        summary = DiagnosticStatus(level=_LEVEL[code], name=f"{NODE_NAME}: pneumatics", hardware_id="cbha",
-                                   message=code.name)
         age = snap.setpoint_age_s
-        summary.values = [
-            KeyValue(key="code", value=str(int(code))),
-            KeyValue(key="code_name", value=code.name),
-            KeyValue(key="mode", value=self.driver.mode),
-            KeyValue(key="scheduling", value=self.scheduling),
-            KeyValue(key="supply_pressure_pa", value=f"{snap.supply_pressure:.1f}"),
-            KeyValue(key="setpoint_age_s", value="none" if math.isinf(age) else f"{age:.3f}"),
-            KeyValue(key="invalid_setpoints", value=str(self.driver.invalid_count)),
-            KeyValue(key="last_invalid_reason", value=self._last_invalid_reason),
-            KeyValue(key="faults_injected", value=self._describe_faults(self.faults)),
-        ]
-        array.status.append(summary)
+        statuses = [diagnostic_status(f"{NODE_NAME}: pneumatics", _LEVEL[code], code.name, {
+            "code": int(code),
+            "code_name": code.name,
+            "mode": self.driver.mode,
+            "scheduling": self.scheduling,
+            "supply_pressure_pa": f"{snap.supply_pressure:.1f}",
+            "setpoint_age_s": "none" if math.isinf(age) else f"{age:.3f}",
+            "invalid_setpoints": self.driver.invalid_count,
+            "last_invalid_reason": self._last_invalid_reason,
+            "faults_injected": self._describe_faults(self.faults),
+        })]
         t = snap.tubes
         for i, name in enumerate(self.names):
             candidates = (("clamped_low", t.clamped_low[i]), ("clamped_high", t.clamped_high[i]),
@@ -435,17 +432,14 @@ class DriverNode(LifecycleNode):
             flags = [label for label, on in candidates if on]
             level = DiagnosticStatus.ERROR if t.sensor_stuck[i] else (DiagnosticStatus.WARN if flags
                                                                        else DiagnosticStatus.OK)
-            status = DiagnosticStatus(level=level, name=f"{NODE_NAME}: {name}", hardware_id="cbha",
-                                      message=", ".join(flags) or "ok")
-            status.values = [
-                KeyValue(key="length_m", value=f"{snap.measured_lengths[i]:.6f}"),
-                KeyValue(key="reference_m", value=f"{snap.reference_lengths[i]:.6f}"),
-                KeyValue(key="pressure_pa", value=f"{snap.pressures[i]:.1f}"),
-                KeyValue(key="commanded_pa", value=f"{snap.commanded_pressures[i]:.1f}"),
-                *[KeyValue(key=f, value="true") for f in flags],
-            ]
-            array.status.append(status)
-        self.pub_diag.publish(array)
+            statuses.append(diagnostic_status(f"{NODE_NAME}: {name}", level, ", ".join(flags) or "ok", {
+                "length_m": f"{snap.measured_lengths[i]:.6f}",
+                "reference_m": f"{snap.reference_lengths[i]:.6f}",
+                "pressure_pa": f"{snap.pressures[i]:.1f}",
+                "commanded_pa": f"{snap.commanded_pressures[i]:.1f}",
+                **dict.fromkeys(flags, "true"),
+            }))
+        self.pub_diag.publish(diagnostic_array(self, statuses))
 
 
 def main(args: list[str] | None = None) -> int:

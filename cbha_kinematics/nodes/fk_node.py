@@ -17,7 +17,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Point, PoseStamped
 from rclpy.node import Node
 from std_msgs.msg import ColorRGBA
@@ -33,6 +33,8 @@ from cbha_kinematics.nodes.common import (
     apply_realtime_priority,
     declare_geometry,
     declare_parameters,
+    diagnostic_array,
+    diagnostic_status,
     finite_array,
     rotation_to_quaternion,
     run_node_fast,
@@ -251,14 +253,13 @@ class FkNode(Node):
         rejected = sum(self.rejected.values())
         new_rejections = rejected - self._rejected_at_last_diag
         self._rejected_at_last_diag = rejected
-        status = DiagnosticStatus(name=f"{NODE_NAME}: forward kinematics", hardware_id="cbha")
         if self.received == 0:
-            status.level, status.message = DiagnosticStatus.WARN, f"no input on {topics.LENGTH_MEASURED}"
+            level, message = DiagnosticStatus.WARN, f"no input on {topics.LENGTH_MEASURED}"
         elif new_rejections:
-            status.level = DiagnosticStatus.WARN
-            status.message = f"{new_rejections} inputs rejected since the last status: {self.last_error}"
+            level = DiagnosticStatus.WARN
+            message = f"{new_rejections} inputs rejected since the last status: {self.last_error}"
         else:
-            status.level, status.message = DiagnosticStatus.OK, "ok"
+            level, message = DiagnosticStatus.OK, "ok"
         mean = self._compute_time_sum_s / self.published if self.published else 0.0
         values = {
             "received": self.received,
@@ -268,10 +269,8 @@ class FkNode(Node):
             "compute_time_mean_s": f"{mean:.6f}",
             "compute_time_max_s": f"{self.compute_time_max_s:.6f}",
         }
-        status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
-        diag = DiagnosticArray(status=[status])
-        diag.header.stamp = self.get_clock().now().to_msg()
-        self.diag_pub.publish(diag)
+        status = diagnostic_status(f"{NODE_NAME}: forward kinematics", level, message, values)
+        self.diag_pub.publish(diagnostic_array(self, [status]))
 
 
 def main(args: list[str] | None = None) -> int:

@@ -20,7 +20,7 @@ import time
 from typing import Any
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
@@ -37,6 +37,8 @@ from cbha_kinematics.nodes.common import (
     apply_realtime_priority,
     declare_geometry,
     declare_parameters,
+    diagnostic_array,
+    diagnostic_status,
     reject_change,
     run_node,
     stamp_to_seconds,
@@ -360,13 +362,9 @@ class IkNode(Node):
             "task": self.ik_config.task,
             **{f"count_{IKStatusCode(k).name}": v for k, v in sorted(self.code_counts.items())},
         }
-        array = DiagnosticArray()
-        array.header.stamp = self.get_clock().now().to_msg()
-        array.status = [DiagnosticStatus(
-            level=level, name=f"{NODE_NAME}: resolved-rate IK", hardware_id="cbha",
-            message=self.last_message or code.name,
-            values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])]
-        self.diag_pub.publish(array)
+        status = diagnostic_status(f"{NODE_NAME}: resolved-rate IK", level, self.last_message or code.name,
+                                   values)
+        self.diag_pub.publish(diagnostic_array(self, [status]))
         self.period_max_s = 0.0
 
 

@@ -26,7 +26,7 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -41,6 +41,8 @@ from cbha_kinematics.nodes.common import (
     ParameterSpec,
     declare_geometry,
     declare_parameters,
+    diagnostic_array,
+    diagnostic_status,
     reject_change,
     run_node,
 )
@@ -294,9 +296,6 @@ class TrajectoryNode(Node):
         """Trajectory state on /diagnostics: name, t, running, duration, published count, last message."""
         name, _ = self.selection()
         traj = self.trajectory
-        status = DiagnosticStatus(name=f"{NODE_NAME}: trajectory", hardware_id="cbha")
-        status.level = DiagnosticStatus.WARN if self.last_refused else DiagnosticStatus.OK
-        status.message = self.last_message
         values = {
             "trajectory": traj.name if traj is not None else name,
             "selected": name,
@@ -308,10 +307,9 @@ class TrajectoryNode(Node):
             "hold_at_end": self.values["hold_at_end"],
             "published": self.published,
         }
-        status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
-        diag = DiagnosticArray(status=[status])
-        diag.header.stamp = self.get_clock().now().to_msg()
-        self.diag_pub.publish(diag)
+        level = DiagnosticStatus.WARN if self.last_refused else DiagnosticStatus.OK
+        status = diagnostic_status(f"{NODE_NAME}: trajectory", level, self.last_message, values)
+        self.diag_pub.publish(diagnostic_array(self, [status]))
 
 
 def main(args: list[str] | None = None) -> int:
