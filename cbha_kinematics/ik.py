@@ -446,22 +446,20 @@ class ResolvedRateIK:
                 clamped = True
         rmax = cfg.max_tube_rate_m_s
         scale = 1.0
+        scaled = rates
         if peak > rmax:  # scale the whole step, then re-check the limits
             scale = rmax / peak
-            rates = [r * scale for r in rates]
-            new = [li + r * dt for li, r in zip(l, rates)]  # noqa: B905
+            scaled = [r * scale for r in rates]
+            new = [li + r * dt for li, r in zip(l, scaled)]  # noqa: B905
             clamped = any(x > hi_i or x < lo_i for x, lo_i, hi_i in zip(new, self._lo, self._hi))  # noqa: B905
         pos_err = math.sqrt(ex * ex + ey * ey + ez * ez)
         cond = math.sqrt(lmax_e / lmin_e) if lmin_e > 0.0 else math.inf
         manip = math.sqrt(det) if det > 0.0 else 0.0
         err = [e0, e1, ex, ey, ez]
-        if clamped:
-            v = [v0, v1, v2]
-            if scale < 1.0:
-                rates = [r / scale for r in rates]
-            rates, scale = self._active_set([J0, J1, J2], list(winv), l0, v, l, rates, dt)
+        if clamped:  # the active set starts again from the unscaled rates
+            rates, scale = self._active_set([J0, J1, J2], winv, l0, [v0, v1, v2], l, rates, dt)
             return self._finish(l, rates, scale, dt, err, pos_err, cond, manip, lam2, True)
-        arr = np.array(new + rates + err)
+        arr = np.array(new + scaled + err)
         lam = math.sqrt(lam2)
         if scale < 1.0:
             code, message = IKStatusCode.RATE_LIMITED, f"rate limited: step scaled by {scale:.3f}"
