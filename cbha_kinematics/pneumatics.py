@@ -537,8 +537,7 @@ class PneumaticDriver:
             if lead2 > 0.0:
                 lead2 += lead1 * (c.rate_filter_tau_s + 0.5 * self._setpoint_dt)
             lead = reference + lead1 * rate + lead2 * self.accel * (rate != 0.0)
-            lead_target = _clip(lead, c.length_min_m, c.length_max_m)
-            feedforward = self.static.pressure_for_length(lead_target)
+            feedforward = self.static.pressure_for_length(lead)  # clips the lead target to [l_min, l_max]
             error = self.nominal.length - measured  # both at the previous substep's end
             self.nominal.step(feedforward, _NO_FAULTS)
             # A stuck sensor's tube runs on feedforward alone (its feedback would wind the loop up).
