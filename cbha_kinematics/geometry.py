@@ -220,8 +220,12 @@ def validate_lengths_batch(
         bad |= (arr < geometry.lower) | (arr > geometry.upper)
     if bad.any():
         row, col = np.argwhere(bad)[0]
-        raise ValueError(
-            f"{name}: row {row}, {tube_label(int(col))} = {arr[row, col]!r} m is "
-            + ("not finite" if not np.isfinite(arr[row, col]) else "<= 0 or outside the tube limits")
-        )
+        x = float(arr[row, col])
+        if not math.isfinite(x):
+            problem = "not finite"
+        elif x <= 0.0:
+            problem = "<= 0"
+        else:
+            problem = f"outside the tube limits [{geometry.lower[col]:.6g}, {geometry.upper[col]:.6g}] m"
+        raise ValueError(f"{name}: row {row}, {tube_label(int(col))} = {x!r} m is {problem}")
     return arr
