@@ -58,6 +58,7 @@ def plot_workspace(
     import matplotlib.pyplot as plt
 
     p = workspace.points * 1e3
+    q = None if trajectory_points is None else np.asarray(trajectory_points) * 1e3
     fig = plt.figure(figsize=(13, 4.5))
     ax3 = fig.add_subplot(1, 3, 1, projection="3d")
     ax3.scatter(p[:, 0], p[:, 1], p[:, 2], s=0.5, c=p[:, 2], cmap="viridis", alpha=0.4)
@@ -67,16 +68,14 @@ def plot_workspace(
     for k, (i, j, names) in enumerate(((0, 1, ("x", "y")), (0, 2, ("x", "z")))):
         ax = fig.add_subplot(1, 3, k + 2)
         ax.scatter(p[:, i], p[:, j], s=0.5, alpha=0.3, color="tab:blue", label="sampled tip")
-        if trajectory_points is not None:
-            q = np.asarray(trajectory_points) * 1e3
+        if q is not None:
             ax.plot(q[:, i], q[:, j], color="tab:red", lw=1.5, label="trajectory")
             ax.legend(loc="best", fontsize=8)
         ax.set_xlabel(f"{names[0]} [mm]")
         ax.set_ylabel(f"{names[1]} [mm]")
         ax.set_aspect("equal", adjustable="datalim")
         ax.grid(True, alpha=0.3)
-    if trajectory_points is not None:
-        q = np.asarray(trajectory_points) * 1e3
+    if q is not None:
         ax3.plot(q[:, 0], q[:, 1], q[:, 2], color="tab:red", lw=1.5)
     fig.suptitle(title or f"CBHA workspace: {p.shape[0]} samples (cf. paper Fig. 5)")
     fig.tight_layout()
