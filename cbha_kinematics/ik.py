@@ -223,6 +223,15 @@ def _damping(smin2: float, eps: float, lam_max: float) -> float:
     return lam2
 
 
+def _status(scale: float, lam: float, cond: float) -> tuple[IKStatusCode, str]:
+    """Code and message of a step no tube limit held back: RATE_LIMITED, else NEAR_SINGULARITY, else OK."""
+    if scale < 1.0:
+        return IKStatusCode.RATE_LIMITED, f"rate limited: step scaled by {scale:.3f}"
+    if lam > 0.0:
+        return IKStatusCode.NEAR_SINGULARITY, f"near singular: damping {lam:.3g}, cond {cond:.3g}"
+    return IKStatusCode.OK, "ok"
+
+
 def _as_list(x: Any, size: int, name: str, allow_nan: tuple[int, ...] = ()) -> list[float]:
     if isinstance(x, np.ndarray):
         vals = x.tolist() if x.ndim == 1 else None
@@ -461,13 +470,7 @@ class ResolvedRateIK:
             return self._finish(l, rates, scale, dt, err, pos_err, cond, manip, lam2, True)
         arr = np.array(new + scaled + err)
         lam = math.sqrt(lam2)
-        if scale < 1.0:
-            code, message = IKStatusCode.RATE_LIMITED, f"rate limited: step scaled by {scale:.3f}"
-        elif lam2 > 0.0:
-            code = IKStatusCode.NEAR_SINGULARITY
-            message = f"near singular: damping {lam:.3g}, cond {cond:.3g}"
-        else:
-            code, message = IKStatusCode.OK, "ok"
+        code, message = _status(scale, lam, cond)
         flags = self._no_flags
         return IKStep(arr[:n], arr[n : 2 * n], arr[2 * n :], pos_err, cond, manip, lam, flags, flags,
                       scale, code, message)  # fmt: skip
@@ -492,20 +495,16 @@ class ResolvedRateIK:
             new.append(x)
         rates = [(x - li) / dt for x, li in zip(new, l, strict=True)]
         # one code: the most severe condition, severity = IKStatusCode value
-        code = IKStatusCode.OK
-        message = "ok"
-        if lam2 > 0.0:
-            code = IKStatusCode.NEAR_SINGULARITY
-            message = f"near singular: damping {lam:.3g}, cond {cond:.3g}"
         names = [tube_label(i) for i in range(n) if at_lo[i] or at_hi[i]]
-        if clamped or names:
-            code, message = IKStatusCode.TUBE_LIMIT, f"tube limit: {', '.join(names) or 'clamped'}"
-        if scale < 1.0:
-            code, message = IKStatusCode.RATE_LIMITED, f"rate limited: step scaled by {scale:.3f}"
-        if (clamped or names) and pos_err > cfg.unreachable_error_m:
+        limited = clamped or bool(names)
+        if limited and pos_err > cfg.unreachable_error_m:
             code = IKStatusCode.UNREACHABLE
             message = (f"unreachable: {pos_err * 1e3:.2f} mm position error with "
                        f"{', '.join(names) or 'tubes'} on the limit")  # fmt: skip
+        elif limited and scale >= 1.0:
+            code, message = IKStatusCode.TUBE_LIMIT, f"tube limit: {', '.join(names) or 'clamped'}"
+        else:
+            code, message = _status(scale, lam, cond)
         arr = np.array(new + rates + err)
         flags = np.array(at_lo + at_hi)
         return IKStep(arr[:n], arr[n : 2 * n], arr[2 * n :], pos_err, cond, manip, lam, flags[:n], flags[n:],
