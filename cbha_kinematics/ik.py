@@ -600,7 +600,10 @@ class PointIKResult:
 
 
 def _lm_position(cg, target, l, lo, hi, tol, max_iter):  # noqa: E741
-    """Projected Levenberg-Marquardt on the tip position with box bounds; returns (l, p, err, iters)."""
+    """Projected Levenberg-Marquardt on the tip position in the box [lo, hi], starting from l clipped into it.
+
+    Returns (l, p, err, iters)."""
+    l = [min(max(x, a), b) for x, a, b in zip(l, lo, hi, strict=True)]  # noqa: E741
     n = len(l)
     chi, J = pose_jacobian_floats(cg, l, False)
     e = [target[0] - chi[2], target[1] - chi[3], target[2] - chi[4]]
@@ -696,12 +699,10 @@ def solve_point_ik(
         start = validate_lengths(
             initial_lengths, geometry, name="initial_lengths", check_limits=False
         ).tolist()
-    start = [min(max(x, a), b) for x, a, b in zip(start, lo, hi, strict=True)]
     best = _lm_position(cg, target, start, lo, hi, tol, max_iterations)
     total = best[3]
     if best[2] > tol and restarts:
         for seed in [geometry.home_lengths().tolist(), *_seeds(target, geometry)]:
-            seed = [min(max(x, a), b) for x, a, b in zip(seed, lo, hi, strict=True)]
             res = _lm_position(cg, target, seed, lo, hi, tol, max_iterations)
             total += res[3]
             if res[2] < best[2]:
