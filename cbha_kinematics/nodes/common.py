@@ -27,6 +27,7 @@ from rcl_interfaces.msg import (
     ParameterDescriptor,
     SetParametersResult,
 )
+from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -112,12 +113,16 @@ class ParameterSpec:
 def declare_parameters(node: Node, specs: Iterable[ParameterSpec]) -> dict[str, Any]:
     """Declare every spec (values from --params-file / -p override defaults); return name -> value.
 
-    Array ranges are checked here too (rclpy checks ranges of scalars only); a bad value raises
-    ValueError naming the parameter, before the node does anything.
+    Array ranges are checked here too (rclpy checks ranges of scalars only); a bad value (also one rclpy
+    refuses: wrong type, scalar out of its declared range) raises ValueError naming the parameter, before
+    the node does anything (run_node: one [FATAL] line, exit code 2).
     """
     values: dict[str, Any] = {}
     for spec in specs:
-        param = node.declare_parameter(spec.name, spec.default, spec.descriptor())
+        try:
+            param = node.declare_parameter(spec.name, spec.default, spec.descriptor())
+        except ParameterException as exc:
+            raise ValueError(f"invalid parameter: {exc}") from None
         value = param.value
         problem = spec.check(value)
         if problem:

@@ -30,7 +30,6 @@ from typing import Any
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.exceptions import ParameterException
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -147,12 +146,8 @@ class DriverNode(LifecycleNode):
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
-        try:
-            self.geometry = declare_geometry(self)
-            self.params = declare_parameters(self, [*_DRIVER_SPECS, *pneumatics_parameter_specs(),
-                                                    *_FAULT_SPECS])
-        except ParameterException as exc:  # out of a declared range, wrong type: exit 2, not a traceback
-            raise ValueError(f"invalid parameter: {exc}") from exc
+        self.geometry = declare_geometry(self)
+        self.params = declare_parameters(self, [*_DRIVER_SPECS, *pneumatics_parameter_specs(), *_FAULT_SPECS])
         self.names = joint_names(self.geometry.tube_count)
         self.driver: PneumaticDriver | None = None
         self.active = False

@@ -22,7 +22,6 @@ from typing import Any
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -125,17 +124,12 @@ class IkNode(Node):
         n = self.geometry.tube_count
         self.ik_specs = {s.name: s for s in ik_parameter_specs(n)}
         self.loop_specs = {s.name: s for s in LOOP_PARAMETERS}
-        try:
-            self.params = declare_parameters(self, [*self.ik_specs.values(), *LOOP_PARAMETERS,
-                                                    *NODE_PARAMETERS])
-        except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
-            raise ValueError(f"invalid parameter: {exc}") from None  # run_node: fatal log line, exit 2
+        self.params = declare_parameters(self, [*self.ik_specs.values(), *LOOP_PARAMETERS, *NODE_PARAMETERS])
         self.throttle_s = float(self.params["log_throttle_s"])
         ik_config = self._ik_config(self.params)
         settings = self._settings(self.params, ik_config)
         self.loop = IKLoop(self.geometry, ResolvedRateIK(self.geometry, ik_config), settings)
         self.ik_config = ik_config
-        self.n = n
 
         self.cmd_pub = self.create_publisher(TubeLengths, topics.LENGTH_SETPOINT, STREAM_QOS)
         self.status_pub = self.create_publisher(IKStatus, topics.IK_STATUS, STREAM_QOS)
@@ -149,7 +143,6 @@ class IkNode(Node):
         self._cmd.header.frame_id = topics.BASE_FRAME
         self._status = IKStatus()
         self._no_flags = [False] * n
-        self._zeros5 = [0.0] * 5
 
         self.following_warn_m = float(self.params["following_error_warn_m"])
         self.following_error_m = 0.0
