@@ -114,14 +114,17 @@ def z_axis_from_tilt(tilt: Any) -> np.ndarray:
 # ----------------------------------------------------------------------------------------------------
 # eq. 1 and its inverse
 # ----------------------------------------------------------------------------------------------------
+def _eq1(l1, l2, l3, c1, c2):
+    """Eq. 1 as bending components (module docstring): θx, θy, s of one segment from its three tube
+    lengths, with c1 = 1/(3r), c2 = 1/(√3·r) (``_Compiled``); floats or arrays."""
+    return (l2 + l3 - 2.0 * l1) * c1, (l3 - l2) * c2, (l1 + l2 + l3) * (1.0 / 3.0)
+
+
 def arc_parameters(lengths: Any, geometry: ManipulatorGeometry, *, check_limits: bool = False) -> np.ndarray:
     """Eq. 1, singularity-free: (segment_count, 3) rows [θx, θy, s] = [κs·cosβ, κs·sinβ, s] (rad, rad, m)."""
-    lv = validate_lengths(lengths, geometry, check_limits=check_limits)
-    out = np.empty((geometry.segment_count, 3))
-    for k, r in enumerate(geometry.tube_circle_radius_m):
-        l1, l2, l3 = lv[3 * k : 3 * k + 3]
-        out[k] = ((l2 + l3 - 2.0 * l1) / (3.0 * r), (l3 - l2) / (_SQRT3 * r), (l1 + l2 + l3) / 3.0)
-    return out
+    lv = validate_lengths(lengths, geometry, check_limits=check_limits).tolist()
+    cg = compiled(geometry)
+    return np.array([_eq1(*lv[3 * k : 3 * k + 3], cg.c1[k], cg.c2[k]) for k in range(cg.n)])
 
 
 def arc_parameters_skb(lengths: Any, geometry: ManipulatorGeometry) -> np.ndarray:
@@ -289,10 +292,7 @@ def _chain(cg: _Compiled, l: list[float] | tuple[float, ...], jacobian: bool):  
     n = cg.n
     segs = []
     for k in range(n):
-        l1, l2, l3 = l[3 * k], l[3 * k + 1], l[3 * k + 2]
-        u = (l2 + l3 - 2.0 * l1) * cg.c1[k]
-        v = (l3 - l2) * cg.c2[k]
-        s = (l1 + l2 + l3) * (1.0 / 3.0)
+        u, v, s = _eq1(l[3 * k], l[3 * k + 1], l[3 * k + 2], cg.c1[k], cg.c2[k])
         if jacobian:
             segs.append(_segment_with_derivs(u, v, s, cg.torsion_free))
         else:
@@ -506,11 +506,8 @@ def tip_transform(lengths: Any, geometry: ManipulatorGeometry, *, check_limits: 
     cg = compiled(geometry)
     H = geometry.base_transform
     for k in range(cg.n):
-        l1, l2, l3 = l[3 * k : 3 * k + 3]
-        H = H @ segment_transform(
-            (l2 + l3 - 2.0 * l1) * cg.c1[k], (l3 - l2) * cg.c2[k], (l1 + l2 + l3) / 3.0,
-            torsion_free=cg.torsion_free,
-        )  # fmt: skip
+        u, v, s = _eq1(*l[3 * k : 3 * k + 3], cg.c1[k], cg.c2[k])
+        H = H @ segment_transform(u, v, s, torsion_free=cg.torsion_free)
     return H
 
 
@@ -615,10 +612,7 @@ def _batch_chunk(L: np.ndarray, cg: _Compiled) -> np.ndarray:
     Az = np.ones(N)
     first = True
     for k in range(cg.n - 1, -1, -1):
-        l1, l2, l3 = L[:, 3 * k], L[:, 3 * k + 1], L[:, 3 * k + 2]
-        u = (l2 + l3 - 2.0 * l1) * cg.c1[k]
-        v = (l3 - l2) * cg.c2[k]
-        s = (l1 + l2 + l3) * (1.0 / 3.0)
+        u, v, s = _eq1(L[:, 3 * k], L[:, 3 * k + 1], L[:, 3 * k + 2], cg.c1[k], cg.c2[k])
         t = u * u + v * v
         A, B = _sinc_ab_vec(t)
         if first:  # P = p_n, A = third column of R_n (as _bend)
