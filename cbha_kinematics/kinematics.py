@@ -231,18 +231,15 @@ _EYE = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
 class _Compiled:
     """Per-geometry constants for the float fast path (cached on the geometry object)."""
 
-    __slots__ = ("c1", "c2", "hi", "lo", "mount", "n", "offset", "radii", "torsion_free")
+    __slots__ = ("c1", "c2", "mount", "n", "offset", "torsion_free")
 
     def __init__(self, g: ManipulatorGeometry) -> None:
         self.n = g.segment_count
-        self.radii = g.tube_circle_radius_m
         self.c1 = tuple(1.0 / (3.0 * r) for r in g.tube_circle_radius_m)
         self.c2 = tuple(1.0 / (_SQRT3 * r) for r in g.tube_circle_radius_m)
         self.torsion_free = g.torsion_free
         self.mount = tuple(g.mount_rotation.ravel().tolist()) if g.has_mount else None
         self.offset = g.mount_offset_m
-        self.lo = tuple(g.tube_length_min_m)
-        self.hi = tuple(g.tube_length_max_m)
 
 
 def compiled(geometry: ManipulatorGeometry) -> _Compiled:
