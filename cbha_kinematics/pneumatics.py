@@ -231,7 +231,6 @@ class TubeBank:
                  initial_lengths: np.ndarray) -> None:
         self.config = config
         self.static = static
-        n = config.tube_count
         lengths = _clip(np.asarray(initial_lengths, dtype=float), config.length_min_m, config.length_max_m)
         self.pressure = static.pressure_for_length(lengths)
         self.length = static.rest_length(self.pressure)
@@ -245,7 +244,6 @@ class TubeBank:
                             if config.mechanical_tau_s > 0.0 else 1.0)
         self._alpha_supply = 1.0 - math.exp(-config.substep_s / config.supply_tau_s)
         self._max_step_pa = config.slew_rate_pa_s * config.substep_s
-        self._n = n
 
     def step(self, commanded_pa: np.ndarray, faults: Faults) -> None:
         """Advance one substep (config.substep_s) with the regulator commands ``commanded_pa``."""
