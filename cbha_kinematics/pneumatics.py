@@ -67,6 +67,11 @@ def _clip(x: np.ndarray | float, lo: np.ndarray | float, hi: np.ndarray | float)
     return np.minimum(np.maximum(x, lo), hi)
 
 
+def _lag_alpha(dt_s: float, tau_s: float) -> float:
+    """Gain of a discrete first-order lag x += α·(target − x) over dt_s: α = 1 − e^(−dt/τ); τ = 0: α = 1."""
+    return 1.0 - math.exp(-dt_s / tau_s) if tau_s > 0.0 else 1.0
+
+
 # --- configuration ---------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class PneumaticsConfig:
@@ -239,10 +244,9 @@ class TubeBank:
         delay_steps = round(config.transport_delay_s / config.substep_s)
         self._delay: deque[np.ndarray] = deque([self.pressure.copy() for _ in range(delay_steps)],
                                                maxlen=delay_steps + 1)
-        self._alpha = 1.0 - math.exp(-config.substep_s / config.regulator_tau_s)
-        self._alpha_mech = (1.0 - math.exp(-config.substep_s / config.mechanical_tau_s)
-                            if config.mechanical_tau_s > 0.0 else 1.0)
-        self._alpha_supply = 1.0 - math.exp(-config.substep_s / config.supply_tau_s)
+        self._alpha = _lag_alpha(config.substep_s, config.regulator_tau_s)
+        self._alpha_mech = _lag_alpha(config.substep_s, config.mechanical_tau_s)
+        self._alpha_supply = _lag_alpha(config.substep_s, config.supply_tau_s)
         self._max_step_pa = config.slew_rate_pa_s * config.substep_s
 
     def step(self, commanded_pa: np.ndarray, faults: Faults) -> None:
@@ -384,9 +388,8 @@ class PneumaticDriver:
         self._history_index = 0
         k = np.arange(window) - 0.5 * (window - 1)
         self._slope_weights = k / (np.sum(k * k) * c.substep_s)
-        self._alpha_rate = (1.0 - math.exp(-c.substep_s / c.rate_filter_tau_s) if c.rate_filter_tau_s > 0
-                            else 1.0)
-        self._alpha_leak = 1.0 - math.exp(-DETECT_EVERY * c.substep_s / c.leak_detect_tau_s)
+        self._alpha_rate = _lag_alpha(c.substep_s, c.rate_filter_tau_s)
+        self._alpha_leak = _lag_alpha(DETECT_EVERY * c.substep_s, c.leak_detect_tau_s)
         self._substeps = 0
         self._detect_reading = self.measured.copy()
         self._rate_raw = np.zeros(n)
