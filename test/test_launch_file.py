@@ -18,6 +18,7 @@ import pytest
 from ament_index_python.packages import get_package_share_directory
 from helpers.ros_env import REPO
 
+from cbha_kinematics.nodes.recorder_node import PARAMETERS as RECORDER_PARAMETERS
 from cbha_kinematics.nodes.trajectory_node import PARAMETERS as TRAJECTORY_PARAMETERS
 
 LAUNCH_FILE = REPO / "launch/cbha_sim.launch.py"
@@ -153,8 +154,5 @@ def test_per_node_overrides_are_parameters_the_nodes_declare(launch_nodes):
     run, _ = launch_nodes
     nodes = run()
     assert set(nodes["trajectory_node"]["parameters"][-1]) <= {s.name for s in TRAJECTORY_PARAMETERS}
-    recorder = ast.parse((REPO / "cbha_kinematics/nodes/recorder_node.py").read_text())
-    declared = {c.args[0].value for c in ast.walk(recorder)
-                if isinstance(c, ast.Call) and getattr(c.func, "attr", "") == "declare_parameter"
-                and isinstance(c.args[0], ast.Constant)}
+    declared = {s.name for s in RECORDER_PARAMETERS}
     assert set(nodes["recorder_node"]["parameters"][-1]) <= declared, declared

@@ -40,6 +40,7 @@ from cbha_kinematics.bag.writer import (
 )
 from cbha_kinematics.geometry import ManipulatorGeometry
 from cbha_kinematics.nodes.common import (
+    ParameterSpec,
     declare_parameters,
     geometry_parameter_specs,
     recorder_qos,
@@ -49,6 +50,16 @@ from cbha_kinematics.topics import TOPIC_TYPES
 
 NODE_NAME = "recorder_node"
 DISCOVERY_PERIOD_S = 0.1
+
+PARAMETERS = [
+    ParameterSpec("bag_path", "", "bag directory to create ('' = bags/run_<date>_<time>)"),
+    ParameterSpec("topics", list(TOPIC_TYPES), "topics to record (of cbha_kinematics/topics.py)"),
+    ParameterSpec("compression", "zstd", "MCAP chunk compression: 'zstd' or 'none'"),
+    ParameterSpec("chunk_size_bytes", DEFAULT_CHUNK_SIZE_BYTES, "MCAP chunk size [bytes]"),
+    ParameterSpec("max_chunk_age_s", DEFAULT_MAX_CHUNK_AGE_S,
+                  "a chunk is closed (written, flushed) once it is older than this [s]"),
+    ParameterSpec("params_file", "", "params file stored in the bag ('' = config/cbha.yaml)"),
+]
 
 
 def message_class(msgtype: str) -> Any:
@@ -114,12 +125,13 @@ class RecorderNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        bag_path = str(self.declare_parameter("bag_path", "").value)
-        topics = list(self.declare_parameter("topics", list(TOPIC_TYPES)).value)
-        compression = str(self.declare_parameter("compression", "zstd").value)
-        chunk_size = int(self.declare_parameter("chunk_size_bytes", DEFAULT_CHUNK_SIZE_BYTES).value)
-        max_age = float(self.declare_parameter("max_chunk_age_s", DEFAULT_MAX_CHUNK_AGE_S).value)
-        params_file = str(self.declare_parameter("params_file", "").value)
+        p = declare_parameters(self, PARAMETERS)  # a wrong type: ValueError naming it (exit 2)
+        bag_path = str(p["bag_path"])
+        topics = list(p["topics"])
+        compression = str(p["compression"])
+        chunk_size = int(p["chunk_size_bytes"])
+        max_age = float(p["max_chunk_age_s"])
+        params_file = str(p["params_file"])
         if not bag_path:
             bag_path = f"bags/run_{time.strftime('%Y%m%d_%H%M%S')}"
         unknown = [t for t in topics if t not in TOPIC_TYPES]
