@@ -814,8 +814,8 @@ def simulate_tracking(
     codes: dict[str, int] = {}
     xd = np.empty(5)
     vd = np.empty(5)
+    s = trajectory.sample(0.0)
     for k in range(steps):
-        s = trajectory.sample(k * dt)
         if s.tilt is None:
             xd[:2], vd[:2] = tilt0, 0.0
         else:
@@ -824,7 +824,8 @@ def simulate_tracking(
         st = ik.step(L[k], xd, vd, dt)
         L[k + 1] = st.lengths
         codes[st.code.name] = codes.get(st.code.name, 0) + 1
-        desired[k] = trajectory.sample((k + 1) * dt).position
+        s = trajectory.sample((k + 1) * dt)  # x_d(t_{k+1}): this error's reference, the next step's input
+        desired[k] = s.position
     actual = batch_tip_pose(L[1:], geometry)[:, 2:]
     times = (np.arange(steps) + 1) * dt
     return TrackingResult(times, desired, actual, L, np.linalg.norm(actual - desired, axis=1), codes)
