@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from .geometry import ManipulatorGeometry, tube_label, validate_lengths
-from .kinematics import compiled, lengths_from_arc, pose_jacobian_floats, pose_jacobian_function
+from .kinematics import compiled, lengths_from_arc, pose_jacobian_function
 from .status import IKStatusCode
 
 TASKS = ("position", "pose")
@@ -605,7 +605,8 @@ def _lm_position(cg, target, l, lo, hi, tol, max_iter):  # noqa: E741
     Returns (l, p, err, iters)."""
     l = [min(max(x, a), b) for x, a, b in zip(l, lo, hi, strict=True)]  # noqa: E741
     n = len(l)
-    chi, J = pose_jacobian_floats(cg, l, False)
+    fk = pose_jacobian_function(cg)
+    chi, J = fk(cg, l, False)
     e = [target[0] - chi[2], target[1] - chi[3], target[2] - chi[4]]
     err2 = e[0] * e[0] + e[1] * e[1] + e[2] * e[2]
     mu = 1e-6
@@ -638,7 +639,7 @@ def _lm_position(cg, target, l, lo, hi, tol, max_iter):  # noqa: E741
             for i in free:
                 x = l[i] + J0[i] * y[0] + J1[i] * y[1] + J2[i] * y[2]
                 trial[i] = hi[i] if x > hi[i] else (lo[i] if x < lo[i] else x)
-            chi_t, J_t = pose_jacobian_floats(cg, trial, False)
+            chi_t, J_t = fk(cg, trial, False)
             e_t = [target[0] - chi_t[2], target[1] - chi_t[3], target[2] - chi_t[4]]
             err2_t = e_t[0] * e_t[0] + e_t[1] * e_t[1] + e_t[2] * e_t[2]
             if err2_t < err2:
