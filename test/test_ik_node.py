@@ -82,6 +82,22 @@ def wait_code(rig: Rig, proc: NodeProcess, code: int, timeout_s: float = 10.0, s
     return got
 
 
+def start_bent(rig: Rig, start_ik, *extra: str) -> NodeProcess:
+    """ik_node on the echo plant whose first measurements are L_BENT: started, holding them
+    (WAITING_FOR_SETPOINT), then the plant echoes the commands."""
+    rig.plant = "echo"
+    rig.measured_override = L_BENT.tolist()  # first measurement: the bent pose, then echo the command
+    proc = start_ik(*extra)
+    wait_code(rig, proc, C.WAITING_FOR_SETPOINT, 20)
+    rig.measured_override = None
+    return proc
+
+
+def unchanged(commands) -> bool:
+    """Every command exactly the same (held)."""
+    return np.ptp(np.array([c.values for c in commands]), axis=0).max() == 0.0
+
+
 def within_limits(commands) -> bool:
     arr = np.array([c.values for c in commands])
     return bool(np.all(np.isfinite(arr)) and np.all(arr >= LOWER - 1e-12) and np.all(arr <= UPPER + 1e-12))
@@ -169,11 +185,7 @@ def test_invalid_parameters_stop_the_node_at_start_with_a_reason(ros, bad):
 
 def test_static_target_is_reached_inside_the_limits(ros):
     rig, start_ik = ros
-    rig.plant = "echo"
-    rig.measured_override = L_BENT.tolist()  # first measurement: the bent pose, then echo the command
-    proc = start_ik()
-    wait_code(rig, proc, C.WAITING_FOR_SETPOINT, 20)
-    rig.measured_override = None
+    proc = start_bent(rig, start_ik)
     t = time.monotonic()
     rig.static_setpoint(TARGET)
     ok = rig.wait_status(lambda s: s.code == C.OK and np.linalg.norm(s.values[2:]) < 1e-5, 5.0, t)
@@ -187,11 +199,8 @@ def test_static_target_is_reached_inside_the_limits(ros):
 
 def test_stale_setpoint_decelerates_then_holds_and_fresh_ones_resume(ros):
     rig, start_ik = ros
-    rig.plant = "echo"
-    rig.measured_override = L_BENT.tolist()
-    proc = start_ik("-p", "ik_node:setpoint_timeout_s:=0.2", "-p", "ik_node:stop_ramp_s:=0.1")
-    wait_code(rig, proc, C.WAITING_FOR_SETPOINT, 20)
-    rig.measured_override = None
+    proc = start_bent(rig, start_ik, "-p", "ik_node:setpoint_timeout_s:=0.2",
+                      "-p", "ik_node:stop_ramp_s:=0.1")
     start = tip_pose(L_BENT, GEOMETRY)[2:]
     velocity = np.array([0.02, -0.01, 0.0])
     t0 = time.monotonic()
@@ -211,7 +220,7 @@ def test_stale_setpoint_decelerates_then_holds_and_fresh_ones_resume(ros):
     steps = np.abs(np.diff([c.values for c in after], axis=0))
     assert np.max(steps) <= step_moving + 1e-9  # decelerates: never a bigger step than while moving
     held = rig.commands_since(time.monotonic() - 0.25)
-    assert np.ptp(np.array([c.values for c in held]), axis=0).max() == 0.0  # then holds exactly
+    assert unchanged(held)  # then holds exactly
     assert codes(rig.statuses_since(stale.t + 0.05)) == {C.STALE_SETPOINT}
 
     # Setpoints stamped 1 s in the past are stale too (age by header stamp, not arrival).
@@ -228,11 +237,7 @@ def test_stale_setpoint_decelerates_then_holds_and_fresh_ones_resume(ros):
 
 def test_nan_and_wrong_sized_measurements_are_rejected_and_the_command_held(ros):
     rig, start_ik = ros
-    rig.plant = "echo"
-    rig.measured_override = L_BENT.tolist()
-    proc = start_ik()
-    wait_code(rig, proc, C.WAITING_FOR_SETPOINT, 20)
-    rig.measured_override = None
+    proc = start_bent(rig, start_ik)
     rig.static_setpoint(TARGET)
     wait_code(rig, proc, C.OK, 5.0)
     for bad, words in (([math.nan, *L_BENT[1:]], "not finite"), ([math.inf, *L_BENT[1:]], "not finite"),
@@ -245,7 +250,7 @@ def test_nan_and_wrong_sized_measurements_are_rejected_and_the_command_held(ros)
         time.sleep(0.3)
         held = rig.commands_since(got.t + 0.15)
         assert held and within_limits(held)
-        assert np.ptp(np.array([c.values for c in held]), axis=0).max() == 0.0
+        assert unchanged(held)
         rig.measured_override = None  # valid again: tracking resumes
         wait_code(rig, proc, C.OK, 3.0, time.monotonic())
     log = proc.log()
@@ -255,11 +260,7 @@ def test_nan_and_wrong_sized_measurements_are_rejected_and_the_command_held(ros)
 
 def test_non_finite_setpoint_is_rejected_and_the_command_held(ros):
     rig, start_ik = ros
-    rig.plant = "echo"
-    rig.measured_override = L_BENT.tolist()
-    proc = start_ik()
-    wait_code(rig, proc, C.WAITING_FOR_SETPOINT, 20)
-    rig.measured_override = None
+    proc = start_bent(rig, start_ik)
     rig.static_setpoint(TARGET)
     wait_code(rig, proc, C.OK, 5.0)
     t = time.monotonic()
@@ -269,7 +270,7 @@ def test_non_finite_setpoint_is_rejected_and_the_command_held(ros):
     time.sleep(0.4)
     held = rig.commands_since(got.t + 0.15)
     assert held and within_limits(held)
-    assert np.ptp(np.array([c.values for c in held]), axis=0).max() == 0.0
+    assert unchanged(held)
     rig.setpoint_nan = False
     wait_code(rig, proc, C.OK, 3.0, time.monotonic())
     assert "rejected /cbha/setpoint: setpoint position.y is not finite" in proc.log()
@@ -279,11 +280,7 @@ def test_non_finite_setpoint_is_rejected_and_the_command_held(ros):
 @pytest.mark.parametrize("target", [(0.0, 0.0, 0.40), (0.30, -0.05, 0.10)])
 def test_unreachable_target_is_reported_and_commands_stay_inside_the_limits(ros, target):
     rig, start_ik = ros
-    rig.plant = "echo"
-    proc = start_ik()
-    rig.measured_override = L_BENT.tolist()
-    wait_code(rig, proc, C.WAITING_FOR_SETPOINT, 20)
-    rig.measured_override = None
+    proc = start_bent(rig, start_ik)
     t = time.monotonic()
     rig.static_setpoint(target)
     got = wait_code(rig, proc, C.UNREACHABLE, 5.0, t)
@@ -302,11 +299,7 @@ def test_unreachable_target_is_reported_and_commands_stay_inside_the_limits(ros,
 
 def test_lost_feedback_holds_the_command(ros):
     rig, start_ik = ros
-    rig.plant = "echo"
-    rig.measured_override = L_BENT.tolist()
-    proc = start_ik("-p", "ik_node:feedback_timeout_s:=0.1")
-    wait_code(rig, proc, C.WAITING_FOR_SETPOINT, 20)
-    rig.measured_override = None
+    proc = start_bent(rig, start_ik, "-p", "ik_node:feedback_timeout_s:=0.1")
     rig.static_setpoint(TARGET)
     wait_code(rig, proc, C.OK, 5.0)
     t = time.monotonic()
@@ -315,7 +308,7 @@ def test_lost_feedback_holds_the_command(ros):
     assert "measured tube lengths" in got.message and "old" in got.message
     time.sleep(0.4)
     held = rig.commands_since(got.t + 0.02)
-    assert held and np.ptp(np.array([c.values for c in held]), axis=0).max() == 0.0
+    assert held and unchanged(held)
     rig.plant = "echo"
     wait_code(rig, proc, C.OK, 3.0, time.monotonic())
     assert_alive(proc)
@@ -323,11 +316,7 @@ def test_lost_feedback_holds_the_command(ros):
 
 def test_restart_resumes_from_the_measured_lengths_without_a_jump(ros):
     rig, start_ik = ros
-    rig.plant = "echo"
-    rig.measured_override = L_BENT.tolist()
-    first = start_ik()
-    wait_code(rig, first, C.WAITING_FOR_SETPOINT, 20)
-    rig.measured_override = None
+    first = start_bent(rig, start_ik)
     start = tip_pose(L_BENT, GEOMETRY)[2:]
     velocity = np.array([-0.015, 0.015, 0.0])
     t0 = time.monotonic()
