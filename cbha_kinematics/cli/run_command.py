@@ -220,6 +220,13 @@ class Observer:
                 return
             self.executor.spin_once(timeout_sec=min(remaining, 0.05))
 
+    def _spin_until_done(self, future: Any, timeout_s: float) -> bool:
+        """Spin until a service call's future is done or ``timeout_s`` passes; whether it is done."""
+        deadline = time.monotonic() + timeout_s
+        while not future.done() and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.05)
+        return future.done()
+
     def recorder_subscribed(self) -> bool:
         """The recorder has created its subscriptions (its setpoint subscription is visible in the graph)."""
         try:
@@ -241,10 +248,7 @@ class Observer:
             request = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
                                                         for k, v in values.items()])
             future = client.call_async(request)
-            deadline = time.monotonic() + timeout_s
-            while not future.done() and time.monotonic() < deadline:
-                self.executor.spin_once(timeout_sec=0.05)
-            if not future.done():
+            if not self._spin_until_done(future, timeout_s):
                 return f"no answer from /{node}/set_parameters"
             return "; ".join(r.reason or "refused" for r in future.result().results if not r.successful)
         finally:
@@ -257,10 +261,7 @@ class Observer:
 
     def call_start(self, timeout_s: float = 5.0) -> tuple[bool, str]:
         future = self.start_client.call_async(self._trigger.Request())
-        deadline = time.monotonic() + timeout_s
-        while not future.done() and time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=0.05)
-        if not future.done():
+        if not self._spin_until_done(future, timeout_s):
             return False, f"no answer from {START_SERVICE} within {timeout_s:g} s"
         result = future.result()
         return bool(result.success), str(result.message)
