@@ -7,6 +7,7 @@ publishes the setpoints (helpers.ik_rig.Rig), so the loop is trajectory -> ik ->
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -14,6 +15,7 @@ import signal
 import subprocess
 import time
 import uuid
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -110,12 +112,8 @@ def test_make_run_path_one_circle_tracks_within_1mm_mean_3mm_max(tmp_path):
     then the bag is checked independently against eq. 10 written out in this file."""
     proc = _run_cbha(tmp_path, DOMAIN + 1, "--validate", "--max-mean-error-mm", "1.0",
                      "--max-max-error-mm", "3.0")
-    try:
+    with _reaped(proc):
         out, _ = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
     print(out)
     assert proc.returncode == 0, out
     summary = json.loads((tmp_path / "run.json").read_text())
@@ -149,6 +147,17 @@ def _run_cbha(tmp_path, domain: int, *extra: str) -> subprocess.Popen:
                             text=True, start_new_session=True)
 
 
+@contextlib.contextmanager
+def _reaped(proc: subprocess.Popen) -> Iterator[None]:
+    """On leaving the block, SIGKILL the run's process group (its own session) if it is still running."""
+    try:
+        yield
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+
 def _pid_alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
@@ -159,7 +168,7 @@ def _pid_alive(pid: int) -> bool:
 
 def test_cbha_run_is_stopped_cleanly_by_ctrl_c(tmp_path):
     proc = _run_cbha(tmp_path, DOMAIN + 2, "--no-recorder")
-    try:
+    with _reaped(proc):
         lines = []
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
@@ -173,10 +182,6 @@ def test_cbha_run_is_stopped_cleanly_by_ctrl_c(tmp_path):
         time.sleep(1.0)
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
     text = "".join(lines) + out
     assert proc.returncode == 130, text
     summary = json.loads((tmp_path / "run.json").read_text())
@@ -188,12 +193,8 @@ def test_cbha_run_is_stopped_cleanly_by_ctrl_c(tmp_path):
 def test_cbha_run_names_a_node_that_dies_at_start_and_stops_the_others(tmp_path):
     proc = _run_cbha(tmp_path, DOMAIN + 2, "--no-recorder", "--set", "ik_node:ik.gains=[1.0, 1.0]",
                      "--startup-timeout", "30")
-    try:
+    with _reaped(proc):
         out, _ = proc.communicate(timeout=90)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
     assert proc.returncode == 1, out
     assert "ik_node exited with code 2" in out, out
     assert "ik.gains: expected 5 finite values" in out, out  # the tail of its log is printed
