@@ -168,6 +168,18 @@ class ManipulatorGeometry:
         return ManipulatorGeometry(**kwargs)
 
 
+def finite_array(values: Any, expected_size: int, what: str) -> np.ndarray:
+    """A 1-D array of ``expected_size`` finite numbers -> float64 array, or ValueError naming ``what``."""
+    array = np.asarray(values, dtype=float)
+    if array.shape != (expected_size,):
+        got = array.size if array.ndim == 1 else f"shape {array.shape}"
+        raise ValueError(f"{what}: expected {expected_size} values, got {got}")
+    bad = np.flatnonzero(~np.isfinite(array))
+    if bad.size:
+        raise ValueError(f"{what}: non-finite value at index {int(bad[0])} ({array[bad[0]]})")
+    return array
+
+
 def validate_lengths(
     lengths: Any, geometry: ManipulatorGeometry, *, name: str = "lengths", check_limits: bool = True
 ) -> np.ndarray:

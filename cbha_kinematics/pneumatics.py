@@ -38,6 +38,8 @@ from typing import Any
 
 import numpy as np
 
+from .geometry import finite_array
+
 # Table 1 of the paper and §3 (compressor), SI units.
 TABLE1_LENGTH_MIN_M = 0.090
 TABLE1_LENGTH_MAX_M = 0.125
@@ -351,7 +353,7 @@ class PneumaticDriver:
         if initial_lengths is None:
             initial = np.full(n, 0.5 * (c.length_min_m + c.length_max_m))
         else:
-            initial = self._check_array(initial_lengths, "initial lengths")
+            initial = finite_array(initial_lengths, c.tube_count, "initial lengths")
         self.static = StaticTubeModel(c.length_min_m, c.length_max_m, c.volume_min_m3, c.volume_max_m3,
                                       c.full_pressure_pa)
         self.bank = TubeBank(c, self.static, initial)
@@ -397,17 +399,6 @@ class PneumaticDriver:
         self._lead1, self._lead2 = c.effective_lead_s, c.effective_lead2_s2
 
     # -- inputs --
-    def _check_array(self, values: Sequence[float] | np.ndarray, what: str) -> np.ndarray:
-        array = np.asarray(values, dtype=float)
-        n = self.config.tube_count
-        if array.shape != (n,):
-            got = array.size if array.ndim == 1 else f"shape {array.shape}"
-            raise ValueError(f"{what}: expected {n} values, got {got}")
-        bad = np.flatnonzero(~np.isfinite(array))
-        if bad.size:
-            raise ValueError(f"{what}: non-finite value at index {int(bad[0])} ({array[bad[0]]})")
-        return array
-
     def set_setpoint(self, lengths: Sequence[float] | np.ndarray,
                      stamp_s: float | None = None) -> SetpointResult:
         """Accept a length setpoint [m] arriving now (model time); clamp to the tube range.
@@ -418,7 +409,7 @@ class PneumaticDriver:
         """
         c = self.config
         try:
-            requested = self._check_array(lengths, "length setpoint")
+            requested = finite_array(lengths, c.tube_count, "length setpoint")
         except ValueError:
             self.invalid_count += 1
             raise
