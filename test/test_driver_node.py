@@ -12,7 +12,6 @@ from __future__ import annotations
 import itertools
 import math
 import os
-import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -22,7 +21,7 @@ import pytest
 import rclpy
 import rclpy.executors
 from diagnostic_msgs.msg import DiagnosticArray
-from helpers.ros_env import REPO, spawn, stop, wait_until
+from helpers.ros_env import spawn, stop, wait_until
 from lifecycle_msgs.msg import State, Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from rcl_interfaces.msg import Log, Parameter, ParameterType, ParameterValue
@@ -31,17 +30,13 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from cbha_kinematics import topics
+from cbha_kinematics.nodes.process_group import find_executable
 from cbha_kinematics.pneumatics import DriverStatus
 from cbha_msgs.msg import TubeLengths, TubePressures
 
 L_MIN, L_MAX, MID = 0.090, 0.125, 0.1075
 NOISE_BOUND_M = 0.3e-3  # 6 sigma of the default 0.05 mm string-sensor noise
 NAMES = ["tube_1_1", "tube_1_2", "tube_1_3", "tube_2_1", "tube_2_2", "tube_2_3"]
-
-
-def driver_executable() -> str:
-    found = shutil.which("driver_node")
-    return found or str(REPO / "install/cbha_kinematics/lib/cbha_kinematics/driver_node")
 
 
 def level_of(status) -> int:
@@ -55,7 +50,7 @@ class DriverClient:
 
     def __init__(self, domain_id: int, log_path: Path, *params: str) -> None:
         self.log_path = log_path
-        args = [driver_executable(), "--ros-args"]
+        args = [find_executable("driver_node"), "--ros-args"]
         for p in params:
             args += ["-p", p]
         self.proc = spawn(args, domain_id, log_path)
@@ -339,7 +334,8 @@ def test_lifecycle_without_autostart_publishes_only_when_active_and_vents_when_d
 @pytest.mark.ros
 def test_out_of_range_start_parameter_exits_with_code_2_and_says_why(tmp_path):
     log = tmp_path / "driver_node.log"
-    proc = spawn([driver_executable(), "--ros-args", "-p", "pneumatics.regulator_tau_s:=-1.0"], 49, log)
+    cmd = [find_executable("driver_node"), "--ros-args", "-p", "pneumatics.regulator_tau_s:=-1.0"]
+    proc = spawn(cmd, 49, log)
     assert proc.wait(20.0) == 2
     assert "pneumatics.regulator_tau_s" in log.read_text()
 

@@ -9,12 +9,10 @@ counted per reason in /diagnostics and logged, and never stop the node.
 from __future__ import annotations
 
 import random
-from pathlib import Path
 
 import numpy as np
 import pytest
 import rclpy
-from ament_index_python.packages import get_package_prefix
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from helpers.ros_env import REPO, spawn, stop, wait_until
@@ -26,14 +24,11 @@ from cbha_kinematics.config import load_parameters, subtree
 from cbha_kinematics.geometry import ManipulatorGeometry
 from cbha_kinematics.kinematics import backbone_points, tip_pose, tip_transform, tube_points
 from cbha_kinematics.nodes.common import DIAGNOSTICS_QOS, RECORDER_QOS, STREAM_QOS, VISUALIZATION_QOS
+from cbha_kinematics.nodes.process_group import find_executable
 from cbha_msgs.msg import TipPose, TubeLengths
 
 PARAMS_FILE = REPO / "config/cbha.yaml"
 MOUNT_PITCH = 0.837758  # the Robotino-XT's 48 deg mount
-
-
-def executable(name: str) -> str:
-    return str(Path(get_package_prefix("cbha_kinematics")) / "lib" / "cbha_kinematics" / name)
 
 
 def configured_geometry(**overrides: object) -> ManipulatorGeometry:
@@ -105,7 +100,7 @@ def fk_run(tmp_path):
 
     def run(domain: int, *extra: str):
         log = tmp_path / f"fk_node_{domain}.log"
-        cmd = [executable("fk_node"), "--ros-args", "--params-file", str(PARAMS_FILE)]
+        cmd = [find_executable("fk_node"), "--ros-args", "--params-file", str(PARAMS_FILE)]
         for arg in extra:
             cmd += ["-p", arg]
         proc = spawn(cmd, domain, log)

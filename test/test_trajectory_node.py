@@ -9,13 +9,11 @@ from __future__ import annotations
 
 import math
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 import rclpy
 import yaml
-from ament_index_python.packages import get_package_prefix
 from diagnostic_msgs.msg import DiagnosticArray
 from helpers.ros_env import REPO, spawn, stop, wait_until
 from rclpy.parameter import Parameter
@@ -26,16 +24,13 @@ from cbha_kinematics import topics
 from cbha_kinematics.config import load_parameters, subtree
 from cbha_kinematics.geometry import ManipulatorGeometry
 from cbha_kinematics.nodes.common import DIAGNOSTICS_QOS, STREAM_QOS, stamp_to_nanoseconds
+from cbha_kinematics.nodes.process_group import find_executable
 from cbha_kinematics.trajectories import check_reachable, load_waypoints, trajectory_from_parameters
 from cbha_msgs.msg import TrajectorySetpoint
 
 PARAMS_FILE = REPO / "config/cbha.yaml"
 WAYPOINTS_FILE = REPO / "config/waypoints_example.yaml"
 START, STOP, SELECT = "/cbha/trajectory/start", "/cbha/trajectory/stop", "/cbha/trajectory/select"
-
-
-def executable(name: str) -> str:
-    return str(Path(get_package_prefix("cbha_kinematics")) / "lib" / "cbha_kinematics" / name)
 
 
 def configured_trajectory(name: str = "circle", **overrides: object):
@@ -118,7 +113,7 @@ def trajectory_run(tmp_path):
                 node = node.setdefault(key, {})
             node[leaf] = value
         overlay.write_text(yaml.safe_dump({"trajectory_node": {"ros__parameters": tree}}))
-        cmd = [executable("trajectory_node"), "--ros-args", "--params-file", str(PARAMS_FILE),
+        cmd = [find_executable("trajectory_node"), "--ros-args", "--params-file", str(PARAMS_FILE),
                "--params-file", str(overlay)]
         proc = spawn(cmd, domain, log)
         probe = Probe(domain)
