@@ -10,7 +10,7 @@ import math
 import os
 import signal
 import sys
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, NoReturn
@@ -183,7 +183,7 @@ def diagnostic_array(node: Node, statuses: Iterable[DiagnosticStatus]) -> Diagno
     return array
 
 
-# --- time and arrays ---------------------------------------------------------------------------
+# --- time ------------------------------------------------------------------------------------
 def stamp_to_seconds(stamp: TimeMsg) -> float:
     """builtin_interfaces/Time -> seconds (float)."""
     return stamp.sec + stamp.nanosec * 1e-9
@@ -191,17 +191,6 @@ def stamp_to_seconds(stamp: TimeMsg) -> float:
 
 def stamp_to_nanoseconds(stamp: TimeMsg) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
-def finite_array(values: Sequence[float], expected_size: int, what: str) -> np.ndarray:
-    """Message array -> float64 ndarray, or ValueError naming what is wrong (size, NaN/Inf)."""
-    array = np.asarray(values, dtype=float)
-    if array.shape != (expected_size,):
-        raise ValueError(f"{what}: expected {expected_size} values, got {array.size}")
-    bad = np.flatnonzero(~np.isfinite(array))
-    if bad.size:
-        raise ValueError(f"{what}: non-finite value at index {int(bad[0])} ({array[bad[0]]})")
-    return array
 
 
 # --- process entry -----------------------------------------------------------------------------

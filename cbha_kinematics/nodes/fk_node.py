@@ -24,7 +24,7 @@ from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
 from cbha_kinematics import topics
-from cbha_kinematics.geometry import validate_lengths
+from cbha_kinematics.geometry import finite_array, validate_lengths
 from cbha_kinematics.kinematics import backbone_points, tilt_from_z_axis, tip_transform, tube_points
 from cbha_kinematics.nodes.common import (
     DIAGNOSTICS_QOS,
@@ -35,7 +35,6 @@ from cbha_kinematics.nodes.common import (
     declare_parameters,
     diagnostic_array,
     diagnostic_status,
-    finite_array,
     rotation_to_quaternion,
     run_node_fast,
 )
