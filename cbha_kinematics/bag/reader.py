@@ -12,7 +12,7 @@ from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import yaml
@@ -177,13 +177,8 @@ def check_bag(path: str | Path, progress: bool = False) -> dict[str, tuple[int, 
         for c in reader.connections:
             listed[c.topic] = listed.get(c.topic, 0) + c.msgcount
         readable = dict.fromkeys(listed, 0)
-        bar = _progress(sum(listed.values()), progress, "checking")
-        for conn, _, _ in reader.messages():
+        for conn, _, _ in _with_progress(reader.messages(), sum(listed.values()), progress, "checking"):
             readable[conn.topic] += 1
-            if bar is not None:
-                bar.update(1)
-        if bar is not None:
-            bar.close()
     result = {t: (listed[t], readable[t]) for t in listed}
     bad = {t: v for t, v in result.items() if v[0] != v[1]}
     if bad:
@@ -200,23 +195,29 @@ def iter_messages(
         wanted = set(topics) if topics is not None else None
         conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
         total = sum(c.msgcount for c in conns)
-        bar = _progress(total, progress, "reading")
-        try:
-            for conn, t_ns, raw in reader.messages(connections=conns) if conns else ():
-                yield conn.topic, conn.msgtype, t_ns, reader.deserialize(raw, conn.msgtype)
-                if bar is not None:
-                    bar.update(1)
-        finally:
-            if bar is not None:
-                bar.close()
+        messages = reader.messages(connections=conns) if conns else ()
+        for conn, t_ns, raw in _with_progress(messages, total, progress, "reading"):
+            yield conn.topic, conn.msgtype, t_ns, reader.deserialize(raw, conn.msgtype)
 
 
-def _progress(total: int, enabled: bool, desc: str) -> Any:
+_T = TypeVar("_T")
+
+
+def _with_progress(items: Iterable[_T], total: int, enabled: bool, desc: str) -> Iterable[_T]:
+    """``items`` counted on a tqdm bar when ``enabled`` and ``total`` >= 20000 (the bar closes when they end
+    or the loop stops early); else ``items`` themselves (no per-item cost)."""
     if not enabled or total < 20000:
-        return None
+        return items
+    return _counted(items, total, desc)
+
+
+def _counted(items: Iterable[_T], total: int, desc: str) -> Iterator[_T]:
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=desc, unit="msg", leave=False)
+    with tqdm(total=total, desc=desc, unit="msg", leave=False) as bar:
+        for item in items:
+            bar.update(1)
+            yield item
 
 
 # --- the arrays of one cbha run -----------------------------------------------------------------
@@ -325,12 +326,10 @@ def load_run(path: str | Path, progress: bool = False) -> RunData:
         values: dict[str, list[Any]] = {t: [] for t in _EXTRACT}
         supply: list[float] = []
         setpoint_names: list[str] = []
-        bar = _progress(sum(c.msgcount for c in conns), progress, "decoding")
         deserialize = reader.deserialize
-        for conn, t_ns, raw in reader.messages(connections=conns) if conns else ():  # [] would mean all
+        messages = reader.messages(connections=conns) if conns else ()  # [] would mean all
+        for conn, t_ns, raw in _with_progress(messages, sum(c.msgcount for c in conns), progress, "decoding"):
             topic = conn.topic
-            if bar is not None:
-                bar.update(1)
             fast = decode_tube_lengths(raw) if conn.msgtype == "cbha_msgs/msg/TubeLengths" else None
             if fast is not None:
                 stamps[topic].append(fast[0])
@@ -345,8 +344,6 @@ def load_run(path: str | Path, progress: bool = False) -> RunData:
                 supply.append(msg.supply_pressure)
             elif topic == names.SETPOINT:
                 setpoint_names.append(msg.trajectory_name)
-        if bar is not None:
-            bar.close()
         for topic in _EXTRACT:
             if topic in counts and len(stamps[topic]) != counts[topic]:
                 raise BagError(
