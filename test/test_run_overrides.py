@@ -50,3 +50,31 @@ def test_command_line_text_reads_back_as_the_same_typed_value(value):
 def test_bad_items_are_named(bad):
     with pytest.raises(ValueError, match="--set"):
         parse_overrides([bad])
+
+
+def test_an_interrupt_during_an_rclpy_call_is_raised_after_it_not_inside_it():
+    """Ctrl-C inside `deferred()` (where rclpy's pybind11 calls run) surfaces once the block ends."""
+    import os
+    import signal
+
+    import pytest
+
+    from cbha_kinematics.cli.run_command import _DeferredInterrupt
+
+    interrupt = _DeferredInterrupt()
+    previous = signal.signal(signal.SIGINT, interrupt.handler)
+    try:
+        reached_end_of_block = False
+        with pytest.raises(KeyboardInterrupt):
+            with interrupt.deferred():
+                os.kill(os.getpid(), signal.SIGINT)
+                for _ in range(1000):  # the handler runs here and must not raise
+                    pass
+                reached_end_of_block = True
+        assert reached_end_of_block
+        with pytest.raises(KeyboardInterrupt):  # outside a deferred block it raises at once
+            os.kill(os.getpid(), signal.SIGINT)
+            for _ in range(1000):
+                pass
+    finally:
+        signal.signal(signal.SIGINT, previous)

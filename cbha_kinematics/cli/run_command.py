@@ -16,13 +16,14 @@ validation passed its thresholds; 130 after Ctrl-C (the nodes are stopped the sa
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
 import signal
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -212,19 +213,24 @@ class Observer:
             p, v = msg.position, msg.velocity
             s.setpoints_xyz.append((self._stamp(msg), p.x, p.y, p.z, v.x, v.y, v.z))
 
+    def _spin_once(self, timeout_s: float) -> None:
+        """One executor pass with Ctrl-C / SIGTERM deferred to its end (see `_DeferredInterrupt`)."""
+        with _INTERRUPT.deferred():
+            self.executor.spin_once(timeout_sec=timeout_s)
+
     def spin_for(self, seconds: float) -> None:
         deadline = time.monotonic() + seconds
         while True:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 return
-            self.executor.spin_once(timeout_sec=min(remaining, 0.05))
+            self._spin_once(min(remaining, 0.05))
 
     def _spin_until_done(self, future: Any, timeout_s: float) -> bool:
         """Spin until a service call's future is done or ``timeout_s`` passes; whether it is done."""
         deadline = time.monotonic() + timeout_s
         while not future.done() and time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=0.05)
+            self._spin_once(0.05)
         return future.done()
 
     def recorder_subscribed(self) -> bool:
@@ -547,6 +553,39 @@ class Run:
         return not failures
 
 
+class _DeferredInterrupt:
+    """SIGINT / SIGTERM as KeyboardInterrupt, but never raised inside an rclpy (pybind11) call.
+
+    A KeyboardInterrupt raised while pybind11 converts the arguments of `take_message` surfaces as
+    ``RuntimeError: Unable to convert call argument '0'`` and skips the clean stop. Inside
+    `deferred()` the handler only notes the signal; the interrupt is raised when the block ends.
+    """
+
+    def __init__(self) -> None:
+        self._depth = 0
+        self._pending = False
+
+    def handler(self, _signum: int, _frame: Any) -> None:
+        if self._depth:
+            self._pending = True
+            return
+        raise KeyboardInterrupt
+
+    @contextlib.contextmanager
+    def deferred(self) -> Iterator[None]:
+        self._depth += 1
+        try:
+            yield
+        finally:
+            self._depth -= 1
+        if self._pending and not self._depth:
+            self._pending = False
+            raise KeyboardInterrupt
+
+
+_INTERRUPT = _DeferredInterrupt()
+
+
 def _code_name(code: int) -> str:
     from cbha_kinematics.status import IKStatusCode
 
@@ -563,11 +602,8 @@ def indent(text: str, prefix: str = "    | ") -> str:
 def run(args: argparse.Namespace) -> int:
     """Entry of `cbha run` (see the module docstring)."""
     session = Run(args)
-
-    def on_sigterm(_signum: int, _frame: Any) -> None:
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, on_sigterm)
+    previous = signal.signal(signal.SIGTERM, _INTERRUPT.handler)
+    signal.signal(signal.SIGINT, _INTERRUPT.handler)
     code = 0
     interrupted = False
     try:
