@@ -125,12 +125,12 @@ def _expected(topic: str, n: int) -> list[int]:
     return [*range(n - 3), 1000, 1001, 1002] if topic == DIAGNOSTICS else list(range(n))
 
 
-def test_recorder_loses_nothing_at_suite_rates_and_closes_on_sigint(tmp_path: Path) -> None:
+def test_recorder_loses_nothing_at_suite_rates_and_closes_on_sigint(tmp_path: Path, ros_domain: int) -> None:
     bag = tmp_path / "run"
     log = tmp_path / "recorder.log"
-    rec = _recorder(bag, 63, log)
+    rec = _recorder(bag, ros_domain, log)
     advertised: dict[str, str] = {}
-    published = _published(_publish(tmp_path, 63, 2.5, list(TOPIC_TYPES)), advertised)
+    published = _published(_publish(tmp_path, ros_domain, 2.5, list(TOPIC_TYPES)), advertised)
     rec.send_signal(signal.SIGINT)
     assert rec.wait(20) == 0, log.read_text()
     info = bag_info(bag)
@@ -160,22 +160,22 @@ def test_recorder_loses_nothing_at_suite_rates_and_closes_on_sigint(tmp_path: Pa
     assert recorded_hashes == advertised
 
 
-def test_cbha_record_with_topics_stops_on_sigterm(tmp_path: Path) -> None:
+def test_cbha_record_with_topics_stops_on_sigterm(tmp_path: Path, ros_domain: int) -> None:
     bag = tmp_path / "two"
     topics = ["/cbha/setpoint", "/cbha/tube_lengths/measured"]
     log = tmp_path / "record.log"
-    rec = spawn(["cbha", "record", str(bag), "--topics", *topics, "--compression", "none"], 64, log)
-    published = _published(_publish(tmp_path, 64, 1.5, topics))
+    rec = spawn(["cbha", "record", str(bag), "--topics", *topics, "--compression", "none"], ros_domain, log)
+    published = _published(_publish(tmp_path, ros_domain, 1.5, topics))
     rec.send_signal(signal.SIGTERM)
     assert rec.wait(20) == 0, log.read_text()
     assert bag_info(bag).counts() == {t: published[t] for t in topics}
 
 
-def test_sigkill_leaves_a_bag_that_repair_makes_complete(tmp_path: Path) -> None:
+def test_sigkill_leaves_a_bag_that_repair_makes_complete(tmp_path: Path, ros_domain: int) -> None:
     # Killed while idle for > 2 x max_chunk_age: every message is already in a flushed chunk.
     bag = tmp_path / "killed_idle"
-    rec = _recorder(bag, 65, tmp_path / "r1.log", "-p", "geometry.mount_pitch_rad:=0.3")
-    published = _published(_publish(tmp_path, 65, 1.5, list(TOPIC_TYPES)))
+    rec = _recorder(bag, ros_domain, tmp_path / "r1.log", "-p", "geometry.mount_pitch_rad:=0.3")
+    published = _published(_publish(tmp_path, ros_domain, 1.5, list(TOPIC_TYPES)))
     time.sleep(1.5)
     rec.send_signal(signal.SIGKILL)
     rec.wait(10)
@@ -191,8 +191,8 @@ def test_sigkill_leaves_a_bag_that_repair_makes_complete(tmp_path: Path) -> None
 
     # Killed mid-stream: what was flushed is recovered, as a gap-free prefix of every topic.
     bag = tmp_path / "killed_busy"
-    rec = _recorder(bag, 65, tmp_path / "r2.log")
-    pub = _publish(tmp_path, 65, 3.0, list(TOPIC_TYPES))
+    rec = _recorder(bag, ros_domain, tmp_path / "r2.log")
+    pub = _publish(tmp_path, ros_domain, 3.0, list(TOPIC_TYPES))
     assert pub.stdout.readline().strip() == "started"
     time.sleep(1.5)
     rec.send_signal(signal.SIGKILL)
@@ -205,7 +205,7 @@ def test_sigkill_leaves_a_bag_that_repair_makes_complete(tmp_path: Path) -> None
         assert _sequence(bag, topic) == list(range(n)), topic
 
 
-def test_replay_republishes_every_message_in_order(tmp_path: Path) -> None:
+def test_replay_republishes_every_message_in_order(tmp_path: Path, ros_domain: int) -> None:
     from cbha_kinematics.bag.synthetic import synthetic_run, write_bag
 
     src = tmp_path / "src"
@@ -213,7 +213,7 @@ def test_replay_republishes_every_message_in_order(tmp_path: Path) -> None:
     write_bag(src, items)
     out = tmp_path / "replayed"
     log = tmp_path / "rec.log"
-    rec = _recorder(out, 66, log)
+    rec = _recorder(out, ros_domain, log)
     deadline = time.monotonic() + 20
     while "recording 10 topics" not in log.read_text() and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -223,7 +223,7 @@ def test_replay_republishes_every_message_in_order(tmp_path: Path) -> None:
     # waits for subscribers and then lets discovery settle.
     play = subprocess.run(
         ["cbha", "replay", str(src), "--wait-for-subscribers", "20", "--delay", "1.0"],
-        env=child_env(66),
+        env=child_env(ros_domain),
         capture_output=True,
         text=True,
         timeout=60,

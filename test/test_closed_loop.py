@@ -29,7 +29,6 @@ from cbha_kinematics.status import IKStatusCode as C
 pytestmark = pytest.mark.ros
 
 GEOMETRY = ManipulatorGeometry.default()
-DOMAIN = 30
 # Eq. 10: x = 90 cos(0.52 t), y = -5 + 90 sin(0.52 t), z = 180 (mm); one circle in 12 s (ω = 2π/12).
 RADIUS, CENTRE, OMEGA, PERIOD = 0.090, np.array([0.0, -0.005, 0.180]), 2.0 * math.pi / 12.0, 12.0
 L_TARGET = np.array([0.111, 0.101, 0.106, 0.109, 0.098, 0.113])
@@ -44,11 +43,11 @@ def circle(t: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 @pytest.fixture(scope="module")
-def loop(tmp_path_factory):
-    """driver_node, fk_node, ik_node processes and the rig, shared by the tests of this module."""
+def loop(tmp_path_factory, module_ros_domains):
+    """driver_node, fk_node, ik_node and the rig on one DDS domain, shared by this module's tests."""
     logs = tmp_path_factory.mktemp("closed_loop")
-    rig = Rig(DOMAIN)
-    procs = {exe: NodeProcess(exe, DOMAIN, logs) for exe in ("driver_node", "fk_node", "ik_node")}
+    rig = Rig(module_ros_domains())
+    procs = {exe: NodeProcess(exe, rig.domain, logs) for exe in ("driver_node", "fk_node", "ik_node")}
     yield rig, procs, logs
     rig.setpoint_fn = None
     for proc in procs.values():
@@ -107,10 +106,10 @@ def read_bag(path) -> tuple[list[tuple[float, float, str]], np.ndarray, np.ndarr
     return setpoints, np.array(stamps), np.array(lengths)
 
 
-def test_make_run_path_one_circle_tracks_within_1mm_mean_3mm_max(tmp_path):
+def test_make_run_path_one_circle_tracks_within_1mm_mean_3mm_max(tmp_path, ros_domain):
     """`cbha run --validate` (what `make run` calls): all five nodes, one 12 s circle, recorded, validated;
     then the bag is checked independently against eq. 10 written out in this file."""
-    proc = _run_cbha(tmp_path, DOMAIN + 1, "--validate", "--max-mean-error-mm", "1.0",
+    proc = _run_cbha(tmp_path, ros_domain, "--validate", "--max-mean-error-mm", "1.0",
                      "--max-max-error-mm", "3.0")
     with _reaped(proc):
         out, _ = proc.communicate(timeout=120)
@@ -166,8 +165,8 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def test_cbha_run_is_stopped_cleanly_by_ctrl_c(tmp_path):
-    proc = _run_cbha(tmp_path, DOMAIN + 2, "--no-recorder")
+def test_cbha_run_is_stopped_cleanly_by_ctrl_c(tmp_path, ros_domain):
+    proc = _run_cbha(tmp_path, ros_domain, "--no-recorder")
     with _reaped(proc):
         lines = []
         deadline = time.monotonic() + 60
@@ -190,8 +189,8 @@ def test_cbha_run_is_stopped_cleanly_by_ctrl_c(tmp_path):
     assert not any(_pid_alive(pid) for pid in summary["pids"].values()), summary["pids"]
 
 
-def test_cbha_run_names_a_node_that_dies_at_start_and_stops_the_others(tmp_path):
-    proc = _run_cbha(tmp_path, DOMAIN + 2, "--no-recorder", "--set", "ik_node:ik.gains=[1.0, 1.0]",
+def test_cbha_run_names_a_node_that_dies_at_start_and_stops_the_others(tmp_path, ros_domain):
+    proc = _run_cbha(tmp_path, ros_domain, "--no-recorder", "--set", "ik_node:ik.gains=[1.0, 1.0]",
                      "--startup-timeout", "30")
     with _reaped(proc):
         out, _ = proc.communicate(timeout=90)
@@ -248,7 +247,7 @@ def test_ik_node_killed_mid_motion_restarts_from_the_measured_lengths(loop):
     procs["ik_node"].kill()  # SIGKILL mid-circle
     time.sleep(0.5)
     t_restart = time.monotonic()
-    procs["ik_node"] = NodeProcess("ik_node", DOMAIN, logs, tag="_restarted")
+    procs["ik_node"] = NodeProcess("ik_node", rig.domain, logs, tag="_restarted")
     got = rig.wait_status(lambda s: s.code in (C.OK, C.TUBE_LIMIT, C.RATE_LIMITED), 20.0, t_restart)
     assert got is not None, procs["ik_node"].log()
     commands = rig.commands_since(t_restart)

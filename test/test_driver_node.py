@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import itertools
 import math
-import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -54,9 +53,8 @@ class DriverClient:
         for p in params:
             args += ["-p", p]
         self.proc = spawn(args, domain_id, log_path)
-        os.environ["ROS_DOMAIN_ID"] = str(domain_id)
         self.context = rclpy.Context()
-        rclpy.init(context=self.context)
+        rclpy.init(context=self.context, domain_id=domain_id)
         self.node = rclpy.create_node("driver_node_test", context=self.context)
         self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
@@ -163,8 +161,8 @@ class DriverClient:
 
 
 @pytest.fixture(scope="module")
-def driver(tmp_path_factory):
-    client = DriverClient(47, tmp_path_factory.mktemp("driver") / "driver_node.log",
+def driver(tmp_path_factory, module_ros_domains):
+    client = DriverClient(module_ros_domains(), tmp_path_factory.mktemp("driver") / "driver_node.log",
                           "driver.sensor_rate_hz:=500.0")
     try:
         assert client.spin_until(lambda: len(client.lengths) > 10, 20.0), client.log_text()
@@ -305,8 +303,9 @@ def test_invalid_fault_parameter_is_rejected_and_named(driver):
 
 
 @pytest.mark.ros
-def test_lifecycle_without_autostart_publishes_only_when_active_and_vents_when_deactivated(tmp_path):
-    client = DriverClient(48, tmp_path / "driver_node.log", "driver.autostart:=false",
+def test_lifecycle_without_autostart_publishes_only_when_active_and_vents_when_deactivated(
+        tmp_path, ros_domain):
+    client = DriverClient(ros_domain, tmp_path / "driver_node.log", "driver.autostart:=false",
                           "driver.deactivate_mode:=vent")
     try:
         assert client.state() == State.PRIMARY_STATE_UNCONFIGURED
@@ -332,10 +331,10 @@ def test_lifecycle_without_autostart_publishes_only_when_active_and_vents_when_d
 
 
 @pytest.mark.ros
-def test_out_of_range_start_parameter_exits_with_code_2_and_says_why(tmp_path):
+def test_out_of_range_start_parameter_exits_with_code_2_and_says_why(tmp_path, ros_domain):
     log = tmp_path / "driver_node.log"
     cmd = [find_executable("driver_node"), "--ros-args", "-p", "pneumatics.regulator_tau_s:=-1.0"]
-    proc = spawn(cmd, 49, log)
+    proc = spawn(cmd, ros_domain, log)
     assert proc.wait(20.0) == 2
     assert "pneumatics.regulator_tau_s" in log.read_text()
 
@@ -348,9 +347,12 @@ def measure_rates() -> None:
     """
     import tempfile
 
+    from helpers.domains import DomainLease
+
+    lease = DomainLease()
     for rate in (200.0, 500.0):
         with tempfile.TemporaryDirectory() as tmp:
-            client = DriverClient(50, Path(tmp) / "driver.log", f"driver.sensor_rate_hz:={rate}")
+            client = DriverClient(lease.take(), Path(tmp) / "driver.log", f"driver.sensor_rate_hz:={rate}")
             try:
                 client.spin_until(lambda c=client: len(c.lengths) > 10, 20.0)
                 first = len(client.lengths)
@@ -372,6 +374,7 @@ def measure_rates() -> None:
                       f"max |e| {np.max(np.abs(err)) * 1e3:.4f} mm")
             finally:
                 client.close()
+    lease.release()
 
 
 if __name__ == "__main__":

@@ -94,11 +94,12 @@ class Probe:
 
 
 @pytest.fixture
-def fk_run(tmp_path):
-    """Start fk_node (params file + extra -p args) on a domain; returns (probe, process, log path)."""
+def fk_run(tmp_path, ros_domains):
+    """Start fk_node (params file + extra -p args) on its own DDS domain; returns (probe, process, log)."""
     started: list[tuple[Probe, object]] = []
 
-    def run(domain: int, *extra: str):
+    def run(*extra: str):
+        domain = ros_domains()
         log = tmp_path / f"fk_node_{domain}.log"
         cmd = [find_executable("fk_node"), "--ros-args", "--params-file", str(PARAMS_FILE)]
         for arg in extra:
@@ -126,13 +127,13 @@ def random_lengths(rng: random.Random, geometry: ManipulatorGeometry, count: int
 
 @pytest.mark.ros
 @pytest.mark.parametrize(
-    ("domain", "overrides"),
-    [(80, {}), (81, {"mount_pitch_rad": MOUNT_PITCH, "torsion_free": False})],
+    "overrides",
+    [{}, {"mount_pitch_rad": MOUNT_PITCH, "torsion_free": False}],
     ids=["default_geometry", "robotino_mount_printed_eq2"],
 )
-def test_every_input_gives_the_core_pose_with_its_stamp(fk_run, domain, overrides):
+def test_every_input_gives_the_core_pose_with_its_stamp(fk_run, overrides):
     extra = [f"geometry.{k}:={str(v).lower() if isinstance(v, bool) else v}" for k, v in overrides.items()]
-    probe, proc, log = fk_run(domain, *extra)
+    probe, proc, log = fk_run(*extra)
     geometry = configured_geometry(**overrides)
     seed = random.randrange(1 << 30)
     inputs = random_lengths(random.Random(seed), geometry, 40)
@@ -171,7 +172,7 @@ def test_every_input_gives_the_core_pose_with_its_stamp(fk_run, domain, override
 
 @pytest.mark.ros
 def test_bad_inputs_publish_nothing_are_counted_and_logged_and_the_node_survives(fk_run):
-    probe, proc, log = fk_run(82)
+    probe, proc, log = fk_run()
     geometry = configured_geometry()
     good = list(geometry.home_lengths())
     bad = {
@@ -218,7 +219,7 @@ def test_bad_inputs_publish_nothing_are_counted_and_logged_and_the_node_survives
 
 @pytest.mark.ros
 def test_markers_are_the_core_backbone_and_tubes_and_are_decimated(fk_run):
-    probe, proc, log = fk_run(83, "marker_rate_hz:=5.0")
+    probe, proc, log = fk_run("marker_rate_hz:=5.0")
     geometry = configured_geometry()
     rng = random.Random(4)
     inputs = random_lengths(rng, geometry, 100)

@@ -33,14 +33,13 @@ TARGET = tip_pose(L_TARGET, GEOMETRY)[2:]
 
 
 @pytest.fixture
-def ros(request, tmp_path):
-    """(rig, start_ik) on a domain of this file's range 20..29; every child killed at the end."""
-    domain = DOMAINS[request.node.originalname]
-    rig = Rig(domain)
+def ros(tmp_path, ros_domain):
+    """(rig, start_ik) on this test's own DDS domain; every child killed at the end."""
+    rig = Rig(ros_domain)
     procs: list[NodeProcess] = []
 
     def start_ik(*extra: str, gains: str | None = None) -> NodeProcess:
-        proc = NodeProcess("ik_node", domain, tmp_path, *extra, gains=gains, tag=f"_{len(procs)}")
+        proc = NodeProcess("ik_node", ros_domain, tmp_path, *extra, gains=gains, tag=f"_{len(procs)}")
         procs.append(proc)
         return proc
 
@@ -50,20 +49,6 @@ def ros(request, tmp_path):
     for proc in procs:
         proc.stop()
     rig.close()
-
-
-DOMAINS = {
-    "test_parameters_come_from_config_files_and_change_only_when_valid": 20,
-    "test_absent_setpoint_waits_and_holds_the_measured_lengths": 21,
-    "test_invalid_parameters_stop_the_node_at_start_with_a_reason": 29,
-    "test_static_target_is_reached_inside_the_limits": 22,
-    "test_stale_setpoint_decelerates_then_holds_and_fresh_ones_resume": 23,
-    "test_nan_and_wrong_sized_measurements_are_rejected_and_the_command_held": 24,
-    "test_non_finite_setpoint_is_rejected_and_the_command_held": 25,
-    "test_unreachable_target_is_reported_and_commands_stay_inside_the_limits": 26,
-    "test_lost_feedback_holds_the_command": 27,
-    "test_restart_resumes_from_the_measured_lengths_without_a_jump": 28,
-}
 
 
 def codes(samples) -> set[int]:

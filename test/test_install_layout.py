@@ -23,7 +23,6 @@ from catkin_pkg.package import parse_package
 from helpers.ros_env import REPO, child_env, spawn, stop
 
 PACKAGE = "cbha_kinematics"
-NODE_DOMAIN_ID = 102
 
 
 def declared_console_scripts() -> dict[str, str]:
@@ -88,12 +87,12 @@ def test_every_executable_resolves_as_ros2_run_would(exe):
     assert os.access(path, os.X_OK), f"{path} is not executable"
 
 
-def test_cbha_command_answers_help():
+def test_cbha_command_answers_help(ros_domain):
     result = subprocess.run(
         [str(ros2_run_path("cbha")), "--help"],
         capture_output=True,
         text=True,
-        env=child_env(NODE_DOMAIN_ID),
+        env=child_env(ros_domain),
         timeout=60,
     )
     assert result.returncode == 0, result.stderr
@@ -102,17 +101,15 @@ def test_cbha_command_answers_help():
 
 @pytest.mark.ros
 @pytest.mark.parametrize("exe", NODES)
-def test_every_node_starts_joins_the_graph_and_stops_on_sigint(exe, tmp_path):
+def test_every_node_starts_joins_the_graph_and_stops_on_sigint(exe, tmp_path, ros_domain):
     import rclpy
 
-    domain = NODE_DOMAIN_ID + 1 + NODES.index(exe)
     extra = ["--ros-args", "--params-file", str(REPO / "config/cbha.yaml")]
     if exe == "recorder_node":
         extra += ["-p", f"bag_path:={tmp_path / 'bag'}"]
-    proc = spawn([str(ros2_run_path(exe)), *extra], domain, tmp_path / "node.log")
-    os.environ["ROS_DOMAIN_ID"] = str(domain)
+    proc = spawn([str(ros2_run_path(exe)), *extra], ros_domain, tmp_path / "node.log")
     context = rclpy.Context()
-    rclpy.init(context=context)
+    rclpy.init(context=context, domain_id=ros_domain)
     try:
         probe = rclpy.create_node("cbha_graph_probe", context=context)
         deadline = time.monotonic() + 30

@@ -7,7 +7,6 @@ so the comparison is against what was sent, not against a literal.
 
 from __future__ import annotations
 
-import os
 import random
 
 import pytest
@@ -18,20 +17,17 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from cbha_kinematics.status import IKStatusCode
 
-DOMAIN_ID = 101
-
 
 @pytest.mark.ros
-def test_every_cbha_message_crosses_processes_unchanged(tmp_path):
+def test_every_cbha_message_crosses_processes_unchanged(tmp_path, ros_domain):
     seed = random.randrange(1 << 30)
     publisher = spawn(
         [PYTHON, str(REPO / "test/helpers/publish_samples.py"), str(seed)],
-        DOMAIN_ID,
+        ros_domain,
         tmp_path / "publisher.log",
     )
-    os.environ["ROS_DOMAIN_ID"] = str(DOMAIN_ID)
     context = rclpy.Context()
-    rclpy.init(context=context)
+    rclpy.init(context=context, domain_id=ros_domain)
     try:
         node = rclpy.create_node("cbha_sample_receiver", context=context)
         executor = rclpy.executors.SingleThreadedExecutor(context=context)

@@ -94,15 +94,16 @@ class Probe:
 
 
 @pytest.fixture
-def trajectory_run(tmp_path):
-    """Start trajectory_node (params file + an overlay params file) on a domain -> (probe, process, log).
+def trajectory_run(tmp_path, ros_domains):
+    """Start trajectory_node (params file + overlay params file) on its own DDS domain -> (probe, proc, log).
 
     Overrides go in a second params file's trajectory_node section: `-p` overrides are wildcard (/**)
     entries, which never beat the node's own section of config/cbha.yaml.
     """
     started: list[tuple[Probe, object]] = []
 
-    def run(domain: int, **overrides: object):
+    def run(**overrides: object):
+        domain = ros_domains()
         log = tmp_path / f"trajectory_node_{domain}.log"
         overlay = tmp_path / f"overlay_{domain}.yaml"
         tree: dict = {}
@@ -147,7 +148,7 @@ def assert_setpoints_follow(setpoints: list[TrajectorySetpoint], trajectory, nam
 
 @pytest.mark.ros
 def test_default_is_the_paper_circle_started_and_stopped_by_services(trajectory_run):
-    probe, proc, log = trajectory_run(84)
+    probe, proc, log = trajectory_run()
     probe.spin_for(0.3)
     assert probe.setpoints == [], "published before start (autostart is false by default)"
 
@@ -182,10 +183,10 @@ def test_default_is_the_paper_circle_started_and_stopped_by_services(trajectory_
 
 
 @pytest.mark.ros
-@pytest.mark.parametrize(("domain", "mode"), [(85, "hold"), (86, "loop"), (87, "stop")])
-def test_end_of_trajectory_holds_loops_or_stops(trajectory_run, domain, mode):
+@pytest.mark.parametrize("mode", ["hold", "loop", "stop"])
+def test_end_of_trajectory_holds_loops_or_stops(trajectory_run, mode):
     duration = 0.4
-    probe, proc, log = trajectory_run(domain, trajectory__circle__duration_s=duration, lead_s=0.1,
+    probe, proc, log = trajectory_run(trajectory__circle__duration_s=duration, lead_s=0.1,
                                       loop=mode == "loop", hold_at_end=mode == "hold")
     trajectory = configured_trajectory("circle", duration_s=duration)
     assert probe.call(START).success
@@ -220,7 +221,7 @@ def test_end_of_trajectory_holds_loops_or_stops(trajectory_run, domain, mode):
 
 @pytest.mark.ros
 def test_unreachable_trajectory_is_refused_then_select_and_start_a_valid_one(trajectory_run):
-    probe, proc, log = trajectory_run(88, trajectory__circle__center_m=[0.0, -0.005, 0.30])
+    probe, proc, log = trajectory_run(trajectory__circle__center_m=[0.0, -0.005, 0.30])
     unreachable = configured_trajectory("circle", center_m=[0.0, -0.005, 0.30])
     report = check_reachable(unreachable, ManipulatorGeometry.default(str(PARAMS_FILE)))
     assert not report.reachable
@@ -258,7 +259,7 @@ def test_unreachable_trajectory_is_refused_then_select_and_start_a_valid_one(tra
 
 @pytest.mark.ros
 def test_autostart_plays_the_waypoint_file(trajectory_run):
-    probe, proc, log = trajectory_run(89, autostart=True, trajectory__name="waypoints",
+    probe, proc, log = trajectory_run(autostart=True, trajectory__name="waypoints",
                                       trajectory__waypoints__file=str(WAYPOINTS_FILE))
     assert probe.wait(lambda: len(probe.setpoints) >= 30), log.read_text()
     assert_setpoints_follow(probe.setpoints, load_waypoints(WAYPOINTS_FILE), "waypoints")
@@ -269,7 +270,7 @@ def test_autostart_plays_the_waypoint_file(trajectory_run):
 @pytest.mark.ros
 def test_hold_publishes_the_point_at_rest(trajectory_run):
     point = [0.03, -0.02, 0.2]
-    probe, proc, log = trajectory_run(90, trajectory__name="hold", trajectory__hold__position_m=point,
+    probe, proc, log = trajectory_run(trajectory__name="hold", trajectory__hold__position_m=point,
                                       trajectory__hold__duration_s=0.2)
     response = probe.call(START)
     assert response.success, response.message

@@ -9,7 +9,6 @@ TubeLengths and measured TubeLengths it sees, with arrival times.
 from __future__ import annotations
 
 import math
-import os
 import subprocess
 import threading
 import time
@@ -78,9 +77,10 @@ class Rig:
     """Fake driver + setpoint source + recorder in the test process (domain from the constructor)."""
 
     def __init__(self, domain: int, measured_rate_hz: float = 200.0, setpoint_rate_hz: float = 100.0) -> None:
-        os.environ["ROS_DOMAIN_ID"] = str(domain)
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
+
+        self.domain = domain
 
         from cbha_kinematics import topics
         from cbha_kinematics.nodes.common import STREAM_QOS
@@ -88,7 +88,7 @@ class Rig:
 
         self._rclpy = rclpy
         self.context = rclpy.Context()
-        rclpy.init(context=self.context)
+        rclpy.init(context=self.context, domain_id=domain)
         self.node = rclpy.create_node("ik_test_rig", context=self.context)
         self.lock = threading.Lock()
         self.status: list[Sample] = []
