@@ -20,6 +20,7 @@ def main() -> int:
     parser.add_argument("--no-live", action="store_true", help="skip the live DDS recording figures")
     args = parser.parse_args()
 
+    from cbha_kinematics.bag.plots import write_plots
     from cbha_kinematics.bag.reader import load_run
     from cbha_kinematics.bag.synthetic import SUITE_RATES, synthetic_run
     from cbha_kinematics.bag.validate import validate_bag
@@ -68,7 +69,7 @@ def main() -> int:
         report = validate_bag(bag)
         t_val = time.perf_counter() - t
         t = time.perf_counter()
-        validate_bag(bag, plots_dir=Path(tmp) / "plots")
+        write_plots(validate_bag(bag), Path(tmp) / "plots")
         t_plots = time.perf_counter() - t
         print(
             f"validate_bag: {t_val:.2f} s (with 5 PNG plots: {t_plots:.2f} s); mean error "

@@ -18,8 +18,9 @@ from pathlib import Path
 import pytest
 from helpers.ros_env import child_env, spawn
 
+from cbha_kinematics.bag.errors import BagError
 from cbha_kinematics.bag.reader import bag_info, iter_messages
-from cbha_kinematics.bag.repair import BagError, repair_bag
+from cbha_kinematics.bag.repair import repair_bag
 from cbha_kinematics.topics import BACKBONE_MARKERS, DIAGNOSTICS, TIP_POSE_STAMPED, TOPIC_TYPES
 
 pytestmark = pytest.mark.ros

@@ -13,8 +13,9 @@ from pathlib import Path
 import pytest
 import yaml
 
+from cbha_kinematics.bag.errors import BagError
 from cbha_kinematics.bag.reader import bag_info, load_run
-from cbha_kinematics.bag.repair import BagError, repair_bag
+from cbha_kinematics.bag.repair import repair_bag
 from cbha_kinematics.bag.synthetic import synthetic_run, write_bag
 from cbha_kinematics.bag.validate import validate_bag
 from cbha_kinematics.bag.writer import BagWriter, qos_profile
@@ -73,7 +74,7 @@ def _cut_copy(src: Path, dst: Path, cut: int) -> Path:
 
 
 @pytest.mark.parametrize("where", ["mid_chunk", "mid_message_index", "after_indexes", "header_only"])
-def test_a_bag_cut_off_mid_file_is_recovered_up_to_the_last_complete_chunk(
+def test_a_bag_cut_off_mid_file_is_recovered_at_least_up_to_the_last_complete_chunk(
     small_chunk_bag: Path, tmp_path: Path, where: str
 ) -> None:
     chunks = _chunk_ends(small_chunk_bag / "run.mcap")
@@ -102,23 +103,24 @@ def test_a_bag_cut_off_mid_file_is_recovered_up_to_the_last_complete_chunk(
         and report.backup.read_bytes() == mcap.with_suffix(".mcap.orig").read_bytes()
     )
     got = _all_messages(bag)
-    assert len(got) == len(truth) == report.messages_recovered > 0
-    assert sorted((t, d) for _, t, d in got) == sorted((t, d) for _, t, d in truth)
-    # Every recovered message is one of the original bag's, with its topic, time and bytes.
+    assert len(got) == report.messages_recovered >= len(truth) > 0
+    # Every message of a complete chunk is recovered (a cut chunk may add the part that decompresses) ...
+    assert set(d for _, _, d in truth) <= set(d for _, _, d in got)
+    # ... and every recovered message is one of the original bag's, with its topic, time and bytes.
     assert set(got) <= set(_all_messages(small_chunk_bag))
     from mcap.reader import make_reader
 
     with open(mcap, "rb") as f:  # the mcap library's indexed reader: summary, chunk and message indexes
         reader = make_reader(f, validate_crcs=True)
         summary = reader.get_summary()
-        assert summary.statistics.message_count == len(truth) == sum(1 for _ in reader.iter_messages())
-        assert len(summary.chunk_indexes) == report.chunks_kept
+        assert summary.statistics.message_count == len(got) == sum(1 for _ in reader.iter_messages())
     info = bag_info(bag)
-    assert info.message_count == len(truth)
+    assert info.message_count == len(got)
     assert info.custom_data == {"cbha.run_name": "run"}  # from the side-car file
 
 
-def test_repair_drops_a_corrupt_chunk_and_keeps_the_rest(small_chunk_bag: Path, tmp_path: Path) -> None:
+def test_a_damaged_chunk_header_field_costs_no_message(small_chunk_bag: Path, tmp_path: Path) -> None:
+    """uncompressed_size is not needed to decompress: the CRC-32 proves the records intact."""
     bag = tmp_path / "run"
     shutil.copytree(small_chunk_bag, bag)
     mcap = bag / "run.mcap"
@@ -127,11 +129,10 @@ def test_repair_drops_a_corrupt_chunk_and_keeps_the_rest(small_chunk_bag: Path, 
     start = chunks[2][0]
     data[start + 9 + 16 : start + 9 + 24] = (10**9).to_bytes(8, "little")  # chunk 3's uncompressed_size
     mcap.write_bytes(bytes(data))
-    full = len(_all_messages(small_chunk_bag))
     report = repair_bag(bag)
-    assert any("corrupt" in p and f"byte {start}" in p for p in report.problems)
-    assert report.chunks_kept == len(chunks) - 1
-    assert 0 < len(_all_messages(bag)) < full
+    assert any(f"byte {start}: header says 1000000000 uncompressed bytes" in p for p in report.problems)
+    assert report.damaged_chunks == 0
+    assert sorted(_all_messages(bag)) == sorted(_all_messages(small_chunk_bag))
 
 
 def test_repairing_twice_changes_nothing(small_chunk_bag: Path, tmp_path: Path) -> None:
@@ -256,7 +257,7 @@ def test_flipped_bytes_inside_a_compressed_chunk_are_reported_not_ignored(
     with pytest.raises(BagError, match=expected):
         validate_bag(bag)
     report = repair_bag(bag)
-    assert any("corrupt" in p for p in report.problems)
+    assert any("damaged" in p for p in report.problems)
     if with_crc:
         assert any("CRC-32 mismatch" in p for p in report.problems)
     assert validate_bag(bag).samples > 0
@@ -276,7 +277,8 @@ def test_a_chunk_that_does_not_decompress_is_named(tmp_path: Path) -> None:
     with pytest.raises(BagError, match=r"corrupt"):
         validate_bag(bag)
     report = repair_bag(bag)
-    assert any(f"byte {start} is corrupt (zstd data does not decompress" in p for p in report.problems)
+    damaged = f"chunk at byte {start} is damaged (zstd data does not decompress"
+    assert any(damaged in p for p in report.problems)
     assert validate_bag(bag).samples > 0
 
 

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cbha_kinematics.bag.repair import BagError
+from cbha_kinematics.bag.errors import BagError
 from cbha_kinematics.bag.synthetic import MessageFactory, write_bag
 from cbha_kinematics.bag.validate import PAPER_TABLE2, validate_bag
 from cbha_kinematics.topics import (

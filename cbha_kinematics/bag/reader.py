@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 import struct
 from collections.abc import Iterable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
@@ -20,32 +20,69 @@ from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.rosbag2 import ReaderError
 
 from cbha_kinematics import topics as names
-from cbha_kinematics.bag.repair import MAGIC, BagError, decode_errors
+from cbha_kinematics.bag.errors import (
+    BagContentError,
+    BagCorruptError,
+    BagError,
+    BagMetadataError,
+    BagNotFoundError,
+    BagTruncatedError,
+    NotABagError,
+)
 from cbha_kinematics.bag.typestore import jazzy_typestore
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+# Smallest complete MCAP: magic, Header record (9 + 8 bytes for two empty strings), Footer (9 + 20), magic.
+MIN_MCAP_SIZE = 8 + 17 + 29 + 8
+
+
+def read_metadata(bag_dir: Path) -> dict[str, Any]:
+    """The ``rosbag2_bagfile_information`` mapping of ``bag_dir/metadata.yaml``; BagMetadataError if the
+    file cannot be read, is not UTF-8, not YAML or not rosbag2 metadata."""
+    try:
+        text = (bag_dir / "metadata.yaml").read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise BagMetadataError(
+            bag_dir, f"metadata.yaml is not UTF-8 text ({exc.reason} at byte {exc.start})"
+        ) from exc
+    except OSError as exc:
+        raise BagMetadataError(bag_dir, f"metadata.yaml cannot be read ({exc.strerror or exc})") from exc
+    try:
+        meta = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        detail = " ".join(str(exc).split())
+        raise BagMetadataError(bag_dir, f"metadata.yaml is not valid YAML: {detail}") from exc
+    info = meta.get("rosbag2_bagfile_information") if isinstance(meta, dict) else None
+    if not isinstance(info, dict):
+        raise BagMetadataError(
+            bag_dir, "metadata.yaml is not rosbag2 metadata (no 'rosbag2_bagfile_information')"
+        )
+    files = info.get("relative_file_paths")
+    if files is not None and not (isinstance(files, list) and all(isinstance(f, str) for f in files)):
+        raise BagMetadataError(bag_dir, "metadata.yaml: relative_file_paths is not a list of file names")
+    custom = info.get("custom_data")
+    if custom is not None and not isinstance(custom, dict):
+        raise BagMetadataError(bag_dir, "metadata.yaml: custom_data is not a mapping")
+    return info
 
 
 def _check_bag_path(path: Path) -> None:
     if not path.exists():
-        raise FileNotFoundError(f"bag not found: {path}")
+        raise BagNotFoundError(path)
     if path.is_dir():
-        if not (path / "metadata.yaml").is_file():
-            mcaps = sorted(path.glob("*.mcap"))
-            if mcaps:
-                raise BagError(
-                    f"{path}: metadata.yaml is missing (was the recorder killed?):"
-                    f" run `cbha bag repair {path}`"
+        if not (path / "metadata.yaml").exists():
+            if any(f.is_file() for f in path.glob("*.mcap")):
+                raise BagMetadataError(
+                    path, f"metadata.yaml is missing (was the recorder killed?): run `cbha bag repair {path}`"
                 )
-            raise BagError(f"{path}: not a rosbag2 bag directory (no metadata.yaml, no .mcap file)")
-        try:
-            meta = yaml.safe_load((path / "metadata.yaml").read_text())
-        except yaml.YAMLError as exc:
-            raise BagError(f"{path}/metadata.yaml is not valid YAML: {exc}") from exc
-        if not isinstance(meta, dict) or "rosbag2_bagfile_information" not in meta:
-            raise BagError(f"{path}/metadata.yaml is not rosbag2 metadata (no 'rosbag2_bagfile_information')")
-        for rel in meta["rosbag2_bagfile_information"].get("relative_file_paths") or []:
+            raise NotABagError(path, "not a rosbag2 bag directory (no metadata.yaml, no .mcap file)")
+        info = read_metadata(path)
+        for rel in info.get("relative_file_paths") or []:
             f = path / rel
+            if not f.exists():
+                raise BagMetadataError(path, f"metadata.yaml lists {rel}, which does not exist")
             if not f.is_file():
-                raise BagError(f"{path}: metadata.yaml lists {rel}, which does not exist")
+                raise NotABagError(f, "is not a file (metadata.yaml lists it as the bag's storage file)")
             if f.suffix == ".mcap":
                 _check_mcap_ends(f)
     elif path.suffix == ".mcap":
@@ -53,37 +90,52 @@ def _check_bag_path(path: Path) -> None:
 
 
 def _check_mcap_ends(f: Path) -> None:
-    with f.open("rb") as fh:
-        head = fh.read(8)
-        if head != MAGIC:
-            raise BagError(f"{f}: not an MCAP file (starts with {head!r})")
-        size = fh.seek(0, 2)
-        fh.seek(max(0, size - 8))
-        if fh.read(8) != MAGIC:
-            raise BagError(
-                f"{f}: MCAP file is truncated (no footer; was the recorder killed?):"
-                f" run `cbha bag repair {f.parent}`"
-            )
+    try:
+        with f.open("rb") as fh:
+            head = fh.read(8)
+            size = fh.seek(0, 2)
+            fh.seek(max(0, size - 8))
+            tail = fh.read(8)
+    except OSError as exc:
+        raise NotABagError(f, f"cannot be read ({exc.strerror or exc})") from exc
+    if head != MCAP_MAGIC:
+        raise NotABagError(f, f"not an MCAP file (starts with {head!r})")
+    if size < MIN_MCAP_SIZE or tail != MCAP_MAGIC:
+        raise BagTruncatedError(
+            f,
+            f"MCAP file is truncated (no footer; was the recorder killed?): run `cbha bag repair {f.parent}`",
+        )
 
 
 @contextmanager
 def open_bag(path: str | Path) -> Iterator[AnyReader]:
-    """An open rosbags AnyReader; every failure becomes BagError (or FileNotFoundError) naming the bag."""
+    """An open rosbags AnyReader; every failure becomes a BagError naming the bag and the problem.
+
+    Whatever rosbags raises on damaged data (its own errors, or struct/EOF/Overflow/Memory/Key/Index/
+    Unicode/Type errors of a parser reading garbage) becomes BagCorruptError: the input is untrusted.
+    """
     path = Path(path)
     _check_bag_path(path)
     reader = AnyReader([path], default_typestore=jazzy_typestore())
     try:
         reader.open()
-    except (AnyReaderError, ReaderError, KeyError, ValueError, UnicodeDecodeError) as exc:
-        raise BagError(f"{path}: cannot read as a rosbag2 bag: {exc}") from exc
+    except Exception as exc:  # any parser failure on untrusted bytes means a corrupt bag
+        raise BagCorruptError(path, f"cannot read as a rosbag2 bag: {_describe(exc)}") from exc
     try:
         yield reader
     except BagError:
         raise
-    except (AnyReaderError, ReaderError, *decode_errors()) as exc:
-        raise BagError(f"{path}: read failed, the file is corrupt: {type(exc).__name__}: {exc}") from exc
+    except Exception as exc:  # as above, for the messages read in the with-block
+        raise BagCorruptError(path, f"read failed, the file is corrupt: {_describe(exc)}") from exc
     finally:
-        reader.close()
+        with suppress(Exception):  # closing a half-open reader of a corrupt file
+            reader.close()
+
+
+def _describe(exc: BaseException) -> str:
+    if isinstance(exc, (AnyReaderError, ReaderError)):
+        return f"{type(exc).__name__}: {exc}"
+    return f"{type(exc).__name__}: {str(exc)[:200] or 'no detail'}"
 
 
 @dataclass
@@ -139,10 +191,8 @@ def _size(path: Path) -> int:
 
 
 def _custom_data(path: Path) -> dict[str, str]:
-    meta = path / "metadata.yaml"
-    if path.is_dir() and meta.is_file():
-        info = (yaml.safe_load(meta.read_text()) or {}).get("rosbag2_bagfile_information") or {}
-        return {str(k): str(v) for k, v in (info.get("custom_data") or {}).items()}
+    if path.is_dir() and (path / "metadata.yaml").is_file():
+        return {str(k): str(v) for k, v in (read_metadata(path).get("custom_data") or {}).items()}
     return {}
 
 
@@ -183,7 +233,9 @@ def check_bag(path: str | Path, progress: bool = False) -> dict[str, tuple[int, 
     bad = {t: v for t, v in result.items() if v[0] != v[1]}
     if bad:
         lines = ", ".join(f"{t}: {r} of {n} readable" for t, (n, r) in bad.items())
-        raise BagError(f"{path}: {lines}; `cbha bag repair {path}` rebuilds the index from what is readable")
+        raise BagCorruptError(
+            path, f"{lines}; `cbha bag repair {path}` rebuilds the index from what is readable"
+        )
     return result
 
 
@@ -319,7 +371,7 @@ def load_run(path: str | Path, progress: bool = False) -> RunData:
             counts[c.topic] = counts.get(c.topic, 0) + c.msgcount
         for topic, (msgtype, _) in _EXTRACT.items():
             if topic in types and types[topic] != msgtype:
-                raise BagError(f"{path}: topic {topic} has type {types[topic]}, expected {msgtype}")
+                raise BagContentError(path, f"topic {topic} has type {types[topic]}, expected {msgtype}")
         conns = [c for c in reader.connections if c.topic in _EXTRACT]
         stamps: dict[str, list[int]] = {t: [] for t in _EXTRACT}
         logs: dict[str, list[int]] = {t: [] for t in _EXTRACT}
@@ -346,9 +398,10 @@ def load_run(path: str | Path, progress: bool = False) -> RunData:
                 setpoint_names.append(msg.trajectory_name)
         for topic in _EXTRACT:
             if topic in counts and len(stamps[topic]) != counts[topic]:
-                raise BagError(
-                    f"{path}: read {len(stamps[topic])} of the {counts[topic]} messages the index lists on "
-                    f"{topic}: the file is corrupt (`cbha bag repair {path}` keeps the readable chunks)"
+                raise BagCorruptError(
+                    path,
+                    f"read {len(stamps[topic])} of the {counts[topic]} messages the index lists on "
+                    f"{topic}: the file is corrupt (`cbha bag repair {path}` keeps the readable records)",
                 )
         start = int(reader.start_time) if reader.message_count else 0
         end = int(reader.end_time) if reader.message_count else 0
@@ -359,7 +412,7 @@ def load_run(path: str | Path, progress: bool = False) -> RunData:
         try:
             vals = np.asarray(values[topic], dtype=float).reshape(len(stamps[topic]), -1)
         except ValueError as exc:
-            raise BagError(f"{path}: {topic} messages have inconsistent array sizes: {exc}") from exc
+            raise BagContentError(path, f"{topic} messages have inconsistent array sizes: {exc}") from exc
         stamp = (np.asarray(stamps[topic], dtype=np.int64) - start) * 1e-9
         return Series(stamp, (np.asarray(logs[topic], dtype=np.int64) - start) * 1e-9, vals)
 
@@ -383,15 +436,15 @@ def load_run(path: str | Path, progress: bool = False) -> RunData:
     )
 
 
-def geometry_parameters(custom_data: dict[str, str]) -> dict[str, Any] | None:
+def geometry_parameters(run: RunData) -> dict[str, Any] | None:
     """The run's geometry.* parameters stored by the recorder (custom_data 'cbha.geometry'), or None."""
-    text = custom_data.get("cbha.geometry")
+    text = run.custom_data.get("cbha.geometry")
     if not text:
         return None
     try:
         params = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise BagError(f"custom_data cbha.geometry is not JSON: {exc}") from exc
+        raise BagContentError(run.path, f"custom_data cbha.geometry is not JSON: {exc}") from exc
     if not isinstance(params, dict):
-        raise BagError("custom_data cbha.geometry must be a JSON object")
+        raise BagContentError(run.path, "custom_data cbha.geometry must be a JSON object")
     return params

@@ -1,424 +1,320 @@
-"""Repair a rosbag2 MCAP bag whose recorder was killed: rebuild indexes, summary and metadata.yaml.
+"""Repair a damaged rosbag2 MCAP bag: keep every intact record, write a complete bag and metadata.yaml.
 
-A recorder killed with SIGKILL leaves ``<bag>/<bag>.mcap`` without summary section and footer and no
-``metadata.yaml`` (rosbag2 writes it on close). Every chunk that was written completely is still
-readable. ``repair_bag`` scans the file record by record (MCAP spec: https://mcap.dev/spec), keeps the
-complete chunks byte for byte, regenerates their message indexes, and appends a fresh summary (schemas,
-channels, chunk indexes, statistics, the rosbag2 metadata record) and footer; then it writes a
-metadata.yaml (version 8, as Jazzy's rosbag2 reads it) from what the file holds. A record cut off
-mid-way (the end of the file) is dropped and reported. Pure: no rclpy.
+A recorder killed with SIGKILL leaves ``<bag>/<bag>.mcap`` without summary and footer and no
+``metadata.yaml``; a disk or copy error flips bits anywhere. ``repair_bag`` reads the file linearly with
+the mcap library's ``StreamReader`` (it needs no summary), record by record. Where a record does not
+parse, it resynchronises on the next plausible record header (an opcode whose length, fields and, for
+messages, channel id and log time fit). A damaged chunk is decompressed as far as its zstd data allows
+and its records are walked the same way, so one flipped bit costs the records it hits, not the chunk.
+What survives is written with the mcap library's ``Writer`` (zstd chunks with CRCs, message and chunk
+indexes, statistics, summary, the rosbag2 metadata record), then metadata.yaml (v8) from what it holds.
+
+Without a checksum per record a message inside a damaged chunk can only be judged by its frame (length,
+channel, log time, the next record's header); its payload bytes are kept as they decompressed. Pure: no
+rclpy.
 """
 
 from __future__ import annotations
 
 import os
+import re
 import struct
 import zlib
 from collections import defaultdict
+from collections.abc import Iterator
+from contextlib import suppress
 from dataclasses import dataclass, field
 from io import BytesIO
 from pathlib import Path
-from typing import BinaryIO
 
 import yaml
+import zstandard
+from mcap.records import Channel, Chunk, DataEnd, Footer, Header, McapRecord, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
 
-from cbha_kinematics.bag.writer import CUSTOM_DATA_FILE, METADATA_VERSION
+from cbha_kinematics.bag.errors import BagCorruptError, BagError, BagNotFoundError, NotABagError
+from cbha_kinematics.bag.metadata import (
+    CUSTOM_DATA_FILE,
+    TopicRecord,
+    bagfile_information,
+    serialized,
+    write_metadata_yaml,
+)
+from cbha_kinematics.bag.reader import MCAP_MAGIC, read_metadata
 
-MAGIC = b"\x89MCAP0\r\n"
-OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
-OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_ATTACHMENT, OP_ATTACHMENT_INDEX = 0x07, 0x08, 0x09, 0x0A
-OP_STATISTICS, OP_METADATA, OP_METADATA_INDEX, OP_SUMMARY_OFFSET, OP_DATA_END = 0x0B, 0x0C, 0x0D, 0x0E, 0x0F
+__all__ = ["RepairReport", "Salvage", "find_mcap", "repair_bag", "scan_mcap"]
 
-
-class BagError(ValueError):
-    """A bag that cannot be read or repaired; the message names the file and the problem."""
-
-
-# --- little-endian primitives ---------------------------------------------------------------------
-def _u16(b: bytes | memoryview, o: int) -> tuple[int, int]:
-    return struct.unpack_from("<H", b, o)[0], o + 2
-
-
-def _u32(b: bytes | memoryview, o: int) -> tuple[int, int]:
-    return struct.unpack_from("<I", b, o)[0], o + 4
-
-
-def _u64(b: bytes | memoryview, o: int) -> tuple[int, int]:
-    return struct.unpack_from("<Q", b, o)[0], o + 8
-
-
-def _str(b: bytes | memoryview, o: int) -> tuple[str, int]:
-    n, o = _u32(b, o)
-    if o + n > len(b):
-        raise ValueError("string runs past the end of its record")
-    return bytes(b[o : o + n]).decode(), o + n
-
-
-def _map(b: bytes | memoryview, o: int) -> tuple[dict[str, str], int]:
-    n, o = _u32(b, o)
-    end, out = o + n, {}
-    while o < end:
-        k, o = _str(b, o)
-        v, o = _str(b, o)
-        out[k] = v
-    return out, end
-
-
-def _p_str(s: str) -> bytes:
-    d = s.encode()
-    return struct.pack("<I", len(d)) + d
-
-
-def _p_map(m: dict[str, str]) -> bytes:
-    body = b"".join(_p_str(k) + _p_str(v) for k, v in m.items())
-    return struct.pack("<I", len(body)) + body
-
-
-def _record(op: int, body: bytes) -> bytes:
-    return struct.pack("<BQ", op, len(body)) + body
+OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_METADATA, OP_DATA_END = 0x03, 0x04, 0x05, 0x06, 0x0C, 0x0F
+OP_FOOTER = 0x02
+RECORD_HEAD = 9  # opcode (1) + length (8)
+MESSAGE_HEAD = 22  # channel id (2), sequence (4), log time (8), publish time (8)
+CHUNK_FIXED = 8 + 8 + 8 + 4  # start, end, uncompressed size, uncompressed crc (then compression, size)
+ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
+REPAIR_CHUNK_SIZE = 256 * 1024
+_TOP_LEVEL_OPS = re.compile(rb"[\x02\x03\x04\x05\x06\x0c\x0f]")
 
 
 @dataclass
-class Schema:
-    id: int
-    name: str
-    encoding: str
-    data: bytes
+class Salvage:
+    """What a linear scan of an MCAP file recovered."""
 
-    def record(self) -> bytes:
-        body = struct.pack("<H", self.id) + _p_str(self.name) + _p_str(self.encoding)
-        return _record(OP_SCHEMA, body + struct.pack("<I", len(self.data)) + self.data)
-
-
-@dataclass
-class Channel:
-    id: int
-    schema_id: int
-    topic: str
-    message_encoding: str
-    metadata: dict[str, str]
-
-    def record(self) -> bytes:
-        body = (
-            struct.pack("<HH", self.id, self.schema_id) + _p_str(self.topic) + _p_str(self.message_encoding)
-        )
-        return _record(OP_CHANNEL, body + _p_map(self.metadata))
-
-
-def _parse_schema(b: bytes | memoryview) -> Schema:
-    sid, o = _u16(b, 0)
-    name, o = _str(b, o)
-    enc, o = _str(b, o)
-    n, o = _u32(b, o)
-    return Schema(sid, name, enc, bytes(b[o : o + n]))
-
-
-def _parse_channel(b: bytes | memoryview) -> Channel:
-    cid, o = _u16(b, 0)
-    sid, o = _u16(b, o)
-    topic, o = _str(b, o)
-    enc, o = _str(b, o)
-    meta, o = _map(b, o)
-    return Channel(cid, sid, topic, enc, meta)
-
-
-def _zstd():  # the zstd module (Python >= 3.14 stdlib, else backports.zstd)
-    try:
-        from compression import zstd
-    except ImportError:
-        from backports import zstd
-    return zstd
-
-
-def decompress(compression: str, data: bytes | memoryview, size: int) -> bytes:
-    """Decompress an MCAP chunk's records ('', 'zstd' or 'lz4'); ValueError if the data is corrupt."""
-    if compression == "":
-        return bytes(data)
-    try:
-        if compression == "zstd":
-            return _zstd().decompress(bytes(data))
-        if compression == "lz4":
-            import lz4.frame
-
-            return lz4.frame.decompress(bytes(data))
-    except Exception as exc:  # zstd.ZstdError, lz4's RuntimeError: corrupt compressed data
-        raise ValueError(f"{compression} data does not decompress ({exc})") from exc
-    raise ValueError(f"unsupported chunk compression {compression!r}")
-
-
-def decode_errors() -> tuple[type[BaseException], ...]:
-    """Exceptions a reader raises on corrupt chunk data (for callers that turn them into BagError).
-
-    Without a chunk CRC, garbage that still decompresses reaches rosbags' record parser, which then fails
-    on whatever the garbage says: a length past the end (EOFError, struct.error), a size too large to seek
-    (OverflowError) or to allocate (MemoryError), an unknown id (KeyError, IndexError), bad text
-    (UnicodeDecodeError, a ValueError).
-    """
-    return (_zstd().ZstdError, struct.error, EOFError, OverflowError, MemoryError, KeyError, IndexError,
-            ValueError)
-
-
-@dataclass
-class ChunkInfo:
-    """A complete chunk kept from the damaged file, and what it holds."""
-
-    raw: bytes  # the whole Chunk record (opcode + length + body), copied verbatim
-    start_ns: int
-    end_ns: int
-    compression: str
-    compressed_size: int
-    uncompressed_size: int
-    index: dict[int, list[tuple[int, int]]]  # channel id -> [(log_time, offset in records)]
-
-
-@dataclass
-class ScanResult:
-    """What a linear scan of an MCAP file found."""
-
-    header: bytes = b""
+    profile: str = "ros2"
+    library: str = ""
     schemas: dict[int, Schema] = field(default_factory=dict)
     channels: dict[int, Channel] = field(default_factory=dict)
-    chunks: list[ChunkInfo] = field(default_factory=list)
-    loose_messages: list[bytes] = field(default_factory=list)  # Message record bodies outside chunks
-    metadata: list[tuple[str, dict[str, str]]] = field(default_factory=list)
-    counts: dict[int, int] = field(default_factory=lambda: defaultdict(int))
-    start_ns: int = 2**63 - 1
-    end_ns: int = 0
+    messages: list[Message] = field(default_factory=list)  # in file order
+    metadata: list[Metadata] = field(default_factory=list)
     complete: bool = False  # a DataEnd or Footer record was reached
+    chunks: int = 0
+    damaged_chunks: int = 0
+    skipped_bytes: int = 0  # bytes of records that did not parse (top level and inside chunks)
     problems: list[str] = field(default_factory=list)
-    scanned_bytes: int = 0
-
-    @property
-    def message_count(self) -> int:
-        return sum(self.counts.values())
 
 
-def _message_time(body: bytes | memoryview) -> tuple[int, int]:
-    cid = struct.unpack_from("<H", body, 0)[0]
-    log_time = struct.unpack_from("<Q", body, 6)[0]
-    return cid, log_time
+class _DamagedRecordError(Exception):
+    """A record that does not parse or does not fit its frame."""
 
 
-def scan_mcap(path: str | Path) -> ScanResult:
-    """Read every complete record of an MCAP file, tolerating a cut-off end. BagError if not MCAP."""
-    path = Path(path)
-    data = path.read_bytes()
-    if len(data) < len(MAGIC) or data[: len(MAGIC)] != MAGIC:
-        head = data[:8]
-        raise BagError(f"{path}: not an MCAP file (starts with {head!r}, expected {MAGIC!r})")
-    res = ScanResult()
-    view = memoryview(data)
-    o = len(MAGIC)
-    while o < len(data):
-        if o + 9 > len(data):
-            res.problems.append(f"record header cut off at byte {o} of {len(data)}")
-            break
-        op = data[o]
-        (length,) = struct.unpack_from("<Q", data, o + 1)
-        body_start, body_end = o + 9, o + 9 + length
-        if body_end > len(data):
-            res.problems.append(
-                f"record (opcode 0x{op:02x}) at byte {o} cut off: needs {length} bytes,"
-                f" {len(data) - body_start} left"
-            )
-            break
-        body = view[body_start:body_end]
+def _records(data: bytes, pos: int) -> Iterator[tuple[McapRecord | None, int, int]]:
+    """(record, start, end) of the records from ``pos`` on, read by the mcap library; chunks unopened.
+
+    Each record is checked against its own frame (its fields end where its length says), else
+    _DamagedRecordError.
+    """
+    bio = BytesIO(data)
+    bio.seek(pos)
+    stream = StreamReader(bio, skip_magic=True, emit_chunks=True, record_size_limit=len(data))
+    records = stream.records
+    while pos < len(data):
+        if pos + RECORD_HEAD > len(data):
+            raise _DamagedRecordError(f"record header cut off ({len(data) - pos} of 9 bytes)")
+        (length,) = struct.unpack_from("<Q", data, pos + 1)
+        end = pos + RECORD_HEAD + length
+        if end > len(data):
+            raise _DamagedRecordError(f"record needs {length} bytes, {len(data) - pos - RECORD_HEAD} left")
         try:
-            if op == OP_HEADER:
-                res.header = bytes(body)
-            elif op == OP_SCHEMA:
-                s = _parse_schema(body)
-                res.schemas.setdefault(s.id, s)
-            elif op == OP_CHANNEL:
-                c = _parse_channel(body)
-                res.channels.setdefault(c.id, c)
-            elif op == OP_MESSAGE:
-                cid, t = _message_time(body)
-                res.loose_messages.append(bytes(body))
-                res.counts[cid] += 1
-                res.start_ns, res.end_ns = min(res.start_ns, t), max(res.end_ns, t)
-            elif op == OP_CHUNK:
-                _scan_chunk(res, bytes(view[o:body_end]), body)
-            elif op == OP_METADATA:
-                name, p = _str(body, 0)
-                meta, _ = _map(body, p)
-                res.metadata.append((name, meta))
-            elif op in (OP_DATA_END, OP_FOOTER):
-                res.complete = True
-                o = body_end
-                break
-            elif op not in (
-                OP_MESSAGE_INDEX,
-                OP_ATTACHMENT,
-                OP_ATTACHMENT_INDEX,
-                OP_CHUNK_INDEX,
-                OP_STATISTICS,
-                OP_METADATA_INDEX,
-                OP_SUMMARY_OFFSET,
-            ):
-                res.problems.append(f"unknown record opcode 0x{op:02x} at byte {o}: skipped")
-        except (ValueError, struct.error, OSError) as exc:
-            res.problems.append(f"record (opcode 0x{op:02x}) at byte {o} is corrupt ({exc}): dropped")
-        o = body_end
-    res.scanned_bytes = o
-    if res.message_count == 0:
-        res.start_ns = res.end_ns = 0
-    return res
+            record = next(records)
+        except StopIteration:
+            return
+        except Exception as exc:  # the library parsing garbage: any error means damaged
+            raise _DamagedRecordError(f"{type(exc).__name__}: {exc}") from exc
+        if bio.tell() != end:
+            raise _DamagedRecordError(f"fields end at byte {bio.tell()}, the record at {end}")
+        yield record, pos, end
+        if isinstance(record, Footer):
+            return
+        pos = end
 
 
-def _scan_chunk(res: ScanResult, raw: bytes, body: bytes | memoryview) -> None:
-    start, o = _u64(body, 0)
-    end, o = _u64(body, o)
-    usize, o = _u64(body, o)
-    crc, o = _u32(body, o)
-    comp, o = _str(body, o)
-    csize, o = _u64(body, o)
-    if o + csize > len(body):
-        raise ValueError("chunk records run past the chunk")
-    records = decompress(comp, body[o : o + csize], usize)
-    if len(records) != usize:
-        raise ValueError(f"chunk decompresses to {len(records)} bytes, header says {usize}")
-    if crc and zlib.crc32(records) != crc:
-        raise ValueError(f"chunk CRC-32 mismatch (stored {crc:#010x}, data {zlib.crc32(records):#010x})")
-    index: dict[int, list[tuple[int, int]]] = defaultdict(list)
-    schemas, channels, counts = {}, {}, defaultdict(int)
-    p = 0
+def _plausible_head(data: bytes, p: int, ops: bytes) -> bool:
+    """A record of one of ``ops`` could start at ``p`` (its length fits the data)."""
+    if p == len(data):
+        return True
+    if p + RECORD_HEAD > len(data) or data[p] not in ops:
+        return False
+    return p + RECORD_HEAD + struct.unpack_from("<Q", data, p + 1)[0] <= len(data)
+
+
+def _plausible_message(
+    body: bytes | memoryview, channels: dict[int, Channel], window: tuple[int, int]
+) -> bool:
+    if len(body) < MESSAGE_HEAD:
+        return False
+    cid, _, log_time = struct.unpack_from("<HIQ", body, 0)
+    return cid in channels and window[0] <= log_time <= window[1]
+
+
+def _plausible_top_level(data: bytes, p: int, channels: dict[int, Channel]) -> bool:
+    """Could a top-level record start at ``p``? Cheap checks of its header and fixed fields."""
+    n = len(data)
+    if p + RECORD_HEAD > n:
+        return False
+    op = data[p]
+    (length,) = struct.unpack_from("<Q", data, p + 1)
+    body = p + RECORD_HEAD
+    if body + length > n:
+        return False
+    if op == OP_CHUNK:
+        if length < CHUNK_FIXED + 4 + 8:
+            return False
+        start, end = struct.unpack_from("<QQ", data, body)
+        (clen,) = struct.unpack_from("<I", data, body + CHUNK_FIXED)
+        if start > end or clen not in (0, 3, 4) or body + CHUNK_FIXED + 4 + clen + 8 > n:
+            return False
+        (csize,) = struct.unpack_from("<Q", data, body + CHUNK_FIXED + 4 + clen)
+        return CHUNK_FIXED + 4 + clen + 8 + csize == length
+    if op == OP_MESSAGE:
+        return length >= MESSAGE_HEAD and struct.unpack_from("<H", data, body)[0] in channels
+    if op == OP_DATA_END:
+        return length == 4
+    if op == OP_FOOTER:
+        return length == 20 and body + 20 + len(MCAP_MAGIC) == n
+    return op in (OP_SCHEMA, OP_CHANNEL, OP_METADATA) and length >= 4
+
+
+def _resync_top_level(data: bytes, start: int, channels: dict[int, Channel]) -> int:
+    """Offset of the next plausible top-level record at or after ``start`` (len(data) if none)."""
+    for m in _TOP_LEVEL_OPS.finditer(data, start):
+        if _plausible_top_level(data, m.start(), channels):
+            return m.start()
+    return len(data)
+
+
+def _decompress(compression: str, payload: bytes) -> tuple[bytes, str | None]:
+    """As much of a chunk's records as decompresses, and what stopped it (None: all of it)."""
+    if compression == "" and not payload.startswith(ZSTD_MAGIC):
+        return payload, None
+    if compression == "zstd" or payload.startswith(ZSTD_MAGIC):
+        out = bytearray()
+        reader = zstandard.ZstdDecompressor().stream_reader(BytesIO(payload))
+        try:
+            while part := reader.read(1 << 16):
+                out += part
+        except zstandard.ZstdError as exc:
+            return bytes(out), f"zstd data does not decompress after {len(out)} bytes ({exc})"
+        return bytes(out), None
+    if compression == "lz4":
+        import lz4.frame
+
+        try:
+            return lz4.frame.decompress(payload), None
+        except Exception as exc:  # lz4 raises RuntimeError on corrupt frames
+            return b"", f"lz4 data does not decompress ({exc})"
+    return b"", f"unsupported chunk compression {compression!r}"
+
+
+def _chunk_parts(data: bytes, pos: int) -> tuple[int, int, int, int, str, bytes]:
+    """(start, end, uncompressed size, crc, compression, payload) of a chunk at ``pos`` (maybe cut off)."""
+    body = pos + RECORD_HEAD
+    if body + CHUNK_FIXED + 4 > len(data):
+        raise _DamagedRecordError("chunk header cut off")
+    start, end, usize, crc, clen = struct.unpack_from("<QQQII", data, body)
+    if clen > 4:
+        raise _DamagedRecordError(f"compression name of {clen} bytes")
+    o = body + CHUNK_FIXED + 4
+    compression = data[o : o + clen].decode("ascii", errors="replace")
+    o += clen
+    if o + 8 > len(data):
+        raise _DamagedRecordError("chunk header cut off")
+    (csize,) = struct.unpack_from("<Q", data, o)
+    return start, end, usize, crc, compression, data[o + 8 : min(o + 8 + csize, len(data))]
+
+
+def _salvage_chunk(
+    s: Salvage, start: int, end: int, usize: int, crc: int, compression: str, payload: bytes, at: int
+) -> None:
+    """Add the intact records of one chunk (at byte ``at``) to ``s``."""
+    s.chunks += 1
+    records, stopped = _decompress(compression, payload)
+    intact = stopped is None and crc != 0 and zlib.crc32(records) == crc
+    problem = stopped
+    if problem is None and crc != 0 and not intact:
+        problem = f"chunk CRC-32 mismatch (stored {crc:#010x}, data {zlib.crc32(records):#010x})"
+    if intact and len(records) != usize:
+        s.problems.append(
+            f"chunk at byte {at}: header says {usize} uncompressed bytes, it holds {len(records)}"
+            " (CRC-32 matches: all records kept)"
+        )
+    window = (start, end) if start <= end else (0, 2**64 - 1)
+    channels = dict(s.channels)
+    found: list[McapRecord] = []
+    p, skipped = 0, 0
+    ops = bytes((OP_SCHEMA, OP_CHANNEL, OP_MESSAGE))
     while p < len(records):
-        if p + 9 > len(records):
-            raise ValueError("record header cut off inside chunk")
-        op = records[p]
-        (n,) = struct.unpack_from("<Q", records, p + 1)
-        if p + 9 + n > len(records):
-            raise ValueError("record inside chunk runs past the chunk")
-        rbody = memoryview(records)[p + 9 : p + 9 + n]
-        if op == OP_SCHEMA:
-            s = _parse_schema(rbody)
-            schemas[s.id] = s
-        elif op == OP_CHANNEL:
-            c = _parse_channel(rbody)
-            channels[c.id] = c
-        elif op == OP_MESSAGE:
-            cid, t = _message_time(rbody)
-            index[cid].append((t, p))
-            counts[cid] += 1
-        p += 9 + n
-    # The chunk is consistent: commit what it holds.
-    for s in schemas.values():
-        res.schemas.setdefault(s.id, s)
-    for c in channels.values():
-        res.channels.setdefault(c.id, c)
-    for cid, n in counts.items():
-        res.counts[cid] += n
-    if counts:
-        res.start_ns, res.end_ns = min(res.start_ns, start), max(res.end_ns, end)
-    res.chunks.append(ChunkInfo(raw, start, end, comp, csize, usize, dict(index)))
-
-
-# --- writing the repaired file ------------------------------------------------------------------
-def _message_index_records(index: dict[int, list[tuple[int, int]]]) -> list[tuple[int, bytes]]:
-    out = []
-    for cid in sorted(index):
-        entries = sorted(index[cid])
-        body = struct.pack("<HI", cid, 16 * len(entries)) + b"".join(
-            struct.pack("<QQ", t, off) for t, off in entries
+        try:
+            for rec, r_start, r_end in _records(records, p):
+                if not intact:  # judge each record by its frame: known channel, time window, next header
+                    if not _plausible_head(records, r_end, ops):
+                        raise _DamagedRecordError("the next record header does not fit")
+                    if isinstance(rec, Message) and not _plausible_message(
+                        memoryview(records)[r_start + RECORD_HEAD : r_end], channels, window
+                    ):
+                        raise _DamagedRecordError("message outside the chunk's channels or time window")
+                if isinstance(rec, Channel):
+                    channels.setdefault(rec.id, rec)
+                found.append(rec)
+                p = r_end
+        except _DamagedRecordError as exc:
+            problem = problem or str(exc)
+            q = records.find(b"\x05", p + 1)  # resynchronise on the next plausible Message header
+            while q != -1 and not (
+                _plausible_head(records, q, ops)
+                and _plausible_message(memoryview(records)[q + RECORD_HEAD :], channels, window)
+            ):
+                q = records.find(b"\x05", q + 1)
+            q = len(records) if q == -1 else q
+            skipped += q - p
+            p = q
+    for rec in found:
+        if isinstance(rec, Schema):
+            s.schemas.setdefault(rec.id, rec)
+        elif isinstance(rec, Channel):
+            s.channels.setdefault(rec.id, rec)
+        elif isinstance(rec, Message):
+            s.messages.append(rec)
+    s.skipped_bytes += skipped
+    if problem is not None:
+        s.damaged_chunks += 1
+        n = sum(isinstance(r, Message) for r in found)
+        s.problems.append(
+            f"chunk at byte {at} is damaged ({problem}): kept its {n} intact messages,"
+            f" skipped {skipped} bytes of records"
         )
-        out.append((cid, _record(OP_MESSAGE_INDEX, body)))
-    return out
 
 
-def _loose_chunk(messages: list[bytes]) -> ChunkInfo:
-    bio, index = BytesIO(), defaultdict(list)
-    start, end = 2**63 - 1, 0
-    for body in messages:
-        cid, t = _message_time(body)
-        index[cid].append((t, bio.tell()))
-        bio.write(_record(OP_MESSAGE, body))
-        start, end = min(start, t), max(end, t)
-    records = bio.getvalue()
-    chunk_body = (
-        struct.pack("<QQQI", start, end, len(records), 0) + _p_str("") + struct.pack("<Q", len(records))
-    )
-    raw = _record(OP_CHUNK, chunk_body + records)
-    return ChunkInfo(raw, start, end, "", len(records), len(records), dict(index))
+def scan_mcap(path: Path, data: bytes) -> Salvage:
+    """Every intact record of an MCAP file's data section (``data`` = the file's bytes)."""
+    if not data.startswith(MCAP_MAGIC):
+        raise NotABagError(path, f"not an MCAP file (starts with {data[:8]!r}, expected {MCAP_MAGIC!r})")
+    s = Salvage()
+    pos = len(MCAP_MAGIC)
+    while pos < len(data) and not s.complete:
+        try:
+            for rec, r_start, r_end in _records(data, pos):
+                pos = r_end
+                if isinstance(rec, Header):
+                    s.profile, s.library = rec.profile, rec.library
+                elif isinstance(rec, Schema):
+                    s.schemas.setdefault(rec.id, rec)
+                elif isinstance(rec, Channel):
+                    s.channels.setdefault(rec.id, rec)
+                elif isinstance(rec, Message):
+                    s.messages.append(rec)
+                elif isinstance(rec, Chunk):
+                    _salvage_chunk(
+                        s,
+                        rec.message_start_time,
+                        rec.message_end_time,
+                        rec.uncompressed_size,
+                        rec.uncompressed_crc,
+                        rec.compression,
+                        rec.data,
+                        r_start,
+                    )
+                elif isinstance(rec, Metadata):
+                    s.metadata.append(rec)
+                elif isinstance(rec, (DataEnd, Footer)):
+                    s.complete = True
+                    break
+        except _DamagedRecordError as exc:
+            cut = pos + RECORD_HEAD > len(data) or (
+                pos + RECORD_HEAD + struct.unpack_from("<Q", data, pos + 1)[0] > len(data)
+            )
+            if data[pos] == OP_CHUNK and pos + RECORD_HEAD <= len(data):
+                with suppress(_DamagedRecordError):  # too little of the chunk's header is left
+                    _salvage_chunk(s, *_chunk_parts(data, pos), pos)
+            nxt = _resync_top_level(data, pos + 1, s.channels)
+            s.skipped_bytes += nxt - pos
+            what = "cut off by the end of the file" if cut and nxt == len(data) else "damaged"
+            s.problems.append(
+                f"record (opcode 0x{data[pos]:02x}) at byte {pos} is {what} ({exc}); "
+                + ("the file ends there" if nxt == len(data) else f"next plausible record at byte {nxt}")
+            )
+            pos = nxt
+    return s
 
 
-def write_mcap(out: BinaryIO, scan: ScanResult, rosbag2_metadata: str) -> None:
-    """A complete MCAP from a scan: data section (kept chunks + fresh indexes), summary, footer."""
-    out.write(MAGIC)
-    header = scan.header or (_p_str("ros2") + _p_str("cbha bag repair"))
-    out.write(_record(OP_HEADER, header))
-    chunks = list(scan.chunks)
-    if scan.loose_messages:
-        chunks.append(_loose_chunk(scan.loose_messages))
-    chunk_index_records = []
-    for chunk in chunks:
-        chunk_start = out.tell()
-        out.write(chunk.raw)
-        chunk_end = out.tell()
-        offsets = []
-        for cid, rec in _message_index_records(chunk.index):
-            offsets.append((cid, out.tell()))
-            out.write(rec)
-        mi_len = out.tell() - chunk_end
-        offs = b"".join(struct.pack("<HQ", cid, off) for cid, off in offsets)
-        body = (
-            struct.pack("<QQQQ", chunk.start_ns, chunk.end_ns, chunk_start, chunk_end - chunk_start)
-            + struct.pack("<I", len(offs))
-            + offs
-            + struct.pack("<Q", mi_len)
-            + _p_str(chunk.compression)
-            + struct.pack("<QQ", chunk.compressed_size, chunk.uncompressed_size)
-        )
-        chunk_index_records.append(_record(OP_CHUNK_INDEX, body))
-    metadata_records = [(n, m) for n, m in scan.metadata if n != "rosbag2"]
-    metadata_records.append(("rosbag2", {"serialized_metadata": rosbag2_metadata}))
-    metadata_index = []
-    for name, meta in metadata_records:
-        start = out.tell()
-        out.write(_record(OP_METADATA, _p_str(name) + _p_map(meta)))
-        metadata_index.append(
-            _record(OP_METADATA_INDEX, struct.pack("<QQ", start, out.tell() - start) + _p_str(name))
-        )
-    out.write(_record(OP_DATA_END, struct.pack("<I", 0)))
-
-    summary_start = out.tell()
-    groups: list[tuple[int, int, int]] = []
-
-    def group(op: int, records: list[bytes]) -> None:
-        if records:
-            s = out.tell()
-            for r in records:
-                out.write(r)
-            groups.append((op, s, out.tell() - s))
-
-    group(OP_SCHEMA, [s.record() for _, s in sorted(scan.schemas.items())])
-    group(OP_CHANNEL, [c.record() for _, c in sorted(scan.channels.items())])
-    group(OP_CHUNK_INDEX, chunk_index_records)
-    group(OP_METADATA_INDEX, metadata_index)
-    counts = b"".join(struct.pack("<HQ", cid, n) for cid, n in sorted(scan.counts.items()))
-    stats = (
-        struct.pack(
-            "<QHIIII",
-            scan.message_count,
-            len(scan.schemas),
-            len(scan.channels),
-            0,
-            len(metadata_records),
-            len(chunks),
-        )
-        + struct.pack("<QQ", scan.start_ns, scan.end_ns)
-        + struct.pack("<I", len(counts))
-        + counts
-    )
-    group(OP_STATISTICS, [_record(OP_STATISTICS, stats)])
-    summary_offset_start = out.tell()
-    for op, s, n in groups:
-        out.write(_record(OP_SUMMARY_OFFSET, struct.pack("<BQQ", op, s, n)))
-    out.write(_record(OP_FOOTER, struct.pack("<QQI", summary_start, summary_offset_start, 0)))
-    out.write(MAGIC)
-
-
-# --- metadata.yaml ------------------------------------------------------------------------------
 def _type_hash(channel: Channel, schema: Schema | None) -> str:
     if "topic_type_hash" in channel.metadata:
         return channel.metadata["topic_type_hash"]
@@ -435,50 +331,54 @@ def _type_hash(channel: Channel, schema: Schema | None) -> str:
         tmp = get_typestore(Stores.ROS2_JAZZY)
         tmp.register(get_types_from_msg(schema.data.decode(), schema.name))
         return tmp.hash_rihs01(schema.name)
-    except Exception:
+    except Exception:  # an unparsable definition: rosbag2 accepts an empty hash
         return ""
 
 
-def rosbag2_metadata(scan: ScanResult, file_name: str, custom_data: dict[str, str] | None) -> dict:
-    """The rosbag2_bagfile_information mapping (v8) describing a scanned MCAP file."""
-    duration = max(0, scan.end_ns - scan.start_ns)
-    topics = []
-    for cid, ch in sorted(scan.channels.items()):
-        schema = scan.schemas.get(ch.schema_id)
-        topics.append(
-            {
-                "topic_metadata": {
-                    "name": ch.topic,
-                    "type": schema.name if schema else "",
-                    "serialization_format": ch.message_encoding,
-                    "offered_qos_profiles": ch.metadata.get("offered_qos_profiles", ""),
-                    "type_description_hash": _type_hash(ch, schema),
-                },
-                "message_count": int(scan.counts.get(cid, 0)),
-            }
+def _topics(s: Salvage, counts: dict[int, int]) -> list[TopicRecord]:
+    out = []
+    for cid, ch in sorted(s.channels.items()):
+        schema = s.schemas.get(ch.schema_id)
+        out.append(
+            TopicRecord(
+                ch.topic,
+                schema.name if schema else "",
+                ch.message_encoding,
+                ch.metadata.get("offered_qos_profiles", ""),
+                _type_hash(ch, schema),
+                counts.get(cid, 0),
+            )
         )
-    # Chunk compression is storage-internal in MCAP: rosbag2 lists compression_format/mode as ''.
-    return {
-        "version": METADATA_VERSION,
-        "storage_identifier": "mcap",
-        "relative_file_paths": [file_name],
-        "duration": {"nanoseconds": duration},
-        "starting_time": {"nanoseconds_since_epoch": scan.start_ns},
-        "message_count": scan.message_count,
-        "topics_with_message_count": topics,
-        "compression_format": "",
-        "compression_mode": "",
-        "files": [
-            {
-                "path": file_name,
-                "starting_time": {"nanoseconds_since_epoch": scan.start_ns},
-                "duration": {"nanoseconds": duration},
-                "message_count": scan.message_count,
-            }
-        ],
-        "custom_data": custom_data or None,
-        "ros_distro": "rosbags",
+    return out
+
+
+def _write(out: BytesIO, s: Salvage, file_name: str, custom: dict[str, str] | None) -> dict:
+    """Write the salvaged records as a complete MCAP; returns its metadata.yaml mapping."""
+    messages = [m for m in s.messages if m.channel_id in s.channels]
+    counts: dict[int, int] = defaultdict(int)
+    for m in messages:
+        counts[m.channel_id] += 1
+    times = [m.log_time for m in messages]
+    info = bagfile_information(
+        file_name, _topics(s, counts), min(times, default=0), max(times, default=0), custom
+    )
+    w = Writer(out, chunk_size=REPAIR_CHUNK_SIZE, compression=CompressionType.ZSTD)
+    w.start(s.profile or "ros2", s.library or "cbha bag repair")
+    schema_ids = {
+        sid: w.register_schema(sc.name, sc.encoding, sc.data) for sid, sc in sorted(s.schemas.items()) if sid
     }
+    channel_ids = {
+        cid: w.register_channel(ch.topic, ch.message_encoding, schema_ids.get(ch.schema_id, 0), ch.metadata)
+        for cid, ch in sorted(s.channels.items())
+    }
+    for m in messages:
+        w.add_message(channel_ids[m.channel_id], m.log_time, m.data, m.publish_time, m.sequence)
+    for md in s.metadata:
+        if md.name != "rosbag2":
+            w.add_metadata(md.name, md.metadata)
+    w.add_metadata("rosbag2", {"serialized_metadata": serialized(info)})
+    w.finish()
+    return info
 
 
 @dataclass
@@ -489,17 +389,19 @@ class RepairReport:
     mcap_file: Path
     was_complete: bool
     had_metadata: bool
-    chunks_kept: int
+    chunks_read: int
+    damaged_chunks: int
     messages_recovered: int
-    bytes_dropped: int
+    bytes_skipped: int
     message_counts: dict[str, int]
     problems: list[str]
     backup: Path | None
 
     def summary(self) -> str:
         lines = [
-            f"repaired {self.bag}: {self.messages_recovered} messages in {self.chunks_kept} chunks recovered"
-            f" ({self.bytes_dropped} trailing bytes dropped)",
+            f"repaired {self.bag}: {self.messages_recovered} messages recovered from {self.chunks_read}"
+            f" chunks"
+            f" ({self.damaged_chunks} damaged; {self.bytes_skipped} bytes unreadable)",
             f"  file was {'complete' if self.was_complete else 'truncated (no summary/footer)'};"
             f" metadata.yaml {'rewritten' if self.had_metadata else 'rebuilt (was missing)'}",
         ]
@@ -512,48 +414,66 @@ class RepairReport:
 
 def find_mcap(bag: Path) -> Path:
     """The .mcap file of a bag directory (or the file itself)."""
-    if bag.is_file():
-        return bag
+    if not bag.exists():
+        raise BagNotFoundError(bag)
     if not bag.is_dir():
-        raise FileNotFoundError(f"bag not found: {bag}")
+        return bag
     files = sorted(bag.glob("*.mcap"))
     if not files:
         others = sorted(p.name for p in bag.iterdir())
-        raise BagError(f"{bag}: no .mcap file in the bag directory (found: {', '.join(others) or 'nothing'})")
+        raise NotABagError(
+            bag, f"no .mcap file in the bag directory (found: {', '.join(others) or 'nothing'})"
+        )
     if len(files) > 1:
-        raise BagError(f"{bag}: {len(files)} .mcap files; repair handles single-file bags only")
+        raise NotABagError(bag, f"{len(files)} .mcap files; repair handles single-file bags only")
+    if not files[0].is_file():
+        raise NotABagError(files[0], "is not a file (a bag's .mcap must be a regular file)")
     return files[0]
 
 
+def _old_custom_data(bag_dir: Path, problems: list[str]) -> dict[str, str] | None:
+    """custom_data from the old metadata.yaml, else from the side-car file written at open."""
+    if (bag_dir / "metadata.yaml").exists():
+        try:
+            custom = read_metadata(bag_dir).get("custom_data")
+            if custom:
+                return {str(k): str(v) for k, v in custom.items()}
+        except BagError as exc:
+            problems.append(f"old metadata.yaml unusable ({exc.problem}): replaced")
+    side = bag_dir / CUSTOM_DATA_FILE
+    if side.is_file():
+        try:
+            custom = yaml.safe_load(side.read_bytes().decode("utf-8"))
+        except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+            problems.append(f"{CUSTOM_DATA_FILE} unusable ({type(exc).__name__}): ignored")
+            return None
+        if isinstance(custom, dict):
+            return {str(k): str(v) for k, v in custom.items()}
+    return None
+
+
 def repair_bag(bag: str | Path, *, backup: bool = True) -> RepairReport:
-    """Make a bag whose recorder died readable: complete MCAP (indexes, summary) + metadata.yaml."""
+    """Make a damaged bag readable: its intact records in a complete MCAP (with indexes) + metadata.yaml."""
     bag = Path(bag)
     mcap_path = find_mcap(bag)
     bag_dir = mcap_path.parent
-    scan = scan_mcap(mcap_path)
-    original_size = mcap_path.stat().st_size
-    if not scan.channels and not scan.chunks:
-        raise BagError(
-            f"{mcap_path}: no readable chunk or channel (file has {mcap_path.stat().st_size} bytes)"
-        )
-    side = bag_dir / CUSTOM_DATA_FILE
-    custom = None
-    meta_path = bag_dir / "metadata.yaml"
-    had_metadata = meta_path.is_file()
-    if had_metadata:
-        try:
-            old = yaml.safe_load(meta_path.read_text()) or {}
-            custom = (old.get("rosbag2_bagfile_information") or {}).get("custom_data") or None
-        except yaml.YAMLError:
-            scan.problems.append("old metadata.yaml was not valid YAML: replaced")
-    if custom is None and side.is_file():
-        custom = {str(k): str(v) for k, v in (yaml.safe_load(side.read_text()) or {}).items()}
-    info = rosbag2_metadata(scan, mcap_path.name, custom)
+    try:
+        data = mcap_path.read_bytes()
+    except OSError as exc:
+        raise NotABagError(mcap_path, f"cannot be read ({exc.strerror or exc})") from exc
+    s = scan_mcap(mcap_path, data)
+    if not s.channels:
+        raise BagCorruptError(mcap_path, f"no readable chunk or channel (file has {len(data)} bytes)")
+    had_metadata = (bag_dir / "metadata.yaml").exists()
+    custom = _old_custom_data(bag_dir, s.problems)
     tmp = mcap_path.with_name(mcap_path.name + ".repair.tmp")
-    with tmp.open("wb") as out:
-        write_mcap(out, scan, yaml.safe_dump(info, sort_keys=False).strip())
-        out.flush()
-        os.fsync(out.fileno())
+    try:
+        with tmp.open("wb") as out:
+            info = _write(out, s, mcap_path.name, custom)
+            out.flush()
+            os.fsync(out.fileno())
+    except OSError as exc:
+        raise BagError(bag_dir, f"cannot write the repaired file {tmp.name} ({exc.strerror or exc})") from exc
     backup_path = None
     if backup:
         backup_path = mcap_path.with_name(mcap_path.name + ".orig")
@@ -563,19 +483,20 @@ def repair_bag(bag: str | Path, *, backup: bool = True) -> RepairReport:
             n += 1
         os.replace(mcap_path, backup_path)
     os.replace(tmp, mcap_path)
-    meta_tmp = meta_path.with_suffix(".yaml.tmp")
-    meta_tmp.write_text(yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False))
-    os.replace(meta_tmp, meta_path)
-    counts = {ch.topic: int(scan.counts.get(cid, 0)) for cid, ch in sorted(scan.channels.items())}
+    if (bag_dir / "metadata.yaml").is_dir():
+        raise NotABagError(bag_dir / "metadata.yaml", "is a directory; remove it and repair again")
+    write_metadata_yaml(bag_dir, info)
+    topics = info["topics_with_message_count"]
     return RepairReport(
         bag=bag_dir,
         mcap_file=mcap_path,
-        was_complete=scan.complete,
+        was_complete=s.complete,
         had_metadata=had_metadata,
-        chunks_kept=len(scan.chunks),
-        messages_recovered=scan.message_count,
-        bytes_dropped=0 if scan.complete else original_size - scan.scanned_bytes,
-        message_counts=counts,
-        problems=list(scan.problems),
+        chunks_read=s.chunks,
+        damaged_chunks=s.damaged_chunks,
+        messages_recovered=int(info["message_count"]),
+        bytes_skipped=s.skipped_bytes,
+        message_counts={t["topic_metadata"]["name"]: t["message_count"] for t in topics},
+        problems=list(s.problems),
         backup=backup_path,
     )

@@ -25,8 +25,8 @@ import numpy as np
 
 from cbha_kinematics import config
 from cbha_kinematics import topics as names
+from cbha_kinematics.bag.errors import BagContentError
 from cbha_kinematics.bag.reader import RunData, Series, geometry_parameters, load_run
-from cbha_kinematics.bag.repair import BagError
 from cbha_kinematics.geometry import ManipulatorGeometry
 from cbha_kinematics.kinematics import batch_tip_pose
 from cbha_kinematics.status import IKStatusCode
@@ -192,12 +192,12 @@ def resolve_geometry(run: RunData, params_file: str | None) -> tuple[Manipulator
     if params_file:
         params = config.subtree(config.load_parameters("validate", params_file), "geometry")
         return ManipulatorGeometry.from_parameters(params), str(params_file)
-    stored = geometry_parameters(run.custom_data)
+    stored = geometry_parameters(run)
     if stored is not None:
         try:
             return ManipulatorGeometry.from_parameters(stored), "bag custom_data (cbha.geometry)"
         except ValueError as exc:
-            raise BagError(f"{run.path}: stored geometry is invalid: {exc}") from exc
+            raise BagContentError(run.path, f"stored geometry is invalid: {exc}") from exc
     return ManipulatorGeometry.default(), f"{config.default_config_path()} (bag stores none)"
 
 
@@ -274,31 +274,36 @@ def validate_run(
         names_in_bag[name] = names_in_bag.get(name, 0) + 1
     if trajectory:
         if len(run.setpoint_names) != len(sp) or trajectory not in names_in_bag:
-            raise BagError(
-                f"{run.path}: no setpoints of trajectory {trajectory!r} "
-                f"(trajectories in the bag: {names_in_bag or 'none'})"
+            raise BagContentError(
+                run.path,
+                f"no setpoints of trajectory {trajectory!r} "
+                f"(trajectories in the bag: {names_in_bag or 'none'})",
             )
         keep = np.array([n == trajectory for n in run.setpoint_names])
         sp = Series(sp.stamp_s[keep], sp.log_s[keep], sp.values[keep])
     if len(meas) == 0:
-        raise BagError(
-            f"{run.path}: no messages on {names.LENGTH_MEASURED} (topics: {sorted(run.message_counts)})"
+        raise BagContentError(
+            run.path, f"no messages on {names.LENGTH_MEASURED} (topics: {sorted(run.message_counts)})"
         )
     if len(sp) == 0:
-        raise BagError(f"{run.path}: no messages on {names.SETPOINT} (topics: {sorted(run.message_counts)})")
+        raise BagContentError(
+            run.path, f"no messages on {names.SETPOINT} (topics: {sorted(run.message_counts)})"
+        )
     if meas.values.shape[1] != geometry.tube_count:
-        raise BagError(
-            f"{run.path}: {names.LENGTH_MEASURED} has {meas.values.shape[1]} lengths per message, "
-            f"the geometry has {geometry.tube_count} tubes"
+        raise BagContentError(
+            run.path,
+            f"{names.LENGTH_MEASURED} has {meas.values.shape[1]} lengths per message, "
+            f"the geometry has {geometry.tube_count} tubes",
         )
     finite = np.isfinite(meas.values).all(axis=1) & (meas.values > 0).all(axis=1)
     invalid = int((~finite).sum())
     lo, hi = sp.stamp_s.min(), sp.stamp_s.max()
     inside = finite & (meas.stamp_s >= lo) & (meas.stamp_s <= hi)
     if inside.sum() == 0:
-        raise BagError(
-            f"{run.path}: measurement stamps [{meas.stamp_s.min():.3f}, {meas.stamp_s.max():.3f}] s "
-            f"do not overlap the setpoint stamps [{lo:.3f}, {hi:.3f}] s"
+        raise BagContentError(
+            run.path,
+            f"measurement stamps [{meas.stamp_s.min():.3f}, {meas.stamp_s.max():.3f}] s "
+            f"do not overlap the setpoint stamps [{lo:.3f}, {hi:.3f}] s",
         )
     t = meas.stamp_s[inside]
     order = np.argsort(t, kind="stable")
@@ -416,19 +421,13 @@ def validate_bag(
     path: str | Path,
     *,
     params_file: str | None = None,
-    plots_dir: str | Path | None = None,
     progress: bool = False,
     trajectory: str | None = None,
 ) -> ValidationReport:
-    """Load a bag, validate it and (with plots_dir) write the PNG figures. BagError on bad bags.
+    """Load a bag and validate it; BagError on bad bags (``plots.write_plots(report, dir)`` draws it).
 
     ``trajectory``: only the setpoints with this trajectory_name (see validate_run).
     """
     run = load_run(path, progress=progress)
     geometry, source = resolve_geometry(run, params_file)
-    report = validate_run(run, geometry, source, trajectory=trajectory)
-    if plots_dir is not None:
-        from cbha_kinematics.bag.plots import write_plots
-
-        write_plots(report, plots_dir)
-    return report
+    return validate_run(run, geometry, source, trajectory=trajectory)

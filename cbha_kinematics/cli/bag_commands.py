@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from cbha_kinematics.nodes.bag_player_args import add_replay_arguments
 from cbha_kinematics.topics import TOPIC_TYPES
 
 DEFAULT_BAG_DIR = Path("bags")
@@ -106,26 +107,6 @@ def register(subparsers: Any) -> None:
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 
-def add_replay_arguments(parser: argparse.ArgumentParser) -> None:
-    """Arguments of `cbha replay` (also of bag_player's own main)."""
-    parser.add_argument("bag", help="bag directory (rosbag2, MCAP or SQLite)")
-    parser.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1)")
-    parser.add_argument(
-        "--topics", nargs="+", default=None, metavar="TOPIC", help="only these topics (default: all)"
-    )
-    parser.add_argument(
-        "--delay", type=float, default=0.5, help="wait before the first message [s] (discovery)"
-    )
-    parser.add_argument("--clock", action="store_true", help="also publish /clock with the bag time")
-    parser.add_argument(
-        "--wait-for-subscribers",
-        type=float,
-        default=0.0,
-        metavar="S",
-        help="first wait up to S seconds until every topic has a subscriber (0: do not wait)",
-    )
-
-
 def _print(text: str) -> None:
     """print, tolerating a closed pipe (`cbha validate BAG | head`)."""
     try:
@@ -177,9 +158,12 @@ def cmd_validate(args: argparse.Namespace) -> int:
         args.bag,
         trajectory=args.trajectory,
         params_file=args.params_file,
-        plots_dir=args.plots,
         progress=not args.no_progress and not args.json and sys.stderr.isatty(),
     )
+    if args.plots:
+        from cbha_kinematics.bag.plots import write_plots
+
+        write_plots(report, args.plots)
     if args.json:
         _print(json.dumps(report.to_json_dict(), indent=2))
     else:

@@ -527,13 +527,16 @@ class Run:
         return clean
 
     def validate(self) -> bool:
+        from cbha_kinematics.bag.plots import write_plots
         from cbha_kinematics.bag.validate import validate_bag
 
         a = self.args
         plots = self.bag_path / "plots" if a.plots else None
         try:
             only = None if a.validate_all else self.trajectory_name
-            report = validate_bag(self.bag_path, plots_dir=plots, trajectory=only)
+            report = validate_bag(self.bag_path, trajectory=only)
+            if plots is not None:
+                write_plots(report, plots)
         except Exception as exc:  # a bad bag or a validator bug: report it, do not hide the run's result
             self.say(f"[5/5] validation of {self.bag_path} FAILED: {type(exc).__name__}: {exc}")
             self.summary["validation_error"] = f"{type(exc).__name__}: {exc}"

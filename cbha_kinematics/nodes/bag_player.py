@@ -25,6 +25,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 
 from cbha_kinematics.bag.reader import open_bag
+from cbha_kinematics.nodes.bag_player_args import add_replay_arguments, replay_options
 from cbha_kinematics.nodes.common import stop_on_signals
 from cbha_kinematics.nodes.recorder_node import message_class
 
@@ -140,12 +141,11 @@ def _publish_clock(pub: Any, t_ns: int) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``bag_player BAG [--rate X] [--topics T ...] [--delay S] [--clock]`` (same as ``cbha replay``)."""
+    """``bag_player BAG [--rate X] [--topics T ...] [--delay S] [--clock] [--wait-for-subscribers S]``
+    (same as ``cbha replay``)."""
     import argparse
 
     parser = argparse.ArgumentParser(prog="bag_player", description=__doc__.splitlines()[0])
-    from cbha_kinematics.cli.bag_commands import add_replay_arguments
-
     add_replay_arguments(parser)
     args = parser.parse_args(list(argv) if argv is not None else sys.argv[1:])
     return run(args)
@@ -155,9 +155,7 @@ def run(args: Any) -> int:
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     try:
         with stop_on_signals() as stop:
-            result = replay(
-                args.bag, rate=args.rate, topics=args.topics, delay_s=args.delay, clock=args.clock, stop=stop
-            )
+            result = replay(args.bag, stop=stop, **replay_options(args))
     finally:
         rclpy.try_shutdown()
     total = sum(result.published.values())
