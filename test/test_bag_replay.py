@@ -31,7 +31,7 @@ def test_every_replay_option_is_a_keyword_of_replay() -> None:
 
 
 @pytest.mark.ros
-def test_replay_wait_for_subscribers_is_passed_on(tmp_path: Path) -> None:
+def test_replay_wait_for_subscribers_is_passed_on(tmp_path: Path, ros_domain: int) -> None:
     """No subscriber on a fresh domain: `--wait-for-subscribers 1` must give up after ~1 s with an error
     naming the topics, not play the bag to nobody."""
     bag = tmp_path / "src"
@@ -39,7 +39,7 @@ def test_replay_wait_for_subscribers_is_passed_on(tmp_path: Path) -> None:
     t = time.monotonic()
     proc = subprocess.run(
         ["cbha", "replay", str(bag), "--topics", "/cbha/setpoint", "--wait-for-subscribers", "1"],
-        env=child_env(68),
+        env=child_env(ros_domain),
         capture_output=True,
         text=True,
         timeout=60,
