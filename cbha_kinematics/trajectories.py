@@ -251,6 +251,61 @@ class HoldTrajectory(Trajectory):
         return TrajectorySample(np.array(self.position_m), np.zeros(3))
 
 
+@dataclass
+class ExcitationTrajectory(Trajectory):
+    """Calibration excitation: a space-filling Lissajous path through the workspace (~60 s).
+
+    Cylindrical about the axis through ``center_m``: azimuth φ = 2π·t/azimuth_period_s, radius
+    ρ = ρ_mid + ρ_amp·sin(2π·t/radius_period_s), height z = z_c − slope·(ρ − ρ_mid) + z_amp·sin(2π·t/
+    height_period_s) (the workspace's top surface falls with the radius: the tip sits lower when bent out);
+    the three periods (10, 23, 17 s) are incommensurate, so within 60 s the tip sweeps six turns over radii
+    ρ_mid ± ρ_amp and heights z_mid ± z_amp: every bending direction at several bend angles and lengths,
+    which is what a fit of radius, length offsets and mount needs. Not the paper's circle (held out).
+    """
+
+    azimuth_period_s: float = 10.0
+    radius_period_s: float = 23.0
+    height_period_s: float = 17.0
+    radius_mid_m: float = 0.06
+    radius_amplitude_m: float = 0.033
+    height_amplitude_m: float = 0.010
+    height_slope: float = 0.3
+    center_m: tuple[float, float, float] = (0.0, -0.005, 0.195)
+    duration_s: float = 60.0
+    name: str = field(default="excitation", init=False)
+    params: dict[str, Any] = field(default_factory=dict, init=False)
+
+    def __post_init__(self) -> None:
+        for key in ("azimuth_period_s", "radius_period_s", "height_period_s", "radius_mid_m", "duration_s"):
+            setattr(self, key, _positive(getattr(self, key), key))
+        for key in ("radius_amplitude_m", "height_amplitude_m", "height_slope"):
+            setattr(self, key, _finite(getattr(self, key), key))
+        if abs(self.radius_amplitude_m) >= self.radius_mid_m:
+            raise ValueError(f"radius_amplitude_m ({self.radius_amplitude_m}) must be below radius_mid_m "
+                             f"({self.radius_mid_m})")
+        self.center_m = tuple(_vec(self.center_m, 3, "center_m").tolist())
+        self.params = {"azimuth_period_s": self.azimuth_period_s, "radius_period_s": self.radius_period_s,
+                       "height_period_s": self.height_period_s, "radius_mid_m": self.radius_mid_m,
+                       "radius_amplitude_m": self.radius_amplitude_m,
+                       "height_amplitude_m": self.height_amplitude_m, "height_slope": self.height_slope,
+                       "center_m": list(self.center_m),
+                       "duration_s": self.duration_s}  # fmt: skip
+
+    def sample(self, t_s: float) -> TrajectorySample:
+        t = _finite(t_s, "t_s")
+        wa, wr, wz = (2.0 * math.pi / p for p in (self.azimuth_period_s, self.radius_period_s,
+                                                   self.height_period_s))
+        rho = self.radius_mid_m + self.radius_amplitude_m * math.sin(wr * t)
+        rho_rate = self.radius_amplitude_m * wr * math.cos(wr * t)
+        c, s = math.cos(wa * t), math.sin(wa * t)
+        cx, cy, cz = self.center_m
+        z = cz - self.height_slope * (rho - self.radius_mid_m) + self.height_amplitude_m * math.sin(wz * t)
+        position = np.array([cx + rho * c, cy + rho * s, z])
+        velocity = np.array([rho_rate * c - rho * wa * s, rho_rate * s + rho * wa * c,
+                             -self.height_slope * rho_rate + self.height_amplitude_m * wz * math.cos(wz * t)])
+        return TrajectorySample(position, velocity)
+
+
 def _waypoints(waypoints: Any = None, file: str | None = None, tilts_rad: Any = None) -> WaypointTrajectory:
     if file:
         if waypoints:
@@ -274,6 +329,7 @@ TRAJECTORIES = {
     "figure_eight": lambda **kw: FigureEightTrajectory(**_rename(kw, {"duration_s": "duration"})),
     "waypoints": _waypoints,
     "hold": HoldTrajectory,
+    "excitation": ExcitationTrajectory,
 }
 _ALIASES = {"figure8": "figure_eight", "figure-eight": "figure_eight", "eight": "figure_eight"}
 
@@ -283,7 +339,8 @@ def _rename(kw: dict[str, Any], names: Mapping[str, str]) -> dict[str, Any]:
 
 
 def make_trajectory(name: str, **params: Any) -> Trajectory:
-    """Trajectory by name ('circle', 'line', 'figure_eight', 'waypoints', 'hold') and keyword parameters."""
+    """Trajectory by name ('circle', 'line', 'figure_eight', 'waypoints', 'hold',
+    'excitation') and keyword parameters."""
     key = _ALIASES.get(name, name)
     if key not in TRAJECTORIES:
         raise ValueError(f"trajectory: unknown name {name!r} (known: {', '.join(TRAJECTORIES)})")

@@ -121,7 +121,7 @@ trajectory_node:
     frame_id: cbha_base
     reachability_samples: 120   # point-IK samples checked before every start
     trajectory:
-      name: circle          # circle | line | figure_eight | waypoints | hold
+      name: circle          # circle | line | figure_eight | waypoints | hold | excitation
       # Eq. 10: x = 0.09 cos(2 pi t / 12), y = -0.005 + 0.09 sin(2 pi t / 12), z = 0.18 m (paper: 0.52 rad/s).
       circle:
         period_s: 12.0
@@ -146,3 +146,14 @@ trajectory_node:
       hold:                 # a fixed point for duration_s (then hold_at_end / loop)
         position_m: [0.0, 0.0, 0.215]
         duration_s: 1.0
+      # Calibration data (cbha calibrate, docs/calibration.md): a Lissajous sweep of the workspace, 60 s.
+      excitation:
+        azimuth_period_s: 10.0
+        radius_period_s: 23.0
+        height_period_s: 17.0
+        radius_mid_m: 0.06
+        radius_amplitude_m: 0.033
+        height_amplitude_m: 0.010
+        height_slope: 0.3
+        center_m: [0.0, -0.005, 0.195]
+        duration_s: 60.0

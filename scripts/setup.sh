@@ -56,6 +56,8 @@ export _ROS_WHEELS_BOOTSTRAP_COMPLETE=1
 export RMW_IMPLEMENTATION=rmw_fastrtps_cpp
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 export ROS_LOG_DIR="\${ROS_LOG_DIR:-\$_cbha_root/log/ros}"
+# numba's compile cache (PyElastica's kernels, the Cosserat-rod plant) in the workspace: compiled once.
+export NUMBA_CACHE_DIR="\${NUMBA_CACHE_DIR:-\$_cbha_root/.cache/numba}"
 mkdir -p "\$ROS_LOG_DIR"
 export AMENT_PREFIX_PATH="\$VIRTUAL_ENV\${AMENT_PREFIX_PATH:+:\$AMENT_PREFIX_PATH}"
 export CMAKE_PREFIX_PATH="\$VIRTUAL_ENV\${CMAKE_PREFIX_PATH:+:\$CMAKE_PREFIX_PATH}"

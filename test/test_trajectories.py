@@ -43,7 +43,8 @@ def test_circle_is_eq_10():
 
 
 @settings(max_examples=30, deadline=None)
-@given(st.sampled_from(["circle", "line", "figure_eight", "waypoints", "hold"]), st.floats(0.01, 11.9))
+@given(st.sampled_from(["circle", "line", "figure_eight", "waypoints", "hold", "excitation"]),
+       st.floats(0.01, 11.9))
 def test_velocity_is_the_derivative_of_position(name, t):
     params = {"waypoints": [0, 0, 0, 0.2, 2, 0.02, 0, 0.19, 5, 0.0, 0.03, 0.2, 12, 0, 0, 0.2]}
     traj = make_trajectory(name, **(params if name == "waypoints" else {}))
@@ -175,7 +176,22 @@ def test_paper_circle_is_reachable_with_derived_radius():
     assert rep.tube_min_m >= 0.090 and rep.tube_max_m <= 0.125
 
 
-@pytest.mark.parametrize("name", ["circle", "line", "figure_eight", "hold"])
+def test_excitation_covers_the_workspace_in_about_a_minute():
+    """Six turns: every azimuth sector of 30° is visited at small and large radii and at several heights."""
+    ex = make_trajectory("excitation")
+    assert 55.0 <= ex.duration_s <= 65.0
+    t = ex.times(20.0)
+    p = ex.positions(t) - np.array([0.0, -0.005, 0.0])
+    rho = np.hypot(p[:, 0], p[:, 1])
+    sector = (np.degrees(np.arctan2(p[:, 1], p[:, 0])) // 30).astype(int)
+    for k in range(-6, 6):
+        in_sector = sector == k
+        assert rho[in_sector].min() < 0.045 and rho[in_sector].max() > 0.075, k
+    assert np.ptp(p[:, 2]) > 0.025
+    assert not np.allclose(ex.sample(0.0).position, ex.sample(ex.duration_s).position, atol=1e-3)
+
+
+@pytest.mark.parametrize("name", ["circle", "line", "figure_eight", "hold", "excitation"])
 def test_default_trajectories_are_reachable(name):
     rep = check_reachable(make_trajectory(name), G, samples=30, margin_m=0.0005)
     assert rep.reachable, rep.message
