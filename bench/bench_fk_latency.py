@@ -57,7 +57,7 @@ def run(rates: list[float], seconds: float, domain: int, priority: int) -> int:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
 
-    from cbha_kinematics import topics
+    from cbha_kinematics import names
     from cbha_kinematics.geometry import ManipulatorGeometry
     from cbha_kinematics.nodes.common import (
         DIAGNOSTICS_QOS,
@@ -93,14 +93,14 @@ def run(rates: list[float], seconds: float, domain: int, priority: int) -> int:
             if status.name.startswith("fk_node"):
                 diag.update({kv.key: kv.value for kv in status.values})
 
-    node.create_subscription(TipPose, topics.TIP_POSE, on_pose, STREAM_QOS)
-    node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, DIAGNOSTICS_QOS)
-    pub = node.create_publisher(TubeLengths, topics.LENGTH_MEASURED, STREAM_QOS)
+    node.create_subscription(TipPose, names.TIP_POSE, on_pose, STREAM_QOS)
+    node.create_subscription(DiagnosticArray, names.DIAGNOSTICS, on_diag, DIAGNOSTICS_QOS)
+    pub = node.create_publisher(TubeLengths, names.LENGTH_MEASURED, STREAM_QOS)
     geometry = ManipulatorGeometry.default()
     lo, hi = geometry.lower, geometry.upper
     phase = np.arange(geometry.tube_count) * 2.0 * math.pi / geometry.tube_count
     msg = TubeLengths()
-    msg.header.frame_id = topics.BASE_FRAME
+    msg.header.frame_id = names.BASE_FRAME
 
     def publish(t: float) -> None:
         msg.lengths = (lo + (hi - lo) * (0.5 + 0.45 * np.sin(2.0 * math.pi * 0.5 * t + phase))).tolist()

@@ -26,7 +26,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def spawn(exe: str, args: list[str], log: Path, env: dict[str, str]) -> subprocess.Popen:
-    from cbha_kinematics.nodes.process_group import find_executable
+    from cbha_kinematics.cli.process_group import find_executable
 
     argv = [find_executable(exe), "--ros-args", "--params-file", str(REPO / "config/cbha.yaml"), *args]
     return subprocess.Popen(argv, stdout=open(log, "wb"), stderr=subprocess.STDOUT, env=env)
@@ -58,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    from cbha_kinematics import topics
+    from cbha_kinematics import names
     from cbha_kinematics.nodes.common import STREAM_QOS
     from cbha_msgs.msg import IKStatus, TrajectorySetpoint
 
@@ -78,8 +78,8 @@ def main(argv: list[str] | None = None) -> int:
 
     # A deep queue: this (normal-priority) process may be descheduled; statuses wait instead of dropping.
     deep = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
-    node.create_subscription(IKStatus, topics.IK_STATUS, on_status, deep)
-    pub = node.create_publisher(TrajectorySetpoint, topics.SETPOINT, STREAM_QOS)
+    node.create_subscription(IKStatus, names.IK_STATUS, on_status, deep)
+    pub = node.create_publisher(TrajectorySetpoint, names.SETPOINT, STREAM_QOS)
     R, w, cx, cy, cz = 0.09, 2 * math.pi / 12.0, 0.0, -0.005, 0.18
     t_start = time.time() + 3.0
     msg = TrajectorySetpoint()

@@ -1,7 +1,30 @@
 """cbha: ROS 2 Jazzy node suite for the Robotino-XT CBHA two-segment pneumatic continuum manipulator.
 
-The pure core (no rclpy import): geometry, kinematics, ik, trajectories, workspace, pneumatics, bag.
-The thin ROS layer: nodes/ (one module per node) and cli/ (the `cbha` command).
+Three layers, each importing only the ones before it (test/test_layers.py holds this):
+
+- the core (this package's modules and ``bag``; no rclpy): geometry, kinematics, ik, ik_loop, trajectories,
+  workspace, pneumatics, rod_plant, tracker, paper_reference, status, config, names, bag;
+- the ROS layer ``nodes`` (one module per node, shared glue in ``nodes/common.py``);
+- the application layer ``cli`` (the ``cbha`` command and its process orchestration).
+
+``__all__`` lists the core's public modules (``from cbha_kinematics import *`` imports no rclpy).
 """
 
 __version__ = "0.1.0"
+
+__all__ = [
+    "bag",
+    "config",
+    "geometry",
+    "ik",
+    "ik_loop",
+    "kinematics",
+    "names",
+    "paper_reference",
+    "pneumatics",
+    "rod_plant",
+    "status",
+    "tracker",
+    "trajectories",
+    "workspace",
+]

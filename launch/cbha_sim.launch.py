@@ -4,7 +4,8 @@
     ros2 launch cbha_kinematics cbha_sim.launch.py autostart_trajectory:=true bag_name:=circle_01
     ros2 launch cbha_kinematics cbha_sim.launch.py params_file:=/path/my.yaml gains_preset:=paper
 
-Nodes (package cbha_kinematics): recorder_node, driver_node, fk_node, ik_node, trajectory_node. Each gets
+Nodes (package cbha_kinematics; names, start order and gain presets from cbha_kinematics/names.py, as
+`cbha run` uses them): recorder_node, driver_node, fk_node, ik_node, trajectory_node. Each gets
 the same parameter files, in this order (later files win): ``params_file`` (default
 share/cbha_kinematics/config/cbha.yaml), then the ``gains_preset`` file, as in ``cbha run --gains``:
 'none' (default: cbha.yaml's gains), 'paper' (config/paper_gains.yaml, the paper's W and K), any
@@ -24,13 +25,10 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
+from cbha_kinematics.names import GAIN_PRESETS, NODES, TRAJECTORY_START
 from launch import LaunchContext, LaunchDescription
 
 PACKAGE = "cbha_kinematics"
-# Same names as `cbha run --gains` (cli/run_command.py).
-GAIN_PRESETS = {"paper": "paper_gains", "none": ""}
-# Start order: the recorder first (it records everything), the producers last.
-NODES = ("recorder_node", "driver_node", "fk_node", "ik_node", "trajectory_node")
 
 
 def _config(name: str) -> str:
@@ -100,7 +98,7 @@ def generate_launch_description() -> LaunchDescription:
             DeclareLaunchArgument(
                 "autostart_trajectory", default_value="false",
                 description="true: trajectory_node starts its trajectory at once (else call "
-                            "/cbha/trajectory/start)",
+                            f"{TRAJECTORY_START})",
             ),
             OpaqueFunction(function=_nodes),
         ]

@@ -21,7 +21,7 @@ from helpers.ros_env import child_env, spawn
 from cbha_kinematics.bag.errors import BagError
 from cbha_kinematics.bag.reader import bag_info, iter_messages
 from cbha_kinematics.bag.repair import repair_bag
-from cbha_kinematics.topics import BACKBONE_MARKERS, DIAGNOSTICS, TIP_POSE_STAMPED, TOPIC_TYPES
+from cbha_kinematics.names import BACKBONE_MARKERS, DIAGNOSTICS, TIP_POSE_STAMPED, TOPIC_TYPES
 
 pytestmark = pytest.mark.ros
 
@@ -32,7 +32,7 @@ PUBLISHER = textwrap.dedent(
     import json, sys, time
     import rclpy
     from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from cbha_kinematics.topics import TOPIC_TYPES
+    from cbha_kinematics.names import TOPIC_TYPES
     from cbha_kinematics.nodes.recorder_node import message_class
     from cbha_kinematics.bag.synthetic import SUITE_RATES
     duration, wait_for = float(sys.argv[1]), sys.argv[2].split(",")

@@ -13,7 +13,7 @@ from test_bag_metadata import check_jazzy_v8
 
 from cbha_kinematics.bag.reader import bag_info, iter_messages
 from cbha_kinematics.bag.validate import validate_bag
-from cbha_kinematics.topics import TOPIC_TYPES
+from cbha_kinematics.names import TOPIC_TYPES
 
 REFERENCE = Path(__file__).resolve().parents[1] / "bags" / "reference"
 

@@ -95,8 +95,8 @@ def roundtrip_bag(tmp_path_factory: pytest.TempPathFactory):
     from rclpy.serialization import serialize_message
 
     from cbha_kinematics.bag.writer import BagWriter, qos_profile
+    from cbha_kinematics.names import TOPIC_TYPES
     from cbha_kinematics.nodes.recorder_node import message_class
-    from cbha_kinematics.topics import TOPIC_TYPES
 
     types = sorted(
         {*TOPIC_TYPES.values(), *(f"cbha_msgs/msg/{p.stem}" for p in (REPO / "cbha_msgs/msg").glob("*.msg"))}

@@ -19,7 +19,7 @@ import pytest
 from cbha_kinematics.bag.errors import BagError
 from cbha_kinematics.bag.synthetic import MessageFactory, write_bag
 from cbha_kinematics.bag.validate import PAPER_TABLE2, validate_bag
-from cbha_kinematics.topics import (
+from cbha_kinematics.names import (
     IK_STATUS,
     LENGTH_MEASURED,
     LENGTH_SETPOINT,

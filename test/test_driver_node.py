@@ -28,8 +28,8 @@ from rcl_interfaces.srv import SetParameters
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from cbha_kinematics import topics
-from cbha_kinematics.nodes.process_group import find_executable
+from cbha_kinematics import names
+from cbha_kinematics.cli.process_group import find_executable
 from cbha_kinematics.pneumatics import DriverStatus
 from cbha_msgs.msg import TubeLengths, TubePressures
 
@@ -64,14 +64,14 @@ class DriverClient:
         self.pressures: list[TubePressures] = []
         self.diagnostics: list[DiagnosticArray] = []
         self.logs: list[str] = []
-        self.node.create_subscription(TubeLengths, topics.LENGTH_MEASURED, self.lengths.append, qos)
-        self.node.create_subscription(JointState, topics.JOINT_STATES, self.joints.append, qos)
-        self.node.create_subscription(TubePressures, topics.PRESSURES, self.pressures.append, qos)
-        self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self.diagnostics.append, qos)
+        self.node.create_subscription(TubeLengths, names.LENGTH_MEASURED, self.lengths.append, qos)
+        self.node.create_subscription(JointState, names.JOINT_STATES, self.joints.append, qos)
+        self.node.create_subscription(TubePressures, names.PRESSURES, self.pressures.append, qos)
+        self.node.create_subscription(DiagnosticArray, names.DIAGNOSTICS, self.diagnostics.append, qos)
         rosout_qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.node.create_subscription(Log, "/rosout", lambda m: self.logs.append(m.msg), rosout_qos)
-        self.setpoint_pub = self.node.create_publisher(TubeLengths, topics.LENGTH_SETPOINT, qos)
+        self.setpoint_pub = self.node.create_publisher(TubeLengths, names.LENGTH_SETPOINT, qos)
         self.set_params = self.node.create_client(SetParameters, "/driver_node/set_parameters")
         self.change_state = self.node.create_client(ChangeState, "/driver_node/change_state")
         self.get_state = self.node.create_client(GetState, "/driver_node/get_state")
@@ -87,7 +87,7 @@ class DriverClient:
     def publish(self, lengths: list[float]) -> None:
         msg = TubeLengths()
         msg.header.stamp = self.node.get_clock().now().to_msg()
-        msg.header.frame_id = topics.BASE_FRAME
+        msg.header.frame_id = names.BASE_FRAME
         msg.lengths = [float(v) for v in lengths]
         self.setpoint_pub.publish(msg)
 
@@ -175,7 +175,7 @@ def driver(tmp_path_factory, module_ros_domains):
 def test_streams_carry_six_tubes_in_si_units_with_consistent_stamps(driver):
     driver.spin(0.5)
     msg = driver.lengths[-1]
-    assert msg.header.frame_id == topics.BASE_FRAME
+    assert msg.header.frame_id == names.BASE_FRAME
     assert len(msg.lengths) == 6
     np.testing.assert_allclose(driver.latest_mean(), MID, atol=NOISE_BOUND_M)  # geometry home lengths
     joint = driver.joints[-1]

@@ -19,12 +19,12 @@ from helpers.ros_env import REPO, spawn, stop, wait_until
 from scipy.spatial.transform import Rotation
 from visualization_msgs.msg import Marker, MarkerArray
 
-from cbha_kinematics import topics
+from cbha_kinematics import names
+from cbha_kinematics.cli.process_group import find_executable
 from cbha_kinematics.config import load_parameters, subtree
 from cbha_kinematics.geometry import ManipulatorGeometry
 from cbha_kinematics.kinematics import backbone_points, tip_pose, tip_transform, tube_points
 from cbha_kinematics.nodes.common import DIAGNOSTICS_QOS, RECORDER_QOS, STREAM_QOS, VISUALIZATION_QOS
-from cbha_kinematics.nodes.process_group import find_executable
 from cbha_msgs.msg import TipPose, TubeLengths
 
 PARAMS_FILE = REPO / "config/cbha.yaml"
@@ -52,12 +52,12 @@ class Probe:
         self.markers: list[MarkerArray] = []
         self.diagnostics: dict[str, str] = {}
         n = self.node
-        n.create_subscription(TipPose, topics.TIP_POSE, self.poses.append, STREAM_QOS)
-        n.create_subscription(PoseStamped, topics.TIP_POSE_STAMPED, self.stamped.append, RECORDER_QOS)
+        n.create_subscription(TipPose, names.TIP_POSE, self.poses.append, STREAM_QOS)
+        n.create_subscription(PoseStamped, names.TIP_POSE_STAMPED, self.stamped.append, RECORDER_QOS)
         # Best effort on purpose: fk_node's reliable publisher must serve RViz/Foxglove-style readers too.
-        n.create_subscription(MarkerArray, topics.BACKBONE_MARKERS, self.markers.append, VISUALIZATION_QOS)
-        n.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, DIAGNOSTICS_QOS)
-        self.pub = n.create_publisher(TubeLengths, topics.LENGTH_MEASURED, STREAM_QOS)
+        n.create_subscription(MarkerArray, names.BACKBONE_MARKERS, self.markers.append, VISUALIZATION_QOS)
+        n.create_subscription(DiagnosticArray, names.DIAGNOSTICS, self._on_diag, DIAGNOSTICS_QOS)
+        self.pub = n.create_publisher(TubeLengths, names.LENGTH_MEASURED, STREAM_QOS)
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
         for status in msg.status:
@@ -73,7 +73,7 @@ class Probe:
     def send(self, lengths: list[float], sec: int, nanosec: int = 0) -> None:
         msg = TubeLengths(lengths=[float(v) for v in lengths])
         msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
-        msg.header.frame_id = topics.BASE_FRAME
+        msg.header.frame_id = names.BASE_FRAME
         self.pub.publish(msg)
         self.executor.spin_once(timeout_sec=0.0)
 
@@ -85,8 +85,8 @@ class Probe:
 
     def connected(self) -> bool:
         n = self.node
-        return (self.pub.get_subscription_count() > 0 and n.count_publishers(topics.TIP_POSE) > 0
-                and n.count_publishers(topics.TIP_POSE_STAMPED) > 0)
+        return (self.pub.get_subscription_count() > 0 and n.count_publishers(names.TIP_POSE) > 0
+                and n.count_publishers(names.TIP_POSE_STAMPED) > 0)
 
     def close(self) -> None:
         self.node.destroy_node()
@@ -156,14 +156,14 @@ def test_every_input_gives_the_core_pose_with_its_stamp(fk_run, overrides):
         got = [p.theta_x, p.theta_y, p.position.x, p.position.y, p.position.z]
         np.testing.assert_allclose(got, chi, rtol=0, atol=1e-12, err_msg=f"seed {seed}, input {key}")
         np.testing.assert_allclose([p.z_axis.x, p.z_axis.y, p.z_axis.z], H[:3, 2], rtol=0, atol=1e-12)
-        assert p.header.frame_id == topics.BASE_FRAME and p.child_frame_id == topics.TIP_FRAME
+        assert p.header.frame_id == names.BASE_FRAME and p.child_frame_id == names.TIP_FRAME
         s = stamped[key]
         np.testing.assert_allclose([s.pose.position.x, s.pose.position.y, s.pose.position.z], H[:3, 3],
                                    rtol=0, atol=1e-12)
         q = s.pose.orientation
         np.testing.assert_allclose(Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix(), H[:3, :3],
                                    rtol=0, atol=1e-9, err_msg=f"orientation, seed {seed}, input {key}")
-        assert s.header.frame_id == topics.BASE_FRAME
+        assert s.header.frame_id == names.BASE_FRAME
     if overrides:  # the mounted pose must differ from the unmounted one: the parameters reached the node
         key, lengths = next(iter(sent.items()))
         assert not np.allclose(tip_pose(lengths, configured_geometry()), tip_pose(lengths, geometry))
@@ -251,5 +251,5 @@ def test_markers_are_the_core_backbone_and_tubes_and_are_decimated(fk_run):
         (plates,) = [m for m in array.markers if m.ns == "end_plates"]
         assert plates.type == Marker.SPHERE_LIST
         np.testing.assert_allclose([[p.x, p.y, p.z] for p in plates.points], expected[:, -1, :], atol=1e-12)
-        assert all(m.header.frame_id == topics.BASE_FRAME for m in array.markers)
+        assert all(m.header.frame_id == names.BASE_FRAME for m in array.markers)
     assert proc.poll() is None

@@ -18,6 +18,7 @@ import pytest
 from ament_index_python.packages import get_package_share_directory
 from helpers.ros_env import REPO
 
+from cbha_kinematics.names import NODES
 from cbha_kinematics.nodes.recorder_node import PARAMETERS as RECORDER_PARAMETERS
 from cbha_kinematics.nodes.trajectory_node import PARAMETERS as TRAJECTORY_PARAMETERS
 
@@ -43,16 +44,19 @@ def test_launch_file_syntax_imports_and_declarations():
 
     imported = {(n.module or "").split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
     imported |= {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
-    assert imported <= {"__future__", "os", "launch", "launch_ros", "ament_index_python"}, (
-        f"imports beyond a stock Jazzy install: {imported}")
+    # cbha_kinematics: this package, installed beside the launch file (its names module)
+    stock = {"__future__", "os", "launch", "launch_ros", "ament_index_python"}
+    assert imported <= stock | {"cbha_kinematics"}, (
+        f"imports beyond a stock Jazzy install and this package: {imported}")
 
     declared = {c.args[0].value for c in ast.walk(tree) if isinstance(c, ast.Call)
                 and getattr(c.func, "id", "") == "DeclareLaunchArgument"}
     assert declared >= ARGUMENTS
-    nodes = next(ast.literal_eval(n.value) for n in tree.body if isinstance(n, ast.Assign)
-                 and getattr(n.targets[0], "id", "") == "NODES")
-    assert set(nodes) == {e for e in setup_executables() if e.endswith("_node")}
-    assert nodes[0] == "recorder_node", "the recorder must start first to record the whole run"
+    launched = {a.name for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)
+                and n.module == "cbha_kinematics.names" for a in n.names}
+    assert {"NODES", "GAIN_PRESETS"} <= launched, "node list and presets: the ones `cbha run` uses"
+    assert set(NODES) == {e for e in setup_executables() if e.endswith("_node")}
+    assert NODES[0] == "recorder_node", "the recorder must start first to record the whole run"
 
 
 # --- stand-ins for launch / launch_ros: record what the launch file builds --------------------------

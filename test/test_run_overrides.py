@@ -10,8 +10,8 @@ import yaml
 from hypothesis import given
 from hypothesis import strategies as st
 
+from cbha_kinematics.cli.process_group import ros_args
 from cbha_kinematics.cli.run_command import parse_overrides
-from cbha_kinematics.nodes.process_group import ros_args
 
 scalars = st.one_of(
     st.booleans(),
@@ -65,12 +65,11 @@ def test_an_interrupt_during_an_rclpy_call_is_raised_after_it_not_inside_it():
     previous = signal.signal(signal.SIGINT, interrupt.handler)
     try:
         reached_end_of_block = False
-        with pytest.raises(KeyboardInterrupt):
-            with interrupt.deferred():
-                os.kill(os.getpid(), signal.SIGINT)
-                for _ in range(1000):  # the handler runs here and must not raise
-                    pass
-                reached_end_of_block = True
+        with pytest.raises(KeyboardInterrupt), interrupt.deferred():
+            os.kill(os.getpid(), signal.SIGINT)
+            for _ in range(1000):  # the handler runs here and must not raise
+                pass
+            reached_end_of_block = True
         assert reached_end_of_block
         with pytest.raises(KeyboardInterrupt):  # outside a deferred block it raises at once
             os.kill(os.getpid(), signal.SIGINT)

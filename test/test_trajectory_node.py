@@ -20,11 +20,11 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from std_srvs.srv import Trigger
 
-from cbha_kinematics import topics
+from cbha_kinematics import names
+from cbha_kinematics.cli.process_group import find_executable
 from cbha_kinematics.config import load_parameters, subtree
 from cbha_kinematics.geometry import ManipulatorGeometry
 from cbha_kinematics.nodes.common import DIAGNOSTICS_QOS, STREAM_QOS, stamp_to_nanoseconds
-from cbha_kinematics.nodes.process_group import find_executable
 from cbha_kinematics.trajectories import check_reachable, load_waypoints, trajectory_from_parameters
 from cbha_msgs.msg import TrajectorySetpoint
 
@@ -52,8 +52,8 @@ class Probe:
         self.setpoints: list[TrajectorySetpoint] = []
         self.diagnostics: dict[str, str] = {}
         self.level = -1
-        self.node.create_subscription(TrajectorySetpoint, topics.SETPOINT, self.setpoints.append, STREAM_QOS)
-        self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, DIAGNOSTICS_QOS)
+        self.node.create_subscription(TrajectorySetpoint, names.SETPOINT, self.setpoints.append, STREAM_QOS)
+        self.node.create_subscription(DiagnosticArray, names.DIAGNOSTICS, self._on_diag, DIAGNOSTICS_QOS)
         self.clients = {name: self.node.create_client(Trigger, name) for name in (START, STOP, SELECT)}
         self.params = AsyncParameterClient(self.node, "trajectory_node")
 
@@ -139,7 +139,7 @@ def assert_setpoints_follow(setpoints: list[TrajectorySetpoint], trajectory, nam
         got_v = [msg.velocity.x, msg.velocity.y, msg.velocity.z]
         np.testing.assert_allclose(got_p, sample.position, rtol=0, atol=1e-12, err_msg=f"position at t={t}")
         np.testing.assert_allclose(got_v, sample.velocity, rtol=0, atol=1e-12, err_msg=f"velocity at t={t}")
-        assert msg.trajectory_name == name and msg.header.frame_id == topics.BASE_FRAME
+        assert msg.trajectory_name == name and msg.header.frame_id == names.BASE_FRAME
         assert not msg.has_tilt
         starts.append(stamp_to_nanoseconds(msg.header.stamp) - round(t * 1e9))
     assert max(starts) - min(starts) <= 1000, "header.stamp - trajectory_time is not one start time"

@@ -6,3 +6,7 @@ Pure (no rclpy). Modules: ``typestore`` (Jazzy types + cbha_msgs), ``writer`` (B
 ``validate`` (validate_bag -> ValidationReport), ``plots`` (Figs. 6-8 and more), ``synthetic``
 (suite-rate test bags). See docs/bags.md.
 """
+
+__all__ = [
+    "errors", "metadata", "plots", "reader", "repair", "synthetic", "trim", "typestore", "validate", "writer",
+]

@@ -19,7 +19,7 @@ import yaml
 from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.rosbag2 import ReaderError
 
-from cbha_kinematics import topics as names
+from cbha_kinematics import names
 from cbha_kinematics.bag.errors import (
     BagContentError,
     BagCorruptError,

@@ -1,6 +1,6 @@
 """Synthetic cbha runs at the suite's rates, written as real bags (for the bench and for tests).
 
-Every topic of ``topics.TOPIC_TYPES`` gets messages of its real type at its real rate. The arm bends
+Every topic of ``names.TOPIC_TYPES`` gets messages of its real type at its real rate. The arm bends
 periodically (lengths of each segment's tubes phase-shifted by 120°); the desired path is the FK of the
 lengths ``lag_s`` later plus ``offset_m``, so a known lag and offset can be validated. Pure: no rclpy.
 """
@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from cbha_kinematics import topics as names
+from cbha_kinematics import names
 from cbha_kinematics.bag.typestore import jazzy_typestore
 from cbha_kinematics.bag.writer import BagWriter, qos_profile
 

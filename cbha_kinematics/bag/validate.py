@@ -23,8 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from cbha_kinematics import config
-from cbha_kinematics import topics as names
+from cbha_kinematics import config, names
 from cbha_kinematics.bag.errors import BagContentError
 from cbha_kinematics.bag.reader import RunData, Series, geometry_parameters, load_run
 from cbha_kinematics.geometry import ManipulatorGeometry

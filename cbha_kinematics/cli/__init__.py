@@ -1,1 +1,6 @@
-"""The `cbha` command: argument parsing and printing only; every computation lives in the core."""
+"""The `cbha` command (application layer): argument parsing, printing and process orchestration.
+
+Every computation lives in the core; the nodes it starts are the ROS layer's (``cbha_kinematics.nodes``).
+"""
+
+__all__ = ["bag_commands", "kinematics_commands", "main", "process_group", "run_command"]

@@ -12,8 +12,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from cbha_kinematics.names import TOPIC_TYPES
 from cbha_kinematics.nodes.bag_player_args import add_replay_arguments
-from cbha_kinematics.topics import TOPIC_TYPES
 
 DEFAULT_BAG_DIR = Path("bags")
 
@@ -34,7 +34,7 @@ def register(subparsers: Any) -> None:
         nargs="+",
         default=None,
         metavar="TOPIC",
-        help=f"topics to record (default: all {len(TOPIC_TYPES)} of cbha_kinematics.topics)",
+        help=f"topics to record (default: all {len(TOPIC_TYPES)} of cbha_kinematics.names)",
     )
     p.add_argument(
         "--params-file", default="", help="run parameters stored in the bag (default config/cbha.yaml)"

@@ -13,14 +13,15 @@ from typing import Any
 
 import numpy as np
 
-from cbha_kinematics import config
+from cbha_kinematics import config, names
 from cbha_kinematics.geometry import ManipulatorGeometry, tube_label
 from cbha_kinematics.ik import IKConfig, simulate_tracking, solve_point_ik
 from cbha_kinematics.kinematics import tip_pose, tip_transform
 from cbha_kinematics.trajectories import check_reachable, trajectory_from_parameters
 from cbha_kinematics.workspace import plot_workspace, sample_workspace
 
-GAIN_PRESETS = {"default": None, "paper": "paper_gains"}
+# names.GAIN_PRESETS plus 'default', this command's name for 'none' (config/cbha.yaml's own gains).
+GAIN_PRESETS = {"default": "", **names.GAIN_PRESETS}
 
 
 def _files(args: argparse.Namespace) -> list[str]:

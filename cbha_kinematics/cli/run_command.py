@@ -30,8 +30,8 @@ from typing import Any
 
 import yaml
 
-from cbha_kinematics import config, topics
-from cbha_kinematics.nodes.process_group import (
+from cbha_kinematics import config, names
+from cbha_kinematics.cli.process_group import (
     ChildProcess,
     StopResult,
     child_environment,
@@ -39,11 +39,6 @@ from cbha_kinematics.nodes.process_group import (
     ros_args,
     stop_in_stages,
 )
-
-NODES = ("recorder_node", "driver_node", "fk_node", "ik_node", "trajectory_node")
-START_SERVICE = "/cbha/trajectory/start"
-STOP_SERVICE = "/cbha/trajectory/stop"
-GAIN_PRESETS = {"paper": "paper_gains", "none": ""}
 
 
 class RunError(RuntimeError):
@@ -93,7 +88,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def params_files(args: argparse.Namespace) -> list[Path]:
     """config/cbha.yaml, the gain preset, then --params-file files (FileNotFoundError if one is missing)."""
     files = [config.default_config_path()]
-    preset = GAIN_PRESETS.get(args.gains, args.gains)
+    preset = names.GAIN_PRESETS.get(args.gains, args.gains)
     if preset:
         files.append(config.preset_path(preset))
     for extra in args.params_file:
@@ -114,8 +109,9 @@ def parse_overrides(items: list[str]) -> dict[str, dict[str, object]]:
     for item in items:
         node, sep, rest = item.partition(":")
         name, eq, text = rest.partition("=")
-        if not sep or not eq or not name or node not in NODES:
-            raise ValueError(f"--set {item!r}: expected NODE:NAME=VALUE with NODE one of {', '.join(NODES)}")
+        if not sep or not eq or not name or node not in names.NODES:
+            raise ValueError(f"--set {item!r}: expected NODE:NAME=VALUE with NODE one of "
+                             f"{', '.join(names.NODES)}")
         try:
             value = yaml.safe_load(text) if text.strip() else text
         except yaml.YAMLError as exc:
@@ -174,11 +170,11 @@ class Observer:
         self.tip_position: tuple[float, float, float] | None = None
         self.recording_errors = False
         n = self.node
-        n.create_subscription(TubeLengths, topics.LENGTH_MEASURED, self._on_measured, STREAM_QOS)
-        n.create_subscription(TipPose, topics.TIP_POSE, self._on_tip, STREAM_QOS)
-        n.create_subscription(IKStatus, topics.IK_STATUS, self._on_status, STREAM_QOS)
-        n.create_subscription(TrajectorySetpoint, topics.SETPOINT, self._on_setpoint, STREAM_QOS)
-        self.start_client = n.create_client(Trigger, START_SERVICE)
+        n.create_subscription(TubeLengths, names.LENGTH_MEASURED, self._on_measured, STREAM_QOS)
+        n.create_subscription(TipPose, names.TIP_POSE, self._on_tip, STREAM_QOS)
+        n.create_subscription(IKStatus, names.IK_STATUS, self._on_status, STREAM_QOS)
+        n.create_subscription(TrajectorySetpoint, names.SETPOINT, self._on_setpoint, STREAM_QOS)
+        self.start_client = n.create_client(Trigger, names.TRAJECTORY_START)
         self._trigger = Trigger
 
     @staticmethod
@@ -239,8 +235,8 @@ class Observer:
             subs = self.node.get_subscriber_names_and_types_by_node("recorder_node", "/")
         except Exception:  # node not (yet) in the graph
             return False
-        names = {name for name, _ in subs}
-        return topics.SETPOINT in names and topics.LENGTH_MEASURED in names
+        subscribed = {name for name, _ in subs}
+        return names.SETPOINT in subscribed and names.LENGTH_MEASURED in subscribed
 
     def set_parameters(self, node: str, values: dict[str, Any], timeout_s: float = 5.0) -> str:
         """SetParameters on a node; '' when all were accepted, else the reasons."""
@@ -268,7 +264,7 @@ class Observer:
     def call_start(self, timeout_s: float = 5.0) -> tuple[bool, str]:
         future = self.start_client.call_async(self._trigger.Request())
         if not self._spin_until_done(future, timeout_s):
-            return False, f"no answer from {START_SERVICE} within {timeout_s:g} s"
+            return False, f"no answer from {names.TRAJECTORY_START} within {timeout_s:g} s"
         result = future.result()
         return bool(result.success), str(result.message)
 
@@ -408,7 +404,7 @@ class Run:
         obs.reset_trajectory_progress()
         ok, message = obs.call_start()
         if not ok:
-            raise RunError(f"trajectory_node refused {START_SERVICE}: {message}")
+            raise RunError(f"trajectory_node refused {names.TRAJECTORY_START}: {message}")
         self.say(f"      {message}")
         started = time.monotonic()
         duration = self.wait_trajectory(started, name, trajectory)

@@ -1,13 +1,13 @@
 """driver_node: the simulated pneumatic tubes of the CBHA (a lifecycle node, as hardware drivers are).
 
 Thin glue around cbha_kinematics.pneumatics.PneumaticDriver (every formula lives there):
-- subscribes topics.LENGTH_SETPOINT (cbha_msgs/TubeLengths, m);
-- publishes at driver.sensor_rate_hz: topics.LENGTH_MEASURED (cbha_msgs/TubeLengths, string-sensor
-  lengths, header.stamp = measurement time), topics.JOINT_STATES (sensor_msgs/JointState, joints
+- subscribes names.LENGTH_SETPOINT (cbha_msgs/TubeLengths, m);
+- publishes at driver.sensor_rate_hz: names.LENGTH_MEASURED (cbha_msgs/TubeLengths, string-sensor
+  lengths, header.stamp = measurement time), names.JOINT_STATES (sensor_msgs/JointState, joints
   tube_1_1 … tube_2_3: position = measured length [m], velocity = rate of the readings (line fit
   over pneumatics.velocity_window_s) [m/s], effort = chamber gauge pressure [Pa]) and
-  topics.PRESSURES (cbha_msgs/TubePressures, Pa);
-- publishes topics.DIAGNOSTICS at driver.diagnostics_rate_hz: a summary status (key 'code' =
+  names.PRESSURES (cbha_msgs/TubePressures, Pa);
+- publishes names.DIAGNOSTICS at driver.diagnostics_rate_hz: a summary status (key 'code' =
   pneumatics.DriverStatus) and one status per tube.
 
 Lifecycle: configure builds the model (all tubes at driver.initial_length_m, 0 = the geometry's home
@@ -34,7 +34,7 @@ from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackRet
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
-from cbha_kinematics import topics
+from cbha_kinematics import names
 from cbha_kinematics.nodes.common import (
     DIAGNOSTICS_QOS,
     STREAM_QOS,
@@ -51,7 +51,7 @@ from cbha_kinematics.nodes.common import (
 from cbha_kinematics.pneumatics import DriverStatus, Faults, PneumaticDriver, PneumaticsConfig, with_limits
 from cbha_msgs.msg import TubeLengths, TubePressures
 
-NODE_NAME = "driver_node"
+NODE_NAME = names.DRIVER_NODE
 INVALID_INPUT_HOLD_S = 2.0  # diagnostics report INVALID_INPUT this long after a rejected setpoint
 
 _DEFAULTS = PneumaticsConfig()
@@ -175,16 +175,16 @@ class DriverNode(LifecycleNode):
         except ValueError as exc:
             self.get_logger().error(f"configure failed: {exc}")
             return TransitionCallbackReturn.FAILURE
-        self.pub_lengths = self.create_lifecycle_publisher(TubeLengths, topics.LENGTH_MEASURED, STREAM_QOS)
-        self.pub_joints = self.create_lifecycle_publisher(JointState, topics.JOINT_STATES, STREAM_QOS)
-        self.pub_pressures = self.create_lifecycle_publisher(TubePressures, topics.PRESSURES, STREAM_QOS)
-        self.pub_diag = self.create_lifecycle_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
+        self.pub_lengths = self.create_lifecycle_publisher(TubeLengths, names.LENGTH_MEASURED, STREAM_QOS)
+        self.pub_joints = self.create_lifecycle_publisher(JointState, names.JOINT_STATES, STREAM_QOS)
+        self.pub_pressures = self.create_lifecycle_publisher(TubePressures, names.PRESSURES, STREAM_QOS)
+        self.pub_diag = self.create_lifecycle_publisher(DiagnosticArray, names.DIAGNOSTICS, DIAGNOSTICS_QOS)
         self._pubs = [self.pub_lengths, self.pub_joints, self.pub_pressures, self.pub_diag]
         self._msgs = (TubeLengths(), JointState(), TubePressures())
         for msg in self._msgs:
-            msg.header.frame_id = topics.BASE_FRAME
+            msg.header.frame_id = names.BASE_FRAME
         self._msgs[1].name = self.names
-        self._sub = self.create_subscription(TubeLengths, topics.LENGTH_SETPOINT, self._on_setpoint,
+        self._sub = self.create_subscription(TubeLengths, names.LENGTH_SETPOINT, self._on_setpoint,
                                              STREAM_QOS)
         self._last_tick = time.monotonic()
         sensor_hz = self.get_parameter("driver.sensor_rate_hz").value
@@ -205,8 +205,8 @@ class DriverNode(LifecycleNode):
         self._advance()
         self.driver.set_mode("track")
         self.active = True
-        self.get_logger().info(f"active: tracking {topics.LENGTH_SETPOINT}, "
-                               f"publishing {topics.LENGTH_MEASURED}")
+        self.get_logger().info(f"active: tracking {names.LENGTH_SETPOINT}, "
+                               f"publishing {names.LENGTH_MEASURED}")
         return super().on_activate(state)
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:

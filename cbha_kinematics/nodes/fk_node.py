@@ -23,7 +23,7 @@ from rclpy.node import Node
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
-from cbha_kinematics import topics
+from cbha_kinematics import names
 from cbha_kinematics.geometry import finite_array, validate_lengths
 from cbha_kinematics.kinematics import backbone_points, tilt_from_z_axis, tip_transform, tube_points
 from cbha_kinematics.nodes.common import (
@@ -40,7 +40,7 @@ from cbha_kinematics.nodes.common import (
 )
 from cbha_msgs.msg import TipPose, TubeLengths
 
-NODE_NAME = "fk_node"
+NODE_NAME = names.FK_NODE
 
 PARAMETERS = [
     ParameterSpec("marker_rate_hz", 20.0, "backbone MarkerArray publish rate [Hz] (0 = no markers)",
@@ -83,14 +83,14 @@ class FkNode(Node):
         self.tube_count = int(self.geometry.tube_count)
         self.frame_id = str(p["frame_id"])
 
-        self.pose_pub = self.create_publisher(TipPose, topics.TIP_POSE, STREAM_QOS)
-        self.pose_stamped_pub = self.create_publisher(PoseStamped, topics.TIP_POSE_STAMPED, STREAM_QOS)
-        self.marker_pub = self.create_publisher(MarkerArray, topics.BACKBONE_MARKERS, STREAM_QOS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
-        self.create_subscription(TubeLengths, topics.LENGTH_MEASURED, self.on_lengths, STREAM_QOS)
+        self.pose_pub = self.create_publisher(TipPose, names.TIP_POSE, STREAM_QOS)
+        self.pose_stamped_pub = self.create_publisher(PoseStamped, names.TIP_POSE_STAMPED, STREAM_QOS)
+        self.marker_pub = self.create_publisher(MarkerArray, names.BACKBONE_MARKERS, STREAM_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, DIAGNOSTICS_QOS)
+        self.create_subscription(TubeLengths, names.LENGTH_MEASURED, self.on_lengths, STREAM_QOS)
 
         # Reused messages (publish serialises at once): no per-message allocation on the hot path.
-        self._tip = TipPose(child_frame_id=topics.TIP_FRAME)
+        self._tip = TipPose(child_frame_id=names.TIP_FRAME)
         self._pose = PoseStamped()
 
         self.received = 0
@@ -109,8 +109,8 @@ class FkNode(Node):
         self.create_timer(float(p["diagnostics_period_s"]), self.publish_diagnostics)
         self.scheduling = apply_realtime_priority(self, "realtime_priority", int(p["realtime_priority"]))
         self.get_logger().info(
-            f"fk_node ({self.scheduling}): {topics.LENGTH_MEASURED} ({self.tube_count} tubes) -> "
-            f"{topics.TIP_POSE}, {topics.TIP_POSE_STAMPED}; markers on {topics.BACKBONE_MARKERS} "
+            f"fk_node ({self.scheduling}): {names.LENGTH_MEASURED} ({self.tube_count} tubes) -> "
+            f"{names.TIP_POSE}, {names.TIP_POSE_STAMPED}; markers on {names.BACKBONE_MARKERS} "
             f"at {rate:g} Hz"
         )
 
@@ -132,7 +132,7 @@ class FkNode(Node):
             text = self._reject("fk_error", f"FK failed for lengths {np.round(lengths, 6).tolist()}: {exc}")
             self.get_logger().error(text, throttle_duration_sec=self.throttle_s)
             return
-        frame = self.frame_id or msg.header.frame_id or topics.BASE_FRAME
+        frame = self.frame_id or msg.header.frame_id or names.BASE_FRAME
 
         tip = self._tip
         tip.header.stamp = msg.header.stamp
@@ -191,7 +191,7 @@ class FkNode(Node):
     def _reject(self, reason: str, detail: str) -> str:
         """Count a rejected input; return the log line."""
         self.rejected[reason] += 1
-        self.last_error = f"rejected {topics.LENGTH_MEASURED} ({reason}): {detail}; no pose published"
+        self.last_error = f"rejected {names.LENGTH_MEASURED} ({reason}): {detail}; no pose published"
         return self.last_error
 
     # --- visualisation ----------------------------------------------------------------------------
@@ -216,7 +216,7 @@ class FkNode(Node):
         """
         backbone = np.asarray(backbone_points(lengths, self.geometry, self.points_per_segment), dtype=float)
         header = source.header
-        frame = self.frame_id or header.frame_id or topics.BASE_FRAME
+        frame = self.frame_id or header.frame_id or names.BASE_FRAME
         array = MarkerArray()
 
         def marker(ns: str, marker_id: int, kind: int, width: float, color: ColorRGBA) -> Marker:
@@ -253,7 +253,7 @@ class FkNode(Node):
         new_rejections = rejected - self._rejected_at_last_diag
         self._rejected_at_last_diag = rejected
         if self.received == 0:
-            level, message = DiagnosticStatus.WARN, f"no input on {topics.LENGTH_MEASURED}"
+            level, message = DiagnosticStatus.WARN, f"no input on {names.LENGTH_MEASURED}"
         elif new_rejections:
             level = DiagnosticStatus.WARN
             message = f"{new_rejections} inputs rejected since the last status: {self.last_error}"

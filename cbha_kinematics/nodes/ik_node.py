@@ -25,7 +25,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from cbha_kinematics import topics
+from cbha_kinematics import names
 from cbha_kinematics.config import subtree
 from cbha_kinematics.ik import IKConfig, ResolvedRateIK
 from cbha_kinematics.ik_loop import FEEDBACK_MODES, IKLoop, LoopSettings, parse_setpoint
@@ -45,7 +45,7 @@ from cbha_kinematics.nodes.common import (
 from cbha_kinematics.status import IKStatusCode
 from cbha_msgs.msg import IKStatus, TrajectorySetpoint, TubeLengths
 
-NODE_NAME = "ik_node"
+NODE_NAME = names.IK_NODE
 
 # The cycle around the IK step (ik_loop.LoopSettings; the rate is ik.rate_hz).
 LOOP_PARAMETERS = [
@@ -131,16 +131,16 @@ class IkNode(Node):
         self.loop = IKLoop(self.geometry, ResolvedRateIK(self.geometry, ik_config), settings)
         self.ik_config = ik_config
 
-        self.cmd_pub = self.create_publisher(TubeLengths, topics.LENGTH_SETPOINT, STREAM_QOS)
-        self.status_pub = self.create_publisher(IKStatus, topics.IK_STATUS, STREAM_QOS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
-        self.create_subscription(TrajectorySetpoint, topics.SETPOINT, self.on_setpoint, STREAM_QOS)
-        self.create_subscription(TubeLengths, topics.LENGTH_MEASURED, self.on_measured, STREAM_QOS)
+        self.cmd_pub = self.create_publisher(TubeLengths, names.LENGTH_SETPOINT, STREAM_QOS)
+        self.status_pub = self.create_publisher(IKStatus, names.IK_STATUS, STREAM_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, DIAGNOSTICS_QOS)
+        self.create_subscription(TrajectorySetpoint, names.SETPOINT, self.on_setpoint, STREAM_QOS)
+        self.create_subscription(TubeLengths, names.LENGTH_MEASURED, self.on_measured, STREAM_QOS)
         self.add_on_set_parameters_callback(self.on_parameters)
 
         # Reused messages: publish() serialises immediately, so one instance each is enough.
         self._cmd = TubeLengths()
-        self._cmd.header.frame_id = topics.BASE_FRAME
+        self._cmd.header.frame_id = names.BASE_FRAME
         self._status = IKStatus()
         self._no_flags = [False] * n
 
@@ -162,8 +162,8 @@ class IkNode(Node):
         self.timer = self.create_timer(settings.period_s, self.on_timer)
         self.create_timer(float(self.params["diagnostics_period_s"]), self.publish_diagnostics)
         self.get_logger().info(
-            f"ik_node: {topics.SETPOINT} + {topics.LENGTH_MEASURED} -> {topics.LENGTH_SETPOINT}, "
-            f"{topics.IK_STATUS} at {ik_config.rate_hz:g} Hz; task {ik_config.task}, "
+            f"ik_node: {names.SETPOINT} + {names.LENGTH_MEASURED} -> {names.LENGTH_SETPOINT}, "
+            f"{names.IK_STATUS} at {ik_config.rate_hz:g} Hz; task {ik_config.task}, "
             f"W {list(ik_config.joint_weights)}, K {list(ik_config.gains)}, feedback {settings.feedback}, "
             f"lead {settings.lead_time_s:g} s"
         )
@@ -224,7 +224,7 @@ class IkNode(Node):
             sp = parse_setpoint((p.x, p.y, p.z), (v.x, v.y, v.z), msg.has_tilt, (msg.theta_x, msg.theta_y),
                                 (msg.theta_x_rate, msg.theta_y_rate), stamp)
         except ValueError as exc:
-            self._reject("setpoint", f"rejected {topics.SETPOINT}: {exc}")
+            self._reject("setpoint", f"rejected {names.SETPOINT}: {exc}")
             return
         self.loop.on_setpoint(sp)
 
@@ -232,7 +232,7 @@ class IkNode(Node):
         try:
             self.loop.on_measurement(msg.lengths, stamp_to_seconds(msg.header.stamp), self._now_s())
         except ValueError as exc:
-            self._reject("measurement", f"rejected {topics.LENGTH_MEASURED}: {exc}")
+            self._reject("measurement", f"rejected {names.LENGTH_MEASURED}: {exc}")
             return
         cmd = self.loop.command
         if cmd is not None and self.loop.measured is not None:

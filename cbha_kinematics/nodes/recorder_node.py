@@ -32,13 +32,14 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
-from cbha_kinematics import config
+from cbha_kinematics import config, names
 from cbha_kinematics.bag.writer import (
     DEFAULT_CHUNK_SIZE_BYTES,
     DEFAULT_MAX_CHUNK_AGE_S,
     BagWriter,
 )
 from cbha_kinematics.geometry import ManipulatorGeometry
+from cbha_kinematics.names import TOPIC_TYPES
 from cbha_kinematics.nodes.common import (
     ParameterSpec,
     declare_parameters,
@@ -46,14 +47,13 @@ from cbha_kinematics.nodes.common import (
     recorder_qos,
     stop_on_signals,
 )
-from cbha_kinematics.topics import TOPIC_TYPES
 
-NODE_NAME = "recorder_node"
+NODE_NAME = names.RECORDER_NODE
 DISCOVERY_PERIOD_S = 0.1
 
 PARAMETERS = [
     ParameterSpec("bag_path", "", "bag directory to create ('' = bags/run_<date>_<time>)"),
-    ParameterSpec("topics", list(TOPIC_TYPES), "topics to record (of cbha_kinematics/topics.py)"),
+    ParameterSpec("topics", list(TOPIC_TYPES), "topics to record (of cbha_kinematics/names.py)"),
     ParameterSpec("compression", "zstd", "MCAP chunk compression: 'zstd' or 'none'"),
     ParameterSpec("chunk_size_bytes", DEFAULT_CHUNK_SIZE_BYTES, "MCAP chunk size [bytes]"),
     ParameterSpec("max_chunk_age_s", DEFAULT_MAX_CHUNK_AGE_S,

@@ -33,7 +33,7 @@ from rclpy.parameter import Parameter
 from rclpy.time import Time
 from std_srvs.srv import Trigger
 
-from cbha_kinematics import topics
+from cbha_kinematics import names
 from cbha_kinematics.config import subtree
 from cbha_kinematics.nodes.common import (
     DIAGNOSTICS_QOS,
@@ -56,10 +56,7 @@ from cbha_kinematics.trajectories import (
 )
 from cbha_msgs.msg import TrajectorySetpoint
 
-NODE_NAME = "trajectory_node"
-START_SERVICE = "/cbha/trajectory/start"
-STOP_SERVICE = "/cbha/trajectory/stop"
-SELECT_SERVICE = "/cbha/trajectory/select"
+NODE_NAME = names.TRAJECTORY_NODE
 
 NAMES = tuple(TRAJECTORIES)  # the core's trajectories ('hold' included)
 
@@ -70,7 +67,7 @@ PARAMETERS = [
     ParameterSpec("autostart", False, "start the trajectory at node start (else: the start service)"),
     ParameterSpec("loop", False, "restart from t = 0 at the end of the trajectory"),
     ParameterSpec("hold_at_end", True, "after the end (no loop), keep publishing the final point at rest"),
-    ParameterSpec("frame_id", topics.BASE_FRAME, "header.frame_id of the setpoints (frame of tip_pose)"),
+    ParameterSpec("frame_id", names.BASE_FRAME, "header.frame_id of the setpoints (frame of tip_pose)"),
     ParameterSpec("reachability_samples", 120, "samples of the reachability check before a start [-]",
                   2, 10000),
     ParameterSpec("diagnostics_period_s", 1.0, "period of the /diagnostics status [s]", 0.05, 60.0, True),
@@ -119,11 +116,11 @@ class TrajectoryNode(Node):
         self.values = declare_parameters(self, self.specs.values())
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
-        self.setpoint_pub = self.create_publisher(TrajectorySetpoint, topics.SETPOINT, STREAM_QOS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
-        self.create_service(Trigger, START_SERVICE, self._on_start)
-        self.create_service(Trigger, STOP_SERVICE, self._on_stop)
-        self.create_service(Trigger, SELECT_SERVICE, self._on_select)
+        self.setpoint_pub = self.create_publisher(TrajectorySetpoint, names.SETPOINT, STREAM_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, DIAGNOSTICS_QOS)
+        self.create_service(Trigger, names.TRAJECTORY_START, self._on_start)
+        self.create_service(Trigger, names.TRAJECTORY_STOP, self._on_stop)
+        self.create_service(Trigger, names.TRAJECTORY_SELECT, self._on_select)
 
         self.trajectory: Trajectory | None = None
         self._checked_key: tuple | None = None  # parameters of self.trajectory, when it passed the check
@@ -148,7 +145,8 @@ class TrajectoryNode(Node):
                 self.get_logger().error(f"autostart refused: {message}")
         self.get_logger().info(
             f"trajectory_node: {self.values['trajectory.name']} at {self.values['rate_hz']:g} Hz on "
-            f"{topics.SETPOINT}; services {START_SERVICE}, {STOP_SERVICE}, {SELECT_SERVICE}"
+            f"{names.SETPOINT}; services {names.TRAJECTORY_START}, {names.TRAJECTORY_STOP}, "
+            f"{names.TRAJECTORY_SELECT}"
         )
 
     # --- parameters -------------------------------------------------------------------------------
@@ -213,7 +211,7 @@ class TrajectoryNode(Node):
 
     def _on_start(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         response.success, response.message = self.start()
-        self._log_result(response.success, f"{START_SERVICE}: {response.message}")
+        self._log_result(response.success, f"{names.TRAJECTORY_START}: {response.message}")
         return response
 
     def _on_stop(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
@@ -222,16 +220,17 @@ class TrajectoryNode(Node):
         response.success = True
         response.message = f"stopped at t = {self.t:.3f} s" if was else "was not running"
         self.last_message = response.message
-        self.get_logger().info(f"{STOP_SERVICE}: {response.message}")
+        self.get_logger().info(f"{names.TRAJECTORY_STOP}: {response.message}")
         return response
 
     def _on_select(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self.running = False
         response.success, message = self.prepare()
         self.last_refused = not response.success
-        response.message = f"selected {message}; call {START_SERVICE}" if response.success else message
+        response.message = (f"selected {message}; call {names.TRAJECTORY_START}" if response.success
+                            else message)
         self.last_message = response.message
-        self._log_result(response.success, f"{SELECT_SERVICE}: {response.message}")
+        self._log_result(response.success, f"{names.TRAJECTORY_SELECT}: {response.message}")
         return response
 
     def _log_result(self, ok: bool, text: str) -> None:

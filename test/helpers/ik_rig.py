@@ -35,7 +35,7 @@ class Sample:
 
 def node_command(exe: str, *extra: str, gains: str | None = None) -> list[str]:
     """Installed executable with config/cbha.yaml (+ config/<gains>.yaml) and extra ros args."""
-    from cbha_kinematics.nodes.process_group import find_executable
+    from cbha_kinematics.cli.process_group import find_executable
 
     files = ["--params-file", str(REPO / "config/cbha.yaml")]
     if gains:
@@ -82,7 +82,7 @@ class Rig:
 
         self.domain = domain
 
-        from cbha_kinematics import topics
+        from cbha_kinematics import names
         from cbha_kinematics.nodes.common import STREAM_QOS
         from cbha_msgs.msg import IKStatus, TrajectorySetpoint, TubeLengths
 
@@ -101,17 +101,17 @@ class Rig:
         self.setpoint_nan = False
         self._TubeLengths, self._Setpoint = TubeLengths, TrajectorySetpoint
         n = self.node
-        self.measured_pub = n.create_publisher(TubeLengths, topics.LENGTH_MEASURED, STREAM_QOS)
-        self.setpoint_pub = n.create_publisher(TrajectorySetpoint, topics.SETPOINT, STREAM_QOS)
-        n.create_subscription(IKStatus, topics.IK_STATUS, self._on_status, STREAM_QOS)
-        n.create_subscription(TubeLengths, topics.LENGTH_SETPOINT, self._on_command, STREAM_QOS)
-        n.create_subscription(TubeLengths, topics.LENGTH_MEASURED, self._on_measured, STREAM_QOS)
+        self.measured_pub = n.create_publisher(TubeLengths, names.LENGTH_MEASURED, STREAM_QOS)
+        self.setpoint_pub = n.create_publisher(TrajectorySetpoint, names.SETPOINT, STREAM_QOS)
+        n.create_subscription(IKStatus, names.IK_STATUS, self._on_status, STREAM_QOS)
+        n.create_subscription(TubeLengths, names.LENGTH_SETPOINT, self._on_command, STREAM_QOS)
+        n.create_subscription(TubeLengths, names.LENGTH_MEASURED, self._on_measured, STREAM_QOS)
         from diagnostic_msgs.msg import DiagnosticArray
 
         from cbha_kinematics.nodes.common import DIAGNOSTICS_QOS
 
         self.diagnostics: dict[str, Any] = {}  # status name -> newest DiagnosticStatus
-        n.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics, DIAGNOSTICS_QOS)
+        n.create_subscription(DiagnosticArray, names.DIAGNOSTICS, self._on_diagnostics, DIAGNOSTICS_QOS)
         n.create_timer(1.0 / measured_rate_hz, self._publish_measured)
         n.create_timer(1.0 / setpoint_rate_hz, self._publish_setpoint)
         self.executor = SingleThreadedExecutor(context=self.context)
