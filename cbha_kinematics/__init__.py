@@ -3,7 +3,7 @@
 Three layers, each importing only the ones before it (test/test_layers.py holds this):
 
 - the core (this package's modules and ``bag``; no rclpy): geometry, kinematics, ik, ik_loop, trajectories,
-  workspace, pneumatics, rod_plant, tracker, paper_reference, status, config, names, bag;
+  workspace, pneumatics, rod_plant, tracker, calibration, truth, paper_reference, status, config, names, bag;
 - the ROS layer ``nodes`` (one module per node, shared glue in ``nodes/common.py``);
 - the application layer ``cli`` (the ``cbha`` command and its process orchestration).
 
@@ -14,6 +14,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "bag",
+    "calibration",
     "config",
     "geometry",
     "ik",
@@ -26,5 +27,6 @@ __all__ = [
     "status",
     "tracker",
     "trajectories",
+    "truth",
     "workspace",
 ]

@@ -50,7 +50,10 @@ class ManipulatorGeometry:
     Ry(mount_pitch_rad) in the world frame (0 = the arm's own base frame, the paper's frame for eq. 10;
     the Robotino-XT's 48° mount is 0.8378); ``mount_offset_m``: base origin in the world frame;
     ``torsion_free``: True = segment rotation Rz(β)·Ry(κs)·Rz(−β) (physical), False = the printed
-    eq. 2, Rz(β)·Ry(κs), kept only to reproduce the paper.
+    eq. 2, Rz(β)·Ry(κs), kept only to reproduce the paper; ``tube_length_offset_m``: string-sensor zero
+    offsets per tube (scalar or one per tube; ``cbha calibrate`` fits them): the model's tube length is the
+    reading plus the offset (``model_lengths``), a model length is commanded as itself minus the offset
+    (``sensor_lengths``); the limits apply to the readings.
     """
 
     segment_count: int = 2
@@ -60,6 +63,7 @@ class ManipulatorGeometry:
     mount_pitch_rad: float = 0.0
     torsion_free: bool = True
     mount_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    tube_length_offset_m: tuple[float, ...] | float = 0.0
     _lower: np.ndarray = field(init=False, repr=False, compare=False)
     _upper: np.ndarray = field(init=False, repr=False, compare=False)
 
@@ -84,11 +88,13 @@ class ManipulatorGeometry:
         if not math.isfinite(pitch):
             raise ValueError(f"mount_pitch_rad is not finite ({pitch})")
         offset = _per_item(self.mount_offset_m, 3, "mount_offset_m")
+        length_offsets = _per_item(self.tube_length_offset_m, count, "tube_length_offset_m")
         object.__setattr__(self, "tube_circle_radius_m", radii)
         object.__setattr__(self, "tube_length_min_m", lo)
         object.__setattr__(self, "tube_length_max_m", hi)
         object.__setattr__(self, "mount_pitch_rad", pitch)
         object.__setattr__(self, "mount_offset_m", offset)
+        object.__setattr__(self, "tube_length_offset_m", length_offsets)
         object.__setattr__(self, "torsion_free", bool(self.torsion_free))
         lower, upper = np.array(lo), np.array(hi)
         lower.flags.writeable = False
@@ -131,6 +137,21 @@ class ManipulatorGeometry:
         """True when the base transform is not the identity."""
         return self.mount_pitch_rad != 0.0 or any(self.mount_offset_m)
 
+    @property
+    def has_length_offsets(self) -> bool:
+        """True when some tube_length_offset_m is not 0 (a calibration overlay is loaded)."""
+        return any(self.tube_length_offset_m)
+
+    def model_lengths(self, readings: np.ndarray) -> np.ndarray:
+        """String-sensor readings [m] (..., tube_count) -> the model's tube lengths: reading + offset."""
+        return readings + np.asarray(self.tube_length_offset_m) if self.has_length_offsets else readings
+
+    def sensor_lengths(self, model_lengths: np.ndarray) -> np.ndarray:
+        """The model's tube lengths [m] -> the readings (commands) that mean them: length − offset."""
+        if not self.has_length_offsets:
+            return model_lengths
+        return model_lengths - np.asarray(self.tube_length_offset_m)
+
     def home_lengths(self) -> np.ndarray:
         """Mid-range lengths (all tubes equal per segment when the limits are equal: the straight pose)."""
         return 0.5 * (self.lower + self.upper)
@@ -161,7 +182,7 @@ class ManipulatorGeometry:
         if "segment_count" in changes and "tube_circle_radius_m" not in changes:
             kwargs["tube_circle_radius_m"] = self.tube_circle_radius_m[0]
         if "segment_count" in changes:
-            for key in ("tube_length_min_m", "tube_length_max_m"):
+            for key in ("tube_length_min_m", "tube_length_max_m", "tube_length_offset_m"):
                 if key not in changes:
                     kwargs[key] = kwargs[key][0]
         kwargs.update(changes)

@@ -19,6 +19,10 @@ IK_STATUS = "/cbha/ik/status"
 TIP_POSE = "/cbha/tip_pose"
 TIP_POSE_STAMPED = "/cbha/tip_pose_stamped"
 BACKBONE_MARKERS = "/cbha/backbone_markers"
+# Tracked tip (driver_node: simulated motion capture of the Cosserat plant's true tip; on hardware a tracker).
+TIP_TRACKED = "/cbha/tip_pose_tracked"
+# Topics only some configurations publish (TIP_TRACKED: driver.plant = cosserat with tracker.enabled).
+OPTIONAL_TOPICS = frozenset({TIP_TRACKED})
 # Diagnostics (every node), the ROS standard topic.
 DIAGNOSTICS = "/diagnostics"
 
@@ -36,6 +40,7 @@ TOPIC_TYPES: dict[str, str] = {
     TIP_POSE: "cbha_msgs/msg/TipPose",
     TIP_POSE_STAMPED: "geometry_msgs/msg/PoseStamped",
     BACKBONE_MARKERS: "visualization_msgs/msg/MarkerArray",
+    TIP_TRACKED: "geometry_msgs/msg/PoseStamped",
     DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
 }
 

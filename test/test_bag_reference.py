@@ -13,7 +13,7 @@ from test_bag_metadata import check_jazzy_v8
 
 from cbha_kinematics.bag.reader import bag_info, iter_messages
 from cbha_kinematics.bag.validate import validate_bag
-from cbha_kinematics.names import TOPIC_TYPES
+from cbha_kinematics.names import OPTIONAL_TOPICS, TOPIC_TYPES
 
 REFERENCE = Path(__file__).resolve().parents[1] / "bags" / "reference"
 
@@ -29,8 +29,9 @@ def test_reference_bag_is_small_and_a_jazzy_v8_bag() -> None:
 def test_reference_bag_has_every_topic_and_reads_to_the_last_message() -> None:
     info = bag_info(REFERENCE)
     counts = info.counts()
-    assert set(TOPIC_TYPES) <= set(counts)
-    assert all(counts[t] > 0 for t in TOPIC_TYPES), counts
+    always = set(TOPIC_TYPES) - OPTIONAL_TOPICS  # the reference run uses the default (lumped) plant
+    assert always <= set(counts)
+    assert all(counts[t] > 0 for t in always), counts
     read: dict[str, int] = {}
     for topic, msgtype, _, _ in iter_messages(REFERENCE):
         assert msgtype == TOPIC_TYPES[topic]

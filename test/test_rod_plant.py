@@ -118,3 +118,17 @@ def test_bad_lengths_and_parameters_are_rejected(weightless: RodPlant) -> None:
         RodPlantConfig(time_step_s=0.0).validated()
     with pytest.raises(ValueError, match="unknown plant parameter"):
         RodPlantConfig.from_parameters({"youngs": 1.0})
+
+
+def test_the_plant_imports_nothing_of_the_cc_model() -> None:
+    """Independence: rod_plant and tracker never import kinematics or ik (not even inside functions)."""
+    import ast
+    from pathlib import Path
+
+    import cbha_kinematics
+
+    for module in ("rod_plant.py", "tracker.py"):
+        tree = ast.parse((Path(cbha_kinematics.__file__).parent / module).read_text())
+        named = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+        named |= {n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+        assert not {m for m in named if m.split(".")[-1] in ("kinematics", "ik", "ik_loop")}, (module, named)

@@ -314,6 +314,7 @@ class RunData:
     custom_data: dict[str, str]
     types: dict[str, str]
     setpoint_names: list[str] = field(default_factory=list)  # trajectory_name of every setpoint
+    tracked: Series = field(default_factory=lambda: Series.empty(3))  # tracked tip position [m] (3)
 
     @property
     def duration_s(self) -> float:
@@ -331,6 +332,10 @@ _EXTRACT = {
     names.IK_STATUS: (
         "cbha_msgs/msg/IKStatus",
         lambda m: (m.code, m.position_error, m.cycle_period, m.compute_time),
+    ),
+    names.TIP_TRACKED: (
+        "geometry_msgs/msg/PoseStamped",
+        lambda m: (m.pose.position.x, m.pose.position.y, m.pose.position.z),
     ),
 }
 
@@ -433,6 +438,7 @@ def load_run(path: str | Path, progress: bool = False) -> RunData:
         custom_data=_custom_data(path),
         types=types,
         setpoint_names=setpoint_names,
+        tracked=series(names.TIP_TRACKED, 3),
     )
 
 

@@ -30,6 +30,7 @@ SUITE_RATES: dict[str, float] = {
     names.TIP_POSE_STAMPED: 200.0,
     names.BACKBONE_MARKERS: 20.0,
     names.DIAGNOSTICS: 1.0,
+    names.TIP_TRACKED: 120.0,
 }
 START_NS = 1_765_000_000 * 1_000_000_000
 TUBES = ("l11", "l12", "l13", "l21", "l22", "l23")
@@ -217,6 +218,7 @@ def synthetic_run(
         names.SETPOINT,
         names.TIP_POSE,
         names.TIP_POSE_STAMPED,
+        names.TIP_TRACKED,
         names.JOINT_STATES,
         names.BACKBONE_MARKERS,
     ):
@@ -240,7 +242,7 @@ def synthetic_run(
             msg = f.joint_state(t_ns, lengths[topic][i])
         elif topic == names.TIP_POSE:
             msg = f.tip_pose(t_ns, poses[topic][i])
-        elif topic == names.TIP_POSE_STAMPED:
+        elif topic in (names.TIP_POSE_STAMPED, names.TIP_TRACKED):
             msg = f.pose_stamped(t_ns, poses[topic][i, 2:5])
         elif topic == names.BACKBONE_MARKERS:
             pts = backbone_points(lengths[topic][i], g, points_per_segment=16).reshape(-1, 3)

@@ -29,6 +29,7 @@ from cbha_kinematics.bag.reader import RunData, Series, geometry_parameters, loa
 from cbha_kinematics.geometry import ManipulatorGeometry
 from cbha_kinematics.kinematics import batch_tip_pose
 from cbha_kinematics.status import IKStatusCode
+from cbha_kinematics.truth import tracker_truth, truth_table_lines
 
 # The paper's Table 2 (average tip position error, mm).
 PAPER_TABLE2 = (
@@ -90,6 +91,7 @@ class ValidationReport:
     invalid_measurements: int = 0
     trajectory: str = ""  # the trajectory_name validated ("" = every setpoint)
     trajectories: dict[str, int] = field(default_factory=dict)  # setpoints per trajectory_name in the bag
+    truth: dict[str, float] = field(default_factory=dict)  # tracker figures (truth.tracker_truth), {} = none
     # Per-sample arrays for plots (not in JSON).
     series: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 
@@ -107,7 +109,8 @@ class ValidationReport:
                 return clean(dict(x.__dict__))
             return x
 
-        out = {k: v for k, v in self.__dict__.items() if k != "series"}
+        out = {k: v for k, v in self.__dict__.items() if k not in ("series", "truth")}
+        out.update(self.truth)
         out["paper_table2_mm"] = {name: err for name, _, _, err in PAPER_TABLE2}
         return clean(out)
 
@@ -143,6 +146,7 @@ class ValidationReport:
             f"RMS {self.rms_error_m * mm:.3f}  median {self.median_error_m * mm:.3f}  "
             f"p95 {self.p95_error_m * mm:.3f}",
         ]
+        lines += truth_table_lines(self.truth)
         for axis, s in self.per_axis.items():
             lines.append(
                 f"  {axis}: mean|e| {s.mean_abs_m * mm:.3f}  max|e| {s.max_abs_m * mm:.3f}  "
@@ -308,7 +312,7 @@ def validate_run(
     order = np.argsort(t, kind="stable")
     t = t[order]
     L = meas.values[inside][order]
-    pose = batch_tip_pose(L, geometry)
+    pose = batch_tip_pose(geometry.model_lengths(L), geometry)
     actual = pose[:, 2:5]
     desired = _desired_at(sp, t)
     diff = desired - actual
@@ -397,6 +401,8 @@ def validate_run(
         invalid_measurements=invalid,
         trajectory=trajectory or "",
         trajectories=names_in_bag,
+        truth=tracker_truth(run.tracked.stamp_s, run.tracked.values, sp.stamp_s, sp.values,
+                            meas.stamp_s[finite], meas.values[finite], geometry),
         series={
             "t": t - t0,
             "desired": desired,

@@ -153,6 +153,11 @@ def geometry_parameter_specs(defaults: ManipulatorGeometry | None = None) -> lis
         ParameterSpec("geometry.mount_pitch_rad", float(g.mount_pitch_rad),
                       "pitch of the arm base about the world y axis [rad] (Robotino-XT: 0.837758)",
                       -math.pi, math.pi, True),
+        ParameterSpec("geometry.mount_offset_m", [float(v) for v in g.mount_offset_m],
+                      "arm base origin in the world frame [m] (cbha calibrate fits it)", -10.0, 10.0, True),
+        ParameterSpec("geometry.tube_length_offset_m", [float(v) for v in g.tube_length_offset_m],
+                      "string-sensor zero offsets per tube: model length = reading + offset [m] "
+                      "(cbha calibrate fits them)", -0.05, 0.05, True),
         ParameterSpec("geometry.torsion_free", bool(g.torsion_free),
                       "true: torsion-free segments Rz(b)Ry(ks)Rz(-b); false: the paper's printed eq. 2",
                       read_only=True),
