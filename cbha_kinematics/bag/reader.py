@@ -16,8 +16,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 import yaml
-from rosbags.highlevel import AnyReader, AnyReaderError
-from rosbags.rosbag2 import ReaderError
+from rosbags.highlevel import AnyReader
 
 from cbha_kinematics import names
 from cbha_kinematics.bag.errors import (
@@ -125,6 +124,10 @@ def open_bag(path: str | Path) -> Iterator[AnyReader]:
         yield reader
     except BagError:
         raise
+    except OSError as exc:
+        if exc.filename is not None:  # about a named file (e.g. a trim target): not the bag's bytes
+            raise
+        raise BagCorruptError(path, f"read failed, the file is corrupt: {_describe(exc)}") from exc
     except Exception as exc:  # as above, for the messages read in the with-block
         raise BagCorruptError(path, f"read failed, the file is corrupt: {_describe(exc)}") from exc
     finally:
@@ -133,9 +136,9 @@ def open_bag(path: str | Path) -> Iterator[AnyReader]:
 
 
 def _describe(exc: BaseException) -> str:
-    if isinstance(exc, (AnyReaderError, ReaderError)):
-        return f"{type(exc).__name__}: {exc}"
-    return f"{type(exc).__name__}: {str(exc)[:200] or 'no detail'}"
+    """One line: the exception's type and its message, whitespace collapsed, at most 300 characters."""
+    text = " ".join(str(exc).split()) or "no detail"
+    return f"{type(exc).__name__}: {text[:300]}{'...' if len(text) > 300 else ''}"
 
 
 @dataclass

@@ -64,6 +64,10 @@ class Salvage:
     schemas: dict[int, Schema] = field(default_factory=dict)
     channels: dict[int, Channel] = field(default_factory=dict)
     messages: list[Message] = field(default_factory=list)  # in file order
+    # Schemas and channels found only in damaged chunks: used if they pass _checked_* (see _definitions).
+    suspect_schemas: dict[int, Schema] = field(default_factory=dict)
+    suspect_channels: dict[int, Channel] = field(default_factory=dict)
+    unverified_messages: int = 0  # kept from chunks whose CRC-32 fails (framing checked, payload not)
     metadata: list[Metadata] = field(default_factory=list)
     complete: bool = False  # a DataEnd or Footer record was reached
     chunks: int = 0
@@ -217,7 +221,7 @@ def _salvage_chunk(
             " (CRC-32 matches: all records kept)"
         )
     window = (start, end) if start <= end else (0, 2**64 - 1)
-    channels = dict(s.channels)
+    channels = {**s.suspect_channels, **s.channels}
     found: list[McapRecord] = []
     p, skipped = 0, 0
     ops = bytes((OP_SCHEMA, OP_CHANNEL, OP_MESSAGE))
@@ -246,20 +250,22 @@ def _salvage_chunk(
             q = len(records) if q == -1 else q
             skipped += q - p
             p = q
+    schemas, chans = (s.schemas, s.channels) if problem is None else (s.suspect_schemas, s.suspect_channels)
     for rec in found:
         if isinstance(rec, Schema):
-            s.schemas.setdefault(rec.id, rec)
+            schemas.setdefault(rec.id, rec)
         elif isinstance(rec, Channel):
-            s.channels.setdefault(rec.id, rec)
+            chans.setdefault(rec.id, rec)
         elif isinstance(rec, Message):
             s.messages.append(rec)
     s.skipped_bytes += skipped
     if problem is not None:
         s.damaged_chunks += 1
         n = sum(isinstance(r, Message) for r in found)
+        s.unverified_messages += n
         s.problems.append(
-            f"chunk at byte {at} is damaged ({problem}): kept its {n} intact messages,"
-            f" skipped {skipped} bytes of records"
+            f"chunk at byte {at} is damaged ({problem}): kept the {n} messages whose records are whole"
+            f" (payloads not verifiable), skipped {skipped} bytes of records"
         )
 
 
@@ -269,11 +275,16 @@ def scan_mcap(path: Path, data: bytes) -> Salvage:
         raise NotABagError(path, f"not an MCAP file (starts with {data[:8]!r}, expected {MCAP_MAGIC!r})")
     s = Salvage()
     pos = len(MCAP_MAGIC)
-    while pos < len(data) and not s.complete:
+    while pos < len(data):
         try:
             for rec, r_start, r_end in _records(data, pos):
                 pos = r_end
-                if isinstance(rec, Header):
+                if s.complete:  # the summary: its copies of schemas and channels back up damaged chunks
+                    if isinstance(rec, Schema):
+                        s.schemas.setdefault(rec.id, rec)
+                    elif isinstance(rec, Channel):
+                        s.channels.setdefault(rec.id, rec)
+                elif isinstance(rec, Header):
                     s.profile, s.library = rec.profile, rec.library
                 elif isinstance(rec, Schema):
                     s.schemas.setdefault(rec.id, rec)
@@ -296,8 +307,10 @@ def scan_mcap(path: Path, data: bytes) -> Salvage:
                     s.metadata.append(rec)
                 elif isinstance(rec, (DataEnd, Footer)):
                     s.complete = True
-                    break
+            break
         except _DamagedRecordError as exc:
+            if s.complete:
+                break  # a damaged summary: the data section is what counts
             cut = pos + RECORD_HEAD > len(data) or (
                 pos + RECORD_HEAD + struct.unpack_from("<Q", data, pos + 1)[0] > len(data)
             )
@@ -313,6 +326,47 @@ def scan_mcap(path: Path, data: bytes) -> Salvage:
             )
             pos = nxt
     return s
+
+
+_TYPE_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*/(msg/)?[A-Za-z][A-Za-z0-9_]*$")
+_TOPIC_NAME = re.compile(r"^/?[A-Za-z_~{][A-Za-z0-9_/{}~]*$")
+
+
+def _checked_schema(schema: Schema) -> Schema | None:
+    """A schema from a damaged chunk if its name and definition parse (a known type's definition is
+    regenerated from the typestore); None otherwise."""
+    if not _TYPE_NAME.match(schema.name):
+        return None
+    from rosbags.typesys import get_types_from_msg
+
+    try:
+        get_types_from_msg(schema.data.decode(), schema.name)
+        return schema
+    except Exception:  # a garbled definition
+        pass
+    from cbha_kinematics.bag.typestore import message_definition
+
+    try:
+        text, _ = message_definition(schema.name)
+    except ValueError:  # not a type we know
+        return None
+    return Schema(id=schema.id, name=schema.name, encoding="ros2msg", data=text.encode())
+
+
+def _definitions(s: Salvage) -> None:
+    """Adopt the schemas and channels that only damaged chunks held, if they check out."""
+    for sid, schema in sorted(s.suspect_schemas.items()):
+        if sid not in s.schemas and (checked := _checked_schema(schema)) is not None:
+            s.schemas[sid] = checked
+        elif sid not in s.schemas:
+            s.problems.append(f"schema {sid} ({schema.name[:60]!r}) was damaged: dropped")
+    for cid, ch in sorted(s.suspect_channels.items()):
+        if cid in s.channels:
+            continue
+        if _TOPIC_NAME.match(ch.topic) and ch.schema_id in s.schemas:
+            s.channels[cid] = ch
+        else:
+            s.problems.append(f"channel {cid} ({ch.topic[:60]!r}) was damaged: dropped with its messages")
 
 
 def _type_hash(channel: Channel, schema: Schema | None) -> str:
@@ -392,6 +446,7 @@ class RepairReport:
     chunks_read: int
     damaged_chunks: int
     messages_recovered: int
+    unverified_messages: int  # from damaged chunks: whole records, payload bytes not verifiable
     bytes_skipped: int
     message_counts: dict[str, int]
     problems: list[str]
@@ -402,7 +457,8 @@ class RepairReport:
             f"repaired {self.bag}: {self.messages_recovered} messages recovered from {self.chunks_read}"
             f" chunks"
             f" ({self.damaged_chunks} damaged; {self.bytes_skipped} bytes unreadable)",
-            f"  file was {'complete' if self.was_complete else 'truncated (no summary/footer)'};"
+            f"  {self.unverified_messages} of them from damaged chunks (records whole, payloads unchecked);"
+            f" file was {'complete' if self.was_complete else 'truncated (no summary/footer)'};"
             f" metadata.yaml {'rewritten' if self.had_metadata else 'rebuilt (was missing)'}",
         ]
         lines += [f"  {t}: {n}" for t, n in self.message_counts.items()]
@@ -462,6 +518,7 @@ def repair_bag(bag: str | Path, *, backup: bool = True) -> RepairReport:
     except OSError as exc:
         raise NotABagError(mcap_path, f"cannot be read ({exc.strerror or exc})") from exc
     s = scan_mcap(mcap_path, data)
+    _definitions(s)
     if not s.channels:
         raise BagCorruptError(mcap_path, f"no readable chunk or channel (file has {len(data)} bytes)")
     had_metadata = (bag_dir / "metadata.yaml").exists()
@@ -495,6 +552,7 @@ def repair_bag(bag: str | Path, *, backup: bool = True) -> RepairReport:
         chunks_read=s.chunks,
         damaged_chunks=s.damaged_chunks,
         messages_recovered=int(info["message_count"]),
+        unverified_messages=s.unverified_messages,
         bytes_skipped=s.skipped_bytes,
         message_counts={t["topic_metadata"]["name"]: t["message_count"] for t in topics},
         problems=list(s.problems),

@@ -44,6 +44,8 @@ def trim_bag(
     source, target = Path(source), Path(target)
     if start_s is not None and end_s is not None and end_s <= start_s:
         raise ValueError(f"--end ({end_s}) must be after --start ({start_s})")
+    if target.exists():
+        raise ValueError(f"{target} exists already")
     with open_bag(source) as reader:
         have = {c.topic for c in reader.connections}
         unknown = sorted(set(topics or ()) - have) + sorted(set(exclude) - have)

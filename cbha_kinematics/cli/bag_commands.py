@@ -210,8 +210,6 @@ def cmd_repair(args: argparse.Namespace) -> int:
 def cmd_trim(args: argparse.Namespace) -> int:
     from cbha_kinematics.bag.trim import trim_bag
 
-    if Path(args.output).exists():
-        raise ValueError(f"{args.output} exists already")
     report = trim_bag(
         args.bag, args.output, topics=args.topics, exclude=args.exclude, start_s=args.start, end_s=args.end
     )
