@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import yaml
 
-from cbha_kinematics import topics as names
+from cbha_kinematics import names
 from cbha_kinematics.bag.errors import BagError
 from cbha_kinematics.bag.reader import bag_info, check_bag, open_bag
 from cbha_kinematics.bag.repair import repair_bag
