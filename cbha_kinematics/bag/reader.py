@@ -115,8 +115,9 @@ def open_bag(path: str | Path) -> Iterator[AnyReader]:
     """
     path = Path(path)
     _check_bag_path(path)
-    reader = AnyReader([path], default_typestore=jazzy_typestore())
+    store = jazzy_typestore()
     try:
+        reader = AnyReader([path], default_typestore=store)
         reader.open()
     except Exception as exc:  # any parser failure on untrusted bytes means a corrupt bag
         raise BagCorruptError(path, f"cannot read as a rosbag2 bag: {_describe(exc)}") from exc
