@@ -59,7 +59,7 @@ class DriverStatus(IntEnum):
     SETPOINT_CLAMPED = 3  # a setpoint was outside [l_min, l_max]: clamped
     PRESSURE_SATURATED = 4  # a regulator command is at 0 or at the supply pressure
     INVALID_INPUT = 5  # NaN/Inf or wrong-sized setpoint rejected: holding the last valid one
-    LEAK_SUSPECTED = 6  # chamber pressure persistently below the regulator target
+    LEAK_SUSPECTED = 6  # chamber pressure persistently below that of a sealed chamber
     SENSOR_STUCK = 7  # a string sensor reading froze: that tube runs on feedforward only
     SUPPLY_LOSS = 8  # supply pressure below the minimum: chambers vent, tubes go to l_min
 
@@ -110,7 +110,7 @@ class PneumaticsConfig:
     quantization_m: float = 1.0e-5
     seed: int = 0
     # Fault detection.
-    leak_detect_pa: float = 5.0e3  # filtered regulator-target minus chamber pressure
+    leak_detect_pa: float = 5.0e3  # filtered sealed-chamber minus chamber pressure
     leak_detect_tau_s: float = 0.5
     stuck_detect_s: float = 0.5
 
@@ -243,6 +243,9 @@ class TubeBank:
         self.length = static.rest_length(self.pressure)
         self.supply = float(config.supply_pressure_pa)
         self.regulator_target = self.pressure.copy()  # what the regulators aim at now (delayed, ≤ supply)
+        # The chamber pressures the same regulators would give sealed chambers (no leak): the leak
+        # detector's reference, so the regulator's own lag during fast moves is not taken for a leak.
+        self.sealed_pressure = self.pressure.copy()
         delay_steps = round(config.transport_delay_s / config.substep_s)
         self._delay: deque[np.ndarray] = deque([self.pressure.copy() for _ in range(delay_steps)],
                                                maxlen=delay_steps + 1)
@@ -262,6 +265,9 @@ class TubeBank:
         change = _clip(self._alpha * (self.regulator_target - self.pressure), -self._max_step_pa,
                          self._max_step_pa)
         self.pressure = self.pressure + change
+        sealed_change = _clip(self._alpha * (self.regulator_target - self.sealed_pressure),
+                              -self._max_step_pa, self._max_step_pa)
+        self.sealed_pressure = _clip(self.sealed_pressure + sealed_change, 0.0, self.supply)
         if faults.leak_tube >= 0:
             self.pressure[faults.leak_tube] *= math.exp(-faults.leak_rate_per_s * c.substep_s)
         # A chamber above the supply flows back through the regulator: never above supply, never below 0.
@@ -564,7 +570,7 @@ class PneumaticDriver:
     def _detect(self) -> None:
         """Leak and stuck-sensor detection, every DETECT_EVERY substeps (their time scales are ~0.5 s)."""
         c = self.config
-        deficit = self.bank.regulator_target - self.bank.pressure
+        deficit = self.bank.sealed_pressure - self.bank.pressure
         self._deficit += self._alpha_leak * (deficit - self._deficit)
         unchanged = self.measured == self._detect_reading
         self._detect_reading = self.measured

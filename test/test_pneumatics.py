@@ -232,6 +232,31 @@ def test_leak_is_detected_on_its_tube_and_the_integral_action_holds_the_length()
     assert abs(no_integral.bank.length[4] - 0.11) > 0.2e-3  # the truth the PI is correcting
 
 
+def test_no_false_leak_suspected_during_large_rate_limited_moves():
+    """Issue 11 finding 6: full-range moves at rates the IK allows (here 20-100 mm/s, the IK limit is
+    100 mm/s) with no fault injected never flag a leak; the chamber pressure lagging a fast-moving
+    regulator target is the regulator's own lag, not a leak. The same detector still finds a real leak
+    during the same motion (on its tube only)."""
+    def sweep(driver: PneumaticDriver, rate_m_s: float, seconds: float) -> bool:
+        low, high = L_MIN + 0.5e-3, L_MAX - 0.5e-3
+        lengths, target, flagged = np.full(6, low), np.array([high, low] * 3), False
+        for k in range(round(seconds / 0.01)):
+            if np.allclose(lengths, target):
+                target = np.where(target > 0.1, low, high)
+            lengths = lengths + np.clip(target - lengths, -rate_m_s * 0.01, rate_m_s * 0.01)
+            driver.set_setpoint(lengths, stamp_s=k * 0.01)
+            driver.advance(0.01)
+            flagged |= bool(driver.leak_suspected().any())
+        return flagged
+
+    for rate in (0.02, 0.05, 0.1):
+        driver = PneumaticDriver(PneumaticsConfig(), np.full(6, L_MIN + 0.5e-3))
+        assert not sweep(driver, rate, 8.0), f"LEAK_SUSPECTED without a leak at {rate * 1e3:.0f} mm/s"
+    leaking = PneumaticDriver(PneumaticsConfig(), np.full(6, L_MIN + 0.5e-3), Faults(leak_tube=1))
+    sweep(leaking, 0.02, 4.0)
+    assert leaking.leak_suspected().tolist() == [False, True, False, False, False, False]
+
+
 def test_stuck_sensor_is_detected_and_the_tube_stays_bounded_on_feedforward():
     driver = PneumaticDriver(PneumaticsConfig(), np.full(6, 0.1))
     driver.set_setpoint(np.full(6, 0.1))

@@ -81,7 +81,7 @@ _PNEUMATICS_DOC: dict[str, tuple[str, float | None, float | None]] = {
     "noise_std_m": ("string-sensor noise standard deviation [m]", 0.0, 0.01),
     "quantization_m": ("string-sensor quantisation step [m] (0 = none)", 0.0, 0.01),
     "seed": ("seed of the sensor-noise RNG [-]", 0, 2**31 - 1),
-    "leak_detect_pa": ("filtered regulator-target minus chamber pressure that flags a leak [Pa]", 0.0, 2e5),
+    "leak_detect_pa": ("filtered sealed-chamber minus chamber pressure that flags a leak [Pa]", 0.0, 2e5),
     "leak_detect_tau_s": ("filter time constant of the leak detector [s]", 1e-3, 100.0),
     "stuck_detect_s": ("an unchanged sensor reading for this long flags a stuck sensor [s]", 1e-3, 100.0),
 }
@@ -390,7 +390,7 @@ class DriverNode(LifecycleNode):
                     "last one", "length setpoints resumed")
         name = self.names[int(key[5:]) if key.startswith("stuck") else int(key[4:])]
         if key.startswith("leak"):
-            return (f"LEAK_SUSPECTED on {name}: chamber pressure persistently below the regulator target",
+            return (f"LEAK_SUSPECTED on {name}: chamber pressure persistently below that of a sealed chamber",
                     f"{name}: leak no longer detected")
         return (f"SENSOR_STUCK on {name}: reading frozen, tube on feedforward only",
                 f"{name}: sensor reading moving again")
