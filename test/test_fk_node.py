@@ -9,6 +9,7 @@ counted per reason in /diagnostics and logged, and never stop the node.
 from __future__ import annotations
 
 import random
+import time
 
 import numpy as np
 import pytest
@@ -253,3 +254,36 @@ def test_markers_are_the_core_backbone_and_tubes_and_are_decimated(fk_run):
         np.testing.assert_allclose([[p.x, p.y, p.z] for p in plates.points], expected[:, -1, :], atol=1e-12)
         assert all(m.header.frame_id == names.BASE_FRAME for m in array.markers)
     assert proc.poll() is None
+
+
+@pytest.mark.ros
+def test_sigint_of_a_busy_fk_node_never_prints_a_timers_callback_traceback(tmp_path, ros_domain):
+    """Issue 11 finding 6: about 1 in 10 SIGINTs of fk_node printed "[FATAL] Exception in 'timers'
+    callback" + a traceback (rclpy's handler raised KeyboardInterrupt inside a callback of the events
+    executor). Made likely here: heavy markers at 1 kHz and a fast input stream keep the node inside its
+    callbacks; normal scheduling (the defaults; the config's SCHED_FIFO made it rarer). Before the fix the
+    first stop already failed. Every stop must be exit 0 with a clean log."""
+    probe = Probe(ros_domain)
+    lengths = list(configured_geometry().home_lengths())
+
+    def streamed(count: int) -> None:
+        for i in range(count):  # 200 Hz
+            probe.send(lengths, probe.node.get_clock().now().to_msg().sec, i)
+            time.sleep(0.005)
+
+    try:
+        for attempt in range(5):
+            log = tmp_path / f"fk_node_{attempt}.log"
+            cmd = [find_executable("fk_node"), "--ros-args", "-p", "marker_rate_hz:=1000.0", "-p",
+                   "backbone_points_per_segment:=512", "-p", "diagnostics_period_s:=0.05"]
+            proc = spawn(cmd, ros_domain, log)
+            assert wait_until(lambda log=log: log.exists() and "fk_node (" in log.read_text(), 30.0), log
+            poses = len(probe.poses)
+            assert probe.wait(lambda n=poses: streamed(2) or len(probe.poses) > n, 30.0), log.read_text()
+            streamed(60 + 15 * attempt)  # 0.3-0.9 s of input, then SIGINT mid-stream
+            code = stop(proc, timeout_s=10)
+            text = log.read_text()
+            assert code == 0 and "Exception in" not in text and "Traceback" not in text, (
+                f"stop {attempt}: exit {code}\n{text}")
+    finally:
+        probe.close()

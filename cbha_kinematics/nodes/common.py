@@ -19,6 +19,7 @@ import numpy as np
 import rclpy
 import rclpy.executors
 import rclpy.logging
+import rclpy.signals
 from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (
@@ -202,48 +203,41 @@ def stamp_to_nanoseconds(stamp: TimeMsg) -> int:
 def run_node(make_node: Callable[[], Node], args: list[str] | None = None, *, fast: bool = False) -> NoReturn:
     """Standard main(): init, spin until Ctrl-C/SIGTERM, close, destroy, shut down; exits the process.
 
-    SIGTERM is turned into a clean shutdown (as SIGINT), so `cbha run`, launch and systemd can stop
-    nodes without losing what they were writing. A node whose parameters are invalid logs why and
-    exits with code 2. ``fast``: spin with make_fast_executor() (latency-critical nodes such as fk_node);
-    the events executor's spin() never returns to Python (no Python signal handler would run), so it is
-    driven by spin_once with a short timeout.
+    SIGTERM is a clean shutdown as SIGINT, so `cbha run`, launch and systemd can stop nodes without losing
+    what they were writing. A node whose parameters are invalid logs why and exits with code 2. ``fast``:
+    spin with make_fast_executor() (latency-critical nodes such as fk_node). Both executors are driven by
+    spin_once with a short timeout, so the stop flag is seen within 0.2 s.
 
     Once the node is closed and destroyed and rclpy is shut down, the process ends with os._exit: the
     interpreter's own teardown of leftover rclpy/Fast DDS objects segfaulted now and then (exit -11 on
     SIGINT in about 1 of 5 closed-loop runs, driver_node with SCHED_FIFO threads), and there is nothing
     left for it to do; stdout/stderr are flushed first.
     """
-    rclpy.init(args=args if args is not None else sys.argv)
-    signal.signal(signal.SIGTERM, lambda *_: safe_shutdown())
     node: Node | None = None
     code = 0
-    try:
-        node = make_node()
-        if fast:
-            executor = make_fast_executor()
+    # SIGINT/SIGTERM only set a flag: the spin loop ends between callbacks. (rclpy's own handler shuts the
+    # context down under a running callback and raises KeyboardInterrupt inside it; the events executor
+    # printed that as "[FATAL] Exception in 'timers' callback" + traceback, 1 in ~10 SIGINTs of fk_node.)
+    with stop_on_signals() as stop:
+        rclpy.init(args=args if args is not None else sys.argv,
+                   signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        try:
+            node = make_node()
+            executor = make_fast_executor() if fast else rclpy.executors.SingleThreadedExecutor()
             executor.add_node(node)
-            while rclpy.ok():
+            while not stop[0] and rclpy.ok():
                 executor.spin_once(timeout_sec=0.2)
-        else:
-            rclpy.spin(node)
-    except ValueError as exc:
-        logger = node.get_logger() if node else rclpy.logging.get_logger("cbha")
-        logger.fatal(str(exc))
-        code = 2
-    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
-        pass
-    except RuntimeError:
-        # rclpy race: a SIGINT/SIGTERM shutdown between two spin iterations makes the next wait set
-        # raise RCLError ("context is not valid") instead of ExternalShutdownException: still a clean stop.
-        if rclpy.ok():
-            raise
-    finally:
-        if node is not None:
-            close = getattr(node, "close", None)
-            if callable(close):
-                close()
-            node.destroy_node()
-        safe_shutdown()
+        except ValueError as exc:
+            logger = node.get_logger() if node else rclpy.logging.get_logger("cbha")
+            logger.fatal(str(exc))
+            code = 2
+        finally:
+            if node is not None:
+                close = getattr(node, "close", None)
+                if callable(close):
+                    close()
+                node.destroy_node()
+            safe_shutdown()
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)
