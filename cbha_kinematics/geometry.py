@@ -201,12 +201,27 @@ def finite_array(values: Any, expected_size: int, what: str) -> np.ndarray:
     return array
 
 
+#: The one plausibility rule for tube lengths that come from outside (measurements, length setpoints): the
+#: tube limits widened by this margin [m]. Inside it a value is used (a setpoint clamped to the limits and
+#: reported, a measurement as read: sensor noise, overshoot); outside it the value is rejected with the
+#: reason, never clamped or passed on (a sensor fault, a unit error, a hostile publisher).
+PLAUSIBILITY_MARGIN_M = 0.005
+
+
+def validate_plausible_lengths(lengths: Any, geometry: ManipulatorGeometry, *, name: str = "lengths"
+                               ) -> np.ndarray:
+    """validate_lengths with the limits widened by PLAUSIBILITY_MARGIN_M (the rule every node applies)."""
+    return validate_lengths(lengths, geometry, name=name, margin_m=PLAUSIBILITY_MARGIN_M)
+
+
 def validate_lengths(
-    lengths: Any, geometry: ManipulatorGeometry, *, name: str = "lengths", check_limits: bool = True
+    lengths: Any, geometry: ManipulatorGeometry, *, name: str = "lengths", check_limits: bool = True,
+    margin_m: float = 0.0,
 ) -> np.ndarray:
     """Tube lengths [m] -> float64 array (tube_count,), or ValueError naming the input and the tube.
 
-    Checks: count (= 3 per segment), finite, > 0 and, with ``check_limits``, inside the tube limits.
+    Checks: count (= 3 per segment), finite, > 0 and, with ``check_limits``, inside the tube limits
+    widened by ``margin_m`` on both sides.
     """
     try:
         arr = np.asarray(lengths, dtype=float)
@@ -227,13 +242,14 @@ def validate_lengths(
         i = int(np.argmax(nonpos))
         raise ValueError(f"{name}: {tube_label(i)} (index {i}) must be > 0 m, got {arr[i]:.6g} m")
     if check_limits:
-        out = (arr < geometry.lower) | (arr > geometry.upper)
+        lower, upper = geometry.lower - margin_m, geometry.upper + margin_m
+        out = (arr < lower) | (arr > upper)
         if out.any():
             i = int(np.argmax(out))
-            raise ValueError(
-                f"{name}: {tube_label(i)} = {arr[i] * 1e3:.3f} mm is outside the tube limits "
-                f"[{geometry.lower[i] * 1e3:.3f}, {geometry.upper[i] * 1e3:.3f}] mm"
-            )
+            where = (f"the plausible range [{lower[i] * 1e3:.3f}, {upper[i] * 1e3:.3f}] mm (tube limits "
+                     f"± {margin_m * 1e3:g} mm)" if margin_m else
+                     f"the tube limits [{lower[i] * 1e3:.3f}, {upper[i] * 1e3:.3f}] mm")
+            raise ValueError(f"{name}: {tube_label(i)} = {arr[i] * 1e3:.3f} mm is outside {where}")
     return arr
 
 

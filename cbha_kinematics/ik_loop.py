@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from cbha_kinematics.geometry import ManipulatorGeometry, validate_lengths
+from cbha_kinematics.geometry import ManipulatorGeometry, validate_plausible_lengths
 from cbha_kinematics.kinematics import tip_pose
 from cbha_kinematics.status import IKStatusCode
 
@@ -159,8 +159,8 @@ class IKLoop:
             self.invalid_reason, self._invalid_input = "", ""
 
     def on_measurement(self, lengths: Any, stamp_s: float, received_s: float) -> None:
-        """Validated measured lengths: ValueError (validate_lengths) is the caller's to report."""
-        self.measured = validate_lengths(lengths, self.geometry, name="measured lengths", check_limits=False)
+        """Validated measured lengths: ValueError (validate_plausible_lengths) is the caller's to report."""
+        self.measured = validate_plausible_lengths(lengths, self.geometry, name="measured lengths")
         self.measured_stamp_s = float(stamp_s)
         self.measured_rx_s = float(received_s)
         if self._invalid_input == "measurement":

@@ -84,9 +84,10 @@ class DriverClient:
     def spin_until(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
         return wait_until(predicate, timeout_s, spin=lambda: self.executor.spin_once(timeout_sec=0.01))
 
-    def publish(self, lengths: list[float]) -> None:
+    def publish(self, lengths: list[float], stamp_offset_s: float = 0.0) -> None:
         msg = TubeLengths()
-        msg.header.stamp = self.node.get_clock().now().to_msg()
+        now_ns = self.node.get_clock().now().nanoseconds + int(stamp_offset_s * 1e9)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(now_ns, 1_000_000_000)
         msg.header.frame_id = names.BASE_FRAME
         msg.lengths = [float(v) for v in lengths]
         self.setpoint_pub.publish(msg)
@@ -220,10 +221,28 @@ def test_missing_setpoints_hold_the_last_one_and_report_stale(driver):
     ([0.1, 0.1, 0.1, 0.1, -math.inf, 0.1], "non-finite value at index 4 (-inf)"),
 ])
 def test_invalid_setpoints_are_rejected_with_a_log_line_and_status_code(driver, bad, reason):
+    assert_rejected_and_held(driver, bad, reason)
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize(("bad", "offset_s", "reason"), [
+    ([-0.01, *[0.1] * 5], 0.0, "l11 (index 0) must be > 0 m, got -0.01 m"),
+    ([0.1, 1.0, *[0.1] * 4], 0.0, "l12 = 1000.000 mm is outside the plausible range [85.000, 130.000] mm "
+     "(tube limits ± 5 mm)"),
+    ([0.1] * 6, 1e6, "ahead of this node's clock (limit 0.1 s): clock skew or a bad stamp"),
+    ([0.1] * 6, -5.0, "s old (limit 0.5 s)"),
+], ids=["negative", "1_m", "1e6_s_ahead", "5_s_old"])
+def test_implausible_lengths_and_out_of_bounds_stamps_are_rejected_not_clamped(driver, bad, offset_s, reason):
+    """Issue 11 findings 1 and 2: driver_node clamped a negative length to 90 mm and checked no stamps."""
+    assert_rejected_and_held(driver, bad, reason, offset_s)
+
+
+def assert_rejected_and_held(driver: DriverClient, bad: list[float], reason: str, offset_s: float = 0.0
+                             ) -> None:
     driver.stream(lambda t: [0.105] * 6, 0.8)
     driver.logs.clear()
     driver.diagnostics.clear()
-    driver.publish(bad)
+    driver.publish(bad, offset_s)
     assert driver.wait_log(reason), driver.logs
     assert any("invalid length setpoint rejected (INVALID_INPUT)" in line for line in driver.logs)
     assert driver.wait_code(DriverStatus.INVALID_INPUT)
@@ -236,8 +255,9 @@ def test_invalid_setpoints_are_rejected_with_a_log_line_and_status_code(driver, 
 @pytest.mark.ros
 def test_setpoints_outside_the_tube_range_are_clamped_and_reported(driver):
     driver.logs.clear()
-    driver.stream(lambda t: [0.2, 0.05, 0.11, 0.11, 0.11, 0.11], 1.5)
-    assert driver.wait_log("(SETPOINT_CLAMPED): tube_1_1=0.2000, tube_1_2=0.0500"), driver.logs
+    # Beyond the limits but inside the plausibility margin (5 mm): clamped and reported.
+    driver.stream(lambda t: [0.129, 0.086, 0.11, 0.11, 0.11, 0.11], 1.5)
+    assert driver.wait_log("(SETPOINT_CLAMPED): tube_1_1=0.1290, tube_1_2=0.0860"), driver.logs
     mean = driver.latest_mean()
     assert mean[0] == pytest.approx(L_MAX, abs=0.1e-3)
     assert mean[1] == pytest.approx(L_MIN, abs=0.1e-3)

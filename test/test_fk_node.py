@@ -99,10 +99,14 @@ def fk_run(tmp_path, ros_domains):
     """Start fk_node (params file + extra -p args) on its own DDS domain; returns (probe, process, log)."""
     started: list[tuple[Probe, object]] = []
 
-    def run(*extra: str):
+    def run(*extra: str, synthetic_stamps: bool = True):
+        """``synthetic_stamps``: the inputs carry small stamps as keys (sec = input number), so the age
+        bound is lifted (test_out_of_bounds_stamps_... tests the bound itself)."""
         domain = ros_domains()
         log = tmp_path / f"fk_node_{domain}.log"
         cmd = [find_executable("fk_node"), "--ros-args", "--params-file", str(PARAMS_FILE)]
+        if synthetic_stamps:
+            extra = ("max_stamp_age_s:=1e10", *extra)
         for arg in extra:
             cmd += ["-p", arg]
         proc = spawn(cmd, domain, log)
@@ -287,3 +291,36 @@ def test_sigint_of_a_busy_fk_node_never_prints_a_timers_callback_traceback(tmp_p
                 f"stop {attempt}: exit {code}\n{text}")
     finally:
         probe.close()
+
+
+@pytest.mark.ros
+def test_out_of_bounds_stamps_and_implausible_lengths_publish_no_pose_and_say_why(fk_run):
+    """Issue 11 findings 1 and 2: fk_node published poses for a stamp of sec=1, for one 1e6 s in the
+    future and for measured lengths of 1.0 m and 0.001 m without a word. Each must be rejected, counted
+    and logged with its reason; in-bounds inputs (also a reading 2 mm beyond a limit: noise, overshoot)
+    still give their poses."""
+    probe, proc, log = fk_run(synthetic_stamps=False)
+    geometry = configured_geometry()
+    good = list(geometry.home_lengths())
+    now = probe.node.get_clock().now().nanoseconds
+    sec = lambda offset_s: divmod(now + int(offset_s * 1e9), 1_000_000_000)  # noqa: E731
+    bad = [(good, *divmod(1_000_000_000, 1_000_000_000)),  # sec=1: 56 years old
+           (good, *sec(1e6)),  # 1e6 s ahead
+           (good, *sec(-5.0)),  # older than max_stamp_age_s (1 s)
+           ([1.0, *good[1:]], *sec(0.0)),
+           ([*good[:3], 0.001, *good[4:]], *sec(0.0))]
+    for lengths, s, ns in bad:
+        probe.send(lengths, s, ns)
+    near_limit = [geometry.upper[0] + 0.002, *good[1:]]
+    probe.send(near_limit, *sec(0.01))
+    probe.confirm(*sec(0.01))
+    expected = {"old_stamp": 2, "future_stamp": 1, "invalid": 2}
+    assert probe.wait(lambda: all(probe.diagnostics.get(f"rejected_{k}") == str(n)
+                                  for k, n in expected.items()), 10.0), probe.diagnostics
+    assert [_stamp_key(m) for m in probe.poses] == [sec(0.01)]
+    text = log.read_text()
+    assert "s ahead of this node's clock (limit 0.1 s): clock skew or a bad stamp" in text
+    assert "s old (limit 1 s)" in text
+    assert "l11 = 1000.000 mm is outside the plausible range [85.000, 130.000] mm" in text
+    # (the 0.001 m input is counted above; its line falls in the same call site's 1 s log throttle)
+    assert proc.poll() is None

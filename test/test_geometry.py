@@ -3,11 +3,19 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
 
-from cbha_kinematics.geometry import ManipulatorGeometry, tube_label, validate_lengths, validate_lengths_batch
+from cbha_kinematics.geometry import (
+    PLAUSIBILITY_MARGIN_M,
+    ManipulatorGeometry,
+    tube_label,
+    validate_lengths,
+    validate_lengths_batch,
+    validate_plausible_lengths,
+)
 
 
 def test_default_geometry_comes_from_config_yaml():
@@ -113,3 +121,18 @@ def test_validate_lengths_batch_names_row_and_tube():
         validate_lengths_batch(L, g)
     with pytest.raises(ValueError, match=r"shape \(N, 6\)"):
         validate_lengths_batch(np.ones((3, 5)), g)
+
+
+def test_plausibility_rule_is_the_limits_plus_a_margin_and_rejects_with_a_reason():
+    """Issue 11 finding 2: one rule for lengths from outside. Inside limits ± 5 mm: accepted unchanged
+    (never clamped here); beyond: ValueError naming the tube, the value and the range."""
+    g = ManipulatorGeometry()
+    assert PLAUSIBILITY_MARGIN_M == 0.005
+    edge = np.array([0.085, 0.130, 0.0851, 0.1299, 0.1, 0.1])
+    np.testing.assert_array_equal(validate_plausible_lengths(edge, g), edge)
+    for bad, text in (([1.0, *[0.1] * 5], "l11 = 1000.000 mm is outside the plausible range [85.000, 130.0"),
+                      ([0.1, 0.1, 0.1, 0.001, 0.1, 0.1], "l21 = 1.000 mm is outside the plausible range"),
+                      ([0.1] * 5 + [0.1301], "l23 = 130.100 mm"),
+                      ([-0.01, *[0.1] * 5], "must be > 0 m")):
+        with pytest.raises(ValueError, match=re.escape(text)):
+            validate_plausible_lengths(bad, g, name="measured")

@@ -220,6 +220,37 @@ def test_stale_setpoint_decelerates_then_holds_and_fresh_ones_resume(ros):
     assert_alive(proc)
 
 
+def test_far_future_stamps_and_implausible_lengths_are_rejected_and_silence_never_reads_ok(ros):
+    """Issue 11 findings 1 and 2: one setpoint stamped 1e6 s ahead disabled the stale check (after silence
+    ik_node reported OK and tracked that point). Now it is rejected (INVALID_INPUT, reason in the status),
+    the command decelerates and holds, and silence after it is never OK; the same for measured lengths
+    stamped ahead or outside the plausible range (limits ± 5 mm)."""
+    rig, start_ik = ros
+    proc = start_bent(rig, start_ik)
+    rig.static_setpoint(TARGET)
+    wait_code(rig, proc, C.OK, 5.0)
+    rig.setpoint_stamp_offset_s = 1e6
+    got = wait_code(rig, proc, C.INVALID_INPUT, 3.0, time.monotonic())
+    assert "setpoint header.stamp is 1000000.0" in got.message and "ahead of this node's clock" in got.message
+    rig.setpoint_fn = None  # silence after the far-future setpoint
+    time.sleep(1.0)
+    quiet = rig.statuses_since(time.monotonic() - 0.6)
+    assert quiet and codes(quiet) == {C.INVALID_INPUT}, {C(c).name for c in codes(quiet)}
+    assert unchanged(rig.commands_since(time.monotonic() - 0.5))
+    rig.setpoint_stamp_offset_s = 0.0
+    rig.static_setpoint(TARGET)
+    wait_code(rig, proc, C.OK, 3.0, time.monotonic())
+    for field, value, words in (("measured_stamp_offset_s", 1e6, "measured lengths header.stamp"),
+                                ("measured_override", [1.0, *L_BENT[1:]], "outside the plausible range")):
+        setattr(rig, field, value)
+        got = wait_code(rig, proc, C.INVALID_INPUT, 3.0, time.monotonic())
+        assert words in got.message, got.message
+        setattr(rig, field, 0.0 if field == "measured_stamp_offset_s" else None)
+        wait_code(rig, proc, C.OK, 3.0, time.monotonic())
+    assert "ahead of this node's clock" in proc.log()
+    assert_alive(proc)
+
+
 def test_nan_and_wrong_sized_measurements_are_rejected_and_the_command_held(ros):
     rig, start_ik = ros
     proc = start_bent(rig, start_ik)

@@ -35,6 +35,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
 from cbha_kinematics import names
+from cbha_kinematics.geometry import finite_array, validate_plausible_lengths
 from cbha_kinematics.nodes.common import (
     DIAGNOSTICS_QOS,
     STREAM_QOS,
@@ -49,6 +50,7 @@ from cbha_kinematics.nodes.common import (
     stamp_to_seconds,
 )
 from cbha_kinematics.pneumatics import DriverStatus, Faults, PneumaticDriver, PneumaticsConfig, with_limits
+from cbha_kinematics.stamps import MAX_FUTURE_STAMP_S, stamp_problem
 from cbha_msgs.msg import TubeLengths, TubePressures
 
 NODE_NAME = names.DRIVER_NODE
@@ -103,6 +105,9 @@ _DRIVER_SPECS = [
                   0, 99, True),
     ParameterSpec("driver.initial_length_m", 0.0, "initial length of every tube [m]; 0 = geometry home",
                   0.0, 2.0),
+    ParameterSpec("driver.max_future_stamp_s", MAX_FUTURE_STAMP_S, "length setpoints stamped further ahead "
+                  "of the node clock than this are rejected (INVALID_INPUT); older than "
+                  "pneumatics.setpoint_timeout_s likewise [s]", 0.0, 3600.0),
 ]
 
 
@@ -157,6 +162,8 @@ class DriverNode(LifecycleNode):
         self._last_tick: float | None = None
         self._last_invalid_s = -math.inf
         self._last_invalid_reason = ""
+        self._invalid_count = 0
+        self._max_future_stamp_s = float(self.params["driver.max_future_stamp_s"])
         self._flags: dict[str, Any] = {}
         self.faults = self._faults_from(self.params)
         self.scheduling = apply_realtime_priority(
@@ -316,8 +323,16 @@ class DriverNode(LifecycleNode):
         self._advance()
         stamp = stamp_to_seconds(msg.header.stamp)
         try:
-            result = self.driver.set_setpoint(list(msg.lengths), stamp_s=stamp if stamp > 0.0 else None)
+            problem = stamp_problem(stamp, self.get_clock().now().nanoseconds * 1e-9,
+                                    self.driver.config.setpoint_timeout_s, self._max_future_stamp_s)
+            if problem:
+                raise ValueError(f"length setpoint {problem}")
+            # Beyond the limits + margin: rejected; inside the margin: clamped and reported below.
+            lengths = finite_array(msg.lengths, self.geometry.tube_count, "length setpoint")
+            validate_plausible_lengths(lengths, self.geometry, name="length setpoint")
+            result = self.driver.set_setpoint(lengths, stamp_s=stamp)
         except ValueError as exc:
+            self._invalid_count += 1
             self._last_invalid_s = self.driver.time_s
             self._last_invalid_reason = str(exc)
             self.get_logger().error(f"invalid length setpoint rejected (INVALID_INPUT), holding the last "
@@ -415,7 +430,7 @@ class DriverNode(LifecycleNode):
             "scheduling": self.scheduling,
             "supply_pressure_pa": f"{snap.supply_pressure:.1f}",
             "setpoint_age_s": "none" if math.isinf(age) else f"{age:.3f}",
-            "invalid_setpoints": self.driver.invalid_count,
+            "invalid_setpoints": self._invalid_count,
             "last_invalid_reason": self._last_invalid_reason,
             "faults_injected": self._describe_faults(self.faults),
         })]

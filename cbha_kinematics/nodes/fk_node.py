@@ -1,11 +1,11 @@
 """fk_node: measured tube lengths -> tip pose (TipPose + PoseStamped) and backbone markers.
 
-Thin node: every formula is in the core (``geometry.validate_lengths``, ``kinematics.tip_transform``,
-``kinematics.tilt_from_z_axis`` (chi = tip_pose from that one frame), ``kinematics.backbone_points``,
-``kinematics.tube_points``). The pose is published
-for every valid input, with the input's header stamp, so latency is measurable end to end; markers are
-published from a timer at ``marker_rate_hz`` (newest valid input only), so visualisation never loads the
-hot path.
+Thin node: every formula is in the core (``geometry.validate_plausible_lengths``, ``stamps.stamp_problem``,
+``kinematics.tip_transform``, ``kinematics.tilt_from_z_axis`` (chi = tip_pose from that one frame),
+``kinematics.backbone_points``, ``kinematics.tube_points``). The pose is published for every valid input
+(plausible lengths, stamp within ``max_stamp_age_s`` / ``max_future_stamp_s`` of the node clock), with
+the input's header stamp, so latency is measurable end to end; markers are published from a timer at
+``marker_rate_hz`` (newest valid input only), so visualisation never loads the hot path.
 
 QoS: TipPose, PoseStamped and the markers are all published RELIABLE (``common.STREAM_QOS``). A reliable
 publisher matches both reliable subscribers (the recorder, RViz's default) and best-effort ones
@@ -24,7 +24,7 @@ from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
 from cbha_kinematics import names
-from cbha_kinematics.geometry import finite_array, validate_lengths
+from cbha_kinematics.geometry import finite_array, validate_plausible_lengths
 from cbha_kinematics.kinematics import backbone_points, tilt_from_z_axis, tip_transform, tube_points
 from cbha_kinematics.nodes.common import (
     DIAGNOSTICS_QOS,
@@ -37,7 +37,9 @@ from cbha_kinematics.nodes.common import (
     diagnostic_status,
     rotation_to_quaternion,
     run_node_fast,
+    stamp_to_seconds,
 )
+from cbha_kinematics.stamps import MAX_FUTURE_STAMP_S, stamp_problem
 from cbha_msgs.msg import TipPose, TubeLengths
 
 NODE_NAME = names.FK_NODE
@@ -53,6 +55,10 @@ PARAMETERS = [
     ParameterSpec("diagnostics_period_s", 1.0, "period of the /diagnostics status [s]", 0.05, 60.0),
     ParameterSpec("log_throttle_s", 1.0, "minimum period between repeated bad-input log lines [s]",
                   0.01, 3600.0),
+    ParameterSpec("max_stamp_age_s", 1.0, "measured lengths stamped longer ago than this (node clock) are "
+                  "rejected [s]", 0.001, 1e10),
+    ParameterSpec("max_future_stamp_s", MAX_FUTURE_STAMP_S, "measured lengths stamped further ahead of the "
+                  "node clock than this are rejected [s]", 0.0, 3600.0),
 ]
 
 # Marker look (RViz/Foxglove): line widths and sphere diameter [m], colours RGBA.
@@ -64,7 +70,7 @@ TUBE_COLORS = (ColorRGBA(r=0.55, g=0.75, b=1.0, a=0.8), ColorRGBA(r=1.0, g=0.75,
 PLATE_COLOR = ColorRGBA(r=0.2, g=0.8, b=0.2, a=1.0)
 
 # Reasons an input is rejected (diagnostics counter keys).
-REJECT_REASONS = ("wrong_size", "non_finite", "invalid", "fk_error")
+REJECT_REASONS = ("wrong_size", "non_finite", "invalid", "old_stamp", "future_stamp", "fk_error")
 
 
 def _color(index: int, colors: tuple[ColorRGBA, ...] = SEGMENT_COLORS) -> ColorRGBA:
@@ -82,6 +88,8 @@ class FkNode(Node):
         self.throttle_s = float(p["log_throttle_s"])
         self.tube_count = int(self.geometry.tube_count)
         self.frame_id = str(p["frame_id"])
+        self.max_stamp_age_s = float(p["max_stamp_age_s"])
+        self.max_future_stamp_s = float(p["max_future_stamp_s"])
 
         self.pose_pub = self.create_publisher(TipPose, names.TIP_POSE, STREAM_QOS)
         self.pose_stamped_pub = self.create_publisher(PoseStamped, names.TIP_POSE_STAMPED, STREAM_QOS)
@@ -182,11 +190,20 @@ class FkNode(Node):
             log.warning(self._reject("non_finite", str(exc)), throttle_duration_sec=self.throttle_s)
             return None
         try:
-            # Measured lengths may overshoot the limits a little (sensor noise): FK is still defined there.
-            return validate_lengths(lengths, self.geometry, name="measured tube lengths", check_limits=False)
+            # Limits plus the plausibility margin (noise, overshoot); beyond it the reading is not believed.
+            lengths = validate_plausible_lengths(lengths, self.geometry, name="measured tube lengths")
         except ValueError as exc:
             log.warning(self._reject("invalid", str(exc)), throttle_duration_sec=self.throttle_s)
             return None
+        stamp_s, now_s = stamp_to_seconds(msg.header.stamp), self.get_clock().now().nanoseconds * 1e-9
+        problem = stamp_problem(stamp_s, now_s, self.max_stamp_age_s, self.max_future_stamp_s)
+        if problem and stamp_s > now_s:
+            log.warning(self._reject("future_stamp", problem), throttle_duration_sec=self.throttle_s)
+            return None
+        if problem:
+            log.warning(self._reject("old_stamp", problem), throttle_duration_sec=self.throttle_s)
+            return None
+        return lengths
 
     def _reject(self, reason: str, detail: str) -> str:
         """Count a rejected input; return the log line."""

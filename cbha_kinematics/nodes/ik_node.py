@@ -42,6 +42,7 @@ from cbha_kinematics.nodes.common import (
     run_node,
     stamp_to_seconds,
 )
+from cbha_kinematics.stamps import MAX_FUTURE_STAMP_S, stamp_problem
 from cbha_kinematics.status import IKStatusCode
 from cbha_msgs.msg import IKStatus, TrajectorySetpoint, TubeLengths
 
@@ -75,6 +76,8 @@ NODE_PARAMETERS = [
     ParameterSpec("diagnostics_period_s", 1.0, "period of the /diagnostics status [s]", 0.05, 60.0),
     ParameterSpec("log_throttle_s", 1.0, "minimum period between repeated log lines of one kind [s]",
                   0.01, 3600.0),
+    ParameterSpec("max_future_stamp_s", MAX_FUTURE_STAMP_S, "setpoints and measured lengths stamped further "
+                  "ahead of the node clock than this are rejected (INVALID_INPUT) [s]", 0.0, 3600.0),
 ]
 
 _DEFAULT_IK = IKConfig()
@@ -126,6 +129,7 @@ class IkNode(Node):
         self.loop_specs = {s.name: s for s in LOOP_PARAMETERS}
         self.params = declare_parameters(self, [*self.ik_specs.values(), *LOOP_PARAMETERS, *NODE_PARAMETERS])
         self.throttle_s = float(self.params["log_throttle_s"])
+        self.max_future_stamp_s = float(self.params["max_future_stamp_s"])
         ik_config = self._ik_config(self.params)
         settings = self._settings(self.params, ik_config)
         self.loop = IKLoop(self.geometry, ResolvedRateIK(self.geometry, ik_config), settings)
@@ -219,8 +223,10 @@ class IkNode(Node):
         p, v = msg.position, msg.velocity
         try:
             stamp = stamp_to_seconds(msg.header.stamp)
-            if stamp == 0.0:
-                raise ValueError("setpoint header.stamp is zero (unset): cannot judge its age")
+            # Too old is judged every cycle (STALE_SETPOINT); too far ahead would never grow old.
+            problem = stamp_problem(stamp, self._now_s(), math.inf, self.max_future_stamp_s)
+            if problem:
+                raise ValueError(f"setpoint {problem}")
             sp = parse_setpoint((p.x, p.y, p.z), (v.x, v.y, v.z), msg.has_tilt, (msg.theta_x, msg.theta_y),
                                 (msg.theta_x_rate, msg.theta_y_rate), stamp)
         except ValueError as exc:
@@ -229,8 +235,13 @@ class IkNode(Node):
         self.loop.on_setpoint(sp)
 
     def on_measured(self, msg: TubeLengths) -> None:
+        now, stamp = self._now_s(), stamp_to_seconds(msg.header.stamp)
         try:
-            self.loop.on_measurement(msg.lengths, stamp_to_seconds(msg.header.stamp), self._now_s())
+            max_age = self.loop.settings.feedback_timeout_s
+            problem = stamp_problem(stamp, now, max_age, self.max_future_stamp_s)
+            if problem:
+                raise ValueError(f"measured lengths {problem}")
+            self.loop.on_measurement(msg.lengths, stamp, now)
         except ValueError as exc:
             self._reject("measurement", f"rejected {names.LENGTH_MEASURED}: {exc}")
             return

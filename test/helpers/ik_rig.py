@@ -98,6 +98,7 @@ class Rig:
         self.measured_override: list[float] | None = None
         self.setpoint_fn: SetpointFn | None = None
         self.setpoint_stamp_offset_s = 0.0
+        self.measured_stamp_offset_s = 0.0
         self.setpoint_nan = False
         self._TubeLengths, self._Setpoint = TubeLengths, TrajectorySetpoint
         n = self.node
@@ -167,7 +168,7 @@ class Rig:
             msg.lengths = self.plant.tolist()
         else:
             return
-        self._now_msg_stamp(msg)
+        self._now_msg_stamp(msg, self.measured_stamp_offset_s)
         self.measured_pub.publish(msg)
 
     def _publish_setpoint(self) -> None:
