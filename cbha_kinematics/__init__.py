@@ -3,7 +3,8 @@
 Three layers, each importing only the ones before it (test/test_layers.py holds this):
 
 - the core (this package's modules and ``bag``; no rclpy): geometry, kinematics, ik, ik_loop, trajectories,
-  workspace, pneumatics, rod_plant, tracker, calibration, truth, paper_reference, status, config, names, bag;
+  workspace, pneumatics, rod_plant, tracker, calibration, truth, paper_reference, stamps, status, config,
+  names, bag;
 - the ROS layer ``nodes`` (one module per node, shared glue in ``nodes/common.py``);
 - the application layer ``cli`` (the ``cbha`` command and its process orchestration).
 
@@ -24,6 +25,7 @@ __all__ = [
     "paper_reference",
     "pneumatics",
     "rod_plant",
+    "stamps",
     "status",
     "tracker",
     "trajectories",

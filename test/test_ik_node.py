@@ -231,7 +231,8 @@ def test_far_future_stamps_and_implausible_lengths_are_rejected_and_silence_neve
     wait_code(rig, proc, C.OK, 5.0)
     rig.setpoint_stamp_offset_s = 1e6
     got = wait_code(rig, proc, C.INVALID_INPUT, 3.0, time.monotonic())
-    assert "setpoint header.stamp is 1000000.0" in got.message and "ahead of this node's clock" in got.message
+    assert "rejected /cbha/setpoint: setpoint header.stamp is 99999" in got.message, got.message
+    assert "s ahead of this node's clock (limit 0.1 s)" in got.message
     rig.setpoint_fn = None  # silence after the far-future setpoint
     time.sleep(1.0)
     quiet = rig.statuses_since(time.monotonic() - 0.6)
