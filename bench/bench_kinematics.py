@@ -65,9 +65,8 @@ def bench_ik_step(g: ManipulatorGeometry, n: int) -> None:
             ik.step(configs[k], targets[k], zeros, 0.005)
 
         rows.append((label, best_time(one, n)))
-    cg = kin.compiled(g)
     lst = configs[0].tolist()
-    rows.append(("ours, FK + analytic J only", best_time(lambda: kin.pose_jacobian_floats(cg, lst, True), n)))
+    rows.append(("ours, FK + analytic J only", best_time(lambda: kin.pose_jacobian(lst, g), n)))
     W = np.diag([1, 1, 1, 0.5, 1, 1.0])
     K = np.diag([0.005, 0.005, 10, 10, 0.05])
     r = g.tube_circle_radius_m[0]

@@ -25,12 +25,14 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields
+from operator import gt, mul
 from typing import Any
 
 import numpy as np
+from scipy.linalg.lapack import dposv, dsyev
 
 from .geometry import ManipulatorGeometry, tube_label, validate_lengths
-from .kinematics import compiled, lengths_from_arc, pose_jacobian_function
+from .kinematics import PoseJacobian, Rows, lengths_from_arc, pose_jacobian
 from .status import IKStatusCode
 
 TASKS = ("position", "pose")
@@ -174,64 +176,6 @@ def _solve_sym3(a, b, c, d, e, f, r0, r1, r2) -> tuple[float, float, float]:
             (A02 * r0 + A12 * r1 + A22 * r2) * idet)  # fmt: skip
 
 
-def _cholesky_solve(A: list[list[float]], lam2: float, r: Sequence[float]) -> list[float]:
-    """(A + λ²I)⁻¹ r for a small symmetric positive (semi-)definite A, by Cholesky in plain floats."""
-    m = len(A)
-    L = [[0.0] * m for _ in range(m)]
-    for i in range(m):
-        Li = L[i]
-        Ai = A[i]
-        for j in range(i + 1):
-            Lj = L[j]
-            acc = Ai[j] + (lam2 if i == j else 0.0)
-            for k in range(j):
-                acc -= Li[k] * Lj[k]
-            if i == j:
-                Li[i] = math.sqrt(acc) if acc > 1e-300 else 1e-150
-            else:
-                Li[j] = acc / Lj[j]
-    z = [0.0] * m
-    for i in range(m):
-        acc = r[i]
-        Li = L[i]
-        for k in range(i):
-            acc -= Li[k] * z[k]
-        z[i] = acc / Li[i]
-    y = [0.0] * m
-    for i in range(m - 1, -1, -1):
-        acc = z[i]
-        for k in range(i + 1, m):
-            acc -= L[k][i] * y[k]
-        y[i] = acc / L[i][i]
-    return y
-
-
-def _damping(smin2: float, eps: float, lam_max: float) -> float:
-    """λ² of the damped least squares from σ_min² (Maciejewski & Klein 1988 / Nakamura 1986).
-
-    A singular matrix (σ_min² ≤ 1e-300) that gets no damping (damping_max = 0) gets λ² = 1e-18, so the
-    solve stays finite.
-    """
-    smin = math.sqrt(smin2) if smin2 > 0.0 else 0.0
-    if smin >= eps:
-        lam2 = 0.0
-    else:
-        x = smin / eps
-        lam2 = (1.0 - x * x) * lam_max * lam_max
-    if lam2 == 0.0 and smin2 <= 1e-300:
-        return 1e-18
-    return lam2
-
-
-def _status(scale: float, lam: float, cond: float) -> tuple[IKStatusCode, str]:
-    """Code and message of a step no tube limit held back: RATE_LIMITED, else NEAR_SINGULARITY, else OK."""
-    if scale < 1.0:
-        return IKStatusCode.RATE_LIMITED, f"rate limited: step scaled by {scale:.3f}"
-    if lam > 0.0:
-        return IKStatusCode.NEAR_SINGULARITY, f"near singular: damping {lam:.3g}, cond {cond:.3g}"
-    return IKStatusCode.OK, "ok"
-
-
 def _as_list(x: Any, size: int, name: str, allow_nan: tuple[int, ...] = ()) -> list[float]:
     if isinstance(x, np.ndarray):
         vals = x.tolist() if x.ndim == 1 else None
@@ -251,64 +195,281 @@ def _as_list(x: Any, size: int, name: str, allow_nan: tuple[int, ...] = ()) -> l
     return vals
 
 
+# ----------------------------------------------------------------------------------------------------
+# the stages of one step, pure functions chained by ``ResolvedRateIK.step`` (docs/architecture.md)
+# ----------------------------------------------------------------------------------------------------
+Gram = Any  # A = J W⁻¹ Jᵀ: the 6-tuple (a, b, c, d, e, f) of [[a, b, c], [b, d, e], [c, e, f]] for 3 task
+#             rows (``limit_weights``), else an (m, m) numpy array (``weighted_gram``)
+
+
+@dataclass(frozen=True)
+class LimitTerms:
+    """Per-solver constants of stage 2 (``limit_weights``): [m], [1/m], [1/weight], gains, home lengths."""
+
+    lower: tuple[float, ...]  # l_min per tube
+    inv_range: tuple[float, ...]  # 1/(l_max − l_min)
+    inv_weights: tuple[float, ...]  # 1/w (eq. 8's configured joint weights)
+    gain: float  # Chan & Dubey gain g (0 = no limit avoidance)
+    centring_gain: float  # k_ns (0 = no centring motion: the 'pose' task)
+    home: tuple[float, ...]  # l_home
+    zeros: tuple[float, ...]  # the "previous gradient" of a first call
+
+
+def task_velocity(
+    pj: PoseJacobian, x_desired: Sequence[float], xdot_desired: Sequence[float], gains: Sequence[float]
+) -> tuple[list[float], list[float]]:
+    """Stage 1: task error e = x_d − χ (5,) and task velocity v = ẋ_d + K·e (eq. 7's bracket, K = eq. 9)
+    over the task coordinates χ[first:], first = ``pj.first_row`` (2 for the 'position' task).
+
+    The tilt entries of e are reported as 0 where x_d has NaN tilt (only the position task allows it)."""
+    chi = pj.chi
+    err = [x_desired[0] - chi[0], x_desired[1] - chi[1], x_desired[2] - chi[2], x_desired[3] - chi[3],
+           x_desired[4] - chi[4]]  # fmt: skip
+    if err[0] != err[0] or err[1] != err[1]:
+        err[0] = err[0] if err[0] == err[0] else 0.0
+        err[1] = err[1] if err[1] == err[1] else 0.0
+    if len(pj.rows) == 3:
+        return err, [xdot_desired[2] + gains[2] * err[2], xdot_desired[3] + gains[3] * err[3],
+                     xdot_desired[4] + gains[4] * err[4]]  # fmt: skip
+    return err, [xdot_desired[i] + gains[i] * err[i] for i in range(5)]
+
+
+def limit_weights(
+    rows: Rows, v: Sequence[float], lengths: Sequence[float], limits: LimitTerms,
+    previous_gradient: Sequence[float] | None,
+) -> tuple[list[float], list[float], list[float], list[float], Gram]:
+    """Stage 2, one pass over the tubes: W⁻¹ of eq. 7 (eq. 8's joint weights w × Chan & Dubey (1995)
+    factors), the null-space centring motion l̇0, and the terms A, r that stages 3-4 solve with:
+
+        x_i = (l_i − l_min,i)/(l_max,i − l_min,i),   H = Σ 1/(4x(1 − x)),   |∂H/∂x_i| = |2x − 1|/(4x²(1 − x)²)
+        W⁻¹_ii = 1/(w_i·(1 + g·|∂H/∂x_i|))   while |∂H/∂x_i| grows (moving toward a limit), else 1/w_i
+        l̇0 = k_ns·(l_home − l),   r = v − J·l̇0,   A = J W⁻¹ Jᵀ
+
+    (x clipped to [1e-6, 1 − 1e-6]; without a previous gradient every factor applies; g = 0 without limit
+    avoidance). A for 3 task rows is accumulated in this pass (6 floats), else ``weighted_gram``.
+    Returns (W⁻¹ diagonal, |∂H/∂x| for the next call, l̇0, r, A).
+    """
+    gain, kn = limits.gain, limits.centring_gain
+    grads = []
+    winv = []
+    l0 = []
+    prev = previous_gradient if previous_gradient is not None else limits.zeros
+    if len(rows) != 3:
+        for li, lo, ir, w, h, pg in zip(lengths, limits.lower, limits.inv_range, limits.inv_weights,
+                                        limits.home, prev, strict=True):  # fmt: skip
+            gr = _limit_gradient((li - lo) * ir)
+            grads.append(gr)
+            winv.append(w / (1.0 + gain * gr) if gr >= pg else w)
+            l0.append(kn * (h - li))
+        r = [vi - sum(map(mul, row, l0)) for vi, row in zip(v, rows, strict=True)] if kn else list(v)
+        return winv, grads, l0, r, weighted_gram(rows, winv)
+    a = b = c = d = e = f = s0 = s1 = s2 = 0.0
+    J0, J1, J2 = rows
+    terms = zip(lengths, J0, J1, J2, limits.lower, limits.inv_range, limits.inv_weights, limits.home, prev,
+                strict=True)  # fmt: skip
+    for li, j0, j1, j2, lo, ir, w, h, pg in terms:
+        x = (li - lo) * ir  # _limit_gradient, inlined in this hot loop
+        x = 1e-6 if x < 1e-6 else (0.999999 if x > 0.999999 else x)
+        y = 1.0 - x
+        gr = (2.0 * x - 1.0) / (4.0 * x * x * y * y)
+        if gr < 0.0:
+            gr = -gr
+        grads.append(gr)
+        if gr >= pg:
+            w = w / (1.0 + gain * gr)
+        winv.append(w)
+        q = kn * (h - li)
+        l0.append(q)
+        s0 += j0 * q
+        s1 += j1 * q
+        s2 += j2 * q
+        wj0, wj1 = w * j0, w * j1
+        a += wj0 * j0
+        b += wj0 * j1
+        c += wj0 * j2
+        d += wj1 * j1
+        e += wj1 * j2
+        f += w * j2 * j2
+    return winv, grads, l0, [v[0] - s0, v[1] - s1, v[2] - s2], (a, b, c, d, e, f)
+
+
+def _limit_gradient(x: float) -> float:
+    """|∂H/∂x| = |2x − 1|/(4x²(1 − x)²) of H = 1/(4x(1 − x)) at the normalised length x (clipped)."""
+    x = 1e-6 if x < 1e-6 else (0.999999 if x > 0.999999 else x)
+    y = 1.0 - x
+    gr = (2.0 * x - 1.0) / (4.0 * x * x * y * y)
+    return -gr if gr < 0.0 else gr
+
+
+def weighted_gram(rows: Rows, winv: Sequence[float], free: Sequence[int] | None = None) -> np.ndarray:
+    """A = J_f W⁻¹ J_fᵀ (m, m) over the free tubes f (all when None): the matrix eq. 7 inverts."""
+    J = np.array(rows)
+    W = np.array(winv)
+    if free is not None:
+        J, W = J[:, free], W[free]
+    return (J * W) @ J.T
+
+
+def damping(A: Gram, threshold: float, damping_max: float) -> tuple[float, float, float, float]:
+    """Stage 3: spectrum of A = J W⁻¹ Jᵀ (λ = σ² of J·W^(−1/2)) and λ² of the damped least squares
+    (Nakamura & Hanafusa 1986, Maciejewski & Klein 1988):
+
+        λ² = (1 − (σ_min/ε)²)·λ_max²   if σ_min < ε,   else 0      (σ_min² = λ_min(A), ε = threshold)
+
+    A singular A (λ_min ≤ 1e-300) that gets no damping (λ_max = 0) gets λ² = 1e-18: a finite solve.
+    3x3 in closed form (``_eig_sym3``), otherwise LAPACK dsyev. Returns (λ², λ_max(A), λ_min(A), det A).
+    """
+    if type(A) is tuple:
+        lmax, lmin, det = _eig_sym3(*A)
+    else:
+        ev = dsyev(A, compute_v=0)[0].tolist()
+        lmax, lmin, det = ev[-1], ev[0], math.prod(ev)
+    eps2 = threshold * threshold
+    if lmin >= eps2:
+        return 0.0, lmax, lmin, det
+    lam2 = (1.0 - (lmin if lmin > 0.0 else 0.0) / eps2) * damping_max * damping_max
+    if lam2 == 0.0 and lmin <= 1e-300:
+        lam2 = 1e-18
+    return lam2, lmax, lmin, det
+
+
+def damped_solve(
+    A: Gram, lam2: float, rows: Rows, winv: Sequence[float], l0: Sequence[float], r: Sequence[float]
+) -> list[float]:
+    """Stage 4, eq. 7 with damping and the null-space term:
+
+        l̇ = l̇0 + W⁻¹Jᵀ y,   y = (J W⁻¹ Jᵀ + λ²I)⁻¹ r
+
+    (y = 0, no task motion, if A + λ²I is singular: damping_max = 0 and a rank-deficient free set)."""
+    if type(A) is tuple:
+        a, b, c, d, e, f = A
+        y0, y1, y2 = _solve_sym3(a + lam2, b, c, d + lam2, e, f + lam2, r[0], r[1], r[2])
+        J0, J1, J2 = rows
+        return [q + w * (j0 * y0 + j1 * y1 + j2 * y2)
+                for q, w, j0, j1, j2 in zip(l0, winv, J0, J1, J2, strict=True)]  # fmt: skip
+    if lam2 > 0.0:
+        A = A + lam2 * np.eye(A.shape[0])
+    _, ya, info = dposv(A, r)
+    y = ya.tolist() if info == 0 else [0.0] * len(r)
+    cols = zip(*rows, strict=True)
+    return [q + w * sum(map(mul, col, y)) for q, w, col in zip(l0, winv, cols, strict=True)]
+
+
+def rate_scaling(
+    lengths: Sequence[float], rates: Sequence[float], dt: float, max_rate: float, lo: Sequence[float],
+    hi: Sequence[float],
+) -> tuple[float, list[float], bool]:
+    """Stage 5: the whole step is scaled so that the fastest tube moves at most at the rate limit:
+
+        s = min(1, l̇_max / max_i |l̇_i|),   l_next = l + s·l̇·dt
+
+    (same direction in tube space, so the same Cartesian direction to first order). Returns
+    (s, l_next, whether l_next leaves [lo, hi] for some tube: then the active set decides)."""
+    peak = max(max(rates), -min(rates))
+    s = max_rate / peak if peak > max_rate else 1.0
+    k = s * dt
+    new = [li + r * k for li, r in zip(lengths, rates, strict=True)]
+    return s, new, any(map(gt, lo, new)) or any(map(gt, new, hi))
+
+
+def active_set(
+    rows: Rows, winv: Sequence[float], l0: Sequence[float], r: Sequence[float], lengths: Sequence[float],
+    rates: Sequence[float], dt: float, lo: Sequence[float], hi: Sequence[float], max_rate: float,
+    threshold: float, damping_max: float,
+) -> tuple[float, list[float], list[float]]:
+    """Stage 6, hard limits: fix tubes that would leave [lo, hi] on their bound, re-solve with the others.
+
+    Repeated until no free tube leaves (at most n rounds): a violator i gets l̇_i = (bound − l_i)/dt (within
+    ±l̇_max) and leaves the free set f; the free tubes solve J_f l̇_f = r − Σ_fixed J_i·(l̇_i − l̇0_i) by
+    stages 3-4 over f. Returns (s, l + s·l̇·dt, l̇) of the final rates (``rate_scaling``).
+    """
+    n = len(rates)
+    free = list(range(n))
+    rates = list(rates)
+    for _ in range(n):
+        s, new, _leaves = rate_scaling(lengths, rates, dt, max_rate, lo, hi)
+        violators = [i for i in free if not lo[i] <= new[i] <= hi[i]]
+        if not violators:
+            break
+        for i in violators:
+            bound = hi[i] if new[i] > hi[i] else lo[i]
+            rate = (bound - lengths[i]) / dt
+            rates[i] = max_rate if rate > max_rate else (-max_rate if rate < -max_rate else rate)
+            free.remove(i)
+        if not free:
+            break
+        fixed = [i for i in range(n) if i not in free]
+        rf = [ri - sum(row[i] * (rates[i] - l0[i]) for i in fixed)
+              for ri, row in zip(r, rows, strict=True)]  # fmt: skip
+        A = weighted_gram(rows, winv, free)
+        lam2 = damping(A, threshold, damping_max)[0]
+        solved = damped_solve(A, lam2, [[row[i] for i in free] for row in rows], [winv[i] for i in free],
+                              [l0[i] for i in free], rf)  # fmt: skip
+        for i, rate in zip(free, solved, strict=True):
+            rates[i] = rate
+    s, new, _leaves = rate_scaling(lengths, rates, dt, max_rate, lo, hi)
+    return s, new, rates
+
+
+def step_status(
+    scale: float, lam: float, cond: float, limited: bool, limit_names: Sequence[str], position_error_m: float,
+    unreachable_error_m: float,
+) -> tuple[IKStatusCode, str]:
+    """Stage 7: the one code of a step, the most severe condition (severity = IKStatusCode value):
+    UNREACHABLE (held by a limit with position error > ``unreachable_error_m``) > TUBE_LIMIT (held by a
+    limit, not rate limited) > RATE_LIMITED (s < 1) > NEAR_SINGULARITY (damping on) > OK; and its message."""
+    names = ", ".join(limit_names)
+    if limited and position_error_m > unreachable_error_m:
+        return IKStatusCode.UNREACHABLE, (f"unreachable: {position_error_m * 1e3:.2f} mm position error with "
+                                          f"{names or 'tubes'} on the limit")  # fmt: skip
+    if limited and scale >= 1.0:
+        return IKStatusCode.TUBE_LIMIT, f"tube limit: {names or 'clamped'}"
+    if scale < 1.0:
+        return IKStatusCode.RATE_LIMITED, f"rate limited: step scaled by {scale:.3f}"
+    if lam > 0.0:
+        return IKStatusCode.NEAR_SINGULARITY, f"near singular: damping {lam:.3g}, cond {cond:.3g}"
+    return IKStatusCode.OK, "ok"
+
+
 class ResolvedRateIK:
-    """Eq. 7 resolved-rate controller; stateful only through the Chan & Dubey gradient history."""
+    """Eq. 7 resolved-rate controller; stateful only through the Chan & Dubey gradient history.
+
+    ``step`` chains the stages above: FK + J (``kinematics.pose_jacobian``) -> ``task_velocity`` ->
+    ``limit_weights`` -> ``centring_motion`` (position task) -> ``weighted_gram`` / ``gram_spectrum`` ->
+    ``damping`` -> ``damped_solve`` / ``joint_rates`` -> ``rate_scale`` -> ``active_set`` (only when a
+    tube would leave its limits) -> clip + ``step_status``. ``ik_reference.reference_step`` states the
+    same step in numpy; the tests hold the two equal.
+    """
 
     def __init__(self, geometry: ManipulatorGeometry, config: IKConfig | None = None) -> None:
         self.geometry = geometry
-        self.config = config if config is not None else IKConfig()
-        self._cg = compiled(geometry)
+        self.config = cfg = config if config is not None else IKConfig()
         n = geometry.tube_count
         self._n = n
-        self._w = self.config.weights_for(n)
-        m = self.config.limit_margin_m
+        m = cfg.limit_margin_m
         lo, hi = geometry.tube_length_min_m, geometry.tube_length_max_m
         if any(h - low <= 2.0 * m for low, h in zip(lo, hi, strict=True)):
             raise ValueError(f"ik.limit_margin_m = {m} leaves no room inside the tube limits")
         self._lo = tuple(x + m for x in lo)
         self._hi = tuple(x - m for x in hi)
-        self._range_lo, self._range = lo, tuple(h - low for low, h in zip(lo, hi, strict=True))
-        self._home = tuple(geometry.home_lengths().tolist())
+        self._position_task = cfg.task == "position"
+        self._limits = LimitTerms(
+            lower=tuple(lo),
+            inv_range=tuple(1.0 / (h - low) for low, h in zip(lo, hi, strict=True)),
+            inv_weights=tuple(1.0 / x for x in cfg.weights_for(n)),
+            gain=cfg.limit_avoidance_gain if cfg.joint_limit_avoidance else 0.0,
+            centring_gain=cfg.nullspace_gain if self._position_task else 0.0,
+            home=tuple(geometry.home_lengths().tolist()),
+            zeros=(0.0,) * n,
+        )
         self._prev_grad: list[float] | None = None
-        self._position_task = self.config.task == "position"
-        self._kn = self.config.nullspace_gain if self._position_task else 0.0
-        self._irange = tuple(1.0 / r for r in self._range)
-        self._wbinv = tuple(1.0 / x for x in self._w)
         self._no_flags = np.zeros(n, dtype=bool)
         self._no_flags.flags.writeable = False
-        self._zeros = (0.0,) * n
         self._shape = (n,)
-        self._eye5 = np.eye(5)
-        self._fk = pose_jacobian_function(self._cg)
-        self._eps2 = self.config.singular_value_threshold**2
 
     def reset(self) -> None:
         """Forget the joint-limit gradient history (call when the controller restarts)."""
         self._prev_grad = None
-
-    # ------------------------------------------------------------------------------------------------
-    def _weights_inv(self, l: list[float]) -> list[float]:  # noqa: E741
-        """W⁻¹ diagonal: configured weights × Chan & Dubey factors."""
-        w = self._w
-        cfg = self.config
-        if not cfg.joint_limit_avoidance:
-            return [1.0 / x for x in w]
-        grads = []
-        out = []
-        prev = self._prev_grad
-        gain = cfg.limit_avoidance_gain
-        for i in range(self._n):
-            x = (l[i] - self._range_lo[i]) / self._range[i]
-            x = 1e-6 if x < 1e-6 else (1.0 - 1e-6 if x > 1.0 - 1e-6 else x)
-            y = 1.0 - x
-            gr = abs((2.0 * x - 1.0) / (4.0 * x * x * y * y))
-            grads.append(gr)
-            if prev is None or gr >= prev[i]:
-                out.append(1.0 / (w[i] * (1.0 + gain * gr)))
-            else:
-                out.append(1.0 / w[i])
-        self._prev_grad = grads
-        return out
 
     def step(self, lengths: Any, x_desired: Any, xdot_desired: Any, dt_s: float) -> IKStep:
         """One cycle: measured lengths, desired χ and χ̇ (5,) -> commanded lengths for t + dt_s.
@@ -317,8 +478,57 @@ class ResolvedRateIK:
         positivity are checked; the command is always inside [min + margin, max − margin]. With the
         'position' task the tilt entries of x_desired / xdot_desired are ignored and may be NaN.
         """
-        position_task = self._position_task
-        # fast path: 1-D float arrays of the right size, all finite (x − x == 0 fails for NaN and inf)
+        l, xd, vd = self._inputs(lengths, x_desired, xdot_desired)  # noqa: E741
+        dt = float(dt_s)
+        if not (dt > 0.0 and dt < math.inf):
+            raise ValueError(f"dt_s must be a finite number > 0, got {dt_s!r}")
+        cfg = self.config
+        pj = pose_jacobian(l, self.geometry, not self._position_task)  # χ and J, eqs. 4-6
+        rows = pj.rows
+        err, v = task_velocity(pj, xd, vd, cfg.gains)
+        winv, grads, l0, r, A = limit_weights(rows, v, l, self._limits, self._prev_grad)
+        if cfg.joint_limit_avoidance:
+            self._prev_grad = grads
+        lam2, lmax, lmin, det = damping(A, cfg.singular_value_threshold, cfg.damping_max)
+        rates = damped_solve(A, lam2, rows, winv, l0, r)
+        scale, new, clamped = rate_scaling(l, rates, dt, cfg.max_tube_rate_m_s, self._lo, self._hi)
+        if clamped:
+            scale, new, rates = active_set(rows, winv, l0, r, l, rates, dt, self._lo, self._hi,
+                                           cfg.max_tube_rate_m_s, cfg.singular_value_threshold,
+                                           cfg.damping_max)  # fmt: skip
+        cond = math.sqrt(lmax / lmin) if lmin > 0.0 else math.inf
+        manip = math.sqrt(det) if det > 0.0 else 0.0
+        return self._command(l, new, rates, scale, dt, err, cond, manip, math.sqrt(lam2), clamped)
+
+    def _command(self, l: list[float], new: list[float], rates: list[float], scale: float, dt: float,  # noqa: E741
+                 err: list[float], cond: float, manip: float, lam: float, clamped: bool) -> IKStep:
+        """The step's result: command ``new`` = l + s·l̇·dt with the rates s·l̇, flags and status. After the
+        active set (``clamped``) the command is clipped into [min + margin, max − margin]; a clipped tube's
+        rate follows its clip and its flag is set."""
+        n = self._n
+        pos_err = math.sqrt(err[2] * err[2] + err[3] * err[3] + err[4] * err[4])
+        at_lo = at_hi = self._no_flags
+        names: list[str] = []
+        if clamped:
+            lo, hi = self._lo, self._hi
+            new = [b if x >= b else (a if x <= a else x) for x, a, b in zip(new, lo, hi, strict=True)]
+            rates = [(x - li) / dt for x, li in zip(new, l, strict=True)]
+            flags_lo = [x <= a for x, a in zip(new, lo, strict=True)]
+            flags_hi = [x >= b for x, b in zip(new, hi, strict=True)]
+            names = [tube_label(i) for i in range(n) if flags_lo[i] or flags_hi[i]]
+            at_lo, at_hi = np.array(flags_lo), np.array(flags_hi)
+        elif scale < 1.0:
+            rates = [r * scale for r in rates]
+        code, message = step_status(scale, lam, cond, clamped, names, pos_err,
+                                    self.config.unreachable_error_m)  # fmt: skip
+        arr = np.array(new + rates + err)
+        return IKStep(arr[:n], arr[n : 2 * n], arr[2 * n :], pos_err, cond, manip, lam, at_lo, at_hi, scale,
+                      code, message)  # fmt: skip
+
+    def _inputs(self, lengths: Any, x_desired: Any, xdot_desired: Any) -> tuple[list[float], ...]:
+        """Lengths, x_d, ẋ_d as lists of floats; ValueError naming a bad input (NaN tilt allowed for the
+        position task). Fast path: 1-D float arrays of the right size, all finite (x − x == 0 fails for NaN
+        and inf), lengths > 0."""
         nd = np.ndarray
         if (
             type(lengths) is nd and type(x_desired) is nd and type(xdot_desired) is nd
@@ -329,189 +539,8 @@ class ResolvedRateIK:
             vd = xdot_desired.tolist()
             tl = sum(l)
             tx = sum(xd) + sum(vd)
-            if tl - tl != 0.0 or tx - tx != 0.0 or min(l) <= 0.0:
-                # NaN/inf somewhere (allowed only as NaN tilt of the position task) or a length <= 0
-                l, xd, vd = self._check_slow(lengths, x_desired, xdot_desired)  # noqa: E741
-        else:
-            l, xd, vd = self._check_slow(lengths, x_desired, xdot_desired)  # noqa: E741
-        dt = float(dt_s)
-        if not (dt > 0.0 and dt < math.inf):
-            raise ValueError(f"dt_s must be a finite number > 0, got {dt_s!r}")
-        if position_task:
-            return self._step_position(l, xd, vd, dt)
-        return self._step_pose(l, xd, vd, dt)
-
-    def _step_pose(self, l, xd, vd, dt):  # noqa: E741
-        """The paper's 5-DOF task χ: FK/J in floats, the 5×5 algebra in numpy (same maths as eq. 7)."""
-        cfg = self.config
-        chi, J = self._fk(self._cg, l, True)
-        err = [xd[0] - chi[0], xd[1] - chi[1], xd[2] - chi[2], xd[3] - chi[3], xd[4] - chi[4]]
-        K = cfg.gains
-        v = [vd[0] + K[0] * err[0], vd[1] + K[1] * err[1], vd[2] + K[2] * err[2], vd[3] + K[3] * err[3],
-             vd[4] + K[4] * err[4]]  # fmt: skip
-        winv = self._weights_inv(l)
-        Jn = np.array(J)
-        WJt = (Jn * winv).T  # W⁻¹Jᵀ (n, 5)
-        A = Jn @ WJt
-        ev = np.linalg.eigvalsh(A)
-        lmax_e, lmin_e = float(ev[-1]), float(ev[0])
-        det = float(ev[0] * ev[1] * ev[2] * ev[3] * ev[4])
-        lam2 = 0.0
-        if lmin_e < self._eps2:
-            lam2 = _damping(lmin_e, cfg.singular_value_threshold, cfg.damping_max)
-        if lam2 > 0.0:
-            A = A + lam2 * self._eye5
-        rates = (WJt @ np.linalg.solve(A, v)).tolist()
-        peak = max(max(rates), -min(rates))
-        rmax = cfg.max_tube_rate_m_s
-        scale = rmax / peak if peak > rmax else 1.0
-        clamped = any(not lo_i <= li + r * scale * dt <= hi_i
-                      for li, r, lo_i, hi_i in zip(l, rates, self._lo, self._hi))  # noqa: B905  # fmt: skip
-        if clamped:
-            rates, scale = self._active_set(J, winv, self._zeros, v, l, rates, dt)
-        cond = math.sqrt(lmax_e / lmin_e) if lmin_e > 0.0 else math.inf
-        manip = math.sqrt(det) if det > 0.0 else 0.0
-        pos_err = math.sqrt(err[2] * err[2] + err[3] * err[3] + err[4] * err[4])
-        return self._finish(l, rates, scale, dt, err, pos_err, cond, manip, lam2, clamped)
-
-    def _step_position(self, l, xd, vd, dt):  # noqa: E741
-        """The default task (x, y, z) in tight loops of Python floats (same maths as the general path)."""
-        n = self._n
-        cfg = self.config
-        chi, J = self._fk(self._cg, l, False)
-        e0 = xd[0] - chi[0]
-        e1 = xd[1] - chi[1]
-        if e0 != e0:
-            e0 = 0.0
-        if e1 != e1:
-            e1 = 0.0
-        ex, ey, ez = xd[2] - chi[2], xd[3] - chi[3], xd[4] - chi[4]
-        K = cfg.gains
-        v0, v1, v2 = vd[2] + K[2] * ex, vd[3] + K[3] * ey, vd[4] + K[4] * ez
-        J0, J1, J2 = J[2], J[3], J[4]
-        # one fused loop: W⁻¹ (configured weights × Chan & Dubey factors), centring motion l̇0,
-        # J·l̇0 and A = J W⁻¹ Jᵀ
-        cd = cfg.joint_limit_avoidance
-        gain = cfg.limit_avoidance_gain
-        prev = self._prev_grad if self._prev_grad is not None else self._zeros
-        kn = self._kn
-        grads = []
-        winv = []
-        l0 = []
-        a = b = c = d = e = f = s0 = s1 = s2 = 0.0
-        for li, j0, j1, j2, lo_i, ir, w, h, pg in zip(  # noqa: B905
-            l, J0, J1, J2, self._range_lo, self._irange, self._wbinv, self._home, prev
-        ):
-            if cd:
-                x = (li - lo_i) * ir
-                x = 1e-6 if x < 1e-6 else (0.999999 if x > 0.999999 else x)
-                y = 1.0 - x
-                gr = (2.0 * x - 1.0) / (4.0 * x * x * y * y)
-                if gr < 0.0:
-                    gr = -gr
-                grads.append(gr)
-                if gr >= pg:  # the factor applies only while |∂H/∂l| grows (toward a limit)
-                    w = w / (1.0 + gain * gr)
-            winv.append(w)
-            q = kn * (h - li)
-            l0.append(q)
-            s0 += j0 * q
-            s1 += j1 * q
-            s2 += j2 * q
-            wj0 = w * j0
-            wj1 = w * j1
-            a += wj0 * j0
-            b += wj0 * j1
-            c += wj0 * j2
-            d += wj1 * j1
-            e += wj1 * j2
-            f += w * j2 * j2
-        if cd:
-            self._prev_grad = grads
-        v0 -= s0
-        v1 -= s1
-        v2 -= s2
-        lmax_e, lmin_e, det = _eig_sym3(a, b, c, d, e, f)
-        if lmin_e >= self._eps2:
-            lam2 = 0.0
-        else:
-            lam2 = _damping(lmin_e, cfg.singular_value_threshold, cfg.damping_max)
-        y0, y1, y2 = _solve_sym3(a + lam2, b, c, d + lam2, e, f + lam2, v0, v1, v2)
-        # rates, peak rate, next lengths and the limit check in one pass (assuming no rate scaling)
-        rates = []
-        new = []
-        peak = 0.0
-        clamped = False
-        for q, wi, j0, j1, j2, li, lo_i, hi_i in zip(l0, winv, J0, J1, J2, l, self._lo, self._hi):  # noqa: B905
-            r = q + wi * (j0 * y0 + j1 * y1 + j2 * y2)
-            rates.append(r)
-            if r > peak:
-                peak = r
-            elif -r > peak:
-                peak = -r
-            x = li + r * dt
-            new.append(x)
-            if x > hi_i or x < lo_i:
-                clamped = True
-        rmax = cfg.max_tube_rate_m_s
-        scale = 1.0
-        scaled = rates
-        if peak > rmax:  # scale the whole step, then re-check the limits
-            scale = rmax / peak
-            scaled = [r * scale for r in rates]
-            new = [li + r * dt for li, r in zip(l, scaled)]  # noqa: B905
-            clamped = any(x > hi_i or x < lo_i for x, lo_i, hi_i in zip(new, self._lo, self._hi))  # noqa: B905
-        pos_err = math.sqrt(ex * ex + ey * ey + ez * ez)
-        cond = math.sqrt(lmax_e / lmin_e) if lmin_e > 0.0 else math.inf
-        manip = math.sqrt(det) if det > 0.0 else 0.0
-        err = [e0, e1, ex, ey, ez]
-        if clamped:  # the active set starts again from the unscaled rates
-            rates, scale = self._active_set([J0, J1, J2], winv, l0, [v0, v1, v2], l, rates, dt)
-            return self._finish(l, rates, scale, dt, err, pos_err, cond, manip, lam2, True)
-        arr = np.array(new + scaled + err)
-        lam = math.sqrt(lam2)
-        code, message = _status(scale, lam, cond)
-        flags = self._no_flags
-        return IKStep(arr[:n], arr[n : 2 * n], arr[2 * n :], pos_err, cond, manip, lam, flags, flags,
-                      scale, code, message)  # fmt: skip
-
-    def _finish(self, l, rates, scale, dt, err, pos_err, cond, manip, lam2, clamped):  # noqa: E741
-        """Scale, clip to the limits, pick the status code (most severe condition = highest value)."""
-        n = self._n
-        cfg = self.config
-        lo, hi = self._lo, self._hi
-        lam = math.sqrt(lam2)
-        new = []
-        at_lo = [False] * n
-        at_hi = [False] * n
-        for i in range(n):
-            x = l[i] + rates[i] * scale * dt
-            if x >= hi[i]:
-                x = hi[i]
-                at_hi[i] = True
-            elif x <= lo[i]:
-                x = lo[i]
-                at_lo[i] = True
-            new.append(x)
-        rates = [(x - li) / dt for x, li in zip(new, l, strict=True)]
-        # one code: the most severe condition, severity = IKStatusCode value
-        names = [tube_label(i) for i in range(n) if at_lo[i] or at_hi[i]]
-        limited = clamped or bool(names)
-        if limited and pos_err > cfg.unreachable_error_m:
-            code = IKStatusCode.UNREACHABLE
-            message = (f"unreachable: {pos_err * 1e3:.2f} mm position error with "
-                       f"{', '.join(names) or 'tubes'} on the limit")  # fmt: skip
-        elif limited and scale >= 1.0:
-            code, message = IKStatusCode.TUBE_LIMIT, f"tube limit: {', '.join(names) or 'clamped'}"
-        else:
-            code, message = _status(scale, lam, cond)
-        arr = np.array(new + rates + err)
-        flags = np.array(at_lo + at_hi)
-        return IKStep(arr[:n], arr[n : 2 * n], arr[2 * n :], pos_err, cond, manip, lam, flags[:n], flags[n:],
-                      scale, code, message)  # fmt: skip
-
-    def _check_slow(self, lengths: Any, x_desired: Any, xdot_desired: Any):
-        """Full input check with messages naming the input (NaN tilt allowed for the position task)."""
+            if tl - tl == 0.0 and tx - tx == 0.0 and min(l) > 0.0:
+                return l, xd, vd
         n = self._n
         nan_ok = (0, 1) if self._position_task else ()
         l = _as_list(lengths, n, "lengths")  # noqa: E741
@@ -520,67 +549,6 @@ class ResolvedRateIK:
                 raise ValueError(f"lengths: {tube_label(i)} must be > 0 m, got {v}")
         xd = _as_list(x_desired, 5, "x_desired", nan_ok)
         return l, xd, _as_list(xdot_desired, 5, "xdot_desired", nan_ok)
-
-    def _active_set(self, Jr, winv, l0, v, l, rates, dt):  # noqa: E741
-        """Fix tubes that would leave the limits on their bound and re-solve the task with the others."""
-        n = self._n
-        lo, hi = self._lo, self._hi
-        rmax = self.config.max_tube_rate_m_s
-        free = list(range(n))
-        rates = list(rates)
-        scale = 1.0
-        for _ in range(n):
-            peak = max(abs(x) for x in rates)
-            scale = rmax / peak if peak > rmax else 1.0
-            violators = [i for i in free if not lo[i] <= l[i] + scale * rates[i] * dt <= hi[i]]
-            if not violators:
-                break
-            for i in violators:
-                bound = hi[i] if l[i] + scale * rates[i] * dt > hi[i] else lo[i]
-                rate = (bound - l[i]) / dt
-                rates[i] = rmax if rate > rmax else (-rmax if rate < -rmax else rate)
-                free.remove(i)
-            if not free:
-                break
-            # v already has J·l0 removed; remove the fixed tubes' (rate − l0) contribution too
-            r = list(v)
-            for row, Jrow in enumerate(Jr):
-                r[row] -= sum(Jrow[i] * (rates[i] - l0[i]) for i in range(n) if i not in free)
-            y = self._solve(Jr, winv, free, r)
-            for i in free:
-                rates[i] = l0[i] + winv[i] * sum(Jrow[i] * yr for Jrow, yr in zip(Jr, y, strict=True))
-        peak = max(abs(x) for x in rates)
-        scale = rmax / peak if peak > rmax else 1.0
-        return rates, scale
-
-    # ------------------------------------------------------------------------------------------------
-    def _solve(self, Jr: list[list[float]], winv: list[float], free: list[int], r: list[float]):
-        """y = (J_f W⁻¹ J_fᵀ + λ²I)⁻¹ r over the free tubes, λ² from its smallest eigenvalue."""
-        cfg = self.config
-        if len(Jr) == 3:
-            J0, J1, J2 = Jr
-            a = b = c = d = e = f = 0.0
-            for i in free:
-                w = winv[i]
-                x0, x1, x2 = J0[i], J1[i], J2[i]
-                wx0, wx1 = w * x0, w * x1
-                a += wx0 * x0
-                b += wx0 * x1
-                c += wx0 * x2
-                d += wx1 * x1
-                e += wx1 * x2
-                f += w * x2 * x2
-            lmin = _eig_sym3(a, b, c, d, e, f)[1]
-            lam2 = _damping(lmin, cfg.singular_value_threshold, cfg.damping_max)
-            return _solve_sym3(a + lam2, b, c, d + lam2, e, f + lam2, r[0], r[1], r[2])
-        Jf = np.array(Jr)
-        Wf = np.array(winv)
-        if len(free) != self._n:
-            Jf, Wf = Jf[:, free], Wf[free]
-        A = (Jf * Wf) @ Jf.T
-        lmin = float(np.linalg.eigvalsh(A)[0])
-        lam2 = _damping(lmin, cfg.singular_value_threshold, cfg.damping_max)
-        return _cholesky_solve(A.tolist(), lam2, r)
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -599,14 +567,18 @@ class PointIKResult:
     message: str
 
 
-def _lm_position(cg, target, l, lo, hi, tol, max_iter):  # noqa: E741
+def _lm_position(
+    geometry: ManipulatorGeometry, target: Sequence[float], l: Sequence[float], lo: Sequence[float],  # noqa: E741
+    hi: Sequence[float], tol: float, max_iter: int,
+) -> tuple[list[float], tuple[float, float, float], float, int]:
     """Projected Levenberg-Marquardt on the tip position in the box [lo, hi], starting from l clipped into it.
 
     Returns (l, p, err, iters)."""
     l = [min(max(x, a), b) for x, a, b in zip(l, lo, hi, strict=True)]  # noqa: E741
     n = len(l)
-    fk = pose_jacobian_function(cg)
-    chi, J = fk(cg, l, False)
+    ones = [1.0] * n
+    pj = pose_jacobian(l, geometry, False)
+    chi = pj.chi
     e = [target[0] - chi[2], target[1] - chi[3], target[2] - chi[4]]
     err2 = e[0] * e[0] + e[1] * e[1] + e[2] * e[2]
     mu = 1e-6
@@ -614,7 +586,7 @@ def _lm_position(cg, target, l, lo, hi, tol, max_iter):  # noqa: E741
     for it in range(1, max_iter + 1):  # noqa: B007
         if err2 < tol * tol:
             break
-        J0, J1, J2 = J[2], J[3], J[4]
+        J0, J1, J2 = pj.rows
         free = []
         for i in range(n):
             g = J0[i] * e[0] + J1[i] * e[1] + J2[i] * e[2]
@@ -623,15 +595,7 @@ def _lm_position(cg, target, l, lo, hi, tol, max_iter):  # noqa: E741
             free.append(i)
         if not free:
             break
-        a = b = c = d = ee = f = 0.0
-        for i in free:
-            x0, x1, x2 = J0[i], J1[i], J2[i]
-            a += x0 * x0
-            b += x0 * x1
-            c += x0 * x2
-            d += x1 * x1
-            ee += x1 * x2
-            f += x2 * x2
+        (a, b, c), (_, d, ee), (_, _, f) = weighted_gram(pj.rows, ones, free).tolist()  # J_f J_fᵀ
         accepted = False
         while mu < 1e3:
             y = _solve_sym3(a + mu, b, c, d + mu, ee, f + mu, e[0], e[1], e[2])
@@ -639,11 +603,12 @@ def _lm_position(cg, target, l, lo, hi, tol, max_iter):  # noqa: E741
             for i in free:
                 x = l[i] + J0[i] * y[0] + J1[i] * y[1] + J2[i] * y[2]
                 trial[i] = hi[i] if x > hi[i] else (lo[i] if x < lo[i] else x)
-            chi_t, J_t = fk(cg, trial, False)
+            pj_t = pose_jacobian(trial, geometry, False)
+            chi_t = pj_t.chi
             e_t = [target[0] - chi_t[2], target[1] - chi_t[3], target[2] - chi_t[4]]
             err2_t = e_t[0] * e_t[0] + e_t[1] * e_t[1] + e_t[2] * e_t[2]
             if err2_t < err2:
-                l, chi, J, e, err2 = trial, chi_t, J_t, e_t, err2_t  # noqa: E741
+                l, pj, chi, e, err2 = trial, pj_t, chi_t, e_t, err2_t  # noqa: E741
                 mu = max(mu * 0.2, 1e-12)
                 accepted = True
                 break
@@ -693,18 +658,17 @@ def solve_point_ik(
     hi = [x - m for x in geometry.tube_length_max_m]
     if any(h <= low for low, h in zip(lo, hi, strict=True)):
         raise ValueError(f"margin_m = {margin_m} leaves no room inside the tube limits")
-    cg = compiled(geometry)
     if initial_lengths is None:
         start = geometry.home_lengths().tolist()
     else:
         start = validate_lengths(
             initial_lengths, geometry, name="initial_lengths", check_limits=False
         ).tolist()
-    best = _lm_position(cg, target, start, lo, hi, tol, max_iterations)
+    best = _lm_position(geometry, target, start, lo, hi, tol, max_iterations)
     total = best[3]
     if best[2] > tol and restarts:
         for seed in [geometry.home_lengths().tolist(), *_seeds(target, geometry)]:
-            res = _lm_position(cg, target, seed, lo, hi, tol, max_iterations)
+            res = _lm_position(geometry, target, seed, lo, hi, tol, max_iterations)
             total += res[3]
             if res[2] < best[2]:
                 best = res

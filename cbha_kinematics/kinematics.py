@@ -32,6 +32,8 @@ The per-configuration functions use plain Python floats (numpy call overhead dom
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -123,7 +125,7 @@ def _eq1(l1, l2, l3, c1, c2):
 def arc_parameters(lengths: Any, geometry: ManipulatorGeometry, *, check_limits: bool = False) -> np.ndarray:
     """Eq. 1, singularity-free: (segment_count, 3) rows [θx, θy, s] = [κs·cosβ, κs·sinβ, s] (rad, rad, m)."""
     lv = validate_lengths(lengths, geometry, check_limits=check_limits).tolist()
-    cg = compiled(geometry)
+    cg = _compiled(geometry)
     return np.array([_eq1(*lv[3 * k : 3 * k + 3], cg.c1[k], cg.c2[k]) for k in range(cg.n)])
 
 
@@ -174,18 +176,50 @@ def segment_transform(theta_x: float, theta_y: float, s: float, *, torsion_free:
 
 
 def _bend(u, v, s, t, A, B):
-    """Torsion-free R (row-major 9-tuple) and p of eq. 2 (module docstring) from A, B: floats or arrays."""
-    Bu, Bv, Au, Av = B * u, B * v, A * u, A * v
-    R = (1.0 - Bu * u, -Bu * v, Au, -Bu * v, 1.0 - Bv * v, Av, -Au, -Av, 1.0 - B * t)
-    return R, (s * Bu, s * Bv, s * A)
+    """Torsion-free R and p of eq. 2 (module docstring) from A, B (t = θ²); floats or arrays.
+
+    R = [[r00, r01, r02], [r01, r11, r12], [−r02, −r12, r22]] is returned as the 6-tuple
+    (r00, r01, r02, r11, r12, r22) (``_full`` expands it); its third column (r02, r12, r22) is the z axis.
+    """
+    Bu, Bv = B * u, B * v
+    return (1.0 - Bu * u, -Bu * v, A * u, 1.0 - Bv * v, A * v, 1.0 - B * t), (s * Bu, s * Bv, s * A)
+
+
+def _full(m: tuple[Any, ...]) -> tuple[Any, ...]:
+    """Row-major 9-tuple of a 3x3 matrix given in ``_bend``'s 6-tuple form."""
+    m0, m1, m2, m3, m4, m5 = m
+    return (m0, m1, m2, m1, m3, m4, -m2, -m4, m5)
+
+
+def _segment_terms(l1: float, l2: float, l3: float, c1: float, c2: float) -> tuple[float, ...]:
+    """Eqs. 1-2 of one segment (tube lengths l1..l3, c1 = 1/(3r), c2 = 1/(√3·r)) and the derivatives of
+    eq. 2 in q = (θx, θy, s) = (u, v, s).
+
+    Returns one flat tuple of 30 floats: R, ∂R/∂θx, ∂R/∂θy (6 each, ``_bend``'s form), p, ∂p/∂θx, ∂p/∂θy,
+    ∂p/∂s (3 each). By the chain rule with ∂A/∂θx = 2θx·A'(t), ∂B/∂θx = 2θx·B'(t) (t = θ², ``sinc_terms``).
+    """
+    u, v, s = (l2 + l3 - 2.0 * l1) * c1, (l3 - l2) * c2, (l1 + l2 + l3) * (1.0 / 3.0)  # _eq1
+    t = u * u + v * v
+    A, B, dA, dB = sinc_terms(t)
+    (r00, r01, r02, r11, r12, r22), (px, py, pz) = _bend(u, v, s, t, A, B)
+    e, f = 2.0 * dB, 2.0 * dA
+    uu, vv, uv = u * u, v * v, u * v
+    w = dB * t + B
+    return (r00, r01, r02, r11, r12, r22,  # R, then ∂R/∂θx, ∂R/∂θy
+            -2.0 * u * (dB * uu + B), -v * (e * uu + B), f * uu + A, -e * u * vv, f * uv, -2.0 * u * w,
+            -e * v * uu, -u * (e * vv + B), f * uv, -2.0 * v * (dB * vv + B), f * vv + A, -2.0 * v * w,
+            px, py, pz, s * (e * uu + B), s * e * uv, s * f * u, s * e * uv, s * (e * vv + B), s * f * v,
+            B * u, B * v, A)  # fmt: skip
 
 
 def _segment_rp(
     u: float, v: float, s: float, torsion_free: bool
 ) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """Eq. 2 as a row-major 9-tuple R and p (the printed twist Rz(β) appended unless ``torsion_free``)."""
     t = u * u + v * v
     A, B, _, _ = sinc_terms(t)
-    R, p = _bend(u, v, s, t, A, B)
+    R6, p = _bend(u, v, s, t, A, B)
+    R = _full(R6)
     if not torsion_free:
         R = _post_rz(R, *_cos_sin_beta(u, v, t))
     return R, p
@@ -198,7 +232,7 @@ def _cos_sin_beta(u: float, v: float, t: float) -> tuple[float, float]:
     return u / th, v / th
 
 
-def _post_rz(R: tuple[float, ...], c: float, s: float) -> tuple[float, ...]:
+def _post_rz(R: tuple[Any, ...], c: Any, s: Any) -> tuple[Any, ...]:
     """R·Rz(β) for a row-major 3x3 tuple."""
     return (
         R[0] * c + R[1] * s, -R[0] * s + R[1] * c, R[2],
@@ -210,7 +244,12 @@ def _post_rz(R: tuple[float, ...], c: float, s: float) -> tuple[float, ...]:
 # ----------------------------------------------------------------------------------------------------
 # eqs. 2-6: the chain, pure-Python floats
 # ----------------------------------------------------------------------------------------------------
-def _mv(R: tuple[float, ...] | list[float], x: float, y: float, z: float) -> tuple[float, float, float]:
+Vec3 = tuple[float, float, float]
+Rows = list[list[float]]
+
+
+def _mv(R: Sequence[Any], x: Any, y: Any, z: Any) -> tuple[Any, Any, Any]:
+    """R·(x, y, z) for a row-major 3x3 R (floats or arrays)."""
     return (R[0] * x + R[1] * y + R[2] * z, R[3] * x + R[4] * y + R[5] * z, R[6] * x + R[7] * y + R[8] * z)
 
 
@@ -228,10 +267,27 @@ def _mm(P: tuple[float, ...], R: tuple[float, ...]) -> tuple[float, ...]:
 _EYE = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
 
 
+@dataclass(slots=True)
+class PoseJacobian:
+    """χ (eq. 4) and rows of J = dχ/dl (eqs. 5-6) at one configuration, in Python floats (the IK's input).
+
+    ``rows[i]`` = dχ[first_row + i]/dl (one float per tube), ``first_row = 5 − len(rows)``: all five rows
+    (``with_tilt=True``, the 'pose' task) or only the position rows d(x, y, z)/dl (``with_tilt=False``).
+    """
+
+    chi: tuple[float, float, float, float, float]  # [θx, θy, x, y, z] (rad, rad, m, m, m)
+    rows: Rows
+
+    @property
+    def first_row(self) -> int:
+        """Index in χ of the coordinate of ``rows[0]`` (0: full Jacobian, 2: position rows)."""
+        return 5 - len(self.rows)
+
+
 class _Compiled:
     """Per-geometry constants for the float fast path (cached on the geometry object)."""
 
-    __slots__ = ("c1", "c2", "mount", "n", "offset", "torsion_free")
+    __slots__ = ("c1", "c2", "mount", "n", "offset", "pose_jacobian", "torsion_free")
 
     def __init__(self, g: ManipulatorGeometry) -> None:
         self.n = g.segment_count
@@ -240,10 +296,11 @@ class _Compiled:
         self.torsion_free = g.torsion_free
         self.mount = tuple(g.mount_rotation.ravel().tolist()) if g.has_mount else None
         self.offset = g.mount_offset_m
+        self.pose_jacobian = _two_segment_fast if self.n == 2 and self.torsion_free else _pose_jacobian_chain
 
 
-def compiled(geometry: ManipulatorGeometry) -> _Compiled:
-    """Cached per-geometry constants (internal; used by ik.py)."""
+def _compiled(geometry: ManipulatorGeometry) -> _Compiled:
+    """Cached per-geometry constants."""
     c = geometry.__dict__.get("_compiled")
     if c is None:
         c = _Compiled(geometry)
@@ -251,24 +308,48 @@ def compiled(geometry: ManipulatorGeometry) -> _Compiled:
     return c
 
 
-def _segment_with_derivs(u: float, v: float, s: float, torsion_free: bool):
-    """R, p and dR/du, dR/dv, dp/du, dp/dv, dp/ds of one segment (eq. 2 differentiated)."""
+def _rotate_to_world(cg: _Compiled, d: Sequence[Any]) -> tuple[Any, ...]:
+    """M·d: a base-frame direction (or derivative) vector in the world frame, M = Ry(mount_pitch_rad) of
+    eq. 3's H_1b^w (floats or arrays). The one place the mount rotation is applied."""
+    M = cg.mount
+    return tuple(d) if M is None else _mv(M, *d)
+
+
+def _to_world(cg: _Compiled, p: Sequence[Any], a: Sequence[Any]) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
+    """Tip position p and z axis a, base frame -> world frame: (M·p + o, M·a), o = mount_offset_m."""
+    o = cg.offset
+    px, py, pz = _rotate_to_world(cg, p)
+    return (px + o[0], py + o[1], pz + o[2]), _rotate_to_world(cg, a)
+
+
+def _rows_to_world(cg: _Compiled, rows: Rows) -> Rows:
+    """The three Jacobian rows dX/dl of a base-frame vector X, rotated into the world frame (M·dX/dl)."""
+    if cg.mount is None:
+        return rows
+    cols = [_rotate_to_world(cg, c) for c in zip(*rows, strict=True)]
+    return [list(r) for r in zip(*cols, strict=True)]
+
+
+def _tilt_jacobian(ax: float, ay: float, az: float) -> tuple[float, float, Vec3, Vec3]:
+    """Tilt (θx, θy) = g·(ax, ay) of the world z axis a and the rows T0, T1 of d(θx, θy)/da (chain rule):
+
+    d tilt_i / d a_j = g δij + a_i a_j h (j = x, y);  d tilt_i / d az = −a_i·m   (``_tilt_terms``).
+    """
+    g, h, m = _tilt_terms(ax, ay, az)
+    hx, hy = h * ax, h * ay
+    return g * ax, g * ay, (g + hx * ax, hx * ay, -ax * m), (hy * ax, g + hy * ay, -ay * m)
+
+
+def _segment_with_derivs(
+    lengths: Sequence[float], c1: float, c2: float, torsion_free: bool
+) -> tuple[tuple[float, ...], ...]:
+    """R, p and dR/du, dR/dv, dp/du, dp/dv, dp/ds of one segment, R as row-major 9-tuples (general chain)."""
+    l1, l2, l3 = lengths
+    u, v, _ = _eq1(l1, l2, l3, c1, c2)
     t = u * u + v * v
-    A, B, dA, dB = sinc_terms(t)
-    uu, vv, uv = u * u, v * v, u * v
-    R, p = _bend(u, v, s, t, A, B)
-    # d/du and d/dv with dA/du = 2u·A', dB/du = 2u·B'
-    e = 2.0 * dB
-    f = 2.0 * dA
-    r12u = -v * (e * uu + B)
-    r12v = -u * (e * vv + B)
-    Ru = (-2.0 * u * (dB * uu + B), r12u, f * uu + A, r12u, -e * u * vv, f * uv, -(f * uu + A), -f * uv,
-          -2.0 * u * (dB * t + B))  # fmt: skip
-    Rv = (-e * v * uu, r12v, f * uv, r12v, -2.0 * v * (dB * vv + B), f * vv + A, -f * uv, -(f * vv + A),
-          -2.0 * v * (dB * t + B))  # fmt: skip
-    pu = (s * (e * uu + B), s * e * uv, s * f * u)
-    pv = (s * e * uv, s * (e * vv + B), s * f * v)
-    ps = (B * u, B * v, A)
+    terms = _segment_terms(l1, l2, l3, c1, c2)
+    R, Ru, Rv = _full(terms[0:6]), _full(terms[6:12]), _full(terms[12:18])
+    p, pu, pv, ps = terms[18:21], terms[21:24], terms[24:27], terms[27:30]
     if not torsion_free:
         c, sn = _cos_sin_beta(u, v, t)
         Rt = _post_rz(R, c, sn)
@@ -284,210 +365,157 @@ def _segment_with_derivs(u: float, v: float, s: float, torsion_free: bool):
     return R, p, Ru, Rv, pu, pv, ps
 
 
-def _chain(cg: _Compiled, l: list[float] | tuple[float, ...], jacobian: bool):  # noqa: E741
-    """Tip position p, z axis a (world frame) and, with ``jacobian``, dp/dl, da/dl as 3 rows of lists."""
+def _chain(
+    cg: _Compiled, l: Sequence[float], jacobian: bool  # noqa: E741
+) -> tuple[tuple[float, ...], tuple[float, ...], Rows, Rows]:
+    """Eq. 3 for any segment count: tip position p and z axis a (world frame) and, with ``jacobian``, the
+    rows dp/dl, da/dl (world frame) by the recursion P_k = p_k + R_k·P_{k+1}, A_k = R_k·A_{k+1}."""
     n = cg.n
-    segs = []
+    segs: list[tuple[tuple[float, ...], ...]] = []
     for k in range(n):
-        u, v, s = _eq1(l[3 * k], l[3 * k + 1], l[3 * k + 2], cg.c1[k], cg.c2[k])
         if jacobian:
-            segs.append(_segment_with_derivs(u, v, s, cg.torsion_free))
+            segs.append(_segment_with_derivs(l[3 * k : 3 * k + 3], cg.c1[k], cg.c2[k], cg.torsion_free))
         else:
+            u, v, s = _eq1(l[3 * k], l[3 * k + 1], l[3 * k + 2], cg.c1[k], cg.c2[k])
             segs.append(_segment_rp(u, v, s, cg.torsion_free))
     # backward: P_k = p_k + R_k P_{k+1}, A_k = R_k A_{k+1}
     Px = Py = Pz = 0.0
     Ax, Ay, Az = 0.0, 0.0, 1.0
-    after = [None] * n
+    after: list[tuple[float, ...]] = [()] * n
     for k in range(n - 1, -1, -1):
         R, p = segs[k][0], segs[k][1]
         after[k] = (Px, Py, Pz, Ax, Ay, Az)
         Px, Py, Pz = (p[0] + R[0] * Px + R[1] * Py + R[2] * Pz, p[1] + R[3] * Px + R[4] * Py + R[5] * Pz,
                       p[2] + R[6] * Px + R[7] * Py + R[8] * Pz)  # fmt: skip
         Ax, Ay, Az = _mv(R, Ax, Ay, Az)
-    M = cg.mount
-    if M is not None:
-        Px, Py, Pz = _mv(M, Px, Py, Pz)
-        o = cg.offset
-        Px, Py, Pz = Px + o[0], Py + o[1], Pz + o[2]
-        Ax, Ay, Az = _mv(M, Ax, Ay, Az)
+    tip, axis = _to_world(cg, (Px, Py, Pz), (Ax, Ay, Az))
     if not jacobian:
-        return (Px, Py, Pz), (Ax, Ay, Az), None, None
-    Jp: list[list[float]] = [[], [], []]
-    Ja: list[list[float]] = [[], [], []]
-    Q = M if M is not None else _EYE
+        return tip, axis, [], []
+    Jp: Rows = [[], [], []]
+    Ja: Rows = [[], [], []]
+    Q = _EYE
+    third = 1.0 / 3.0
     for k in range(n):
         R, _, Ru, Rv, pu, pv, ps = segs[k]
         bx, by, bz, cx, cy, cz = after[k]
-        # local derivative vectors (segment-k base frame)
-        lpu = (pu[0] + Ru[0] * bx + Ru[1] * by + Ru[2] * bz, pu[1] + Ru[3] * bx + Ru[4] * by + Ru[5] * bz,
-               pu[2] + Ru[6] * bx + Ru[7] * by + Ru[8] * bz)  # fmt: skip
-        lpv = (pv[0] + Rv[0] * bx + Rv[1] * by + Rv[2] * bz, pv[1] + Rv[3] * bx + Rv[4] * by + Rv[5] * bz,
-               pv[2] + Rv[6] * bx + Rv[7] * by + Rv[8] * bz)  # fmt: skip
-        lau = _mv(Ru, cx, cy, cz)
-        lav = _mv(Rv, cx, cy, cz)
-        gpu, gpv, gps = _mv(Q, *lpu), _mv(Q, *lpv), _mv(Q, *ps)
-        gau, gav = _mv(Q, *lau), _mv(Q, *lav)
+        # derivative vectors in segment k's base frame, then rotated into the arm's base frame by Q
+        gpu = _mv(Q, *_add(pu, _mv(Ru, bx, by, bz)))
+        gpv = _mv(Q, *_add(pv, _mv(Rv, bx, by, bz)))
+        gps = _mv(Q, *ps)
+        gau, gav = _mv(Q, *_mv(Ru, cx, cy, cz)), _mv(Q, *_mv(Rv, cx, cy, cz))
         c1, c2 = cg.c1[k], cg.c2[k]
-        third = 1.0 / 3.0
-        for i in range(3):
+        for i in range(3):  # dq/dl of eq. 1: ∂θx/∂l = c1·(−2, 1, 1), ∂θy/∂l = c2·(0, −1, 1), ∂s/∂l = 1/3
             du, dv, ds = gpu[i] * c1, gpv[i] * c2, gps[i] * third
             Jp[i] += (ds - 2.0 * du, du - dv + ds, du + dv + ds)
             du, dv = gau[i] * c1, gav[i] * c2
             Ja[i] += (-2.0 * du, du - dv, du + dv)
         if k + 1 < n:
             Q = _mm(Q, R)
-    return (Px, Py, Pz), (Ax, Ay, Az), Jp, Ja
+    return tip, axis, _rows_to_world(cg, Jp), _rows_to_world(cg, Ja)
 
 
-def _pose_jacobian_floats(cg: _Compiled, l, want_tilt_jac: bool = True):  # noqa: E741
-    """χ (5 floats) and J (5 rows of n floats; tilt rows None if not wanted): the IK's hot path."""
-    (px, py, pz), (ax, ay, az), Jp, Ja = _chain(cg, l, True)
-    g, h, m = _tilt_terms(ax, ay, az)
-    chi = (g * ax, g * ay, px, py, pz)
-    if not want_tilt_jac:
-        return chi, [None, None, Jp[0], Jp[1], Jp[2]]
-    # d tilt_i / d a_j = g δij + a_i a_j h (j = x, y);  d tilt_i / d az = −a_i·m
-    hx, hy = h * ax, h * ay
-    Tx = (g + hx * ax, hx * ay, -ax * m)
-    Ty = (hy * ax, g + hy * ay, -ay * m)
-    J0 = [Tx[0] * a + Tx[1] * b + Tx[2] * c for a, b, c in zip(Ja[0], Ja[1], Ja[2], strict=True)]
-    J1 = [Ty[0] * a + Ty[1] * b + Ty[2] * c for a, b, c in zip(Ja[0], Ja[1], Ja[2], strict=True)]
-    return chi, [J0, J1, Jp[0], Jp[1], Jp[2]]
+def _add(a: Sequence[float], b: Sequence[float]) -> Vec3:
+    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
 
 
-def _two_segment_fast(cg: _Compiled, l, want_tilt_jac: bool):  # noqa: E741
-    """Hand-unrolled χ and J for two torsion-free segments, any mount (the IK's default path).
+def _pose_jacobian_chain(cg: _Compiled, l: Sequence[float], with_tilt: bool) -> PoseJacobian:  # noqa: E741
+    """χ and J from the general chain (any segment count, either torsion model)."""
+    p, a, Jp, Ja = _chain(cg, l, True)
+    if not with_tilt:
+        g = _tilt_gain(*a)
+        return PoseJacobian((g * a[0], g * a[1], p[0], p[1], p[2]), Jp)
+    tx, ty, T0, T1 = _tilt_jacobian(*a)
+    X, Y, Z = Ja
+    J0 = [T0[0] * x + T0[1] * y + T0[2] * z for x, y, z in zip(X, Y, Z, strict=True)]
+    J1 = [T1[0] * x + T1[1] * y + T1[2] * z for x, y, z in zip(X, Y, Z, strict=True)]
+    return PoseJacobian((tx, ty, p[0], p[1], p[2]), [J0, J1, *Jp])
 
-    Same formulas as ``_chain`` (tested equal); about twice as fast in CPython.
+
+def _two_segment_fast(cg: _Compiled, l: Sequence[float], with_tilt: bool) -> PoseJacobian:  # noqa: E741
+    """χ and J of two torsion-free segments, unrolled: ``_chain``'s formulas (tested equal), ≈ 2x faster.
+
+    Stages: eq. 2 per segment (``_segment_terms``) -> eq. 3, tip p = p1 + R1·p2, axis a = R1·a2, and their
+    derivatives in each segment's q = (θx, θy, s), pre-scaled by dq/dl of eq. 1 -> world frame
+    (``_to_world``) -> tube columns (∂s − 2∂θx, ∂θx − ∂θy + ∂s, ∂θx + ∂θy + ∂s) -> tilt rows
+    (``_tilt_jacobian``, applied to the derivative vectors before the tube columns).
     """
-    l1, l2, l3, l4, l5, l6 = l
     c1, c2 = cg.c1, cg.c2
-    # segment 2 (tip segment): p2, a2 and their derivatives
-    u = (l5 + l6 - 2.0 * l4) * c1[1]
-    v = (l6 - l5) * c2[1]
-    s = (l4 + l5 + l6) * (1.0 / 3.0)
-    t = u * u + v * v
-    A, B, dA, dB = sinc_terms(t)
-    e, f = 2.0 * dB, 2.0 * dA
-    euv = e * u * v
-    p2x, p2y, p2z = s * B * u, s * B * v, s * A
-    a2x, a2y, a2z = A * u, A * v, 1.0 - B * t
-    # d/du, d/dv, d/ds of p2 (segment-2 base frame)
-    q2u = (s * (e * u * u + B), s * euv, s * f * u)
-    q2v = (s * euv, s * (e * v * v + B), s * f * v)
-    q2s = (B * u, B * v, A)
-    if want_tilt_jac:  # d/du, d/dv of a2
-        fuv = f * u * v
-        w = dB * t + B
-        b2u = (f * u * u + A, fuv, -2.0 * u * w)
-        b2v = (fuv, f * v * v + A, -2.0 * v * w)
-    # segment 1: full R1 and derivatives
-    u = (l2 + l3 - 2.0 * l1) * c1[0]
-    v = (l3 - l2) * c2[0]
-    s1 = (l1 + l2 + l3) * (1.0 / 3.0)
-    t = u * u + v * v
-    A, B, dA, dB = sinc_terms(t)
-    e, f = 2.0 * dB, 2.0 * dA
-    uu, vv, uv = u * u, v * v, u * v
-    Bu, Bv, Au, Av = B * u, B * v, A * u, A * v
-    r00, r01, r02 = 1.0 - Bu * u, -Bu * v, Au
-    r11, r12 = 1.0 - Bv * v, Av
-    r22 = 1.0 - B * t
-    # R1 = [[r00, r01, r02], [r01, r11, r12], [-r02, -r12, r22]]
-    px = s1 * Bu + r00 * p2x + r01 * p2y + r02 * p2z
-    py = s1 * Bv + r01 * p2x + r11 * p2y + r12 * p2z
-    pz = s1 * A - r02 * p2x - r12 * p2y + r22 * p2z
-    ax = r00 * a2x + r01 * a2y + r02 * a2z
-    ay = r01 * a2x + r11 * a2y + r12 * a2z
-    az = -r02 * a2x - r12 * a2y + r22 * a2z
-    w = dB * t + B
-    # dR1/du and dR1/dv (row-major) applied to p2 and a2
-    m01u = -v * (e * uu + B)
-    m00u, m02u, m11u, m12u, m22u = -2.0 * u * (dB * uu + B), f * uu + A, -e * u * vv, f * uv, -2.0 * u * w
-    m01v = -u * (e * vv + B)
-    m00v, m02v, m11v, m12v, m22v = -e * v * uu, f * uv, -2.0 * v * (dB * vv + B), f * vv + A, -2.0 * v * w
-    # dR/dq = [[m00, m01, m02], [m01, m11, m12], [-m02, -m12, m22]]
-    k1, k2, third = c1[0], c2[0], 1.0 / 3.0
-    # segment-1 derivatives of the tip position (base frame), pre-scaled by dq/dl
-    ux = (s1 * (e * uu + B) + m00u * p2x + m01u * p2y + m02u * p2z) * k1
-    uy = (s1 * e * uv + m01u * p2x + m11u * p2y + m12u * p2z) * k1
-    uz = (s1 * f * u - m02u * p2x - m12u * p2y + m22u * p2z) * k1
-    vx = (s1 * e * uv + m00v * p2x + m01v * p2y + m02v * p2z) * k2
-    vy = (s1 * (e * vv + B) + m01v * p2x + m11v * p2y + m12v * p2z) * k2
-    vz = (s1 * f * v - m02v * p2x - m12v * p2y + m22v * p2z) * k2
-    sx, sy, sz = Bu * third, Bv * third, A * third
-    # segment-2 derivatives rotated by R1, pre-scaled
-    k1, k2 = c1[1], c2[1]
-    qa, qb, qc = q2u
-    Ux = (r00 * qa + r01 * qb + r02 * qc) * k1
-    Uy = (r01 * qa + r11 * qb + r12 * qc) * k1
-    Uz = (-r02 * qa - r12 * qb + r22 * qc) * k1
-    qa, qb, qc = q2v
-    Vx = (r00 * qa + r01 * qb + r02 * qc) * k2
-    Vy = (r01 * qa + r11 * qb + r12 * qc) * k2
-    Vz = (-r02 * qa - r12 * qb + r22 * qc) * k2
-    qa, qb, qc = q2s
-    Sx = (r00 * qa + r01 * qb + r02 * qc) * third
-    Sy = (r01 * qa + r11 * qb + r12 * qc) * third
-    Sz = (-r02 * qa - r12 * qb + r22 * qc) * third
-    J2 = [sx - 2.0 * ux, ux - vx + sx, ux + vx + sx, Sx - 2.0 * Ux, Ux - Vx + Sx, Ux + Vx + Sx]
-    J3 = [sy - 2.0 * uy, uy - vy + sy, uy + vy + sy, Sy - 2.0 * Uy, Uy - Vy + Sy, Uy + Vy + Sy]
-    J4 = [sz - 2.0 * uz, uz - vz + sz, uz + vz + sz, Sz - 2.0 * Uz, Uz - Vz + Sz, Uz + Vz + Sz]
-    M = cg.mount
-    if M is not None:  # world <- base: rotate p, a and the position rows, add the offset
-        o = cg.offset
-        px, py, pz = (M[0] * px + M[1] * py + M[2] * pz + o[0], M[3] * px + M[4] * py + M[5] * pz + o[1],
-                      M[6] * px + M[7] * py + M[8] * pz + o[2])  # fmt: skip
-        ax, ay, az = (M[0] * ax + M[1] * ay + M[2] * az, M[3] * ax + M[4] * ay + M[5] * az,
-                      M[6] * ax + M[7] * ay + M[8] * az)  # fmt: skip
-        J2, J3, J4 = (
-            [M[0] * x + M[1] * y + M[2] * z for x, y, z in zip(J2, J3, J4)],  # noqa: B905
-            [M[3] * x + M[4] * y + M[5] * z for x, y, z in zip(J2, J3, J4)],  # noqa: B905
-            [M[6] * x + M[7] * y + M[8] * z for x, y, z in zip(J2, J3, J4)],  # noqa: B905
-        )
-    if not want_tilt_jac:
-        g = _tilt_gain(ax, ay, az)
-        return (g * ax, g * ay, px, py, pz), [None, None, J2, J3, J4]
-    g, h, m = _tilt_terms(ax, ay, az)
-    chi = (g * ax, g * ay, px, py, pz)
-    # tip z-axis derivatives (base frame) and the tilt map's derivative (world frame) · mount rotation
-    hx, hy = h * ax, h * ay
-    T0 = (g + hx * ax, hx * ay, -ax * m)
-    T1 = (hy * ax, g + hy * ay, -ay * m)
-    if M is not None:
-        T0 = (T0[0] * M[0] + T0[1] * M[3] + T0[2] * M[6], T0[0] * M[1] + T0[1] * M[4] + T0[2] * M[7],
-              T0[0] * M[2] + T0[1] * M[5] + T0[2] * M[8])  # fmt: skip
-        T1 = (T1[0] * M[0] + T1[1] * M[3] + T1[2] * M[6], T1[0] * M[1] + T1[1] * M[4] + T1[2] * M[7],
-              T1[0] * M[2] + T1[1] * M[5] + T1[2] * M[8])  # fmt: skip
-    au = (m00u * a2x + m01u * a2y + m02u * a2z, m01u * a2x + m11u * a2y + m12u * a2z,
-          -m02u * a2x - m12u * a2y + m22u * a2z)  # fmt: skip
-    av = (m00v * a2x + m01v * a2y + m02v * a2z, m01v * a2x + m11v * a2y + m12v * a2z,
-          -m02v * a2x - m12v * a2y + m22v * a2z)  # fmt: skip
-    bu = (r00 * b2u[0] + r01 * b2u[1] + r02 * b2u[2], r01 * b2u[0] + r11 * b2u[1] + r12 * b2u[2],
-          -r02 * b2u[0] - r12 * b2u[1] + r22 * b2u[2])  # fmt: skip
-    bv = (r00 * b2v[0] + r01 * b2v[1] + r02 * b2v[2], r01 * b2v[0] + r11 * b2v[1] + r12 * b2v[2],
-          -r02 * b2v[0] - r12 * b2v[1] + r22 * b2v[2])  # fmt: skip
-    J0 = []
-    J1 = []
-    for T, J in ((T0, J0), (T1, J1)):
-        x1 = (T[0] * au[0] + T[1] * au[1] + T[2] * au[2]) * c1[0]
-        y1 = (T[0] * av[0] + T[1] * av[1] + T[2] * av[2]) * c2[0]
-        x2 = (T[0] * bu[0] + T[1] * bu[1] + T[2] * bu[2]) * c1[1]
-        y2 = (T[0] * bv[0] + T[1] * bv[1] + T[2] * bv[2]) * c2[1]
-        J.extend((-2.0 * x1, x1 - y1, x1 + y1, -2.0 * x2, x2 - y2, x2 + y2))
-    return chi, [J0, J1, J2, J3, J4]
+    k1, k2, K1, K2 = c1[0], c2[0], c1[1], c2[1]
+    third = 1.0 / 3.0
+    (r00, r01, r02, r11, r12, r22, m00u, m01u, m02u, m11u, m12u, m22u, m00v, m01v, m02v, m11v, m12v, m22v,
+     p1x, p1y, p1z, p1ux, p1uy, p1uz, p1vx, p1vy, p1vz, p1sx, p1sy, p1sz,
+     ) = _segment_terms(l[0], l[1], l[2], k1, k2)
+    # R1 = [[r00, r01, r02], [r01, r11, r12], [−r02, −r12, r22]], ∂R1/∂θx = [[m00u, m01u, m02u], …] alike
+    (_, _, a2x, _, a2y, a2z, _, _, b2x, _, b2y, b2z, _, _, c2x, _, c2y, c2z,
+     p2x, p2y, p2z, qux, quy, quz, qvx, qvy, qvz, qsx, qsy, qsz,
+     ) = _segment_terms(l[3], l[4], l[5], K1, K2)
+    # a2, b2 = ∂a2/∂θx, c2 = ∂a2/∂θy: the third columns of R2 and its derivatives (segment-2 z axis)
+    # eq. 3: p = p1 + R1·p2, a = R1·a2 (base frame)
+    p = (p1x + r00 * p2x + r01 * p2y + r02 * p2z, p1y + r01 * p2x + r11 * p2y + r12 * p2z,
+         p1z - r02 * p2x - r12 * p2y + r22 * p2z)  # fmt: skip
+    a = (r00 * a2x + r01 * a2y + r02 * a2z, r01 * a2x + r11 * a2y + r12 * a2z,
+         -r02 * a2x - r12 * a2y + r22 * a2z)  # fmt: skip
+    # segment 1: ∂p/∂q1 = ∂p1/∂q1 + ∂R1/∂q1·p2, segment 2: ∂p/∂q2 = R1·∂p2/∂q2; each times dq/dl (eq. 1)
+    ux = (p1ux + m00u * p2x + m01u * p2y + m02u * p2z) * k1
+    uy = (p1uy + m01u * p2x + m11u * p2y + m12u * p2z) * k1
+    uz = (p1uz - m02u * p2x - m12u * p2y + m22u * p2z) * k1
+    vx = (p1vx + m00v * p2x + m01v * p2y + m02v * p2z) * k2
+    vy = (p1vy + m01v * p2x + m11v * p2y + m12v * p2z) * k2
+    vz = (p1vz - m02v * p2x - m12v * p2y + m22v * p2z) * k2
+    sx, sy, sz = p1sx * third, p1sy * third, p1sz * third
+    Ux = (r00 * qux + r01 * quy + r02 * quz) * K1
+    Uy = (r01 * qux + r11 * quy + r12 * quz) * K1
+    Uz = (r22 * quz - r02 * qux - r12 * quy) * K1
+    Vx = (r00 * qvx + r01 * qvy + r02 * qvz) * K2
+    Vy = (r01 * qvx + r11 * qvy + r12 * qvz) * K2
+    Vz = (r22 * qvz - r02 * qvx - r12 * qvy) * K2
+    Sx = (r00 * qsx + r01 * qsy + r02 * qsz) * third
+    Sy = (r01 * qsx + r11 * qsy + r12 * qsz) * third
+    Sz = (r22 * qsz - r02 * qsx - r12 * qsy) * third
+    # tube columns (∂s − 2∂θx, ∂θx − ∂θy + ∂s, ∂θx + ∂θy + ∂s) of each segment
+    rows = [
+        [sx - 2.0 * ux, ux - vx + sx, ux + vx + sx, Sx - 2.0 * Ux, Ux - Vx + Sx, Ux + Vx + Sx],
+        [sy - 2.0 * uy, uy - vy + sy, uy + vy + sy, Sy - 2.0 * Uy, Uy - Vy + Sy, Uy + Vy + Sy],
+        [sz - 2.0 * uz, uz - vz + sz, uz + vz + sz, Sz - 2.0 * Uz, Uz - Vz + Sz, Uz + Vz + Sz],
+    ]
+    if cg.mount is not None:
+        p, a = _to_world(cg, p, a)
+        rows = _rows_to_world(cg, rows)
+    if not with_tilt:
+        g = _tilt_gain(*a)
+        return PoseJacobian((g * a[0], g * a[1], p[0], p[1], p[2]), rows)
+    # ∂a/∂q1 = ∂R1/∂q1·a2, ∂a/∂q2 = R1·∂a2/∂q2 (∂a2/∂q2: third columns of ∂R2/∂q2), times dq/dl
+    eu = ((m00u * a2x + m01u * a2y + m02u * a2z) * k1, (m01u * a2x + m11u * a2y + m12u * a2z) * k1,
+          (m22u * a2z - m02u * a2x - m12u * a2y) * k1)  # fmt: skip
+    ev = ((m00v * a2x + m01v * a2y + m02v * a2z) * k2, (m01v * a2x + m11v * a2y + m12v * a2z) * k2,
+          (m22v * a2z - m02v * a2x - m12v * a2y) * k2)  # fmt: skip
+    eU = ((r00 * b2x + r01 * b2y + r02 * b2z) * K1, (r01 * b2x + r11 * b2y + r12 * b2z) * K1,
+          (r22 * b2z - r02 * b2x - r12 * b2y) * K1)  # fmt: skip
+    eV = ((r00 * c2x + r01 * c2y + r02 * c2z) * K2, (r01 * c2x + r11 * c2y + r12 * c2z) * K2,
+          (r22 * c2z - r02 * c2x - r12 * c2y) * K2)  # fmt: skip
+    if cg.mount is not None:
+        eu, ev, eU, eV = (_rotate_to_world(cg, d) for d in (eu, ev, eU, eV))
+    tx, ty, T0, T1 = _tilt_jacobian(*a)
+    tilt_rows = []
+    for t0, t1, t2 in (T0, T1):
+        u = t0 * eu[0] + t1 * eu[1] + t2 * eu[2]
+        v = t0 * ev[0] + t1 * ev[1] + t2 * ev[2]
+        U = t0 * eU[0] + t1 * eU[1] + t2 * eU[2]
+        V = t0 * eV[0] + t1 * eV[1] + t2 * eV[2]
+        tilt_rows.append([-2.0 * u, u - v, u + v, -2.0 * U, U - V, U + V])
+    return PoseJacobian((tx, ty, p[0], p[1], p[2]), [*tilt_rows, *rows])
 
 
-def pose_jacobian_floats(cg: _Compiled, l, want_tilt_jac: bool = True):  # noqa: E741
-    """χ and J as Python floats (rows of lists) for a validated length list: the IK's hot path."""
-    return pose_jacobian_function(cg)(cg, l, want_tilt_jac)
+def pose_jacobian(
+    lengths: Sequence[float], geometry: ManipulatorGeometry, with_tilt: bool = True
+) -> PoseJacobian:
+    """χ and J = dχ/dl (eqs. 4-6) as a ``PoseJacobian`` of Python floats: the IK's hot path.
 
-
-def pose_jacobian_function(cg: _Compiled):
-    """The fastest implementation for this geometry: f(cg, lengths_list, want_tilt_jac) -> (χ, J)."""
-    if cg.n == 2 and cg.torsion_free:
-        return _two_segment_fast
-    return _pose_jacobian_floats
+    ``lengths``: tube lengths [m] already checked (``validate_lengths``), e.g. a list of floats.
+    ``with_tilt=False`` skips the tilt rows (the 'position' task needs only d(x, y, z)/dl).
+    """
+    cg = _compiled(geometry)
+    return cg.pose_jacobian(cg, lengths, with_tilt)
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -500,7 +528,7 @@ def _as_floats(lengths: Any, geometry: ManipulatorGeometry, check_limits: bool) 
 def tip_transform(lengths: Any, geometry: ManipulatorGeometry, *, check_limits: bool = False) -> np.ndarray:
     """Eq. 3: H_2h^w (4, 4), the tip frame in the world frame (base transform included)."""
     l = _as_floats(lengths, geometry, check_limits)  # noqa: E741
-    cg = compiled(geometry)
+    cg = _compiled(geometry)
     H = geometry.base_transform
     for k in range(cg.n):
         u, v, s = _eq1(*l[3 * k : 3 * k + 3], cg.c1[k], cg.c2[k])
@@ -510,8 +538,8 @@ def tip_transform(lengths: Any, geometry: ManipulatorGeometry, *, check_limits: 
 
 def tip_pose(lengths: Any, geometry: ManipulatorGeometry, *, check_limits: bool = False) -> np.ndarray:
     """Eq. 4: χ = [θx, θy, x, y, z] (rad, rad, m, m, m); tilt as defined in the module docstring."""
-    cg = compiled(geometry)
-    (px, py, pz), (ax, ay, az), _, _ = _chain(cg, _as_floats(lengths, geometry, check_limits), False)
+    l = _as_floats(lengths, geometry, check_limits)  # noqa: E741
+    (px, py, pz), (ax, ay, az), _, _ = _chain(_compiled(geometry), l, False)
     g = _tilt_gain(ax, ay, az)
     return np.array([g * ax, g * ay, px, py, pz])
 
@@ -520,8 +548,8 @@ def pose_and_jacobian(
     lengths: Any, geometry: ManipulatorGeometry, *, check_limits: bool = False
 ) -> tuple[np.ndarray, np.ndarray]:
     """χ (5,) and the analytic Jacobian J = dχ/dl (5, tube_count) of eqs. 5-6, exact at the straight pose."""
-    chi, J = pose_jacobian_floats(compiled(geometry), _as_floats(lengths, geometry, check_limits))
-    return np.array(chi), np.array(J)
+    pj = pose_jacobian(_as_floats(lengths, geometry, check_limits), geometry)
+    return np.array(pj.chi), np.array(pj.rows)
 
 
 def _arc_frames(
@@ -600,13 +628,14 @@ def _sinc_ab_vec(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _batch_chunk(L: np.ndarray, cg: _Compiled) -> np.ndarray:
+    """Eqs. 1-4 vectorised over the rows of L (the recursion of ``_chain`` on arrays)."""
     N = L.shape[0]
-    Px = np.zeros(N)
-    Py = np.zeros(N)
-    Pz = np.zeros(N)
-    Ax = np.zeros(N)
-    Ay = np.zeros(N)
-    Az = np.ones(N)
+    Px: Any = np.zeros(N)
+    Py: Any = np.zeros(N)
+    Pz: Any = np.zeros(N)
+    Ax: Any = np.zeros(N)
+    Ay: Any = np.zeros(N)
+    Az: Any = np.ones(N)
     first = True
     for k in range(cg.n - 1, -1, -1):
         u, v, s = _eq1(L[:, 3 * k], L[:, 3 * k + 1], L[:, 3 * k + 2], cg.c1[k], cg.c2[k])
@@ -617,7 +646,8 @@ def _batch_chunk(L: np.ndarray, cg: _Compiled) -> np.ndarray:
             Ax, Ay, Az = A * u, A * v, 1.0 - B * t
             first = False
             continue  # the last segment's own frame (and printed twist) does not move the tip
-        R, p = _bend(u, v, s, t, A, B)
+        R6, p = _bend(u, v, s, t, A, B)
+        R = _full(R6)
         if not cg.torsion_free:
             th = np.sqrt(t)
             with np.errstate(divide="ignore", invalid="ignore"):
@@ -627,12 +657,7 @@ def _batch_chunk(L: np.ndarray, cg: _Compiled) -> np.ndarray:
         Px, Py, Pz = (p[0] + R[0] * Px + R[1] * Py + R[2] * Pz, p[1] + R[3] * Px + R[4] * Py + R[5] * Pz,
                       p[2] + R[6] * Px + R[7] * Py + R[8] * Pz)  # fmt: skip
         Ax, Ay, Az = _mv(R, Ax, Ay, Az)
-    M = cg.mount
-    if M is not None:
-        o = cg.offset
-        Px, Py, Pz = _mv(M, Px, Py, Pz)
-        Px, Py, Pz = Px + o[0], Py + o[1], Pz + o[2]
-        Ax, Ay, Az = _mv(M, Ax, Ay, Az)
+    (Px, Py, Pz), (Ax, Ay, Az) = _to_world(cg, (Px, Py, Pz), (Ax, Ay, Az))
     rho2 = Ax * Ax + Ay * Ay
     rho = np.sqrt(rho2)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -654,7 +679,7 @@ def batch_tip_pose(
 ) -> np.ndarray:
     """Vectorised eq. 4 for N configurations: (N, tube_count) lengths -> (N, 5) poses χ."""
     L = validate_lengths_batch(lengths_2d, geometry, check_limits=check_limits)
-    cg = compiled(geometry)
+    cg = _compiled(geometry)
     if L.shape[0] <= chunk:
         return _batch_chunk(L, cg)
     return np.concatenate([_batch_chunk(L[i : i + chunk], cg) for i in range(0, L.shape[0], chunk)])

@@ -285,3 +285,56 @@ def test_closed_form_3x3_eigenvalues_and_solve_match_numpy(entries, shrink):
     r = np.array([0.3, -1.0, 2.0])
     y = _solve_sym3(A[0, 0], A[0, 1], A[0, 2], A[1, 1], A[1, 2], A[2, 2], *r)
     np.testing.assert_allclose(A @ np.array(y), r, atol=1e-9 * np.abs(A).max() * max(1.0, np.abs(y).max()))
+
+
+# ---------------------------------------------------------------------------------------------- reference
+REFERENCE_CASES = {
+    "position": IKConfig(),
+    "pose": IKConfig(task="pose"),
+    "position_rate_limited": IKConfig(max_tube_rate_m_s=0.005),
+    "pose_rate_limited": IKConfig(task="pose", max_tube_rate_m_s=0.005),
+    "position_damped": IKConfig(singular_value_threshold=0.5, damping_max=0.2),
+    "pose_damped": IKConfig(task="pose", singular_value_threshold=0.5, damping_max=0.2),
+    "paper_weights": IKConfig.preset("paper_gains"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(REFERENCE_CASES))
+def test_fast_step_equals_the_numpy_reference(case):
+    """The float fast path (stages of ik.py) and ik_reference.reference_step agree over random runs:
+    random start lengths (some just outside the limits), random targets near and far (clamping and the
+    active set), 4 consecutive steps each (the Chan-Dubey gradient history)."""
+    from cbha_kinematics.ik_reference import reference_step
+
+    cfg = REFERENCE_CASES[case]
+    rng = np.random.default_rng(sum(map(ord, case)))
+    seen = set()
+    for _ in range(40):
+        ik = ResolvedRateIK(G, cfg)
+        lengths = rng.uniform(0.0895, 0.1255, 6)
+        x = kin.tip_pose(lengths, G)
+        far = rng.random() < 0.5
+        target = x + np.r_[rng.normal(0, 0.05, 2), rng.normal(0, 0.03 if far else 0.001, 3)]
+        rate = np.r_[rng.normal(0, 0.01, 2), rng.normal(0, 0.02, 3)]
+        grad = None
+        for _ in range(4):
+            fast = ik.step(lengths, target, rate, 0.01)
+            ref, grad = reference_step(G, cfg, lengths, target, rate, 0.01, grad)
+            seen.add(fast.code)
+            assert fast.code == ref.code, (fast.message, ref.message)
+            assert fast.message.split(":")[0] == ref.message.split(":")[0]
+            np.testing.assert_allclose(fast.lengths, ref.lengths, rtol=0, atol=1e-13)
+            np.testing.assert_allclose(fast.rates, ref.rates, rtol=1e-9, atol=1e-11)
+            np.testing.assert_allclose(fast.task_error, ref.task_error, rtol=0, atol=1e-15)
+            np.testing.assert_array_equal(fast.at_lower, ref.at_lower)
+            np.testing.assert_array_equal(fast.at_upper, ref.at_upper)
+            assert fast.rate_scale == pytest.approx(ref.rate_scale, rel=1e-9)
+            assert fast.damping == pytest.approx(ref.damping, rel=1e-6, abs=1e-12)
+            # eigenvalues are exact to ~1e-16·λ_max: compare λ_min/λ_max = 1/cond² absolutely
+            inv_c2 = ref.condition_number**-2
+            assert fast.condition_number**-2 == pytest.approx(inv_c2, rel=1e-5, abs=1e-13)
+            # ... and √det carries λ_min's relative error, 1e-16·λ_max/λ_min = 1e-16·cond²
+            assert fast.manipulability == pytest.approx(ref.manipulability, rel=1e-5 + 1e-14 / inv_c2)
+            lengths = fast.lengths
+    # the runs reached the active set (tube on a limit) and more than the plain case
+    assert {IKStatusCode.TUBE_LIMIT, IKStatusCode.UNREACHABLE} & seen and len(seen) >= 2, seen

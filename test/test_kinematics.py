@@ -274,15 +274,20 @@ def test_jacobian_exact_at_and_near_straight_pose(eps):
 @pytest.mark.parametrize("geometry", [G, G.replace(mount_pitch_rad=0.8378, mount_offset_m=(0.1, 0.0, 0.3))])
 def test_fast_two_segment_path_equals_general_chain(geometry):
     rng = np.random.default_rng(7)
-    cg = kin.compiled(geometry)
+    cg = kin._compiled(geometry)
+    assert cg.pose_jacobian is kin._two_segment_fast  # what kin.pose_jacobian runs for this geometry
     for lengths in [*rng.uniform(0.09, 0.125, (20, 6)), geometry.home_lengths()]:
-        c1, J1 = kin._pose_jacobian_floats(cg, lengths.tolist())
-        c2, J2 = kin._two_segment_fast(cg, lengths.tolist(), True)
-        np.testing.assert_allclose(c1, c2, atol=1e-16)
-        np.testing.assert_allclose(J1, J2, atol=1e-14)
-        c3, J3 = kin._two_segment_fast(cg, lengths.tolist(), False)  # position rows only
-        np.testing.assert_allclose(c3, c2, atol=1e-16)
-        np.testing.assert_allclose(J3[2:], J2[2:], atol=0)
+        general = kin._pose_jacobian_chain(cg, lengths.tolist(), True)
+        fast = kin.pose_jacobian(lengths.tolist(), geometry)
+        np.testing.assert_allclose(general.chi, fast.chi, atol=1e-16)
+        np.testing.assert_allclose(general.rows, fast.rows, atol=1e-14)
+        assert fast.first_row == 0 and len(fast.rows) == 5
+        position = kin.pose_jacobian(lengths.tolist(), geometry, with_tilt=False)  # position rows only
+        assert position.first_row == 2 and len(position.rows) == 3
+        np.testing.assert_allclose(position.chi, fast.chi, atol=1e-16)
+        np.testing.assert_allclose(position.rows, fast.rows[2:], atol=0)
+        chain_position = kin._pose_jacobian_chain(cg, lengths.tolist(), False)
+        np.testing.assert_allclose(chain_position.rows, general.rows[2:], atol=0)
 
 
 # ---------------------------------------------------------------------------------------------- batch
