@@ -2,7 +2,7 @@
 
 Three layers, each importing only the ones before it (test/test_layers.py holds this):
 
-- the core (this package's modules and ``bag``; no rclpy): geometry, kinematics, ik, ik_loop, trajectories,
+- the core (this package's modules and ``bag``; no rclpy): geometry, kinematics, ik, ik_reference, ik_loop, trajectories,
   workspace, pneumatics, rod_plant, tracker, calibration, truth, paper_reference, stamps, status, config,
   names, bag;
 - the ROS layer ``nodes`` (one module per node, shared glue in ``nodes/common.py``);
@@ -20,6 +20,7 @@ __all__ = [
     "geometry",
     "ik",
     "ik_loop",
+    "ik_reference",
     "kinematics",
     "names",
     "paper_reference",
