@@ -25,7 +25,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from cbha_kinematics import kinematics as kin
 from cbha_kinematics import paper_reference as paper
 from cbha_kinematics.geometry import TUBE_ANGLES_RAD, ManipulatorGeometry
-from cbha_kinematics.ik import IKConfig, ResolvedRateIK, simulate_tracking
+from cbha_kinematics.ik import IKConfig, ResolvedRateIK
+from cbha_kinematics.sim.tracking import simulate_tracking
 from cbha_kinematics.trajectories import make_trajectory
 
 CLOCK = time.process_time  # CPU time of this process: robust when teammates load the 2 cores

@@ -12,7 +12,8 @@ from hypothesis import strategies as st
 
 from cbha_kinematics import kinematics as kin
 from cbha_kinematics.geometry import ManipulatorGeometry
-from cbha_kinematics.ik import IKConfig, ResolvedRateIK, simulate_tracking, solve_point_ik
+from cbha_kinematics.ik import IKConfig, ResolvedRateIK, solve_point_ik
+from cbha_kinematics.sim.tracking import simulate_tracking
 from cbha_kinematics.status import IKStatusCode
 from cbha_kinematics.trajectories import make_trajectory
 

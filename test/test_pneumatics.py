@@ -23,8 +23,8 @@ from cbha_kinematics.pneumatics import (
     PneumaticsConfig,
     StaticTubeModel,
     TubeBank,
-    sinusoid_tracking,
 )
+from cbha_kinematics.sim.pneumatics_demo import sinusoid_tracking
 
 L_MIN, L_MAX = 0.090, 0.125
 QUIET = replace(PneumaticsConfig(), noise_std_m=0.0, quantization_m=0.0)

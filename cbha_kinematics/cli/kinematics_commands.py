@@ -15,8 +15,9 @@ import numpy as np
 
 from cbha_kinematics import config, names
 from cbha_kinematics.geometry import ManipulatorGeometry, tube_label
-from cbha_kinematics.ik import IKConfig, simulate_tracking, solve_point_ik
+from cbha_kinematics.ik import IKConfig, solve_point_ik
 from cbha_kinematics.kinematics import tip_pose, tip_transform
+from cbha_kinematics.sim.tracking import simulate_tracking
 from cbha_kinematics.trajectories import check_reachable, trajectory_from_parameters
 from cbha_kinematics.workspace import plot_workspace, sample_workspace
 
