@@ -1,37 +1,57 @@
 """Writing rosbag2 bags (metadata v8, MCAP storage) that Jazzy's ``ros2 bag`` and Foxglove read.
 
-``BagWriter`` wraps rosbags' Writer with what a recorder needs:
+``BagWriter`` writes the MCAP file with the mcap library's public ``Writer`` and takes message definitions
+and RIHS01 hashes from the rosbags typestore (incl. cbha_msgs); it adds what a recorder needs:
 
-* one connection per (topic, type), added lazily, with message definitions (incl. cbha_msgs) from the
-  Jazzy typestore and the publishers' offered QoS profiles, stored as rosbag2 v8 does (YAML string);
-* chunked storage (zstd chunk compression or none, never per message);
+* one channel per (topic, type), added lazily, with the publishers' offered QoS profiles (YAML string,
+  as rosbag2 v8 stores them) and ``topic_type_hash`` in the channel metadata, as Jazzy's rosbag2 writes;
+* chunked storage with CRC-32s (zstd chunk compression or none, never per message);
 * bounded loss on SIGKILL: a chunk is closed when it holds ``chunk_size_bytes`` or is older than
   ``max_chunk_age_s``, and the file is flushed to the OS after every chunk. A killed recorder loses at
   most the open chunk; ``cbha bag repair`` rebuilds summary, indexes and metadata.yaml;
-* custom_data (e.g. the run's geometry parameters) in metadata.yaml, and as a side-car file written at
-  open (``cbha_custom_data.yaml``) so a repaired bag still has it.
+* metadata.yaml (v8, ``bag/metadata.py``) and the MCAP 'rosbag2' metadata record on close; custom_data
+  (e.g. the run's geometry parameters) in both, and as a side-car file written at open
+  (``cbha_custom_data.yaml``) so a repaired bag still has it.
 
+Only public APIs of mcap and rosbags are used, so an update of either cannot break recording silently.
 Pure: no rclpy. The rclpy side (raw subscriptions) is ``cbha_kinematics.nodes.recorder_node``.
 """
 
 from __future__ import annotations
 
-import struct
 import time
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from importlib.metadata import version
 from pathlib import Path
 from types import TracebackType
 
 import yaml
-from rosbags.interfaces import Connection, Qos, QosDurability, QosHistory, QosLiveliness, QosReliability
+from mcap.writer import CompressionType, Writer
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability
 from rosbags.interfaces import QosTime as RbQosTime
-from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 
+from cbha_kinematics.bag.metadata import (
+    CUSTOM_DATA_FILE,
+    METADATA_VERSION,
+    TopicRecord,
+    bagfile_information,
+    serialized,
+    write_metadata_yaml,
+)
 from cbha_kinematics.bag.typestore import message_definition
 
-_MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # MCAP Message record: opcode, length, channel, sequence, 2 times
-METADATA_VERSION = 8  # Jazzy's rosbag2 reads v8 (offered_qos_profiles as a YAML string); v9 is post-Jazzy.
-CUSTOM_DATA_FILE = "cbha_custom_data.yaml"
+__all__ = [
+    "CUSTOM_DATA_FILE",
+    "DEFAULT_CHUNK_SIZE_BYTES",
+    "DEFAULT_MAX_CHUNK_AGE_S",
+    "METADATA_VERSION",
+    "BagTopic",
+    "BagWriter",
+    "qos_profile",
+    "qos_yaml_v8",
+]
+
 DEFAULT_CHUNK_SIZE_BYTES = 256 * 1024
 DEFAULT_MAX_CHUNK_AGE_S = 0.5
 
@@ -72,56 +92,45 @@ def qos_profile(
     )
 
 
-def _add_type_hash_to_channels(storage: object) -> None:
-    """Make rosbags' MCAP writer put 'topic_type_hash' (RIHS01) next to 'offered_qos_profiles' in each
-    channel's metadata, as Jazzy's rosbag2 MCAP plugin writes it (readers ignore keys they do not know)."""
-    from io import BytesIO
+def qos_yaml_v8(profiles: Sequence[Qos]) -> str:
+    """Offered QoS profiles as rosbag2 v8 stores them: a YAML list string with the rmw enums as integers
+    (history KEEP_LAST=1, reliability RELIABLE=1/BEST_EFFORT=2, durability TRANSIENT_LOCAL=1/VOLATILE=2,
+    liveliness AUTOMATIC=1), durations as {sec, nsec}; '' for none (rosbag2_storage/qos.cpp)."""
 
-    from rosbags.rosbag2 import storage_mcap as sm
+    def dur(t: RbQosTime) -> dict[str, int]:
+        return {"sec": int(t.sec), "nsec": int(t.nsec)}
 
-    def add_connection(connection: Connection, offered_qos_profiles: str) -> None:
-        meta = BytesIO()
-        sm.write_string(meta, "offered_qos_profiles")
-        sm.write_string(meta, offered_qos_profiles)
-        sm.write_string(meta, "topic_type_hash")
-        sm.write_string(meta, connection.digest)
-        channel = sm.Channel(
-            connection.id,
-            connection.msgtype,
-            connection.topic,
-            connection.ext.serialization_format,
-            meta.getvalue(),
-        )
-        storage.channels.append(channel)
-        storage.channel_stats[connection.id] = 0
-        sm.write_channel(storage.chunk.bio, channel, storage.schemas)
-
-    storage.add_connection = add_connection
-
-
-def _add_chunk_crcs(storage: object) -> None:
-    """Make rosbags' MCAP writer fill each chunk's uncompressed_crc (CRC-32 of its records; rosbags
-    writes 0 = "not computed"), so readers (rosbags, mcap, Foxglove) detect bit flips in the payload."""
-    from zlib import crc32
-
-    close_chunk = storage.close_chunk
-
-    def close_chunk_with_crc() -> None:
-        crc = crc32(storage.chunk.bio.getbuffer())
-        start = storage.bio.tell()
-        close_chunk()
-        end = storage.bio.tell()
-        storage.bio.seek(start + 9 + 24)  # opcode, length; message start/end time, uncompressed size
-        storage.bio.write(struct.pack("<I", crc))
-        storage.bio.seek(end)
-
-    storage.close_chunk = close_chunk_with_crc
+    if not profiles:
+        return ""
+    return yaml.safe_dump(
+        [
+            {
+                "history": int(q.history.value),
+                "depth": int(q.depth),
+                "reliability": int(q.reliability.value),
+                "durability": int(q.durability.value),
+                "deadline": dur(q.deadline),
+                "lifespan": dur(q.lifespan),
+                "liveliness": int(q.liveliness.value),
+                "liveliness_lease_duration": dur(q.liveliness_lease_duration),
+                "avoid_ros_namespace_conventions": bool(q.avoid_ros_namespace_conventions),
+            }
+            for q in profiles
+        ],
+        sort_keys=False,
+        default_flow_style=False,
+    ).strip()
 
 
-def _rosbags_version() -> str:
-    from importlib.metadata import version
+@dataclass(frozen=True)
+class BagTopic:
+    """A (topic, type) channel of an open bag, as add_topic returns it."""
 
-    return version("rosbags")
+    id: int  # MCAP channel id
+    topic: str
+    msgtype: str
+    digest: str  # RIHS01 type hash of the embedded definition
+    offered_qos_profiles: str  # v8 YAML string
 
 
 class BagWriter:
@@ -152,39 +161,32 @@ class BagWriter:
         self.chunk_size_bytes = int(chunk_size_bytes)
         self.max_chunk_age_s = float(max_chunk_age_s)
         self.custom_data = {str(k): str(v) for k, v in (custom_data or {}).items()}
-        self._writer: Writer | None = None
-        self._connections: dict[tuple[str, str], Connection] = {}
+        self.mcap_path = self.path / f"{self.path.name}.mcap"
+        self._file = None
+        self._mcap: Writer | None = None
+        self._schemas: dict[str, int] = {}  # msgtype -> schema id
+        self._topics: dict[tuple[str, str], BagTopic] = {}
         self.counts: dict[str, int] = {}
-        self._chunk_opened = time.monotonic()
-        self._chunk_deadline = self._chunk_opened + self.max_chunk_age_s
+        self._channel_counts: dict[int, int] = {}
+        self._start_ns = 2**63 - 1
+        self._end_ns = 0
+        self._chunk_deadline = time.monotonic() + self.max_chunk_age_s
 
     # -- lifecycle ------------------------------------------------------------------------------
     def open(self) -> BagWriter:
-        writer = Writer(self.path, version=METADATA_VERSION, storage_plugin=StoragePlugin.MCAP)
-        if self.compression == "zstd":
-            writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
-        for key, value in self.custom_data.items():
-            writer.set_custom_data(key, value)
-        writer.open()
-        self._writer = writer
-        storage = writer.storage
-        missing = [
-            a
-            for a in ("chunk", "chunks", "channels", "schemas", "channel_stats", "bio", "close_chunk")
-            if not hasattr(storage, a)
-        ]
-        if missing:  # BagWriter drives rosbags' McapWriter internals (written against rosbags 0.11.9)
-            writer.abort()
-            raise RuntimeError(
-                f"rosbags {_rosbags_version()} McapWriter lacks {missing}: pin rosbags==0.11.9"
-            )
-        _add_type_hash_to_channels(storage)
-        _add_chunk_crcs(storage)
+        self.path.mkdir(parents=True)
+        self._file = self.mcap_path.open("xb")
+        self._mcap = Writer(
+            self._file,
+            chunk_size=self.chunk_size_bytes,
+            compression=CompressionType.ZSTD if self.compression == "zstd" else CompressionType.NONE,
+            enable_crcs=True,
+        )
+        self._mcap.start(profile="ros2", library=f"cbha BagWriter (mcap {version('mcap')})")
         if self.custom_data:
             (self.path / CUSTOM_DATA_FILE).write_text(yaml.safe_dump(self.custom_data, sort_keys=True))
-        self._storage.bio.flush()
-        self._chunk_opened = time.monotonic()
-        self._chunk_deadline = self._chunk_opened + self.max_chunk_age_s
+        self._file.flush()
+        self._chunk_deadline = time.monotonic() + self.max_chunk_age_s
         return self
 
     def __enter__(self) -> BagWriter:
@@ -197,83 +199,82 @@ class BagWriter:
 
     @property
     def is_open(self) -> bool:
-        return self._writer is not None
-
-    @property
-    def _storage(self):  # rosbags' McapWriter (internal: chunk buffer and file handle)
-        assert self._writer is not None and self._writer.storage is not None, "bag is not open"
-        return self._writer.storage
+        return self._mcap is not None
 
     def close(self) -> dict[str, int]:
-        """Finish the file (summary, indexes) and write metadata.yaml; returns messages per topic."""
-        if self._writer is not None:
-            writer, self._writer = self._writer, None
-            writer.close()
+        """Finish the file (summary, indexes, rosbag2 metadata record) and write metadata.yaml; returns
+        messages per topic."""
+        if self._mcap is not None:
+            writer, self._mcap = self._mcap, None
+            topics = [
+                TopicRecord(
+                    t.topic, t.msgtype, "cdr", t.offered_qos_profiles, t.digest, self._channel_counts[t.id]
+                )
+                for t in self._topics.values()
+            ]
+            info = bagfile_information(
+                self.mcap_path.name, topics, self._start_ns, self._end_ns, self.custom_data or None
+            )
+            writer.add_metadata("rosbag2", {"serialized_metadata": serialized(info)})
+            writer.finish()
+            assert self._file is not None
+            self._file.close()
+            write_metadata_yaml(self.path, info)
         return dict(self.counts)
 
-    # -- connections and messages --------------------------------------------------------------
-    def add_topic(self, topic: str, msgtype: str, offered_qos: Sequence[Qos] = ()) -> Connection:
+    # -- channels and messages -----------------------------------------------------------------
+    def add_topic(self, topic: str, msgtype: str, offered_qos: Sequence[Qos] = ()) -> BagTopic:
         """Register (topic, type) with the publishers' offered QoS (idempotent per topic and type)."""
-        if self._writer is None:
+        if self._mcap is None:
             raise RuntimeError(f"bag {self.path} is not open")
         key = (topic, msgtype)
-        conn = self._connections.get(key)
-        if conn is None:
-            msgdef, rihs01 = message_definition(msgtype)
-            conn = self._writer.add_connection(
-                topic, msgtype, msgdef=msgdef, rihs01=rihs01, offered_qos_profiles=list(offered_qos)
+        found = self._topics.get(key)
+        if found is not None:
+            return found
+        msgdef, rihs01 = message_definition(msgtype)
+        schema_id = self._schemas.get(msgtype)
+        if schema_id is None:
+            encoding = "ros2idl" if msgdef.startswith("=" * 80 + "\nIDL: ") else "ros2msg"
+            schema_id = self._schemas[msgtype] = self._mcap.register_schema(
+                msgtype, encoding, msgdef.encode()
             )
-            self._connections[key] = conn
-            self.counts.setdefault(topic, 0)
-        return conn
+        qos = qos_yaml_v8(list(offered_qos))
+        channel_id = self._mcap.register_channel(
+            topic, "cdr", schema_id, {"offered_qos_profiles": qos, "topic_type_hash": rihs01}
+        )
+        found = self._topics[key] = BagTopic(channel_id, topic, msgtype, rihs01, qos)
+        self._channel_counts[channel_id] = 0
+        self.counts.setdefault(topic, 0)
+        return found
 
     def write(self, topic: str, msgtype: str, t_ns: int, data: bytes | memoryview) -> None:
         """Append one serialized (CDR) message with log time ``t_ns`` (ns since epoch)."""
-        conn = self._connections.get((topic, msgtype)) or self.add_topic(topic, msgtype)
+        conn = self._topics.get((topic, msgtype)) or self.add_topic(topic, msgtype)
         self.write_connection(conn, t_ns, data)
 
-    def write_connection(self, conn: Connection, t_ns: int, data: bytes | memoryview) -> None:
-        """Fast path for callers holding the Connection from add_topic().
-
-        Appends the MCAP Message record to rosbags' open chunk directly (what McapWriter.write does,
-        without its per-field BytesIO), keeping rosbags' bookkeeping (times, counts, chunk index) exact.
-        """
-        writer = self._writer
+    def write_connection(self, conn: BagTopic, t_ns: int, data: bytes | memoryview) -> None:
+        """Fast path for callers holding the BagTopic from add_topic() (publish time = log time)."""
+        writer = self._mcap
         if writer is None:
             raise RuntimeError(f"bag {self.path} is not open")
-        storage = writer.storage
-        chunk = storage.chunk
-        bio = chunk.bio
-        cid = conn.id
-        chunk.msgs[cid].append((t_ns, bio.tell()))
-        bio.write(_MESSAGE_HEAD.pack(0x05, 22 + len(data), cid, 0, t_ns, t_ns))
-        bio.write(data)
-        if t_ns < chunk.message_start_time:
-            chunk.message_start_time = t_ns
-            if t_ns < storage.message_start_time:
-                storage.message_start_time = t_ns
-                writer.min_timestamp = t_ns
-        if t_ns > chunk.message_end_time:
-            chunk.message_end_time = t_ns
-            if t_ns > storage.message_end_time:
-                storage.message_end_time = t_ns
-                writer.max_timestamp = t_ns
-        storage.channel_stats[cid] += 1
-        writer.counts[cid] += 1
+        writer.add_message(conn.id, t_ns, data, t_ns)
+        self._channel_counts[conn.id] += 1
         self.counts[conn.topic] += 1
-        if bio.tell() >= self.chunk_size_bytes or time.monotonic() >= self._chunk_deadline:
+        if t_ns < self._start_ns:
+            self._start_ns = t_ns
+        if t_ns > self._end_ns:
+            self._end_ns = t_ns
+        if time.monotonic() >= self._chunk_deadline:
             self.flush()
 
     def flush(self) -> None:
         """Close the open chunk (if it holds anything) and hand the file's bytes to the OS."""
-        storage = self._storage
-        if storage.chunk.msgs:
-            storage.close_chunk()
-        storage.bio.flush()
-        self._chunk_opened = time.monotonic()
-        self._chunk_deadline = self._chunk_opened + self.max_chunk_age_s
+        if self._mcap is None:
+            raise RuntimeError(f"bag {self.path} is not open")
+        self._mcap.flush()
+        self._chunk_deadline = time.monotonic() + self.max_chunk_age_s
 
     def poll(self) -> None:
         """Call periodically when idle: closes a chunk older than max_chunk_age_s."""
-        if self._writer is not None and time.monotonic() - self._chunk_opened >= self.max_chunk_age_s:
+        if self._mcap is not None and time.monotonic() >= self._chunk_deadline:
             self.flush()
