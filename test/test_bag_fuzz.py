@@ -22,7 +22,7 @@ from cbha_kinematics import names
 from cbha_kinematics.bag.errors import BagError
 from cbha_kinematics.bag.reader import bag_info, check_bag, open_bag
 from cbha_kinematics.bag.repair import repair_bag
-from cbha_kinematics.bag.synthetic import synthetic_run, write_bag
+from cbha_kinematics.bag.synthetic import synthetic_run
 from cbha_kinematics.bag.trim import trim_bag
 from cbha_kinematics.bag.validate import validate_bag
 from cbha_kinematics.bag.writer import BagWriter, qos_profile
@@ -33,10 +33,12 @@ CORRUPTIONS = 1040
 READERS = ("info", "check", "validate", "replay_reader", "trim")  # one of them per corruption, in turn
 
 
-def _write_small(path: Path, duration_s: float, chunk_size: int) -> None:
-    with BagWriter(path, chunk_size_bytes=chunk_size, custom_data={"cbha.run_name": path.name}) as w:
+def _write_bag(path: Path, duration_s: float, chunk_size: int, rates: dict[str, float] | None = None) -> None:
+    """A bag whose chunks close by size only (no wall-clock age): the same bytes on every run."""
+    custom = {"cbha.run_name": path.name}
+    with BagWriter(path, chunk_size_bytes=chunk_size, max_chunk_age_s=1e9, custom_data=custom) as w:
         conns = {}
-        for topic, msgtype, t_ns, data in synthetic_run(duration_s, rates=SMALL_RATES):
+        for topic, msgtype, t_ns, data in synthetic_run(duration_s, rates=rates):
             if topic not in conns:
                 conns[topic] = w.add_topic(topic, msgtype, [qos_profile()])
             w.write_connection(conns[topic], t_ns, data)
@@ -46,7 +48,7 @@ def _write_small(path: Path, duration_s: float, chunk_size: int) -> None:
 def small_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """75 messages in ~10 chunks: small enough for a thousand corruptions, big enough to have structure."""
     path = tmp_path_factory.mktemp("fuzz") / "run"
-    _write_small(path, 0.5, 1024)
+    _write_bag(path, 0.5, 1024, SMALL_RATES)
     return path
 
 
@@ -164,7 +166,7 @@ def test_repair_keeps_the_intact_records_of_a_bit_flipped_chunk(tmp_path: Path) 
     chunk gives what still decodes. The old repair lost 56 % of the messages to 10 flips (a chunk per flip).
     Truth: the original bag's messages (topic, log time, bytes), chunk by chunk."""
     src = tmp_path / "src"
-    write_bag(src, synthetic_run(4.0))
+    _write_bag(src, 4.0, 256 * 1024)
     original = _messages(src)
     spans, per_chunk = _chunks(src / "src.mcap")
     rng = np.random.default_rng(10)

@@ -64,7 +64,8 @@ class Salvage:
     schemas: dict[int, Schema] = field(default_factory=dict)
     channels: dict[int, Channel] = field(default_factory=dict)
     messages: list[Message] = field(default_factory=list)  # in file order
-    # Schemas and channels found only in damaged chunks: used if they pass _checked_* (see _definitions).
+    # Schemas and channels from damaged chunks or the summary (no CRC): used where no intact chunk holds
+    # them, if they pass the checks of _definitions.
     suspect_schemas: dict[int, Schema] = field(default_factory=dict)
     suspect_channels: dict[int, Channel] = field(default_factory=dict)
     unverified_messages: int = 0  # kept from chunks whose CRC-32 fails (framing checked, payload not)
@@ -269,11 +270,29 @@ def _salvage_chunk(
         )
 
 
+def _summary_definitions(data: bytes, s: Salvage) -> None:
+    """Schemas and channels from the summary section, when the footer and summary still read: a damaged
+    chunk's messages can then be judged by their channel even if the chunk that defined it is lost."""
+    from mcap.reader import make_reader
+
+    try:
+        summary = make_reader(BytesIO(data)).get_summary()
+    except Exception:  # no footer (a killed recorder) or a damaged summary: the scan finds them
+        return
+    if summary is None:
+        return
+    for sid, schema in summary.schemas.items():  # no CRC on them: checked like a damaged chunk's
+        s.suspect_schemas.setdefault(sid, schema)
+    for cid, channel in summary.channels.items():
+        s.suspect_channels.setdefault(cid, channel)
+
+
 def scan_mcap(path: Path, data: bytes) -> Salvage:
     """Every intact record of an MCAP file's data section (``data`` = the file's bytes)."""
     if not data.startswith(MCAP_MAGIC):
         raise NotABagError(path, f"not an MCAP file (starts with {data[:8]!r}, expected {MCAP_MAGIC!r})")
     s = Salvage()
+    _summary_definitions(data, s)
     pos = len(MCAP_MAGIC)
     while pos < len(data):
         try:
@@ -281,9 +300,9 @@ def scan_mcap(path: Path, data: bytes) -> Salvage:
                 pos = r_end
                 if s.complete:  # the summary: its copies of schemas and channels back up damaged chunks
                     if isinstance(rec, Schema):
-                        s.schemas.setdefault(rec.id, rec)
+                        s.suspect_schemas.setdefault(rec.id, rec)
                     elif isinstance(rec, Channel):
-                        s.channels.setdefault(rec.id, rec)
+                        s.suspect_channels.setdefault(rec.id, rec)
                 elif isinstance(rec, Header):
                     s.profile, s.library = rec.profile, rec.library
                 elif isinstance(rec, Schema):
@@ -317,7 +336,7 @@ def scan_mcap(path: Path, data: bytes) -> Salvage:
             if data[pos] == OP_CHUNK and pos + RECORD_HEAD <= len(data):
                 with suppress(_DamagedRecordError):  # too little of the chunk's header is left
                     _salvage_chunk(s, *_chunk_parts(data, pos), pos)
-            nxt = _resync_top_level(data, pos + 1, s.channels)
+            nxt = _resync_top_level(data, pos + 1, {**s.suspect_channels, **s.channels})
             s.skipped_bytes += nxt - pos
             what = "cut off by the end of the file" if cut and nxt == len(data) else "damaged"
             s.problems.append(
