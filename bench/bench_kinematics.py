@@ -6,8 +6,8 @@
 (c) accuracy: FK vs backbone-ODE integration, Jacobian vs central differences, the paper circle.
 
     python bench/bench_kinematics.py [--quick]
-Targets (issue 3): ≤ 20 µs per IK step, ≥ 1e6 poses/s, FK ≤ 1e-9 m, J ≤ 1e-6 relative,
-circle mean ≤ 0.01 mm / max ≤ 0.05 mm with default gains.
+Targets (issues 3, 12): ≤ 20 µs per IK step, 5-DOF step ≥ 9x the transcription, ≥ 1e6 poses/s,
+FK ≤ 1e-9 m, J ≤ 1e-6 relative, circle mean ≤ 0.01 mm / max ≤ 0.05 mm with default gains.
 """
 
 from __future__ import annotations
@@ -86,6 +86,9 @@ def bench_ik_step(g: ManipulatorGeometry, n: int) -> None:
     print(
         f"    target ≤ 20 µs/step: {'MET' if rows[0][1] <= 20e-6 else 'NOT MET'} ({rows[0][1] * 1e6:.1f} µs)"
     )
+    pose_ratio = ref / rows[1][1]
+    print(f"    target 5-DOF step ≥ 9x the transcription (same run): {'MET' if pose_ratio >= 9.0 else 'NOT MET'} "
+          f"({pose_ratio:.1f}x; position task {ref / rows[0][1]:.1f}x)")  # fmt: skip
 
 
 def bench_batch(g: ManipulatorGeometry, n_batch: int, n_loop: int) -> None:

@@ -29,10 +29,10 @@ from operator import gt, mul
 from typing import Any
 
 import numpy as np
-from scipy.linalg.lapack import dposv, dsyev
+from scipy.linalg.lapack import dposv, dsyev  # type: ignore[import-untyped]
 
 from .geometry import ManipulatorGeometry, tube_label, validate_lengths
-from .kinematics import PoseJacobian, Rows, lengths_from_arc, pose_jacobian
+from .kinematics import PoseJacobian, Rows, lengths_from_arc, pose_jacobian, pose_jacobian_function
 from .status import IKStatusCode
 
 TASKS = ("position", "pose")
@@ -92,7 +92,7 @@ class IKConfig:
             raise ValueError(
                 f"unknown ik parameter(s): {', '.join(unknown)} (known: {', '.join(sorted(known))})"
             )
-        kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in params.items()}
+        kwargs: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in params.items()}
         return cls(**kwargs)
 
     @classmethod
@@ -112,6 +112,7 @@ class IKConfig:
     def weights_for(self, tube_count: int) -> tuple[float, ...]:
         """Joint weights expanded to ``tube_count`` (a single value applies to every tube)."""
         w = self.joint_weights
+        assert isinstance(w, tuple)  # normalised by __post_init__
         if len(w) == 1:
             return w * tube_count
         if len(w) != tube_count:
@@ -246,7 +247,7 @@ def limit_weights(
         l̇0 = k_ns·(l_home − l),   r = v − J·l̇0,   A = J W⁻¹ Jᵀ
 
     (x clipped to [1e-6, 1 − 1e-6]; without a previous gradient every factor applies; g = 0 without limit
-    avoidance). A for 3 task rows is accumulated in this pass (6 floats), else ``weighted_gram``.
+    avoidance). A of 3 task rows is accumulated in this pass (6 floats), else formed by ``weighted_gram``.
     Returns (W⁻¹ diagonal, |∂H/∂x| for the next call, l̇0, r, A).
     """
     gain, kn = limits.gain, limits.centring_gain
@@ -254,21 +255,13 @@ def limit_weights(
     winv = []
     l0 = []
     prev = previous_gradient if previous_gradient is not None else limits.zeros
-    if len(rows) != 3:
-        for li, lo, ir, w, h, pg in zip(lengths, limits.lower, limits.inv_range, limits.inv_weights,
-                                        limits.home, prev, strict=True):  # fmt: skip
-            gr = _limit_gradient((li - lo) * ir)
-            grads.append(gr)
-            winv.append(w / (1.0 + gain * gr) if gr >= pg else w)
-            l0.append(kn * (h - li))
-        r = [vi - sum(map(mul, row, l0)) for vi, row in zip(v, rows, strict=True)] if kn else list(v)
-        return winv, grads, l0, r, weighted_gram(rows, winv)
+    three = len(rows) == 3
     a = b = c = d = e = f = s0 = s1 = s2 = 0.0
-    J0, J1, J2 = rows
+    J0, J1, J2 = rows[-3:]  # the position rows (both tasks)
     terms = zip(lengths, J0, J1, J2, limits.lower, limits.inv_range, limits.inv_weights, limits.home, prev,
                 strict=True)  # fmt: skip
     for li, j0, j1, j2, lo, ir, w, h, pg in terms:
-        x = (li - lo) * ir  # _limit_gradient, inlined in this hot loop
+        x = (li - lo) * ir
         x = 1e-6 if x < 1e-6 else (0.999999 if x > 0.999999 else x)
         y = 1.0 - x
         gr = (2.0 * x - 1.0) / (4.0 * x * x * y * y)
@@ -280,25 +273,21 @@ def limit_weights(
         winv.append(w)
         q = kn * (h - li)
         l0.append(q)
-        s0 += j0 * q
-        s1 += j1 * q
-        s2 += j2 * q
-        wj0, wj1 = w * j0, w * j1
-        a += wj0 * j0
-        b += wj0 * j1
-        c += wj0 * j2
-        d += wj1 * j1
-        e += wj1 * j2
-        f += w * j2 * j2
-    return winv, grads, l0, [v[0] - s0, v[1] - s1, v[2] - s2], (a, b, c, d, e, f)
-
-
-def _limit_gradient(x: float) -> float:
-    """|∂H/∂x| = |2x − 1|/(4x²(1 − x)²) of H = 1/(4x(1 − x)) at the normalised length x (clipped)."""
-    x = 1e-6 if x < 1e-6 else (0.999999 if x > 0.999999 else x)
-    y = 1.0 - x
-    gr = (2.0 * x - 1.0) / (4.0 * x * x * y * y)
-    return -gr if gr < 0.0 else gr
+        if three:  # J·l̇0 and A = J W⁻¹ Jᵀ of the 3 task rows, in this pass
+            s0 += j0 * q
+            s1 += j1 * q
+            s2 += j2 * q
+            wj0, wj1 = w * j0, w * j1
+            a += wj0 * j0
+            b += wj0 * j1
+            c += wj0 * j2
+            d += wj1 * j1
+            e += wj1 * j2
+            f += w * j2 * j2
+    if three:
+        return winv, grads, l0, [v[0] - s0, v[1] - s1, v[2] - s2], (a, b, c, d, e, f)
+    r = [vi - sum(map(mul, row, l0)) for vi, row in zip(v, rows, strict=True)] if kn else list(v)
+    return winv, grads, l0, r, weighted_gram(rows, winv)
 
 
 def weighted_gram(rows: Rows, winv: Sequence[float], free: Sequence[int] | None = None) -> np.ndarray:
@@ -349,10 +338,10 @@ def damped_solve(
                 for q, w, j0, j1, j2 in zip(l0, winv, J0, J1, J2, strict=True)]  # fmt: skip
     if lam2 > 0.0:
         A = A + lam2 * np.eye(A.shape[0])
-    _, ya, info = dposv(A, r)
-    y = ya.tolist() if info == 0 else [0.0] * len(r)
-    cols = zip(*rows, strict=True)
-    return [q + w * sum(map(mul, col, y)) for q, w, col in zip(l0, winv, cols, strict=True)]
+    _, y, info = dposv(A, r)
+    if info != 0:
+        return list(l0)
+    return (np.array(l0) + np.array(winv) * (y @ np.array(rows))).tolist()
 
 
 def rate_scaling(
@@ -447,7 +436,7 @@ class ResolvedRateIK:
         n = geometry.tube_count
         self._n = n
         m = cfg.limit_margin_m
-        lo, hi = geometry.tube_length_min_m, geometry.tube_length_max_m
+        lo, hi = geometry.lower.tolist(), geometry.upper.tolist()
         if any(h - low <= 2.0 * m for low, h in zip(lo, hi, strict=True)):
             raise ValueError(f"ik.limit_margin_m = {m} leaves no room inside the tube limits")
         self._lo = tuple(x + m for x in lo)
@@ -463,6 +452,7 @@ class ResolvedRateIK:
             zeros=(0.0,) * n,
         )
         self._prev_grad: list[float] | None = None
+        self._pose_jacobian = pose_jacobian_function(geometry)
         self._no_flags = np.zeros(n, dtype=bool)
         self._no_flags.flags.writeable = False
         self._shape = (n,)
@@ -483,7 +473,7 @@ class ResolvedRateIK:
         if not (dt > 0.0 and dt < math.inf):
             raise ValueError(f"dt_s must be a finite number > 0, got {dt_s!r}")
         cfg = self.config
-        pj = pose_jacobian(l, self.geometry, not self._position_task)  # χ and J, eqs. 4-6
+        pj = self._pose_jacobian(l, not self._position_task)  # χ and J, eqs. 4-6
         rows = pj.rows
         err, v = task_velocity(pj, xd, vd, cfg.gains)
         winv, grads, l0, r, A = limit_weights(rows, v, l, self._limits, self._prev_grad)
@@ -654,8 +644,8 @@ def solve_point_ik(
     if not (tol > 0.0 and math.isfinite(tol)):
         raise ValueError(f"tolerance_m must be a finite number > 0, got {tolerance_m!r}")
     m = float(margin_m)
-    lo = [x + m for x in geometry.tube_length_min_m]
-    hi = [x - m for x in geometry.tube_length_max_m]
+    lo = [x + m for x in geometry.lower.tolist()]
+    hi = [x - m for x in geometry.upper.tolist()]
     if any(h <= low for low, h in zip(lo, hi, strict=True)):
         raise ValueError(f"margin_m = {margin_m} leaves no room inside the tube limits")
     if initial_lengths is None:

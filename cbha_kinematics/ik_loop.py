@@ -73,7 +73,8 @@ class LoopSettings:
     def from_parameters(cls, params: Mapping[str, Any]) -> LoopSettings:
         """From node parameters (unknown keys ignored: the node holds other parameters too)."""
         names = {f.name for f in fields(cls)}
-        kwargs = {k: (str(v) if k == "feedback" else float(v)) for k, v in params.items() if k in names}
+        kwargs: dict[str, Any] = {k: (str(v) if k == "feedback" else float(v)) for k, v in params.items()
+                                  if k in names}  # fmt: skip
         return cls(**kwargs).validated()
 
     @property

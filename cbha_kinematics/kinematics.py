@@ -32,8 +32,9 @@ The per-configuration functions use plain Python floats (numpy call overhead dom
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -126,7 +127,7 @@ def arc_parameters(lengths: Any, geometry: ManipulatorGeometry, *, check_limits:
     """Eq. 1, singularity-free: (segment_count, 3) rows [θx, θy, s] = [κs·cosβ, κs·sinβ, s] (rad, rad, m)."""
     lv = validate_lengths(lengths, geometry, check_limits=check_limits).tolist()
     cg = _compiled(geometry)
-    return np.array([_eq1(*lv[3 * k : 3 * k + 3], cg.c1[k], cg.c2[k]) for k in range(cg.n)])
+    return np.array([_eq1(lv[3 * k], lv[3 * k + 1], lv[3 * k + 2], cg.c1[k], cg.c2[k]) for k in range(cg.n)])
 
 
 def arc_parameters_skb(lengths: Any, geometry: ManipulatorGeometry) -> np.ndarray:
@@ -147,7 +148,7 @@ def lengths_from_arc(arc: Any, geometry: ManipulatorGeometry) -> np.ndarray:
     if not np.all(np.isfinite(q)):
         raise ValueError("arc: parameters must be finite")
     out = np.empty(geometry.tube_count)
-    for k, r in enumerate(geometry.tube_circle_radius_m):
+    for k, r in enumerate(_radii(geometry)):
         tx, ty, s = q[k]
         for j, phi in enumerate(TUBE_ANGLES_RAD):
             out[3 * k + j] = s - r * (tx * math.cos(phi) + ty * math.sin(phi))
@@ -264,7 +265,13 @@ def _mm(P: tuple[float, ...], R: tuple[float, ...]) -> tuple[float, ...]:
     )  # fmt: skip
 
 
-_EYE = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+_EYE: tuple[float, ...] = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+
+
+def _radii(geometry: ManipulatorGeometry) -> tuple[float, ...]:
+    """r per segment (``ManipulatorGeometry`` stores a tuple after validation)."""
+    r = geometry.tube_circle_radius_m
+    return r if isinstance(r, tuple) else (float(r),) * geometry.segment_count
 
 
 @dataclass(slots=True)
@@ -291,8 +298,8 @@ class _Compiled:
 
     def __init__(self, g: ManipulatorGeometry) -> None:
         self.n = g.segment_count
-        self.c1 = tuple(1.0 / (3.0 * r) for r in g.tube_circle_radius_m)
-        self.c2 = tuple(1.0 / (_SQRT3 * r) for r in g.tube_circle_radius_m)
+        self.c1 = tuple(1.0 / (3.0 * r) for r in _radii(g))
+        self.c2 = tuple(1.0 / (_SQRT3 * r) for r in _radii(g))
         self.torsion_free = g.torsion_free
         self.mount = tuple(g.mount_rotation.ravel().tolist()) if g.has_mount else None
         self.offset = g.mount_offset_m
@@ -518,6 +525,13 @@ def pose_jacobian(
     return cg.pose_jacobian(cg, lengths, with_tilt)
 
 
+def pose_jacobian_function(geometry: ManipulatorGeometry) -> Callable[[Sequence[float], bool], PoseJacobian]:
+    """``pose_jacobian`` bound to one geometry, f(lengths, with_tilt) -> PoseJacobian, for loops that call
+    it at a high rate (the IK step): no per-call lookup of the geometry's constants."""
+    cg = _compiled(geometry)
+    return partial(cg.pose_jacobian, cg)
+
+
 # ----------------------------------------------------------------------------------------------------
 # public per-configuration API
 # ----------------------------------------------------------------------------------------------------
@@ -531,7 +545,7 @@ def tip_transform(lengths: Any, geometry: ManipulatorGeometry, *, check_limits: 
     cg = _compiled(geometry)
     H = geometry.base_transform
     for k in range(cg.n):
-        u, v, s = _eq1(*l[3 * k : 3 * k + 3], cg.c1[k], cg.c2[k])
+        u, v, s = _eq1(l[3 * k], l[3 * k + 1], l[3 * k + 2], cg.c1[k], cg.c2[k])
         H = H @ segment_transform(u, v, s, torsion_free=cg.torsion_free)
     return H
 
@@ -603,7 +617,7 @@ def tube_points(
     """
     rot, pos = _arc_frames(lengths, geometry, points_per_segment)
     out = np.empty((geometry.tube_count, pos.shape[1], 3))
-    for k, r in enumerate(geometry.tube_circle_radius_m):
+    for k, r in enumerate(_radii(geometry)):
         for j, phi in enumerate(TUBE_ANGLES_RAD):
             offset = np.array([r * math.cos(phi), r * math.sin(phi), 0.0])
             out[3 * k + j] = pos[k] + rot[k] @ offset
