@@ -87,8 +87,9 @@ def bench_ik_step(g: ManipulatorGeometry, n: int) -> None:
         f"    target ≤ 20 µs/step: {'MET' if rows[0][1] <= 20e-6 else 'NOT MET'} ({rows[0][1] * 1e6:.1f} µs)"
     )
     pose_ratio = ref / rows[1][1]
-    print(f"    target 5-DOF step ≥ 9x the transcription (same run): {'MET' if pose_ratio >= 9.0 else 'NOT MET'} "
-          f"({pose_ratio:.1f}x; position task {ref / rows[0][1]:.1f}x)")  # fmt: skip
+    verdict = "MET" if pose_ratio >= 9.0 else "NOT MET"
+    print(f"    target 5-DOF step ≥ 9x the transcription (same run): {verdict} ({pose_ratio:.1f}x; "
+          f"position task {ref / rows[0][1]:.1f}x)")  # fmt: skip
 
 
 def bench_batch(g: ManipulatorGeometry, n_batch: int, n_loop: int) -> None:
