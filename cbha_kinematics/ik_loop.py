@@ -8,6 +8,8 @@ command by one resolved-rate step (eq. 7, ``ik.ResolvedRateIK``); everything aro
 - setpoint older than ``setpoint_timeout_s`` (by its header stamp) or rejected input: ramp the tube rates
   linearly to zero over ``stop_ramp_s``, then hold; STALE_SETPOINT / INVALID_INPUT; fresh input resumes;
 - measurement older than ``feedback_timeout_s`` (by arrival time): hold ``l_cmd``, NO_FEEDBACK;
+- more than one driver publishing measurements (``duplicate_driver``, set by the node): hold,
+  DUPLICATE_DRIVER;
 - setpoint extrapolation: x_d(t) = x_d + ẋ_d·(t − stamp) for |t − stamp| ≤ ``max_extrapolation_s``,
   plus an optional task-space lead ``lead_time_s``;
 - task-space feedback x of eq. 7 (``feedback``):
@@ -139,6 +141,7 @@ class IKLoop:
         self.measured_rx_s = -math.inf
         self.correction = np.zeros(3)
         self.invalid_reason = ""  # newest input was rejected (cleared by the next valid one of that input)
+        self.duplicate_driver = ""  # more than one publisher of measured lengths (the node's graph check)
         self._invalid_input = ""  # "setpoint" or "measurement"
         self._last_cycle_s: float | None = None
         self._ramp_start_s: float | None = None
@@ -186,6 +189,10 @@ class IKLoop:
         if self.command is None:
             return self._result(IKStatusCode.NO_FEEDBACK, "no measured tube lengths received yet: nothing to "
                                 "command", period, age)
+        if self.duplicate_driver:
+            self._stop_now()
+            return self._result(IKStatusCode.DUPLICATE_DRIVER,
+                                f"{self.duplicate_driver}: holding the last command", period, age)
         if self.invalid_reason:
             return self._decelerate(now_s, dt, IKStatusCode.INVALID_INPUT,
                                     f"{self.invalid_reason}: holding the last valid command", period, age)

@@ -62,6 +62,7 @@ class DriverStatus(IntEnum):
     LEAK_SUSPECTED = 6  # chamber pressure persistently below that of a sealed chamber
     SENSOR_STUCK = 7  # a string sensor reading froze: that tube runs on feedforward only
     SUPPLY_LOSS = 8  # supply pressure below the minimum: chambers vent, tubes go to l_min
+    DUPLICATE_COMMANDER = 9  # more than one (or a not allowed) publisher of length setpoints: holding
 
 
 def _clip(x: np.ndarray | float, lo: np.ndarray | float, hi: np.ndarray | float) -> np.ndarray:

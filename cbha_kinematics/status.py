@@ -18,3 +18,4 @@ class IKStatusCode(IntEnum):
     RATE_LIMITED = 6
     UNREACHABLE = 7
     INVALID_INPUT = 8
+    DUPLICATE_DRIVER = 9

@@ -55,6 +55,9 @@ export LD_LIBRARY_PATH="${ld_parts#:}:\$VIRTUAL_ENV/lib:\$_cbha_root/install/cbh
 export _ROS_WHEELS_BOOTSTRAP_COMPLETE=1
 export RMW_IMPLEMENTATION=rmw_fastrtps_cpp
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+# DDS participant lease 3 s (Fast DDS default 20 s): a killed node leaves the graph within 3 s, so a
+# restarted commander is not taken for a second one for long (docs/reliability.md).
+export FASTRTPS_DEFAULT_PROFILES_FILE="\${FASTRTPS_DEFAULT_PROFILES_FILE:-\$_cbha_root/config/fastdds.xml}"
 export ROS_LOG_DIR="\${ROS_LOG_DIR:-\$_cbha_root/log/ros}"
 # numba's compile cache (PyElastica's kernels, the Cosserat-rod plant) in the workspace: compiled once.
 export NUMBA_CACHE_DIR="\${NUMBA_CACHE_DIR:-\$_cbha_root/.cache/numba}"

@@ -46,7 +46,7 @@ def circle(t: float) -> tuple[np.ndarray, np.ndarray]:
 def loop(tmp_path_factory, module_ros_domains):
     """driver_node, fk_node, ik_node and the rig on one DDS domain, shared by this module's tests."""
     logs = tmp_path_factory.mktemp("closed_loop")
-    rig = Rig(module_ros_domains())
+    rig = Rig(module_ros_domains(), fake_driver=False)
     procs = {exe: NodeProcess(exe, rig.domain, logs) for exe in ("driver_node", "fk_node", "ik_node")}
     yield rig, procs, logs
     rig.setpoint_fn = None

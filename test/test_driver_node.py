@@ -230,7 +230,7 @@ def test_invalid_setpoints_are_rejected_with_a_log_line_and_status_code(driver, 
     ([0.1, 1.0, *[0.1] * 4], 0.0, "l12 = 1000.000 mm is outside the plausible range [85.000, 130.000] mm "
      "(tube limits ± 5 mm)"),
     ([0.1] * 6, 1e6, "ahead of this node's clock (limit 0.1 s): clock skew or a bad stamp"),
-    ([0.1] * 6, -5.0, "s old (limit 0.5 s)"),
+    ([0.1] * 6, -5.0, "s old (limit 1 s)"),
 ], ids=["negative", "1_m", "1e6_s_ahead", "5_s_old"])
 def test_implausible_lengths_and_out_of_bounds_stamps_are_rejected_not_clamped(driver, bad, offset_s, reason):
     """Issue 11 findings 1 and 2: driver_node clamped a negative length to 90 mm and checked no stamps."""
@@ -320,6 +320,58 @@ def test_invalid_fault_parameter_is_rejected_and_named(driver):
     ok, reason = driver.set_parameter("fault.leak_tube", 9)
     assert not ok
     assert "fault.leak_tube" in reason
+
+
+def summary_message(driver: DriverClient) -> str:
+    for array in reversed(driver.diagnostics):
+        for status in array.status:
+            if status.name == "driver_node: pneumatics":
+                return status.message
+    return ""
+
+
+@pytest.mark.ros
+def test_second_commander_holds_the_driver_and_is_named_within_1_s(driver):
+    """Issue 11 finding 3: a second publisher of length setpoints made measured lengths jump 31 mm with
+    nothing reported. With two matched publishers the driver holds (does not follow either) and reports
+    DUPLICATE_COMMANDER naming both nodes within 1 s; with one again it tracks."""
+    driver.stream(lambda t: [0.105] * 6, 1.0)
+    second = rclpy.create_node("second_commander", context=driver.context)
+    t_second = time.monotonic()
+    intruder = second.create_publisher(TubeLengths, names.LENGTH_SETPOINT, 10)
+    try:
+        reported = driver.spin_until(lambda: driver.summary().get("code") == str(int(
+            DriverStatus.DUPLICATE_COMMANDER)), 3.0)
+        delay = time.monotonic() - t_second
+        assert reported, driver.summary()
+        assert delay < 1.0, f"reported after {delay:.2f} s"
+        message = summary_message(driver)
+        assert "/driver_node_test" in message and "/second_commander" in message, message
+        assert driver.wait_log("DUPLICATE_COMMANDER: 2 publishers on /cbha/tube_lengths/setpoint")
+        held = driver.latest_mean()
+        driver.stream(lambda t: [0.120] * 6, 1.5)  # commands from the first publisher: not followed
+        np.testing.assert_allclose(driver.latest_mean(), held, atol=0.1e-3)
+    finally:
+        second.destroy_publisher(intruder)
+        second.destroy_node()
+    driver.stream(lambda t: [0.120] * 6, 1.5)  # one commander again: tracking
+    np.testing.assert_allclose(driver.latest_mean(), 0.120, atol=0.1e-3)
+    assert driver.summary().get("code") != str(int(DriverStatus.DUPLICATE_COMMANDER))
+
+
+@pytest.mark.ros
+def test_a_commander_outside_the_allow_list_is_refused(tmp_path, ros_domain):
+    client = DriverClient(ros_domain, tmp_path / "driver_node.log", "driver.allowed_commanders:=[/ik_node]")
+    try:
+        assert client.spin_until(lambda: len(client.lengths) > 10, 20.0), client.log_text()
+        start = client.latest_mean(10)
+        client.stream(lambda t: [0.120] * 6, 1.5)
+        assert client.wait_code(DriverStatus.DUPLICATE_COMMANDER), client.summary()
+        expected = "/driver_node_test publishes on /cbha/tube_lengths/setpoint and is not in the allow-list"
+        assert f"{expected} (/ik_node)" in summary_message(client)
+        np.testing.assert_allclose(client.latest_mean(), start, atol=0.2e-3)  # not followed
+    finally:
+        assert client.close() == 0
 
 
 @pytest.mark.ros

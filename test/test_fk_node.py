@@ -63,7 +63,7 @@ class Probe:
     def _on_diag(self, msg: DiagnosticArray) -> None:
         for status in msg.status:
             if status.name.startswith("fk_node"):
-                self.diagnostics = {kv.key: kv.value for kv in status.values}
+                self.diagnostics = {kv.key: kv.value for kv in status.values} | {"_message": status.message}
 
     def spin(self) -> None:
         self.executor.spin_once(timeout_sec=0.01)
@@ -324,3 +324,22 @@ def test_out_of_bounds_stamps_and_implausible_lengths_publish_no_pose_and_say_wh
     assert "l11 = 1000.000 mm is outside the plausible range [85.000, 130.000] mm" in text
     # (the 0.001 m input is counted above; its line falls in the same call site's 1 s log throttle)
     assert proc.poll() is None
+
+
+@pytest.mark.ros
+def test_second_driver_is_reported_on_diagnostics_within_1_s(fk_run):
+    """Issue 11 finding 3: fk_node reports a second publisher of measured lengths, naming both nodes."""
+    probe, _, log = fk_run()
+    second = rclpy.create_node("second_driver", context=probe.context)
+    t = time.monotonic()
+    pub = second.create_publisher(TubeLengths, names.LENGTH_MEASURED, 10)
+    try:
+        expected = ("DUPLICATE_DRIVER: 2 publishers on /cbha/tube_lengths/measured: /fk_test_probe, "
+                    "/second_driver")
+        assert probe.wait(lambda: probe.diagnostics.get("_message") == expected, 3.0), probe.diagnostics
+        assert time.monotonic() - t < 1.0
+    finally:
+        second.destroy_publisher(pub)
+        second.destroy_node()
+    assert probe.wait(lambda: "DUPLICATE" not in probe.diagnostics.get("_message", ""), 5.0)
+    assert "one driver again" in log.read_text()

@@ -252,6 +252,36 @@ def test_far_future_stamps_and_implausible_lengths_are_rejected_and_silence_neve
     assert_alive(proc)
 
 
+def test_second_driver_makes_ik_hold_and_report_duplicate_driver(ros):
+    """Issue 11 finding 3: a second driver_node made the measured lengths jump 31 mm between messages and
+    nothing reported it. A second publisher of measured lengths: ik_node holds its command and reports
+    DUPLICATE_DRIVER naming both nodes within 1 s; with one driver again it tracks."""
+    from rclpy import create_node
+
+    from cbha_kinematics import names
+    from cbha_msgs.msg import TubeLengths
+
+    rig, start_ik = ros
+    proc = start_bent(rig, start_ik)
+    rig.static_setpoint(TARGET)
+    wait_code(rig, proc, C.OK, 5.0)
+    second = create_node("second_driver", context=rig.context)
+    t = time.monotonic()
+    pub = second.create_publisher(TubeLengths, names.LENGTH_MEASURED, 10)
+    try:
+        got = wait_code(rig, proc, C.DUPLICATE_DRIVER, 3.0, t)
+        assert got.t - t < 1.0, f"reported after {got.t - t:.2f} s"
+        assert "2 publishers on /cbha/tube_lengths/measured: /ik_test_rig, /second_driver" in got.message
+        time.sleep(0.4)
+        assert unchanged(rig.commands_since(got.t + 0.05))
+    finally:
+        second.destroy_publisher(pub)
+        second.destroy_node()
+    wait_code(rig, proc, C.OK, 3.0, time.monotonic())
+    assert "DUPLICATE_DRIVER" in proc.log()
+    assert_alive(proc)
+
+
 def test_nan_and_wrong_sized_measurements_are_rejected_and_the_command_held(ros):
     rig, start_ik = ros
     proc = start_bent(rig, start_ik)

@@ -189,6 +189,28 @@ def diagnostic_array(node: Node, statuses: Iterable[DiagnosticStatus]) -> Diagno
     return array
 
 
+# --- one commander -------------------------------------------------------------------------------
+SOURCE_CHECK_PERIOD_S = 0.25  # graph check period for duplicate publishers (reported within 1 s)
+
+
+def publisher_nodes(node: Node, topic: str) -> list[str]:
+    """Fully qualified names of the nodes publishing ``topic`` (one entry per publisher), sorted."""
+    return sorted(f"{i.node_namespace.rstrip('/')}/{i.node_name}"
+                  for i in node.get_publishers_info_by_topic(topic))
+
+
+def single_source_problem(publishers: list[str], topic: str, allowed: Iterable[str] = ()) -> str:
+    """'' when ``topic`` has at most one publisher (and it is allowed, if ``allowed`` lists any node), else
+    the reason naming the publishers' nodes. Node names compare fully qualified ('ik_node' = '/ik_node')."""
+    allow = {n if n.startswith("/") else "/" + n for n in allowed}
+    if len(publishers) > 1:
+        return f"{len(publishers)} publishers on {topic}: {', '.join(publishers)}"
+    if allow and publishers and publishers[0] not in allow:
+        listed = ", ".join(sorted(allow))
+        return f"{publishers[0]} publishes on {topic} and is not in the allow-list ({listed})"
+    return ""
+
+
 # --- time ------------------------------------------------------------------------------------
 def stamp_to_seconds(stamp: TimeMsg) -> float:
     """builtin_interfaces/Time -> seconds (float)."""

@@ -38,6 +38,7 @@ from cbha_kinematics import names
 from cbha_kinematics.geometry import finite_array, validate_plausible_lengths
 from cbha_kinematics.nodes.common import (
     DIAGNOSTICS_QOS,
+    SOURCE_CHECK_PERIOD_S,
     STREAM_QOS,
     ParameterSpec,
     apply_realtime_priority,
@@ -45,8 +46,10 @@ from cbha_kinematics.nodes.common import (
     declare_parameters,
     diagnostic_array,
     diagnostic_status,
+    publisher_nodes,
     reject_change,
     run_node,
+    single_source_problem,
     stamp_to_seconds,
 )
 from cbha_kinematics.pneumatics import DriverStatus, Faults, PneumaticDriver, PneumaticsConfig, with_limits
@@ -105,9 +108,13 @@ _DRIVER_SPECS = [
                   0, 99, True),
     ParameterSpec("driver.initial_length_m", 0.0, "initial length of every tube [m]; 0 = geometry home",
                   0.0, 2.0),
+    ParameterSpec("driver.allowed_commanders", [""], "node names allowed to publish length setpoints "
+                  "(e.g. ['/ik_node']; [''] = any one); with more than one publisher, or one not listed, the "
+                  "driver holds and reports DUPLICATE_COMMANDER", read_only=True),
     ParameterSpec("driver.max_future_stamp_s", MAX_FUTURE_STAMP_S, "length setpoints stamped further ahead "
-                  "of the node clock than this are rejected (INVALID_INPUT); older than "
-                  "pneumatics.setpoint_timeout_s likewise [s]", 0.0, 3600.0),
+                  "of the node clock than this are rejected (INVALID_INPUT) [s]", 0.0, 3600.0),
+    ParameterSpec("driver.max_setpoint_age_s", 1.0, "length setpoints stamped longer ago than this are "
+                  "rejected (INVALID_INPUT); arrival gaps: pneumatics.setpoint_timeout_s [s]", 0.001, 1e10),
 ]
 
 
@@ -143,6 +150,7 @@ _LEVEL = {
     DriverStatus.LEAK_SUSPECTED: DiagnosticStatus.WARN,
     DriverStatus.SENSOR_STUCK: DiagnosticStatus.ERROR,
     DriverStatus.SUPPLY_LOSS: DiagnosticStatus.ERROR,
+    DriverStatus.DUPLICATE_COMMANDER: DiagnosticStatus.ERROR,
 }
 
 
@@ -164,6 +172,9 @@ class DriverNode(LifecycleNode):
         self._last_invalid_reason = ""
         self._invalid_count = 0
         self._max_future_stamp_s = float(self.params["driver.max_future_stamp_s"])
+        self._max_setpoint_age_s = float(self.params["driver.max_setpoint_age_s"])
+        self._allowed_commanders = [n for n in self.params["driver.allowed_commanders"] if n]
+        self.commander_problem = ""
         self._flags: dict[str, Any] = {}
         self.faults = self._faults_from(self.params)
         self.scheduling = apply_realtime_priority(
@@ -197,7 +208,8 @@ class DriverNode(LifecycleNode):
         sensor_hz = self.get_parameter("driver.sensor_rate_hz").value
         diagnostics_hz = self.get_parameter("driver.diagnostics_rate_hz").value
         self._timers = [self.create_timer(1.0 / sensor_hz, self._on_tick),
-                        self.create_timer(1.0 / diagnostics_hz, self._on_diagnostics)]
+                        self.create_timer(1.0 / diagnostics_hz, self._on_diagnostics),
+                        self.create_timer(SOURCE_CHECK_PERIOD_S, self._check_commanders)]
         c = self.driver.config
         self.get_logger().info(
             f"configured: {c.tube_count} tubes {c.length_min_m * 1e3:.1f}-{c.length_max_m * 1e3:.1f} mm, "
@@ -320,11 +332,14 @@ class DriverNode(LifecycleNode):
         if self.driver is None or not self.active:
             self.get_logger().info("length setpoint ignored: driver not active", throttle_duration_sec=5.0)
             return
+        several = self._sub is not None and self._sub.get_publisher_count() > 1
+        if (several or self.commander_problem or self._allowed_commanders) and self._check_commanders():
+            return  # holding: the setpoints of more than one commander are not used
         self._advance()
         stamp = stamp_to_seconds(msg.header.stamp)
         try:
             problem = stamp_problem(stamp, self.get_clock().now().nanoseconds * 1e-9,
-                                    self.driver.config.setpoint_timeout_s, self._max_future_stamp_s)
+                                    self._max_setpoint_age_s, self._max_future_stamp_s)
             if problem:
                 raise ValueError(f"length setpoint {problem}")
             # Beyond the limits + margin: rejected; inside the margin: clamped and reported below.
@@ -410,9 +425,25 @@ class DriverNode(LifecycleNode):
         return (f"SENSOR_STUCK on {name}: reading frozen, tube on feedforward only",
                 f"{name}: sensor reading moving again")
 
+    def _check_commanders(self) -> str:
+        """The DUPLICATE_COMMANDER reason ('' = one commander) from the graph; a change is logged and
+        reported on /diagnostics at once."""
+        publishers = publisher_nodes(self, names.LENGTH_SETPOINT)
+        problem = single_source_problem(publishers, names.LENGTH_SETPOINT, self._allowed_commanders)
+        if problem != self.commander_problem:
+            self.commander_problem = problem
+            if problem:
+                self.get_logger().error(f"DUPLICATE_COMMANDER: {problem}: holding the last setpoint")
+            else:
+                self.get_logger().info(f"one commander again ({', '.join(publishers) or 'none'}): tracking")
+            self._on_diagnostics()
+        return problem
+
     def current_code(self) -> DriverStatus:
         assert self.driver is not None
         code = self.driver.code()
+        if self.commander_problem:
+            return DriverStatus.DUPLICATE_COMMANDER
         if self.driver.time_s - self._last_invalid_s < INVALID_INPUT_HOLD_S:
             code = max(code, DriverStatus.INVALID_INPUT)
         return DriverStatus(code)
@@ -423,7 +454,8 @@ class DriverNode(LifecycleNode):
         snap = self.driver.snapshot()
         code = self.current_code()
         age = snap.setpoint_age_s
-        statuses = [diagnostic_status(f"{NODE_NAME}: pneumatics", _LEVEL[code], code.name, {
+        message = f"{code.name}: {self.commander_problem}" if self.commander_problem else code.name
+        statuses = [diagnostic_status(f"{NODE_NAME}: pneumatics", _LEVEL[code], message, {
             "code": int(code),
             "code_name": code.name,
             "mode": self.driver.mode,
@@ -433,6 +465,8 @@ class DriverNode(LifecycleNode):
             "invalid_setpoints": self._invalid_count,
             "last_invalid_reason": self._last_invalid_reason,
             "faults_injected": self._describe_faults(self.faults),
+            "commanders": ", ".join(publisher_nodes(self, names.LENGTH_SETPOINT)),
+            "commander_problem": self.commander_problem,
         })]
         t = snap.tubes
         for i, name in enumerate(self.names):

@@ -28,6 +28,7 @@ from cbha_kinematics.geometry import finite_array, validate_plausible_lengths
 from cbha_kinematics.kinematics import backbone_points, tilt_from_z_axis, tip_transform, tube_points
 from cbha_kinematics.nodes.common import (
     DIAGNOSTICS_QOS,
+    SOURCE_CHECK_PERIOD_S,
     STREAM_QOS,
     ParameterSpec,
     apply_realtime_priority,
@@ -35,8 +36,10 @@ from cbha_kinematics.nodes.common import (
     declare_parameters,
     diagnostic_array,
     diagnostic_status,
+    publisher_nodes,
     rotation_to_quaternion,
     run_node_fast,
+    single_source_problem,
     stamp_to_seconds,
 )
 from cbha_kinematics.stamps import MAX_FUTURE_STAMP_S, stamp_problem
@@ -115,6 +118,8 @@ class FkNode(Node):
         if rate > 0.0:
             self.create_timer(1.0 / rate, self.publish_markers)
         self.create_timer(float(p["diagnostics_period_s"]), self.publish_diagnostics)
+        self.duplicate_driver = ""
+        self.create_timer(SOURCE_CHECK_PERIOD_S, self.check_drivers)
         self.scheduling = apply_realtime_priority(self, "realtime_priority", int(p["realtime_priority"]))
         self.get_logger().info(
             f"fk_node ({self.scheduling}): {names.LENGTH_MEASURED} ({self.tube_count} tubes) -> "
@@ -264,6 +269,18 @@ class FkNode(Node):
         return array
 
     # --- diagnostics ------------------------------------------------------------------------------
+    def check_drivers(self) -> None:
+        """More than one publisher of measured lengths: logged and reported (ERROR) on /diagnostics at once;
+        the poses go on (each is right for its input) but interleave two arms."""
+        problem = single_source_problem(publisher_nodes(self, names.LENGTH_MEASURED), names.LENGTH_MEASURED)
+        if problem != self.duplicate_driver:
+            self.duplicate_driver = problem
+            if problem:
+                self.get_logger().error(f"DUPLICATE_DRIVER: {problem}: the poses interleave two sources")
+            else:
+                self.get_logger().info("one driver again")
+            self.publish_diagnostics()
+
     def publish_diagnostics(self) -> None:
         """Counters (received, published, rejected per reason) and compute time on /diagnostics."""
         rejected = sum(self.rejected.values())
@@ -276,6 +293,8 @@ class FkNode(Node):
             message = f"{new_rejections} inputs rejected since the last status: {self.last_error}"
         else:
             level, message = DiagnosticStatus.OK, "ok"
+        if self.duplicate_driver:
+            level, message = DiagnosticStatus.ERROR, f"DUPLICATE_DRIVER: {self.duplicate_driver}"
         mean = self._compute_time_sum_s / self.published if self.published else 0.0
         values = {
             "received": self.received,

@@ -31,6 +31,7 @@ from cbha_kinematics.ik import IKConfig, ResolvedRateIK
 from cbha_kinematics.ik_loop import FEEDBACK_MODES, IKLoop, LoopSettings, parse_setpoint
 from cbha_kinematics.nodes.common import (
     DIAGNOSTICS_QOS,
+    SOURCE_CHECK_PERIOD_S,
     STREAM_QOS,
     ParameterSpec,
     apply_realtime_priority,
@@ -38,8 +39,10 @@ from cbha_kinematics.nodes.common import (
     declare_parameters,
     diagnostic_array,
     diagnostic_status,
+    publisher_nodes,
     reject_change,
     run_node,
+    single_source_problem,
     stamp_to_seconds,
 )
 from cbha_kinematics.stamps import MAX_FUTURE_STAMP_S, stamp_problem
@@ -76,6 +79,8 @@ NODE_PARAMETERS = [
     ParameterSpec("diagnostics_period_s", 1.0, "period of the /diagnostics status [s]", 0.05, 60.0),
     ParameterSpec("log_throttle_s", 1.0, "minimum period between repeated log lines of one kind [s]",
                   0.01, 3600.0),
+    ParameterSpec("max_measurement_age_s", 1.0, "measured lengths stamped longer ago than this (node clock) "
+                  "are rejected (INVALID_INPUT); arrival gaps: feedback_timeout_s [s]", 0.001, 1e10),
     ParameterSpec("max_future_stamp_s", MAX_FUTURE_STAMP_S, "setpoints and measured lengths stamped further "
                   "ahead of the node clock than this are rejected (INVALID_INPUT) [s]", 0.0, 3600.0),
 ]
@@ -130,6 +135,7 @@ class IkNode(Node):
         self.params = declare_parameters(self, [*self.ik_specs.values(), *LOOP_PARAMETERS, *NODE_PARAMETERS])
         self.throttle_s = float(self.params["log_throttle_s"])
         self.max_future_stamp_s = float(self.params["max_future_stamp_s"])
+        self.max_measurement_age_s = float(self.params["max_measurement_age_s"])
         ik_config = self._ik_config(self.params)
         settings = self._settings(self.params, ik_config)
         self.loop = IKLoop(self.geometry, ResolvedRateIK(self.geometry, ik_config), settings)
@@ -139,7 +145,8 @@ class IkNode(Node):
         self.status_pub = self.create_publisher(IKStatus, names.IK_STATUS, STREAM_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, DIAGNOSTICS_QOS)
         self.create_subscription(TrajectorySetpoint, names.SETPOINT, self.on_setpoint, STREAM_QOS)
-        self.create_subscription(TubeLengths, names.LENGTH_MEASURED, self.on_measured, STREAM_QOS)
+        self.measured_sub = self.create_subscription(TubeLengths, names.LENGTH_MEASURED, self.on_measured,
+                                                     STREAM_QOS)
         self.add_on_set_parameters_callback(self.on_parameters)
 
         # Reused messages: publish() serialises immediately, so one instance each is enough.
@@ -165,6 +172,7 @@ class IkNode(Node):
         )
         self.timer = self.create_timer(settings.period_s, self.on_timer)
         self.create_timer(float(self.params["diagnostics_period_s"]), self.publish_diagnostics)
+        self.create_timer(SOURCE_CHECK_PERIOD_S, self.check_drivers)
         self.get_logger().info(
             f"ik_node: {names.SETPOINT} + {names.LENGTH_MEASURED} -> {names.LENGTH_SETPOINT}, "
             f"{names.IK_STATUS} at {ik_config.rate_hz:g} Hz; task {ik_config.task}, "
@@ -234,11 +242,22 @@ class IkNode(Node):
             return
         self.loop.on_setpoint(sp)
 
+    def check_drivers(self) -> None:
+        """More than one publisher of measured lengths (a second driver): the loop holds, DUPLICATE_DRIVER."""
+        problem = single_source_problem(publisher_nodes(self, names.LENGTH_MEASURED), names.LENGTH_MEASURED)
+        if problem != self.loop.duplicate_driver:
+            self.loop.duplicate_driver = problem
+            if problem:
+                self.get_logger().error(f"DUPLICATE_DRIVER: {problem}: holding the last command")
+            else:
+                self.get_logger().info("one driver again: tracking")
+
     def on_measured(self, msg: TubeLengths) -> None:
+        if self.measured_sub.get_publisher_count() > 1 and not self.loop.duplicate_driver:
+            self.check_drivers()
         now, stamp = self._now_s(), stamp_to_seconds(msg.header.stamp)
         try:
-            max_age = self.loop.settings.feedback_timeout_s
-            problem = stamp_problem(stamp, now, max_age, self.max_future_stamp_s)
+            problem = stamp_problem(stamp, now, self.max_measurement_age_s, self.max_future_stamp_s)
             if problem:
                 raise ValueError(f"measured lengths {problem}")
             self.loop.on_measurement(msg.lengths, stamp, now)
@@ -348,7 +367,7 @@ class IkNode(Node):
         level = _LEVEL.get(code, DiagnosticStatus.WARN)
         if self.following_error_m > self.following_warn_m:
             level = max(level, DiagnosticStatus.WARN)
-        if code == IKStatusCode.INVALID_INPUT:
+        if code in (IKStatusCode.INVALID_INPUT, IKStatusCode.DUPLICATE_DRIVER):
             level = DiagnosticStatus.ERROR
         mean_compute = self._compute_sum_s / self.cycles if self.cycles else 0.0
         values = {

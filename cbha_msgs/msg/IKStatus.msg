@@ -7,7 +7,8 @@ int8 NEAR_SINGULARITY = 4     # J badly conditioned: damped least squares active
 int8 TUBE_LIMIT = 5           # a tube is at a length limit: command clamped
 int8 RATE_LIMITED = 6         # the step was scaled down to respect the tube-rate limit
 int8 UNREACHABLE = 7          # the target lies outside the workspace: converging to the closest point
-int8 INVALID_INPUT = 8        # NaN/Inf or wrong-sized input rejected: holding the last valid command
+int8 INVALID_INPUT = 8        # NaN/Inf, wrong-sized, implausible or badly stamped input rejected: holding
+int8 DUPLICATE_DRIVER = 9     # more than one publisher of measured lengths: holding the last command
 
 std_msgs/Header header
 # Most severe condition of this cycle: one of the constants above.

@@ -74,9 +74,13 @@ class NodeProcess:
 
 
 class Rig:
-    """Fake driver + setpoint source + recorder in the test process (domain from the constructor)."""
+    """Fake driver + setpoint source + recorder in the test process (domain from the constructor).
 
-    def __init__(self, domain: int, measured_rate_hz: float = 200.0, setpoint_rate_hz: float = 100.0) -> None:
+    ``fake_driver=False``: no measured-lengths publisher (a real driver_node runs; two publishers would be
+    a DUPLICATE_DRIVER to ik_node)."""
+
+    def __init__(self, domain: int, measured_rate_hz: float = 200.0, setpoint_rate_hz: float = 100.0,
+                 fake_driver: bool = True) -> None:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
 
@@ -102,7 +106,8 @@ class Rig:
         self.setpoint_nan = False
         self._TubeLengths, self._Setpoint = TubeLengths, TrajectorySetpoint
         n = self.node
-        self.measured_pub = n.create_publisher(TubeLengths, names.LENGTH_MEASURED, STREAM_QOS)
+        self.measured_pub = (n.create_publisher(TubeLengths, names.LENGTH_MEASURED, STREAM_QOS) if fake_driver
+                             else None)
         self.setpoint_pub = n.create_publisher(TrajectorySetpoint, names.SETPOINT, STREAM_QOS)
         n.create_subscription(IKStatus, names.IK_STATUS, self._on_status, STREAM_QOS)
         n.create_subscription(TubeLengths, names.LENGTH_SETPOINT, self._on_command, STREAM_QOS)
@@ -113,7 +118,8 @@ class Rig:
 
         self.diagnostics: dict[str, Any] = {}  # status name -> newest DiagnosticStatus
         n.create_subscription(DiagnosticArray, names.DIAGNOSTICS, self._on_diagnostics, DIAGNOSTICS_QOS)
-        n.create_timer(1.0 / measured_rate_hz, self._publish_measured)
+        if fake_driver:
+            n.create_timer(1.0 / measured_rate_hz, self._publish_measured)
         n.create_timer(1.0 / setpoint_rate_hz, self._publish_setpoint)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(n)
