@@ -345,8 +345,9 @@ def test_second_commander_holds_the_driver_and_is_named_within_1_s(driver):
         delay = time.monotonic() - t_second
         assert reported, driver.summary()
         assert delay < 1.0, f"reported after {delay:.2f} s"
-        message = summary_message(driver)
-        assert "/driver_node_test" in message and "/second_commander" in message, message
+        # The nodes' names follow as discovery completes (until then: _NODE_NAME_UNKNOWN_).
+        named = "2 publishers on /cbha/tube_lengths/setpoint: /driver_node_test, /second_commander"
+        assert driver.spin_until(lambda: named in summary_message(driver), 3.0), summary_message(driver)
         assert driver.wait_log("DUPLICATE_COMMANDER: 2 publishers on /cbha/tube_lengths/setpoint")
         held = driver.latest_mean()
         driver.stream(lambda t: [0.120] * 6, 1.5)  # commands from the first publisher: not followed

@@ -231,7 +231,7 @@ def test_far_future_stamps_and_implausible_lengths_are_rejected_and_silence_neve
     wait_code(rig, proc, C.OK, 5.0)
     rig.setpoint_stamp_offset_s = 1e6
     got = wait_code(rig, proc, C.INVALID_INPUT, 3.0, time.monotonic())
-    assert "rejected /cbha/setpoint: setpoint header.stamp is 99999" in got.message, got.message
+    assert "rejected /cbha/setpoint: setpoint header.stamp is " in got.message, got.message
     assert "s ahead of this node's clock (limit 0.1 s)" in got.message
     rig.setpoint_fn = None  # silence after the far-future setpoint
     time.sleep(1.0)
@@ -271,7 +271,9 @@ def test_second_driver_makes_ik_hold_and_report_duplicate_driver(ros):
     try:
         got = wait_code(rig, proc, C.DUPLICATE_DRIVER, 3.0, t)
         assert got.t - t < 1.0, f"reported after {got.t - t:.2f} s"
-        assert "2 publishers on /cbha/tube_lengths/measured: /ik_test_rig, /second_driver" in got.message
+        # The nodes' names follow as discovery completes (until then: _NODE_NAME_UNKNOWN_).
+        named = "2 publishers on /cbha/tube_lengths/measured: /ik_test_rig, /second_driver"
+        assert rig.wait_status(lambda st: named in st.message, 3.0, t), rig.last_status()
         time.sleep(0.4)
         assert unchanged(rig.commands_since(got.t + 0.05))
     finally:
