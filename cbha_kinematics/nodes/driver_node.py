@@ -300,10 +300,10 @@ class DriverNode(LifecycleNode):
         try:
             faults = self._faults_from(values).validated(self.geometry.tube_count)
         except (ValueError, TypeError) as exc:
-            self.get_logger().warn(f"fault parameter rejected: {exc}")
+            self.get_logger().warning(f"fault parameter rejected: {exc}")
             return reject_change(str(exc))
         if faults != self.faults:
-            self.get_logger().warn(f"faults now: {self._describe_faults(faults)}")
+            self.get_logger().warning(f"faults now: {self._describe_faults(faults)}")
             self.faults = faults
             if self.driver is not None:
                 self._advance()
@@ -357,8 +357,9 @@ class DriverNode(LifecycleNode):
             c = self.driver.config
             outside = np.flatnonzero(result.below | result.above)
             bad = [f"{self.names[i]}={msg.lengths[i]:.4f}" for i in outside]
-            self.get_logger().warn(f"length setpoint outside [{c.length_min_m}, {c.length_max_m}] m clamped "
-                                   f"(SETPOINT_CLAMPED): {', '.join(bad)}", throttle_duration_sec=1.0)
+            self.get_logger().warning(f"length setpoint outside [{c.length_min_m}, {c.length_max_m}] m "
+                                      f"clamped (SETPOINT_CLAMPED): {', '.join(bad)}",
+                                      throttle_duration_sec=1.0)
 
     def _on_tick(self) -> None:
         if self.driver is None:
@@ -402,7 +403,7 @@ class DriverNode(LifecycleNode):
             if now_on and (key == "supply" or key.startswith("stuck")):
                 log.error(on_text)
             elif now_on:
-                log.warn(on_text)
+                log.warning(on_text)
             else:
                 log.info(off_text)
         self._flags = states

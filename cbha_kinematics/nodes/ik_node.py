@@ -15,7 +15,6 @@ IKConfig / LoopSettings first: an invalid set is rejected with the reason, the r
 
 from __future__ import annotations
 
-import math
 import time
 from typing import Any
 
@@ -166,7 +165,6 @@ class IkNode(Node):
         self.period_max_s = 0.0
         self.compute_max_s = 0.0
         self._compute_sum_s = 0.0
-        self._log_times: dict[str, float] = {}
         self.realtime = apply_realtime_priority(
             self, "realtime_priority", int(self.params["realtime_priority"]), all_threads=False
         )
@@ -238,7 +236,8 @@ class IkNode(Node):
             sp = parse_setpoint((p.x, p.y, p.z), (v.x, v.y, v.z), msg.has_tilt, (msg.theta_x, msg.theta_y),
                                 (msg.theta_x_rate, msg.theta_y_rate), stamp)
         except ValueError as exc:
-            self._reject("setpoint", f"rejected {names.SETPOINT}: {exc}")
+            text = self._reject("setpoint", f"rejected {names.SETPOINT}: {exc}")
+            self.get_logger().warning(text, throttle_duration_sec=self.throttle_s)
             return
         self.loop.on_setpoint(sp)
 
@@ -262,7 +261,8 @@ class IkNode(Node):
                 raise ValueError(f"measured lengths {problem}")
             self.loop.on_measurement(msg.lengths, stamp, now)
         except ValueError as exc:
-            self._reject("measurement", f"rejected {names.LENGTH_MEASURED}: {exc}")
+            text = self._reject("measurement", f"rejected {names.LENGTH_MEASURED}: {exc}")
+            self.get_logger().warning(text, throttle_duration_sec=self.throttle_s)
             return
         cmd = self.loop.command
         if cmd is not None and self.loop.measured is not None:
@@ -270,8 +270,9 @@ class IkNode(Node):
             self.following_error_m = deviation
             if deviation > self.following_warn_m:
                 self.following_warnings += 1
-                self._log("warning", "following", f"driver not following: a measured tube length is "
-                          f"{deviation * 1e3:.1f} mm from the command (supply loss or a driver fault?)")
+                self.get_logger().warning(
+                    f"driver not following: a measured tube length is {deviation * 1e3:.1f} mm from the "
+                    "command (supply loss or a driver fault?)", throttle_duration_sec=self.throttle_s)
         if self.loop.initialised_from_measurement:
             self.loop.initialised_from_measurement = False
             cmd = self.loop.command
@@ -279,25 +280,12 @@ class IkNode(Node):
             self.get_logger().info("command initialised from the measured lengths [mm]: "
                                    f"{np.round(cmd * 1e3, 3).tolist()}")
 
-    def _reject(self, which: str, text: str) -> None:
+    def _reject(self, which: str, text: str) -> str:
+        """Count a rejected input and tell the loop; return the log line (the caller logs it, throttled:
+        rclpy throttles per call site, so setpoints and measurements are throttled apart)."""
         self.rejected[which] += 1
         self.loop.on_invalid(which, text)
-        self._log("warning", f"reject:{which}", text)
-
-    def _log(self, level: str, key: str, text: str) -> None:
-        """Throttled per key (each kind of event logs at most once per log_throttle_s)."""
-        now = time.monotonic()
-        if now - self._log_times.get(key, -math.inf) < self.throttle_s:
-            return
-        self._log_times[key] = now
-        # One call site per severity: rclpy refuses a severity change at one call site.
-        logger = self.get_logger()
-        if level == "info":
-            logger.info(text)
-        elif level == "error":
-            logger.error(text)
-        else:
-            logger.warning(text)
+        return text
 
     # --- the cycle (hot path) ---------------------------------------------------------------------
     def on_timer(self) -> None:
@@ -306,7 +294,8 @@ class IkNode(Node):
         try:
             r = self.loop.cycle(now_ns * 1e-9)
         except (ValueError, ArithmeticError) as exc:  # never let a cycle kill the node: hold
-            self._log("error", "cycle", f"IK cycle failed, holding the last command: {exc}")
+            self.get_logger().error(f"IK cycle failed, holding the last command: {exc}",
+                                    throttle_duration_sec=self.throttle_s)
             r = self.loop.hold_after_error(now_ns * 1e-9, f"IK cycle failed: {exc}")
         sec, nsec = divmod(now_ns, 1_000_000_000)
         if r.command is not None:
@@ -353,13 +342,17 @@ class IkNode(Node):
             self._on_transition(r.code, r.message)
 
     def _on_transition(self, code: IKStatusCode, message: str) -> None:
-        """One log line per status change (throttled per code)."""
+        """One log line per status change (throttled: at most one info and one warning per log_throttle_s)."""
         previous = self.last_code
         self.last_code, self.last_message = code, message
         if previous is None and code == IKStatusCode.NO_FEEDBACK:
             return
-        level = "info" if code in _LEVEL else "warning"
-        self._log(level, f"code:{int(code)}", f"status {code.name}: {message}")
+        text = f"status {code.name}: {message}"
+        # One call site per severity: rclpy refuses a severity change at one call site.
+        if code in _LEVEL:
+            self.get_logger().info(text, throttle_duration_sec=self.throttle_s)
+        else:
+            self.get_logger().warning(text, throttle_duration_sec=self.throttle_s)
 
     # --- diagnostics ------------------------------------------------------------------------------
     def publish_diagnostics(self) -> None:
