@@ -222,13 +222,14 @@ def stamp_to_nanoseconds(stamp: TimeMsg) -> int:
 
 
 # --- process entry -----------------------------------------------------------------------------
-def run_node(make_node: Callable[[], Node], args: list[str] | None = None, *, fast: bool = False) -> NoReturn:
+def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> NoReturn:
     """Standard main(): init, spin until Ctrl-C/SIGTERM, close, destroy, shut down; exits the process.
 
     SIGTERM is a clean shutdown as SIGINT, so `cbha run`, launch and systemd can stop nodes without losing
-    what they were writing. A node whose parameters are invalid logs why and exits with code 2. ``fast``:
-    spin with make_fast_executor() (latency-critical nodes such as fk_node). Both executors are driven by
-    spin_once with a short timeout, so the stop flag is seen within 0.2 s.
+    what they were writing. A node whose parameters are invalid logs why and exits with code 2. Every node
+    spins rclpy's C++ events executor (make_fast_executor): the SingleThreadedExecutor rebuilt its wait set
+    in Python on every wake-up, most of each node's CPU (docs/performance.md). It is driven by spin_once
+    with a short timeout, so the stop flag is seen within 0.2 s.
 
     Once the node is closed and destroyed and rclpy is shut down, the process ends with os._exit: the
     interpreter's own teardown of leftover rclpy/Fast DDS objects segfaulted now and then (exit -11 on
@@ -245,7 +246,7 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None, *, fa
                    signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         try:
             node = make_node()
-            executor = make_fast_executor() if fast else rclpy.executors.SingleThreadedExecutor()
+            executor = make_fast_executor()
             executor.add_node(node)
             while not stop[0] and rclpy.ok():
                 executor.spin_once(timeout_sec=0.2)
@@ -286,17 +287,13 @@ def stop_on_signals() -> Iterator[list[bool]]:
 
 def make_fast_executor(context: Any = None) -> rclpy.executors.Executor:
     """rclpy's C++ EventsExecutor (rclpy.experimental, in Jazzy's rclpy 7.1.x) when available, else
-    a SingleThreadedExecutor. The events executor cuts the per-callback overhead (fk_node latency)."""
+    a SingleThreadedExecutor. The events executor dispatches callbacks from C++ (no per-wake-up wait set
+    rebuilt in Python): it cuts the per-callback overhead (CPU and fk_node latency)."""
     try:
         from rclpy.experimental import EventsExecutor
     except ImportError:  # pragma: no cover - older rclpy
         return rclpy.executors.SingleThreadedExecutor(context=context)
     return EventsExecutor(context=context)
-
-
-def run_node_fast(make_node: Callable[[], Node], args: list[str] | None = None) -> NoReturn:
-    """run_node with the events executor (fast=True)."""
-    return run_node(make_node, args, fast=True)
 
 
 def rotation_to_quaternion(rotation: Any) -> tuple[float, float, float, float]:

@@ -38,7 +38,7 @@ from cbha_kinematics.nodes.common import (
     diagnostic_status,
     publisher_nodes,
     rotation_to_quaternion,
-    run_node_fast,
+    run_node,
     single_source_problem,
     stamp_to_seconds,
 )
@@ -309,7 +309,7 @@ class FkNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return run_node_fast(FkNode, args)
+    return run_node(FkNode, args)
 
 
 if __name__ == "__main__":

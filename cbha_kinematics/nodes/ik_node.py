@@ -15,6 +15,7 @@ IKConfig / LoopSettings first: an invalid set is rejected with the reason, the r
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any
 

@@ -26,7 +26,6 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
@@ -44,6 +43,7 @@ from cbha_kinematics.nodes.common import (
     ParameterSpec,
     declare_parameters,
     geometry_parameter_specs,
+    make_fast_executor,
     recorder_qos,
     stop_on_signals,
 )
@@ -221,7 +221,7 @@ def spin_until_stopped(
     node: RecorderNode, stop: list[bool], drain_s: float = 0.3, max_drain_s: float = 3.0
 ) -> None:
     """Spin until stop[0]; then keep draining delivered messages until quiet for drain_s."""
-    executor = SingleThreadedExecutor(context=node.context)
+    executor = make_fast_executor(context=node.context)
     executor.add_node(node)
     try:
         while not stop[0] and node.context.ok():
