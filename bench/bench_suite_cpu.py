@@ -151,6 +151,10 @@ def measure(seconds: float, warmup: float, threads: bool, keep: bool, extra: lis
             print("".join(output))
             raise SystemExit(f"cbha run exited {run.returncode}")
 
+        gone = [n for n in NODES if math.isnan(after[n])]
+        if gone:
+            print("".join(output))
+            raise SystemExit(f"node processes ended during the window: {gone}")
         rates = topic_rates(work / "bags" / name, t0_ns, t1_ns)
         per_node = {n: (after[n] - before[n]) / elapsed for n in NODES}
         total = sum(per_node.values())
