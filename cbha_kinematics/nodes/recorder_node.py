@@ -9,7 +9,13 @@ Command line (also what ``cbha record`` runs in-process)::
 Subscriptions are created at start with a reliable, keep-last-1000 profile (``RECORDER_QOS``); when a
 publisher on a topic offers best effort (the visualisation topics), the subscription is re-created
 best effort, as rosbag2 adapts its request to the offers. The publishers' offered QoS profiles are
-recorded in the bag. Log time = receive time (system clock), as ``ros2 bag record`` does.
+recorded in the bag. Log time = receive time (system clock, the DDS reception timestamp), as ``ros2 bag
+record`` does.
+
+CPU: no executor callback per message. The recording subscriptions are hidden from the executor
+(``RecorderNode.subscriptions``); a timer takes everything queued in them every ``DRAIN_PERIOD_S`` and
+writes it in receive order. One wake-up per 50 ms instead of one per message (~1,300 messages/s in a
+`cbha run`), well inside the keep-last-1000 queues (5 s at 200 Hz).
 
 SIGINT / SIGTERM: stops subscribing, drains what DDS already delivered, closes the bag (summary,
 metadata.yaml) and logs the count of messages per topic. SIGKILL: everything up to the last flushed
@@ -22,6 +28,7 @@ import importlib
 import json
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +36,7 @@ import rclpy
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+from rclpy.subscription import Subscription
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
 from cbha_kinematics import config, names
@@ -50,6 +58,7 @@ from cbha_kinematics.nodes.common import (
 
 NODE_NAME = names.RECORDER_NODE
 DISCOVERY_PERIOD_S = 0.1
+DRAIN_PERIOD_S = 0.05
 
 PARAMETERS = [
     ParameterSpec("bag_path", "", "bag directory to create ('' = bags/run_<date>_<time>)"),
@@ -154,17 +163,43 @@ class RecorderNode(Node):
         for topic in topics:
             self._subscribe(topic, reliable=True)
         self._timer = self.create_timer(DISCOVERY_PERIOD_S, self._on_timer)
+        self._drain_timer = self.create_timer(DRAIN_PERIOD_S, self.drain)
         self.get_logger().info(f"recording {len(topics)} topics to {self.bag_path}")
 
+    @property
+    def subscriptions(self) -> Iterator[Subscription]:
+        """The subscriptions an executor serves: all but the recording ones, which ``drain`` takes."""
+        recording = set(getattr(self, "_subs", {}).values())
+        return (s for s in super().subscriptions if s not in recording)
+
     def _subscribe(self, topic: str, reliable: bool) -> None:
-        old = self._subs.pop(topic, None)
+        old = self._subs.get(topic)
         if old is not None:
+            self.drain()  # what the old subscription holds is recorded before it goes
+            del self._subs[topic]
             self.destroy_subscription(old)
         cls = message_class(self._types[topic])
+        # The callback is what an executor would call; none sees these subscriptions (drain takes them).
         self._subs[topic] = self.create_subscription(
-            cls, topic, lambda data, t=topic: self._on_message(t, data), recorder_qos(reliable), raw=True
+            cls, topic, lambda data, t=topic: self._on_message(t, data, time.time_ns()),
+            recorder_qos(reliable), raw=True,
         )
         self._reliable[topic] = reliable
+
+    def drain(self) -> int:
+        """Write every message queued in the recording subscriptions, in receive order; the count.
+
+        Log time is the middleware's reception timestamp (system clock), else the time of the take.
+        """
+        batch = []
+        for topic, sub in self._subs.items():
+            while (taken := sub.handle.take_message(sub.msg_type, True)) is not None:
+                data, info = taken
+                batch.append((info.get("received_timestamp") or time.time_ns(), topic, data))
+        batch.sort(key=lambda item: item[0])
+        for t_ns, topic, data in batch:
+            self._on_message(topic, data, t_ns)
+        return len(batch)
 
     def _update_offers(self, topic: str) -> None:
         infos = self.get_publishers_info_by_topic(topic)
@@ -186,8 +221,7 @@ class RecorderNode(Node):
             self._update_offers(topic)
         self.writer.poll()
 
-    def _on_message(self, topic: str, data: bytes) -> None:
-        t_ns = time.time_ns()
+    def _on_message(self, topic: str, data: bytes, t_ns: int) -> None:
         conn = self._conns.get(topic)
         if conn is None:
             self._update_offers(topic)
@@ -229,6 +263,7 @@ def spin_until_stopped(
         t_end = time.monotonic() + max_drain_s
         while time.monotonic() < t_end and node.context.ok():
             executor.spin_once(timeout_sec=0.02)
+            node.drain()
             if time.monotonic() - node.last_message_time > drain_s:
                 break
     finally:
