@@ -1,7 +1,8 @@
 """The one source of defaults: ROS 2 parameter YAML files in config/, read by the nodes and the CLI.
 
-A file holds a ``/**`` section (shared by every node: geometry, limits) and one section per node
-name. ``load_parameters`` returns what a node named ``node_name`` would receive from
+A file holds a ``/**`` section (shared by every node: geometry, limits) and one ``/**/<node>`` section per
+node (``/**/`` so that it matches the node in any namespace: ``/cbha``, ``/arm1``, ...).
+``load_parameters`` returns what a node named ``node_name`` would receive from
 ``--ros-args --params-file FILE``: the shared section overlaid by its own, as flat dotted keys
 (``geometry.tube_length_min_m``), exactly as rclpy names nested parameters.
 """
@@ -70,8 +71,12 @@ def _section(document: Mapping[str, Any], key: str, path: Path) -> dict[str, Any
     return flatten(section["ros__parameters"] or {})
 
 
-def load_parameters(node_name: str, *paths: str | os.PathLike[str]) -> dict[str, Any]:
-    """Parameters a node called ``node_name`` gets from these params files, later files winning.
+def load_parameters(node_name: str, *paths: str | os.PathLike[str],
+                    namespace: str = "/cbha") -> dict[str, Any]:
+    """Parameters a node called ``node_name`` in ``namespace`` gets from these params files, later files
+    winning. Sections that match it: ``/**``, ``/**/<node>`` (the form config/cbha.yaml uses: any
+    namespace), ``<namespace>/<node>``, and ``<node>`` / ``/<node>`` (which rclpy matches only for a node in
+    the root namespace; read here for old files).
 
     With no path, config/cbha.yaml. Raises FileNotFoundError or ValueError naming the file.
     """
@@ -83,9 +88,9 @@ def load_parameters(node_name: str, *paths: str | os.PathLike[str]) -> dict[str,
         document = yaml.safe_load(path.read_text()) or {}
         if not isinstance(document, Mapping):
             raise ValueError(f"{path}: expected a mapping of node names to 'ros__parameters'")
-        params.update(_section(document, "/**", path))
-        params.update(_section(document, node_name, path))
-        params.update(_section(document, f"/{node_name}", path))
+        own = f"{namespace.rstrip('/')}/{node_name}"
+        for key in ("/**", node_name, f"/{node_name}", f"/**/{node_name}", own):
+            params.update(_section(document, key, path))
     return params
 
 

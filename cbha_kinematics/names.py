@@ -2,7 +2,17 @@
 
 Used by the nodes, the recorder, replay and validation, `cbha run` and launch/cbha_sim.launch.py, so a name
 changes in one place. Message types per topic are ROS type names (strings): this module stays rclpy-free.
+
+Every topic, service and action name is relative to the node namespace: the constants are the full names in
+the default namespace ``/cbha`` (what a bag of a default run holds); nodes create ``relative(NAME)``
+(``setpoint``), so ``--ros-args -r __ns:=/arm1`` (``cbha run --namespace /arm1``, the launch file's
+``namespace``) moves a whole arm to ``/arm1/...``. ``/diagnostics`` stays global (the ROS convention), its
+statuses carry the arm as ``hardware_id``.
 """
+
+import re
+
+DEFAULT_NAMESPACE = "/cbha"
 
 # Desired trajectory setpoints (trajectory_node -> ik_node).
 SETPOINT = "/cbha/setpoint"
@@ -25,6 +35,13 @@ TIP_TRACKED = "/cbha/tip_pose_tracked"
 OPTIONAL_TOPICS = frozenset({TIP_TRACKED})
 # Diagnostics (every node), the ROS standard topic.
 DIAGNOSTICS = "/diagnostics"
+
+# Commands beyond the setpoint stream (docs/commands.md): a timed path executed like an action goal, and its
+# outcome (trajectory_node); servo streaming for tele-operation and visual servoing (ik_node).
+PATH = "/cbha/trajectory/path"
+PATH_OUTCOME = "/cbha/trajectory/outcome"
+SERVO_TWIST = "/cbha/servo/twist"
+SERVO_POSE = "/cbha/servo/pose"
 
 BASE_FRAME = "cbha_base"
 TIP_FRAME = "cbha_tip"
@@ -51,6 +68,10 @@ TRAJECTORY_START = "/cbha/trajectory/start"
 TRAJECTORY_STOP = "/cbha/trajectory/stop"
 TRAJECTORY_SELECT = "/cbha/trajectory/select"
 
+# --- actions -----------------------------------------------------------------------------------
+# trajectory_node: cbha_msgs/action/FollowTipTrajectory.
+FOLLOW_TIP_TRAJECTORY = "/cbha/follow_tip_trajectory"
+
 # --- nodes -------------------------------------------------------------------------------------
 RECORDER_NODE = "recorder_node"
 DRIVER_NODE = "driver_node"
@@ -65,3 +86,39 @@ NODES = (RECORDER_NODE, DRIVER_NODE, FK_NODE, IK_NODE, TRAJECTORY_NODE)
 # `--gains PRESET` (cbha run/ik/track) and the launch file's gains_preset: preset -> config/<file>.yaml
 # overlaid on config/cbha.yaml ('' = none: cbha.yaml's own gains). Another name is read as config/<name>.yaml.
 GAIN_PRESETS = {"none": "", "paper": "paper_gains"}
+
+
+# --- namespaces --------------------------------------------------------------------------------
+def relative(name: str) -> str:
+    """The name a node creates: a default-namespace name made relative; a global name as it is.
+
+    ``relative('/cbha/setpoint') == 'setpoint'``; ``relative('/diagnostics') == '/diagnostics'``.
+    """
+    prefix = DEFAULT_NAMESPACE + "/"
+    return name[len(prefix):] if name.startswith(prefix) else name
+
+
+def in_namespace(name: str, namespace: str = DEFAULT_NAMESPACE) -> str:
+    """Full name of a suite name (default-namespace or relative) for the arm in ``namespace``.
+
+    ``in_namespace('/cbha/setpoint', '/arm1') == '/arm1/setpoint'``; global names stay as they are.
+    """
+    rel = relative(name)
+    if rel.startswith("/"):
+        return rel
+    return f"{normalize_namespace(namespace).rstrip('/')}/{rel}"
+
+
+def normalize_namespace(namespace: str) -> str:
+    """'/arm1', 'arm1', '/lab/arm1/' -> '/arm1', '/arm1', '/lab/arm1'; ValueError for an invalid ROS name."""
+    parts = namespace.strip().strip("/").split("/")
+    for part in parts:
+        if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", part):
+            raise ValueError(f"namespace {namespace!r}: tokens are [A-Za-z_][A-Za-z0-9_]*, separated by '/' "
+                             "(e.g. /arm1)")
+    return "/" + "/".join(parts)
+
+
+def hardware_id(namespace: str) -> str:
+    """diagnostic_msgs hardware_id of the arm in ``namespace``: '/cbha' -> 'cbha', '/lab/a1' -> 'lab/a1'."""
+    return namespace.strip("/") or DEFAULT_NAMESPACE.strip("/")

@@ -19,7 +19,7 @@
       torsion_free: true
 
 # driver_node: simulated pneumatic tubes (cbha_kinematics/pneumatics.py, docs/pneumatics.md has the derivations).
-driver_node:
+/**/driver_node:
   ros__parameters:
     driver:
       autostart: true            # configure + activate at start-up (no lifecycle manager in `cbha run`)
@@ -67,7 +67,7 @@ driver_node:
       supply_loss: false
 
 # ik_node: resolved-rate IK (cbha_kinematics/ik.py, docs/kinematics.md). The same defaults drive `cbha ik/track`.
-ik_node:
+/**/ik_node:
   ros__parameters:
     # The cycle around the IK step (cbha_kinematics/ik_loop.py, docs/nodes.md); the rate is ik.rate_hz.
     setpoint_timeout_s: 0.2       # setpoint older than this (header stamp): decelerate, hold, STALE_SETPOINT [s]
@@ -101,7 +101,7 @@ ik_node:
       rate_hz: 100.0                  # control rate [Hz] (ik_node timer; cbha track step)
 
 # fk_node: measured tube lengths -> tip pose (TipPose + PoseStamped, every input) and backbone markers.
-fk_node:
+/**/fk_node:
   ros__parameters:
     marker_rate_hz: 20.0              # MarkerArray rate [Hz] (newest valid input; 0 = no markers)
     backbone_points_per_segment: 16   # points per segment arc in the markers [-]
@@ -111,7 +111,7 @@ fk_node:
     realtime_priority: 40             # SCHED_FIFO for fk_node's threads (below ik_node's 50; 0 = normal; refused -> warning)
 
 # trajectory_node: desired setpoints from cbha_kinematics/trajectories.py; services /cbha/trajectory/{start,stop,select}.
-trajectory_node:
+/**/trajectory_node:
   ros__parameters:
     rate_hz: 100.0          # setpoint rate [Hz]
     lead_s: 0.0             # stamp = now + lead_s, position = trajectory(stamp - start) [s]

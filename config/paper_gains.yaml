@@ -3,7 +3,7 @@
 # The paper tracks the position only ("the tip orientation is omitted"), hence task: position.
 # Overlay on config/cbha.yaml: --params-file config/cbha.yaml --params-file config/paper_gains.yaml
 # (`cbha track --gains paper`).
-ik_node:
+/**/ik_node:
   ros__parameters:
     ik:
       task: position

@@ -25,7 +25,7 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from cbha_kinematics.names import GAIN_PRESETS, NODES, TRAJECTORY_START
+from cbha_kinematics.names import DEFAULT_NAMESPACE, GAIN_PRESETS, NODES, TRAJECTORY_START
 from launch import LaunchContext, LaunchDescription
 
 PACKAGE = "cbha_kinematics"
@@ -49,6 +49,7 @@ def _nodes(context: LaunchContext) -> list[Node]:
     gains_preset = _preset_file(LaunchConfiguration("gains_preset").perform(context).strip())
     bag_name = LaunchConfiguration("bag_name").perform(context)
     bag_dir = LaunchConfiguration("bag_dir").perform(context)
+    namespace = LaunchConfiguration("namespace").perform(context).strip() or DEFAULT_NAMESPACE
     autostart = LaunchConfiguration("autostart_trajectory").perform(context).strip().lower()
     if autostart not in ("true", "false"):
         raise ValueError(f"autostart_trajectory must be true or false, got {autostart!r}")
@@ -69,6 +70,7 @@ def _nodes(context: LaunchContext) -> list[Node]:
             package=PACKAGE,
             executable=name,
             name=name,
+            namespace=namespace,
             output="screen",
             emulate_tty=True,
             parameters=[*files, *([overrides[name]] if name in overrides else [])],
@@ -78,7 +80,8 @@ def _nodes(context: LaunchContext) -> list[Node]:
 
 
 def generate_launch_description() -> LaunchDescription:
-    """Launch arguments (params_file, gains_preset, bag_name, bag_dir, autostart_trajectory) and the nodes."""
+    """Launch arguments (params_file, gains_preset, bag_name, bag_dir, namespace, autostart_trajectory) and
+    the nodes."""
     return LaunchDescription(
         [
             DeclareLaunchArgument(
@@ -95,6 +98,11 @@ def generate_launch_description() -> LaunchDescription:
                 description="name of the bag the recorder writes under bag_dir ('' = run_<date>_<time>)",
             ),
             DeclareLaunchArgument("bag_dir", default_value="bags", description="folder of the bags"),
+            DeclareLaunchArgument(
+                "namespace", default_value=DEFAULT_NAMESPACE,
+                description="namespace of the arm: every topic, service and action under it (/diagnostics "
+                            "stays global); one launch per arm, e.g. namespace:=/arm1 and namespace:=/arm2",
+            ),
             DeclareLaunchArgument(
                 "autostart_trajectory", default_value="false",
                 description="true: trajectory_node starts its trajectory at once (else call "

@@ -72,9 +72,9 @@ class DriverClient:
                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.node.create_subscription(Log, "/rosout", lambda m: self.logs.append(m.msg), rosout_qos)
         self.setpoint_pub = self.node.create_publisher(TubeLengths, names.LENGTH_SETPOINT, qos)
-        self.set_params = self.node.create_client(SetParameters, "/driver_node/set_parameters")
-        self.change_state = self.node.create_client(ChangeState, "/driver_node/change_state")
-        self.get_state = self.node.create_client(GetState, "/driver_node/get_state")
+        self.set_params = self.node.create_client(SetParameters, "/cbha/driver_node/set_parameters")
+        self.change_state = self.node.create_client(ChangeState, "/cbha/driver_node/change_state")
+        self.get_state = self.node.create_client(GetState, "/cbha/driver_node/get_state")
 
     def spin(self, seconds: float) -> None:
         end = time.monotonic() + seconds

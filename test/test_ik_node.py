@@ -93,8 +93,9 @@ def test_parameters_come_from_config_files_and_change_only_when_valid(ros):
     proc = start_ik(gains="paper_gains")
     rig.plant = L_BENT
     wait_code(rig, proc, C.WAITING_FOR_SETPOINT, 20)
-    base = yaml.safe_load((REPO / "config/cbha.yaml").read_text())["ik_node"]["ros__parameters"]["ik"]
-    paper = yaml.safe_load((REPO / "config/paper_gains.yaml").read_text())["ik_node"]["ros__parameters"]["ik"]
+    base = yaml.safe_load((REPO / "config/cbha.yaml").read_text())["/**/ik_node"]["ros__parameters"]["ik"]
+    paper_file = yaml.safe_load((REPO / "config/paper_gains.yaml").read_text())
+    paper = paper_file["/**/ik_node"]["ros__parameters"]["ik"]
     names = ["ik.gains", "ik.joint_weights", "ik.rate_hz", "ik.max_tube_rate_m_s", "ik.task",
              "ik.joint_limit_avoidance", "setpoint_timeout_s", "geometry.tube_length_max_m"]
     got = rig.get_parameters("ik_node", names)

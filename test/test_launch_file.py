@@ -142,6 +142,8 @@ def test_launch_arguments_reach_the_nodes(launch_nodes, tmp_path):
         files = [p for p in kwargs["parameters"] if isinstance(p, str)]
         assert files == [str(mine), str(paper)], f"{name} gets {files}"
     assert nodes["trajectory_node"]["parameters"][-1] == {"autostart": True}
+    assert {kwargs["namespace"] for kwargs in nodes.values()} == {"/cbha"}
+    assert {kwargs["namespace"] for kwargs in run(namespace="/arm2").values()} == {"/arm2"}
     assert nodes["recorder_node"]["parameters"][-1] == {"bag_path": "bags/circle_01",
                                                         "params_file": str(mine)}
     # a preset given as a path is used as is

@@ -1,5 +1,5 @@
-"""`cbha run --set NODE:NAME=VALUE`: VALUE is read as YAML (as ROS reads `-p name:=value`) and written back
-onto each child's command line so that ROS reads the same typed value again."""
+"""`cbha run --set NODE:NAME=VALUE`: VALUE is read as YAML (as ROS reads `-p name:=value`) and written into
+a params file of the child's own (section /**/NODE) so that ROS reads the same typed value again."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import yaml
 from hypothesis import given
 from hypothesis import strategies as st
 
-from cbha_kinematics.cli.process_group import ros_args
+from cbha_kinematics.cli.process_group import ros_args, write_overrides_file
 from cbha_kinematics.cli.run_command import parse_overrides
 
 scalars = st.one_of(
@@ -34,16 +34,19 @@ def test_values_are_typed_as_yaml():
 
 
 @given(value=st.one_of(scalars, st.lists(st.floats(allow_nan=False, allow_infinity=False), max_size=4)))
-def test_command_line_text_reads_back_as_the_same_typed_value(value):
-    args = ros_args([], {"x": value}, node="ik_node")
-    assert args[:2] == ["--ros-args", "-p"]
-    text = args[2].removeprefix("ik_node:x:=")
-    back = yaml.safe_load(text)
+def test_overrides_file_reads_back_as_the_same_typed_value(tmp_path_factory, value):
+    path = write_overrides_file(tmp_path_factory.mktemp("o") / "ik_node.yaml", "ik_node", {"ik.x": value})
+    back = yaml.safe_load(path.read_text())["/**/ik_node"]["ros__parameters"]["ik"]["x"]
     assert type(back) is type(value)
     if isinstance(value, float):
         assert back == value or (math.isnan(back) and math.isnan(value))
     else:
         assert back == value
+
+
+def test_ros_args_order_and_namespace():
+    assert ros_args(["a.yaml", "b.yaml"], "/arm1") == [
+        "--ros-args", "--params-file", "a.yaml", "--params-file", "b.yaml", "-r", "__ns:=/arm1"]
 
 
 @pytest.mark.parametrize("bad", ["ik_node", "ik_node:rate", "nobody:x=1", "ik_node:x=[1, 2"])

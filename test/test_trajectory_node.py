@@ -55,7 +55,7 @@ class Probe:
         self.node.create_subscription(TrajectorySetpoint, names.SETPOINT, self.setpoints.append, STREAM_QOS)
         self.node.create_subscription(DiagnosticArray, names.DIAGNOSTICS, self._on_diag, DIAGNOSTICS_QOS)
         self.clients = {name: self.node.create_client(Trigger, name) for name in (START, STOP, SELECT)}
-        self.params = AsyncParameterClient(self.node, "trajectory_node")
+        self.params = AsyncParameterClient(self.node, "/cbha/trajectory_node")
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
         for status in msg.status:
@@ -113,7 +113,7 @@ def trajectory_run(tmp_path, ros_domains):
             for key in parents:
                 node = node.setdefault(key, {})
             node[leaf] = value
-        overlay.write_text(yaml.safe_dump({"trajectory_node": {"ros__parameters": tree}}))
+        overlay.write_text(yaml.safe_dump({"/**/trajectory_node": {"ros__parameters": tree}}))
         cmd = [find_executable("trajectory_node"), "--ros-args", "--params-file", str(PARAMS_FILE),
                "--params-file", str(overlay)]
         proc = spawn(cmd, domain, log)

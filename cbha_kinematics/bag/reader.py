@@ -371,17 +371,25 @@ def decode_tube_lengths(raw: bytes | memoryview) -> tuple[int, np.ndarray] | Non
 
 
 def load_run(path: str | Path, progress: bool = False) -> RunData:
-    """Decode the topics validation needs; other topics are only counted (from the index)."""
+    """Decode the topics validation needs; other topics are only counted (from the index).
+
+    The arm's namespace is the recorder's (custom_data ``cbha.namespace``, default /cbha): a bag of
+    ``cbha run --namespace /arm1`` holds /arm1/setpoint, ... (RunData's series are those topics).
+    """
     path = Path(path)
+    custom_data = _custom_data(path)
+    namespace = custom_data.get("cbha.namespace", names.DEFAULT_NAMESPACE)
+    suite_name = {names.in_namespace(t, namespace): t for t in _EXTRACT}
     with open_bag(path) as reader:
         types = {c.topic: c.msgtype for c in reader.connections}
         counts: dict[str, int] = {}
         for c in reader.connections:
             counts[c.topic] = counts.get(c.topic, 0) + c.msgcount
-        for topic, (msgtype, _) in _EXTRACT.items():
-            if topic in types and types[topic] != msgtype:
-                raise BagContentError(path, f"topic {topic} has type {types[topic]}, expected {msgtype}")
-        conns = [c for c in reader.connections if c.topic in _EXTRACT]
+        for full, topic in suite_name.items():
+            msgtype = _EXTRACT[topic][0]
+            if full in types and types[full] != msgtype:
+                raise BagContentError(path, f"topic {full} has type {types[full]}, expected {msgtype}")
+        conns = [c for c in reader.connections if c.topic in suite_name]
         stamps: dict[str, list[int]] = {t: [] for t in _EXTRACT}
         logs: dict[str, list[int]] = {t: [] for t in _EXTRACT}
         values: dict[str, list[Any]] = {t: [] for t in _EXTRACT}
@@ -390,7 +398,7 @@ def load_run(path: str | Path, progress: bool = False) -> RunData:
         deserialize = reader.deserialize
         messages = reader.messages(connections=conns) if conns else ()  # [] would mean all
         for conn, t_ns, raw in _with_progress(messages, sum(c.msgcount for c in conns), progress, "decoding"):
-            topic = conn.topic
+            topic = suite_name[conn.topic]
             fast = decode_tube_lengths(raw) if conn.msgtype == "cbha_msgs/msg/TubeLengths" else None
             if fast is not None:
                 stamps[topic].append(fast[0])
@@ -405,12 +413,12 @@ def load_run(path: str | Path, progress: bool = False) -> RunData:
                 supply.append(msg.supply_pressure)
             elif topic == names.SETPOINT:
                 setpoint_names.append(msg.trajectory_name)
-        for topic in _EXTRACT:
-            if topic in counts and len(stamps[topic]) != counts[topic]:
+        for full, topic in suite_name.items():
+            if full in counts and len(stamps[topic]) != counts[full]:
                 raise BagCorruptError(
                     path,
-                    f"read {len(stamps[topic])} of the {counts[topic]} messages the index lists on "
-                    f"{topic}: the file is corrupt (`cbha bag repair {path}` keeps the readable records)",
+                    f"read {len(stamps[topic])} of the {counts[full]} messages the index lists on "
+                    f"{full}: the file is corrupt (`cbha bag repair {path}` keeps the readable records)",
                 )
         start = int(reader.start_time) if reader.message_count else 0
         end = int(reader.end_time) if reader.message_count else 0
@@ -439,7 +447,7 @@ def load_run(path: str | Path, progress: bool = False) -> RunData:
         message_counts=counts,
         start_ns=start,
         end_ns=end,
-        custom_data=_custom_data(path),
+        custom_data=custom_data,
         types=types,
         setpoint_names=setpoint_names,
         tracked=series(names.TIP_TRACKED, 3),

@@ -206,33 +206,36 @@ def child_environment(domain_id: int | None = None, base: Mapping[str, str] | No
     return env
 
 
-def ros_args(params_files: Sequence[str | os.PathLike[str]], overrides: Mapping[str, object] | None = None,
-             node: str | None = None) -> list[str]:
-    """``--ros-args --params-file F ... -p [node:]name:=value ...`` (later files win).
+def ros_args(params_files: Sequence[str | os.PathLike[str]], namespace: str | None = None) -> list[str]:
+    """``--ros-args --params-file F ... [-r __ns:=NAMESPACE]`` (later files win).
 
-    Give ``node``: a plain ``-p name:=value`` is a ``/**`` override, and rclpy lets a node-specific
-    section of a params file (``ik_node: ros__parameters: ...``) win over it; ``-p node:name:=value``
-    wins over both.
+    Parameter overrides go in a file of their own (``write_overrides_file``), last: ``-p node:name:=value``
+    matches only a node in the root namespace (the suite's nodes live in /cbha) and a plain
+    ``-p name:=value`` (a ``/**`` entry) loses against a node's own section of a params file.
     """
     args = ["--ros-args"]
     for path in params_files:
         args += ["--params-file", str(path)]
-    prefix = f"{node}:" if node else ""
-    for name, value in (overrides or {}).items():
-        args += ["-p", f"{prefix}{name}:={_param_text(value)}"]
+    if namespace:
+        args += ["-r", f"__ns:={namespace}"]
     return args
 
 
-def _param_text(value: object) -> str:
-    """A parameter value as ROS's ``-p name:=value`` YAML reads it back with the same type."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, list | tuple):
-        return "[" + ", ".join(_param_text(v) for v in value) + "]"
-    if isinstance(value, float):
-        text = repr(value)
-        if "e" in text and "." not in text:  # YAML 1.1 reads 1e-05 as a string, 1.0e-05 as a float
-            mantissa, exponent = text.split("e")
-            text = f"{mantissa}.0e{exponent}"
-        return text
-    return str(value)
+def write_overrides_file(path: Path, node: str, overrides: Mapping[str, object]) -> Path:
+    """Write ``overrides`` (dotted names -> values) as a params file for ``node`` in any namespace.
+
+    The section is ``/**/<node>``; YAML types the values as ROS reads them (``500.0`` a double,
+    ``[0.0, 1.0]`` a double array, ``true`` a bool).
+    """
+    import yaml
+
+    tree: dict[str, object] = {}
+    for dotted, value in overrides.items():
+        *parents, leaf = dotted.split(".")
+        branch = tree
+        for key in parents:
+            branch = branch.setdefault(key, {})  # type: ignore[assignment]
+        branch[leaf] = list(value) if isinstance(value, tuple) else value  # type: ignore[index]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump({f"/**/{node}": {"ros__parameters": tree}}, sort_keys=False))
+    return path

@@ -38,6 +38,7 @@ from cbha_kinematics.cli.process_group import (
     find_executable,
     ros_args,
     stop_in_stages,
+    write_overrides_file,
 )
 
 
@@ -55,6 +56,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="directory of the per-run node logs (default: log/run)")
     p.add_argument("--domain-id", type=int, default=None,
                    help="ROS_DOMAIN_ID for every node (default: $ROS_DOMAIN_ID, else 0)")
+    p.add_argument("--namespace", default=names.DEFAULT_NAMESPACE, metavar="NS",
+                   help="ROS namespace of the arm: every topic, service and action under it (default /cbha); "
+                        "two runs with /arm1 and /arm2 share a ROS_DOMAIN_ID without cross-talk")
+    p.add_argument("--hold", action="store_true",
+                   help="start the suite, run no trajectory, print 'ready' once every node is up, stay up "
+                        "until SIGINT/SIGTERM (then stop cleanly, exit 0)")
+    p.add_argument("--only", default="", metavar="NODE,...",
+                   help=f"start only these nodes (of {', '.join(names.NODES)}); the others are expected "
+                        "elsewhere on the network: the up-checks wait for them over DDS")
+    p.add_argument("--skip", default="", metavar="NODE,...",
+                   help="start every node but these (expected elsewhere on the network, as with --only)")
     p.add_argument("--params-file", action="append", default=[], metavar="FILE",
                    help="extra params file after config/cbha.yaml and the preset (repeatable; later wins)")
     p.add_argument("--gains", default="none", metavar="PRESET",
@@ -120,6 +132,27 @@ def parse_overrides(items: list[str]) -> dict[str, dict[str, object]]:
     return out
 
 
+def selected_nodes(only: str, skip: str, no_recorder: bool = False) -> tuple[str, ...]:
+    """The nodes this `cbha run` starts (start order) from --only / --skip lists 'a,b'; ValueError names a
+    node that is not one of the suite's, or an empty selection."""
+    def listed(text: str, option: str) -> list[str]:
+        items = [t.strip() for t in text.split(",") if t.strip()]
+        unknown = [t for t in items if t not in names.NODES]
+        if unknown:
+            raise ValueError(f"{option} {text!r}: unknown node(s) {', '.join(unknown)} "
+                             f"(nodes: {', '.join(names.NODES)})")
+        return items
+
+    chosen = listed(only, "--only") or list(names.NODES)
+    skipped = set(listed(skip, "--skip"))
+    if no_recorder:
+        skipped.add(names.RECORDER_NODE)
+    selected = tuple(n for n in names.NODES if n in chosen and n not in skipped)
+    if not selected:
+        raise ValueError(f"--only {only!r} / --skip {skip!r}: no node left to start")
+    return selected
+
+
 def run_name(args: argparse.Namespace) -> str:
     name = args.name or time.strftime("%Y%m%d_%H%M%S")
     if not name or "/" in name or name.startswith("."):
@@ -150,8 +183,9 @@ class Observed:
 class Observer:
     """An rclpy node in the orchestrator: subscriptions for the up-checks and a live error estimate."""
 
-    def __init__(self, domain_id: int) -> None:
+    def __init__(self, domain_id: int, namespace: str = names.DEFAULT_NAMESPACE) -> None:
         os.environ["ROS_DOMAIN_ID"] = str(domain_id)
+        self.namespace = namespace
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
@@ -163,18 +197,19 @@ class Observer:
         self._rclpy = rclpy
         self.context = rclpy.Context()
         rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node("cbha_run", context=self.context)
+        self.node = rclpy.create_node("cbha_run", namespace=namespace, context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.seen = Observed()
         self.tip_position: tuple[float, float, float] | None = None
         self.recording_errors = False
         n = self.node
-        n.create_subscription(TubeLengths, names.LENGTH_MEASURED, self._on_measured, STREAM_QOS)
-        n.create_subscription(TipPose, names.TIP_POSE, self._on_tip, STREAM_QOS)
-        n.create_subscription(IKStatus, names.IK_STATUS, self._on_status, STREAM_QOS)
-        n.create_subscription(TrajectorySetpoint, names.SETPOINT, self._on_setpoint, STREAM_QOS)
-        self.start_client = n.create_client(Trigger, names.TRAJECTORY_START)
+        rel = names.relative  # this node lives in the arm's namespace
+        n.create_subscription(TubeLengths, rel(names.LENGTH_MEASURED), self._on_measured, STREAM_QOS)
+        n.create_subscription(TipPose, rel(names.TIP_POSE), self._on_tip, STREAM_QOS)
+        n.create_subscription(IKStatus, rel(names.IK_STATUS), self._on_status, STREAM_QOS)
+        n.create_subscription(TrajectorySetpoint, rel(names.SETPOINT), self._on_setpoint, STREAM_QOS)
+        self.start_client = n.create_client(Trigger, rel(names.TRAJECTORY_START))
         self._trigger = Trigger
 
     @staticmethod
@@ -232,26 +267,28 @@ class Observer:
     def recorder_subscribed(self) -> bool:
         """The recorder has created its subscriptions (its setpoint subscription is visible in the graph)."""
         try:
-            subs = self.node.get_subscriber_names_and_types_by_node("recorder_node", "/")
+            subs = self.node.get_subscriber_names_and_types_by_node(names.RECORDER_NODE, self.namespace)
         except Exception:  # node not (yet) in the graph
             return False
         subscribed = {name for name, _ in subs}
-        return names.SETPOINT in subscribed and names.LENGTH_MEASURED in subscribed
+        wanted = {names.in_namespace(t, self.namespace) for t in (names.SETPOINT, names.LENGTH_MEASURED)}
+        return wanted <= subscribed
 
     def set_parameters(self, node: str, values: dict[str, Any], timeout_s: float = 5.0) -> str:
         """SetParameters on a node; '' when all were accepted, else the reasons."""
         from rcl_interfaces.srv import SetParameters
         from rclpy.parameter import Parameter
 
-        client = self.node.create_client(SetParameters, f"/{node}/set_parameters")
+        service = f"{self.namespace.rstrip('/')}/{node}/set_parameters"
+        client = self.node.create_client(SetParameters, service)
         try:
             if not client.wait_for_service(timeout_sec=timeout_s):
-                return f"/{node}/set_parameters not available"
+                return f"{service} not available"
             request = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
                                                         for k, v in values.items()])
             future = client.call_async(request)
             if not self._spin_until_done(future, timeout_s):
-                return f"no answer from /{node}/set_parameters"
+                return f"no answer from {service}"
             return "; ".join(r.reason or "refused" for r in future.result().results if not r.successful)
         finally:
             self.node.destroy_client(client)
@@ -311,16 +348,23 @@ class Run:
         self.domain_id = args.domain_id if args.domain_id is not None else int(env_domain or 0)
         if not 0 <= self.domain_id <= 232:
             raise ValueError(f"--domain-id {self.domain_id}: must be in 0..232")
+        self.namespace = names.normalize_namespace(args.namespace)
+        self.local_nodes = selected_nodes(args.only, args.skip, args.no_recorder)
+        # Nodes to wait for over DDS: every node of the suite (the recorder unless --no-recorder).
+        self.expected_nodes = tuple(n for n in names.NODES
+                                    if n != names.RECORDER_NODE or not args.no_recorder)
         self.bag_path = Path(args.bags_dir) / self.name
         self.log_dir = Path(args.log_dir) / self.name
         if self.bag_path.exists() and not args.no_recorder:
             raise ValueError(f"bag {self.bag_path} exists already: choose another --name")
         self.children: dict[str, ChildProcess] = {}
         self.trajectory_name = "circle"
+        self.holding = False  # --hold reached 'ready': a signal is then the normal end (exit 0)
         self._realtime_warned = False
         self.observer: Observer | None = None
         self.stop_results: list[StopResult] = []
         self.summary: dict[str, Any] = {"run": self.name, "domain_id": self.domain_id,
+                                        "namespace": self.namespace, "nodes": list(self.local_nodes),
                                         "bag": str(self.bag_path), "logs": str(self.log_dir),
                                         "params_files": [str(f) for f in self.files]}
 
@@ -334,11 +378,17 @@ class Run:
             overrides.setdefault("autostart", False)
         if name == "driver_node":
             overrides.setdefault("driver.autostart", True)
-        argv = [find_executable(name), *ros_args(self.files, overrides, node=name)]
+        files = list(self.files)
+        if overrides:
+            files.append(write_overrides_file(self.log_dir / f"{name}.overrides.yaml", name, overrides))
+        argv = [find_executable(name), *ros_args(files, self.namespace)]
         return ChildProcess(name, argv, self.log_dir / f"{name}.log", child_environment(self.domain_id))
 
-    def start(self, names: tuple[str, ...]) -> None:
-        for name in names:
+    def start(self, nodes: tuple[str, ...]) -> None:
+        """Start those of ``nodes`` that run here (--only / --skip)."""
+        for name in nodes:
+            if name not in self.local_nodes:
+                continue
             child = self._child(name)
             self.children[name] = child
             child.start()
@@ -361,28 +411,33 @@ class Run:
         start = time.monotonic()
         while True:
             self.check_alive()
-            missing = [name for name, ok in checks.items() if not ok()]
+            missing = [name for name, ok in checks.items() if name in self.expected_nodes and not ok()]
             if not missing:
                 return time.monotonic() - start
             if time.monotonic() - start > timeout_s:
                 details = "\n".join(
                     f"--- {m} (log {self.children[m].log_path}):\n{indent(self.children[m].tail())}"
-                    for m in missing if m in self.children)
+                    if m in self.children else f"--- {m}: not started here (--only/--skip), not seen on DDS "
+                    f"in namespace {self.namespace}, domain {self.domain_id}" for m in missing)
                 raise RunError(f"not up after {timeout_s:g} s: {', '.join(missing)}\n{details}")
             self.observer.spin_for(0.1)
 
     # phases -----------------------------------------------------------------------------------
     def execute(self) -> int:
         a = self.args
-        self.say(f"cbha run {self.name}: ROS_DOMAIN_ID={self.domain_id}, params "
+        self.say(f"cbha run {self.name}: ROS_DOMAIN_ID={self.domain_id}, namespace {self.namespace}, params "
                  f"{' + '.join(str(f) for f in self.files)}")
+        elsewhere = [n for n in self.expected_nodes if n not in self.local_nodes]
+        if elsewhere:
+            self.say(f"  expected elsewhere on the network: {', '.join(elsewhere)}")
         self.say(f"  logs: {self.log_dir}/<node>.log" + ("" if a.no_recorder else f", bag: {self.bag_path}/"))
-        self.observer = Observer(self.domain_id)
+        self.observer = Observer(self.domain_id, self.namespace)
         obs = self.observer
         if not a.no_recorder:
             self.start(("recorder_node",))
             took = self.wait_up({"recorder_node": obs.recorder_subscribed}, a.startup_timeout)
-            self.say(f"[1/5] recorder_node up ({took:.1f} s)")
+            where = "" if "recorder_node" in self.local_nodes else ", elsewhere"
+            self.say(f"[1/5] recorder_node up ({took:.1f} s{where})")
         else:
             self.say("[1/5] recorder skipped (--no-recorder)")
         self.start(("driver_node", "fk_node", "ik_node", "trajectory_node"))
@@ -396,6 +451,8 @@ class Run:
         obs.spin_for(0.5)  # let every late subscription match before the trajectory starts
         self.say(f"[2/5] driver_node, fk_node, ik_node, trajectory_node up ({took:.1f} s); ik status: "
                  f"{obs.seen.last_ik_message or obs.seen.last_ik_code}")
+        if a.hold:
+            return self.hold()
 
         name, trajectory = self.configured_trajectory()
         if a.approach > 0.0:
@@ -419,6 +476,16 @@ class Run:
         self.say(f"      ik status counts: {self.summary['ik_status_counts']}")
         self.check_alive()
         return 0
+
+    def hold(self) -> int:
+        """--hold: print 'ready', then keep every node up until SIGINT/SIGTERM (KeyboardInterrupt)."""
+        assert self.observer is not None
+        self.say("ready")
+        sys.stdout.flush()
+        self.holding = True
+        while True:
+            self.observer.spin_for(0.2)
+            self.check_alive()
 
     def approach(self, trajectory: Any, seconds: float) -> None:
         """Min-jerk from the current tip to the trajectory's start ('waypoints' run of trajectory_node)."""
@@ -624,7 +691,7 @@ def run(args: argparse.Namespace) -> int:
                     session.observer.close()
                 signal.signal(signal.SIGINT, signal.default_int_handler)
         if interrupted:
-            code = 130
+            code = code or (0 if session.holding else 130)
         elif code == 0 and args.validate and not args.no_recorder and not session.validate():
             code = 1
     finally:

@@ -32,6 +32,7 @@ from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from cbha_kinematics import names
 from cbha_kinematics.geometry import ManipulatorGeometry
 
 # --- QoS ---------------------------------------------------------------------------------------
@@ -177,14 +178,19 @@ def reject_change(problem: str) -> SetParametersResult:
 
 # --- diagnostics -------------------------------------------------------------------------------
 def diagnostic_status(name: str, level: Any, message: str, values: Mapping[str, Any]) -> DiagnosticStatus:
-    """One /diagnostics status of the arm (hardware_id ``cbha``); every value as its ``str()``."""
+    """One /diagnostics status of the arm; every value as its ``str()`` (hardware_id: diagnostic_array)."""
     return DiagnosticStatus(level=level, name=name, message=message, hardware_id="cbha",
                             values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
 
 
 def diagnostic_array(node: Node, statuses: Iterable[DiagnosticStatus]) -> DiagnosticArray:
-    """The statuses as a DiagnosticArray stamped with the node's clock now."""
+    """The statuses as a DiagnosticArray stamped with the node's clock now; hardware_id = the arm's
+    namespace (``names.hardware_id``: 'cbha' for /cbha), so the arms sharing the global /diagnostics
+    topic stay apart."""
     array = DiagnosticArray(status=list(statuses))
+    hardware = names.hardware_id(node.get_namespace())
+    for status in array.status:
+        status.hardware_id = hardware
     array.header.stamp = node.get_clock().now().to_msg()
     return array
 

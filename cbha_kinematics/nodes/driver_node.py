@@ -158,7 +158,7 @@ class DriverNode(LifecycleNode):
     """Lifecycle node running the simulated tube bank (module docstring)."""
 
     def __init__(self) -> None:
-        super().__init__(NODE_NAME)
+        super().__init__(NODE_NAME, namespace=names.DEFAULT_NAMESPACE)
         self.geometry = declare_geometry(self)
         self.params = declare_parameters(self, [*_DRIVER_SPECS, *pneumatics_parameter_specs(), *_FAULT_SPECS])
         self.names = joint_names(self.geometry.tube_count)
@@ -193,16 +193,20 @@ class DriverNode(LifecycleNode):
         except ValueError as exc:
             self.get_logger().error(f"configure failed: {exc}")
             return TransitionCallbackReturn.FAILURE
-        self.pub_lengths = self.create_lifecycle_publisher(TubeLengths, names.LENGTH_MEASURED, STREAM_QOS)
-        self.pub_joints = self.create_lifecycle_publisher(JointState, names.JOINT_STATES, STREAM_QOS)
-        self.pub_pressures = self.create_lifecycle_publisher(TubePressures, names.PRESSURES, STREAM_QOS)
+        self.pub_lengths = self.create_lifecycle_publisher(TubeLengths,
+                                                           names.relative(names.LENGTH_MEASURED), STREAM_QOS)
+        self.pub_joints = self.create_lifecycle_publisher(JointState,
+                                                          names.relative(names.JOINT_STATES), STREAM_QOS)
+        self.pub_pressures = self.create_lifecycle_publisher(TubePressures,
+                                                             names.relative(names.PRESSURES), STREAM_QOS)
         self.pub_diag = self.create_lifecycle_publisher(DiagnosticArray, names.DIAGNOSTICS, DIAGNOSTICS_QOS)
         self._pubs = [self.pub_lengths, self.pub_joints, self.pub_pressures, self.pub_diag]
         self._msgs = (TubeLengths(), JointState(), TubePressures())
         for msg in self._msgs:
             msg.header.frame_id = names.BASE_FRAME
         self._msgs[1].name = self.names
-        self._sub = self.create_subscription(TubeLengths, names.LENGTH_SETPOINT, self._on_setpoint,
+        self._sub = self.create_subscription(TubeLengths,
+                                             names.relative(names.LENGTH_SETPOINT), self._on_setpoint,
                                              STREAM_QOS)
         self._last_tick = time.monotonic()
         sensor_hz = self.get_parameter("driver.sensor_rate_hz").value

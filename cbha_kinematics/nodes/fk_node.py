@@ -84,7 +84,7 @@ class FkNode(Node):
     """Measured TubeLengths -> TipPose, PoseStamped (every input) and MarkerArray (at marker_rate_hz)."""
 
     def __init__(self) -> None:
-        super().__init__(NODE_NAME)
+        super().__init__(NODE_NAME, namespace=names.DEFAULT_NAMESPACE)
         self.geometry = declare_geometry(self)
         p = declare_parameters(self, PARAMETERS)
         self.points_per_segment = int(p["backbone_points_per_segment"])
@@ -94,11 +94,14 @@ class FkNode(Node):
         self.max_stamp_age_s = float(p["max_stamp_age_s"])
         self.max_future_stamp_s = float(p["max_future_stamp_s"])
 
-        self.pose_pub = self.create_publisher(TipPose, names.TIP_POSE, STREAM_QOS)
-        self.pose_stamped_pub = self.create_publisher(PoseStamped, names.TIP_POSE_STAMPED, STREAM_QOS)
-        self.marker_pub = self.create_publisher(MarkerArray, names.BACKBONE_MARKERS, STREAM_QOS)
+        self.pose_pub = self.create_publisher(TipPose, names.relative(names.TIP_POSE), STREAM_QOS)
+        self.pose_stamped_pub = self.create_publisher(PoseStamped,
+                                                      names.relative(names.TIP_POSE_STAMPED), STREAM_QOS)
+        self.marker_pub = self.create_publisher(MarkerArray,
+                                                names.relative(names.BACKBONE_MARKERS), STREAM_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, DIAGNOSTICS_QOS)
-        self.create_subscription(TubeLengths, names.LENGTH_MEASURED, self.on_lengths, STREAM_QOS)
+        self.create_subscription(TubeLengths,
+                                 names.relative(names.LENGTH_MEASURED), self.on_lengths, STREAM_QOS)
 
         # Reused messages (publish serialises at once): no per-message allocation on the hot path.
         self._tip = TipPose(child_frame_id=names.TIP_FRAME)

@@ -127,7 +127,7 @@ class IkNode(Node):
     """Resolved-rate IK on a timer: TrajectorySetpoint + measured TubeLengths -> TubeLengths + IKStatus."""
 
     def __init__(self) -> None:
-        super().__init__(NODE_NAME)
+        super().__init__(NODE_NAME, namespace=names.DEFAULT_NAMESPACE)
         self.geometry = declare_geometry(self)
         n = self.geometry.tube_count
         self.ik_specs = {s.name: s for s in ik_parameter_specs(n)}
@@ -141,12 +141,13 @@ class IkNode(Node):
         self.loop = IKLoop(self.geometry, ResolvedRateIK(self.geometry, ik_config), settings)
         self.ik_config = ik_config
 
-        self.cmd_pub = self.create_publisher(TubeLengths, names.LENGTH_SETPOINT, STREAM_QOS)
-        self.status_pub = self.create_publisher(IKStatus, names.IK_STATUS, STREAM_QOS)
+        self.cmd_pub = self.create_publisher(TubeLengths, names.relative(names.LENGTH_SETPOINT), STREAM_QOS)
+        self.status_pub = self.create_publisher(IKStatus, names.relative(names.IK_STATUS), STREAM_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, DIAGNOSTICS_QOS)
-        self.create_subscription(TrajectorySetpoint, names.SETPOINT, self.on_setpoint, STREAM_QOS)
-        self.measured_sub = self.create_subscription(TubeLengths, names.LENGTH_MEASURED, self.on_measured,
-                                                     STREAM_QOS)
+        self.create_subscription(TrajectorySetpoint,
+                                 names.relative(names.SETPOINT), self.on_setpoint, STREAM_QOS)
+        self.measured_sub = self.create_subscription(TubeLengths, names.relative(names.LENGTH_MEASURED),
+                                                     self.on_measured, STREAM_QOS)
         self.add_on_set_parameters_callback(self.on_parameters)
 
         # Reused messages: publish() serialises immediately, so one instance each is enough.

@@ -33,8 +33,10 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
@@ -62,7 +64,8 @@ DRAIN_PERIOD_S = 0.05
 
 PARAMETERS = [
     ParameterSpec("bag_path", "", "bag directory to create ('' = bags/run_<date>_<time>)"),
-    ParameterSpec("topics", list(TOPIC_TYPES), "topics to record (of cbha_kinematics/names.py)"),
+    ParameterSpec("topics", list(TOPIC_TYPES), "topics to record (of cbha_kinematics/names.py; names of the "
+                  "default namespace /cbha or relative, recorded in the recorder's namespace)"),
     ParameterSpec("compression", "zstd", "MCAP chunk compression: 'zstd' or 'none'"),
     ParameterSpec("chunk_size_bytes", DEFAULT_CHUNK_SIZE_BYTES, "MCAP chunk size [bytes]"),
     ParameterSpec("max_chunk_age_s", DEFAULT_MAX_CHUNK_AGE_S,
@@ -133,7 +136,7 @@ class RecorderNode(Node):
     """Raw subscriptions -> BagWriter. One thread: callbacks and timers never run concurrently."""
 
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__(NODE_NAME, **kwargs)
+        super().__init__(NODE_NAME, **{"namespace": names.DEFAULT_NAMESPACE, **kwargs})
         p = declare_parameters(self, PARAMETERS)  # a wrong type: ValueError naming it (exit 2)
         bag_path = str(p["bag_path"])
         topics = list(p["topics"])
@@ -143,18 +146,25 @@ class RecorderNode(Node):
         params_file = str(p["params_file"])
         if not bag_path:
             bag_path = f"bags/run_{time.strftime('%Y%m%d_%H%M%S')}"
-        unknown = [t for t in topics if t not in TOPIC_TYPES]
+        namespace = self.get_namespace()
+        suite = [self.suite_name(t) for t in topics]
+        unknown = [t for t, name in zip(topics, suite, strict=True) if name not in TOPIC_TYPES]
         if unknown:
             raise ValueError(f"parameter topics: unknown topic(s) {unknown}; known: {sorted(TOPIC_TYPES)}")
+        # This arm's topics: the suite's names in the recorder's namespace (bags of two arms never mix).
+        full = {names.in_namespace(name, namespace): name for name in suite}
+        topics = list(full)
         self.bag_path = Path(bag_path)
         self.writer = BagWriter(
             self.bag_path,
             compression=compression,
             chunk_size_bytes=chunk_size,
             max_chunk_age_s=max_age,
-            custom_data=run_custom_data(self, params_file, self.bag_path.name),
+            custom_data={**run_custom_data(self, params_file, self.bag_path.name),
+                         "cbha.namespace": namespace},
         ).open()
-        self._types = {t: TOPIC_TYPES[t] for t in topics}
+        self._types = {t: TOPIC_TYPES[full[t]] for t in topics}
+        self._hardware_id = names.hardware_id(namespace)
         self._subs: dict[str, Any] = {}
         self._reliable: dict[str, bool] = {}
         self._offers: dict[str, dict[bytes, Qos]] = {t: {} for t in topics}
@@ -171,6 +181,14 @@ class RecorderNode(Node):
         """The subscriptions an executor serves: all but the recording ones, which ``drain`` takes."""
         recording = set(getattr(self, "_subs", {}).values())
         return (s for s in super().subscriptions if s not in recording)
+
+    def suite_name(self, topic: str) -> str:
+        """A ``topics`` entry as the suite's default-namespace name: '/cbha/setpoint', 'setpoint' and
+        (in namespace /arm1) '/arm1/setpoint' all name the setpoint topic."""
+        own = self.get_namespace().rstrip("/") + "/"
+        if topic.startswith(own):
+            topic = topic[len(own):]
+        return names.in_namespace(topic)
 
     def _subscribe(self, topic: str, reliable: bool) -> None:
         old = self._subs.get(topic)
@@ -222,6 +240,8 @@ class RecorderNode(Node):
         self.writer.poll()
 
     def _on_message(self, topic: str, data: bytes, t_ns: int) -> None:
+        if topic == names.DIAGNOSTICS and not self._own_diagnostics(data):
+            return
         conn = self._conns.get(topic)
         if conn is None:
             self._update_offers(topic)
@@ -230,6 +250,15 @@ class RecorderNode(Node):
             self._check_type_hash(topic, conn.digest)
         self.writer.write_connection(conn, t_ns, data)
         self.last_message_time = time.monotonic()
+
+    def _own_diagnostics(self, data: bytes) -> bool:
+        """/diagnostics is global: keep an array only if a status is this arm's (hardware_id of its
+        namespace), so the bag of /arm1 holds nothing of /arm2; undecodable data is kept."""
+        try:
+            array = deserialize_message(data, DiagnosticArray)
+        except Exception:  # record what cannot be judged
+            return True
+        return not array.status or any(s.hardware_id == self._hardware_id for s in array.status)
 
     def _check_type_hash(self, topic: str, recorded: str) -> None:
         """Warn when a publisher's advertised RIHS01 differs from the definition embedded in the bag

@@ -110,17 +110,18 @@ class TrajectoryNode(Node):
     """Publishes TrajectorySetpoint at rate_hz while running; start/stop/select services; diagnostics."""
 
     def __init__(self) -> None:
-        super().__init__(NODE_NAME)
+        super().__init__(NODE_NAME, namespace=names.DEFAULT_NAMESPACE)
         self.geometry = declare_geometry(self)
         self.specs = {s.name: s for s in [*PARAMETERS, *trajectory_parameter_specs()]}
         self.values = declare_parameters(self, self.specs.values())
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
-        self.setpoint_pub = self.create_publisher(TrajectorySetpoint, names.SETPOINT, STREAM_QOS)
+        self.setpoint_pub = self.create_publisher(TrajectorySetpoint,
+                                                  names.relative(names.SETPOINT), STREAM_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, DIAGNOSTICS_QOS)
-        self.create_service(Trigger, names.TRAJECTORY_START, self._on_start)
-        self.create_service(Trigger, names.TRAJECTORY_STOP, self._on_stop)
-        self.create_service(Trigger, names.TRAJECTORY_SELECT, self._on_select)
+        self.create_service(Trigger, names.relative(names.TRAJECTORY_START), self._on_start)
+        self.create_service(Trigger, names.relative(names.TRAJECTORY_STOP), self._on_stop)
+        self.create_service(Trigger, names.relative(names.TRAJECTORY_SELECT), self._on_select)
 
         self.trajectory: Trajectory | None = None
         self._checked_key: tuple | None = None  # parameters of self.trajectory, when it passed the check

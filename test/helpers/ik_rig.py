@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from cbha_kinematics.names import in_namespace
 from helpers.ros_env import REPO, spawn, stop
 
 SetpointFn = Callable[[float], tuple[Sequence[float], Sequence[float]] | None]
@@ -33,17 +34,36 @@ class Sample:
     message: str = ""
 
 
-def node_command(exe: str, *extra: str, gains: str | None = None) -> list[str]:
-    """Installed executable with config/cbha.yaml (+ config/<gains>.yaml) and extra ros args."""
-    from cbha_kinematics.cli.process_group import find_executable
+def node_command(exe: str, *extra: str, gains: str | None = None, overrides_dir: Path | None = None
+                 ) -> list[str]:
+    """Installed executable with config/cbha.yaml (+ config/<gains>.yaml) and extra ros args.
+
+    ``-p NODE:NAME:=VALUE`` items of ``extra`` go into a params file written to ``overrides_dir`` (section
+    /**/NODE): rclpy matches a node-specific ``-p`` only for a node in the root namespace, and the suite's
+    nodes live in /cbha.
+    """
+    import yaml
+
+    from cbha_kinematics.cli.process_group import find_executable, write_overrides_file
 
     files = ["--params-file", str(REPO / "config/cbha.yaml")]
     if gains:
         files += ["--params-file", str(REPO / f"config/{gains}.yaml")]
-    args = ["--ros-args", *files]
-    if extra:
-        args += list(extra)
-    return [find_executable(exe), *args]
+    rest: list[str] = []
+    overrides: dict[str, dict[str, Any]] = {}
+    items = list(extra)
+    while items:
+        item = items.pop(0)
+        target, sep, assignment = items[0].partition(":") if item == "-p" and items else ("", "", "")
+        if sep and ":=" in assignment and "/" not in target and overrides_dir is not None:
+            name, _, value = items.pop(0).partition(":")[2].partition(":=")
+            overrides.setdefault(target, {})[name] = yaml.safe_load(value)
+        else:
+            rest.append(item)
+    for node, values in overrides.items():
+        path = overrides_dir / f"{exe}_{node}_{len(list(overrides_dir.iterdir()))}.overrides.yaml"
+        files += ["--params-file", str(write_overrides_file(path, node, values))]
+    return [find_executable(exe), "--ros-args", *files, *rest]
 
 
 class NodeProcess:
@@ -53,7 +73,8 @@ class NodeProcess:
                  tag: str = "") -> None:
         self.exe = exe
         self.log_path = log_dir / f"{exe}{tag}.log"
-        self.proc: subprocess.Popen = spawn(node_command(exe, *extra, gains=gains), domain, self.log_path)
+        command = node_command(exe, *extra, gains=gains, overrides_dir=log_dir)
+        self.proc: subprocess.Popen = spawn(command, domain, self.log_path)
 
     def log(self) -> str:
         try:
@@ -248,7 +269,7 @@ class Rig:
         from rclpy.parameter import parameter_value_to_python
 
         request = GetParameters.Request(names=list(names))
-        result = self._call(GetParameters, f"/{node}/get_parameters", request)
+        result = self._call(GetParameters, in_namespace(f"{node}/get_parameters"), request)
         return {n: parameter_value_to_python(v) for n, v in zip(names, result.values, strict=True)}
 
     def set_parameters(self, node: str, values: dict[str, Any]) -> list[tuple[bool, str]]:
@@ -258,7 +279,7 @@ class Rig:
 
         params = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
         request = SetParameters.Request(parameters=params)
-        result = self._call(SetParameters, f"/{node}/set_parameters", request)
+        result = self._call(SetParameters, in_namespace(f"{node}/set_parameters"), request)
         return [(r.successful, r.reason) for r in result.results]
 
     def close(self) -> None:
