@@ -88,9 +88,10 @@ class FitResult:
     parameters: dict[str, Any]
 
     def overlay(self) -> dict[str, Any]:
-        """ROS params YAML mapping: the fitted geometry.* for ik_node, fk_node and trajectory_node."""
+        """ROS params YAML mapping: the fitted geometry.* for ik_node, fk_node and trajectory_node (sections
+        ``/**/<node>``: the nodes in any namespace, as config/cbha.yaml names them)."""
         section = {"ros__parameters": {"geometry": dict(self.parameters)}}
-        return {node: section for node in OVERLAY_NODES}
+        return {f"/**/{node}": section for node in OVERLAY_NODES}
 
 
 def tip_errors(data: CalibrationData, geometry: ManipulatorGeometry) -> np.ndarray:

@@ -48,8 +48,8 @@ def test_offsets_and_mount_are_recovered() -> None:
     held_out = synthetic(truth, count=200, seed=9)
     assert np.mean(tip_errors(held_out, g)) < np.mean(tip_errors(held_out, NOMINAL)) / 5
     overlay = result.overlay()
-    assert set(overlay) == {"ik_node", "fk_node", "trajectory_node"}
-    assert overlay["ik_node"]["ros__parameters"]["geometry"]["tube_length_offset_m"] == pytest.approx(
+    assert set(overlay) == {"/**/ik_node", "/**/fk_node", "/**/trajectory_node"}
+    assert overlay["/**/ik_node"]["ros__parameters"]["geometry"]["tube_length_offset_m"] == pytest.approx(
         list(g.tube_length_offset_m))
 
 
