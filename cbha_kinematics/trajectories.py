@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from .geometry import ManipulatorGeometry
+from .ik import solve_point_ik  # at import: scipy's LAPACK loads in 1-3 s, not in the first start
 
 
 @dataclass(frozen=True)
@@ -428,8 +429,6 @@ def check_reachable(
     restarts when that fails; solved to 1e-9 m); a point counts as unreachable when its closest
     reachable point is farther than ``tolerance_m``.
     """
-    from .ik import solve_point_ik
-
     if not isinstance(samples, (int, np.integer)) or samples < 2:
         raise ValueError(f"samples must be an integer >= 2, got {samples!r}")
     times = np.linspace(0.0, trajectory.duration_s, int(samples))
