@@ -7,7 +7,7 @@ import math
 
 import pytest
 import yaml
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from cbha_kinematics.cli.process_group import ros_args, write_overrides_file
@@ -34,6 +34,7 @@ def test_values_are_typed_as_yaml():
 
 
 @given(value=st.one_of(scalars, st.lists(st.floats(allow_nan=False, allow_infinity=False), max_size=4)))
+@settings(deadline=None)  # writes a file per example: slow on a loaded machine
 def test_overrides_file_reads_back_as_the_same_typed_value(tmp_path_factory, value):
     path = write_overrides_file(tmp_path_factory.mktemp("o") / "ik_node.yaml", "ik_node", {"ik.x": value})
     back = yaml.safe_load(path.read_text())["/**/ik_node"]["ros__parameters"]["ik"]["x"]
