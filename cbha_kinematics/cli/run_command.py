@@ -298,7 +298,7 @@ class Observer:
         s.first_setpoint_monotonic = s.last_setpoint_monotonic = None
         s.trajectory_time, s.trajectory_name = -1.0, ""
 
-    def call_start(self, timeout_s: float = 5.0) -> tuple[bool, str]:
+    def call_start(self, timeout_s: float = 15.0) -> tuple[bool, str]:
         future = self.start_client.call_async(self._trigger.Request())
         if not self._spin_until_done(future, timeout_s):
             return False, f"no answer from {names.TRAJECTORY_START} within {timeout_s:g} s"
