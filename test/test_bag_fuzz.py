@@ -117,6 +117,9 @@ def test_an_mcap_cut_to_8_bytes_is_a_bag_error_not_a_type_error(small_bag: Path,
     results = _expect_bag_error_or_success(bag, tmp_path, "cut to 8 bytes")
     assert "truncated" in results["info"] and "no readable chunk" in results["repair"]
     _assert_cli_names_the_problem(bag, ("bag", "info"), ("validate",))
+    proc = subprocess.run(["bag_player", str(bag)], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    assert proc.stderr.startswith(f"bag_player: error: {bag / 'run.mcap'}: MCAP file is truncated")
 
 
 def test_twenty_bit_flips_near_the_end_are_a_bag_error_not_a_memory_error(

@@ -148,7 +148,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="bag_player", description=__doc__.splitlines()[0])
     add_replay_arguments(parser)
     args = parser.parse_args(list(argv) if argv is not None else sys.argv[1:])
-    return run(args)
+    try:
+        return run(args)
+    except (ValueError, FileNotFoundError) as exc:  # BagError and bad options: one line, no traceback
+        print(f"bag_player: error: {exc}", file=sys.stderr, flush=True)
+        return 2
 
 
 def run(args: Any) -> int:
