@@ -116,6 +116,7 @@ class FkNode(Node):
         self._compute_time_sum_s = 0.0
         self._latest: tuple[np.ndarray, TubeLengths] | None = None
         self._latest_drawn = True
+        self._markers: MarkerArray | None = None  # build_markers' reused array
 
         rate = float(p["marker_rate_hz"])
         if rate > 0.0:
@@ -238,37 +239,47 @@ class FkNode(Node):
 
         ns ``backbone``: LINE_STRIP per segment (id = segment); ns ``tubes``: LINE_STRIP per tube (id = tube
         index 3k + j, colour of segment k); ns ``end_plates``: SPHERE_LIST of the segment end plates.
+        The array, its markers and their Point objects are made once and updated in place (publish
+        serialises at once): a new Point per marker point was half of the markers' CPU.
         """
         backbone = np.asarray(backbone_points(lengths, self.geometry, self.points_per_segment), dtype=float)
+        tubes = np.asarray(tube_points(lengths, self.geometry, self.points_per_segment), dtype=float)
+        if self._markers is None:
+            self._markers = self._new_markers(len(backbone), len(tubes), backbone.shape[1])
         header = source.header
         frame = self.frame_id or header.frame_id or names.BASE_FRAME
-        array = MarkerArray()
-
-        def marker(ns: str, marker_id: int, kind: int, width: float, color: ColorRGBA) -> Marker:
-            m = Marker(ns=ns, id=marker_id, type=kind, action=Marker.ADD)
+        curves = [*backbone.tolist(), *tubes.tolist(), backbone[:, -1, :].tolist()]
+        for m, curve in zip(self._markers.markers, curves, strict=True):
             m.header.stamp = header.stamp
             m.header.frame_id = frame
+            for point, (x, y, z) in zip(m.points, curve, strict=True):
+                point.x, point.y, point.z = x, y, z
+        return self._markers
+
+    @staticmethod
+    def _new_markers(segments: int, tubes: int, points: int) -> MarkerArray:
+        """The markers of build_markers with their styles and zeroed points (segments and tubes of
+        ``points`` points, one end-plate sphere per segment)."""
+
+        def marker(ns: str, marker_id: int, kind: int, width: float, color: ColorRGBA, count: int) -> Marker:
+            m = Marker(ns=ns, id=marker_id, type=kind, action=Marker.ADD)
             m.pose.orientation.w = 1.0
             m.scale.x = width
             m.scale.y = width
             m.scale.z = width
             m.color = color
+            m.points = [Point() for _ in range(count)]
             return m
 
-        for i, arc in enumerate(backbone):
-            strip = marker("backbone", i, Marker.LINE_STRIP, BACKBONE_WIDTH_M, _color(i))
-            strip.points = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in arc]
-            array.markers.append(strip)
-
-        tubes = np.asarray(tube_points(lengths, self.geometry, self.points_per_segment), dtype=float)
-        for t, curve in enumerate(tubes):
-            strip = marker("tubes", t, Marker.LINE_STRIP, TUBE_WIDTH_M, _color(t // 3, TUBE_COLORS))
-            strip.points = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in curve]
-            array.markers.append(strip)
-
-        plates = marker("end_plates", 0, Marker.SPHERE_LIST, PLATE_DIAMETER_M, PLATE_COLOR)
-        plates.points = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in backbone[:, -1, :]]
-        array.markers.append(plates)
+        array = MarkerArray()
+        for i in range(segments):
+            color = _color(i)
+            array.markers.append(marker("backbone", i, Marker.LINE_STRIP, BACKBONE_WIDTH_M, color, points))
+        for t in range(tubes):
+            color = _color(t // 3, TUBE_COLORS)
+            array.markers.append(marker("tubes", t, Marker.LINE_STRIP, TUBE_WIDTH_M, color, points))
+        array.markers.append(
+            marker("end_plates", 0, Marker.SPHERE_LIST, PLATE_DIAMETER_M, PLATE_COLOR, segments))
         return array
 
     # --- diagnostics ------------------------------------------------------------------------------
