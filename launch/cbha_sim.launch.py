@@ -73,6 +73,8 @@ def _nodes(context: LaunchContext) -> list[Node]:
             namespace=namespace,
             output="screen",
             emulate_tty=True,
+            respawn=True,  # a node that exits is started again (cbha run --respawn does the same)
+            respawn_delay=0.5,
             parameters=[*files, *([overrides[name]] if name in overrides else [])],
         )
         for name in NODES

@@ -11,11 +11,13 @@ import contextlib
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import time
 import uuid
 from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -201,6 +203,85 @@ def test_cbha_run_names_a_node_that_dies_at_start_and_stops_the_others(tmp_path,
     assert not any(_pid_alive(pid) for pid in summary["pids"].values()), summary["pids"]
     others = {k: v for k, v in summary["stop"].items() if k != "ik_node"}
     assert others and all(v["clean"] for v in others.values()), summary["stop"]
+
+
+def _child_pid(parent: int, exe: str) -> int | None:
+    """pid of the child of ``parent`` running the node executable ``exe`` (from /proc)."""
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            stat = open(f"/proc/{entry}/stat").read()  # noqa: SIM115
+            cmdline = open(f"/proc/{entry}/cmdline", "rb").read().split(b"\0")  # noqa: SIM115
+        except OSError:
+            continue
+        ppid = int(stat.rsplit(")", 1)[1].split()[1])
+        if ppid == parent and any(arg.endswith(exe.encode()) for arg in cmdline[:2]):
+            return int(entry)
+    return None
+
+
+def _read_until(proc: subprocess.Popen, marker: str, timeout_s: float = 60.0) -> list[str]:
+    lines: list[str] = []
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        lines.append(line)
+        if marker in line:
+            return lines
+    raise AssertionError(f"no {marker!r} in:\n{''.join(lines)}")
+
+
+def test_cbha_run_runs_on_when_a_node_dies_mid_run(tmp_path, ros_domain):
+    """Issue 11 finding 7: `cbha run` aborted everything when one node died. Now the others run on (the
+    trajectory completes, every other node stops cleanly) and the exit code is 1, naming the node."""
+    proc = _run_cbha(tmp_path, ros_domain, "--no-recorder", "--approach", "0", "--duration", "4")
+    with _reaped(proc):
+        lines = _read_until(proc, "[2/5]")
+        pid = _child_pid(proc.pid, "ik_node")
+        assert pid is not None
+        os.kill(pid, signal.SIGKILL)
+        out, _ = proc.communicate(timeout=90)
+    text = "".join(lines) + out
+    assert proc.returncode == 1, text
+    assert "ik_node exited with code -9" in text and "the other nodes run on" in text, text
+    assert "[3/5] trajectory circle done" in text, text
+    summary = json.loads((tmp_path / "run.json").read_text())
+    others = {k: v for k, v in summary["stop"].items() if k != "ik_node"}
+    assert set(others) == {"driver_node", "fk_node", "trajectory_node"} and all(
+        v["clean"] for v in others.values()), summary["stop"]
+
+
+def test_cbha_run_respawn_restarts_a_killed_driver_where_its_tubes_were(tmp_path, ros_domain):
+    """Issue 11 finding 7: with --respawn a killed node is started again; the restarted simulated driver
+    resumes from its last lengths (it started at home: a 16.7 mm jump in the measured lengths)."""
+    proc = _run_cbha(tmp_path, ros_domain, "--respawn", "--approach", "3", "--duration", "6")
+    with _reaped(proc):
+        lines = _read_until(proc, "started circle")
+        time.sleep(1.0)  # mid-circle, the tubes far from home
+        pid = _child_pid(proc.pid, "driver_node")
+        assert pid is not None
+        os.kill(pid, signal.SIGKILL)
+        out, _ = proc.communicate(timeout=120)
+    text = "".join(lines) + out
+    assert "driver_node exited with code -9" in text and "respawned driver_node" in text, text
+    assert proc.returncode == 0, text
+    summary = json.loads((tmp_path / "run.json").read_text())
+    assert summary["respawns"] == {"driver_node": 1}
+    log = (Path(summary["logs"]) / "driver_node.1.log").read_text()
+    resumed = re.search(r"resuming from \S+: \[([^\]]+)\] mm", log)
+    assert resumed, log
+    resumed_m = np.array([float(v) for v in resumed.group(1).split(",")]) * 1e-3
+    _, stamps, lengths = read_bag(summary["bag"])
+    gap = int(np.argmax(np.diff(stamps)))  # the restart: the longest pause in the measurements
+    assert stamps[gap + 1] - stamps[gap] > 0.3, "no restart gap in the recorded measurements"
+    last = lengths[gap]  # the killed driver's last recorded measurement
+    assert float(np.max(np.abs(last - GEOMETRY.home_lengths()))) > 5e-3, "the tubes were near home anyway"
+    # (the recorder sees the new driver only after discovery, so its first recorded sample has moved on)
+    jump = float(np.max(np.abs(resumed_m - last)))
+    assert jump < 0.5e-3, f"the restarted driver started {jump * 1e3:.2f} mm from its last measurement"
 
 
 # --- driver + fk + ik processes shared by the tests below (module fixture `loop`, started after the

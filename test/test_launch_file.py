@@ -162,3 +162,10 @@ def test_per_node_overrides_are_parameters_the_nodes_declare(launch_nodes):
     assert set(nodes["trajectory_node"]["parameters"][-1]) <= {s.name for s in TRAJECTORY_PARAMETERS}
     declared = {s.name for s in RECORDER_PARAMETERS}
     assert set(nodes["recorder_node"]["parameters"][-1]) <= declared, declared
+
+
+def test_every_node_is_respawned(launch_nodes):
+    """Issue 11 finding 7: a node that dies is restarted by launch (as `cbha run --respawn`)."""
+    run, _ = launch_nodes
+    for name, kwargs in run().items():
+        assert kwargs.get("respawn") is True and kwargs.get("respawn_delay", 0) > 0, name

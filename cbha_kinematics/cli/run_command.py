@@ -9,8 +9,11 @@ SIGINT (the recorder last, so nothing is lost), escalating to SIGTERM / SIGKILL 
 ``--validate`` validate the bag (``bag.validate.validate_bag``) and print its table.
 
 Logs: each child's stdout+stderr go to ``log/run/<run-name>/<node>.log`` (``--log-dir``); the bag goes to
-``bags/<run-name>/``. Exit code 0 only if every node came up, none died, all stopped cleanly and the
-validation passed its thresholds; 130 after Ctrl-C (the nodes are stopped the same way).
+``bags/<run-name>/``. A node that exits after all are up does not end the run: the others run on (exit
+code 1 at the end), or with ``--respawn`` it is started again (log ``<node>.<n>.log``; the simulated driver
+resumes from its last lengths, ``driver.state_file`` in the log dir). Exit code 0 only if every node came up,
+all stopped cleanly and the validation passed its thresholds; 130 after Ctrl-C (the nodes are stopped the
+same way).
 """
 
 from __future__ import annotations
@@ -82,6 +85,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "starts (a 'waypoints' run of trajectory_node) [s]; 0 = start at once")
     p.add_argument("--startup-timeout", type=float, default=30.0, help="time for all nodes to come up [s]")
     p.add_argument("--stop-timeout", type=float, default=10.0, help="SIGINT -> SIGTERM escalation time [s]")
+    p.add_argument("--respawn", action="store_true",
+                   help="restart a node that exits during the run (as the launch file's respawn); without it "
+                        "the other nodes run on and the exit code is 1")
+    p.add_argument("--respawn-delay", type=float, default=0.5, help="wait before a respawn [s]")
     p.add_argument("--realtime-priority", type=int, default=0, metavar="PRIO",
                    help="SCHED_FIFO priority for every node process, like chrt -f (default 0 = normal "
                         "scheduling; ik_node's cycle thread uses its realtime_priority parameter anyway)")
@@ -358,6 +365,8 @@ class Run:
         if self.bag_path.exists() and not args.no_recorder:
             raise ValueError(f"bag {self.bag_path} exists already: choose another --name")
         self.children: dict[str, ChildProcess] = {}
+        self.up = False  # every node came up: from then on a node exiting does not end the run
+        self.died_at: dict[str, float] = {}  # node -> when it was seen dead (not yet respawned)
         self.trajectory_name = "circle"
         self.holding = False  # --hold reached 'ready': a signal is then the normal end (exit 0)
         self._realtime_warned = False
@@ -378,18 +387,22 @@ class Run:
             overrides.setdefault("autostart", False)
         if name == "driver_node":
             overrides.setdefault("driver.autostart", True)
+            # The simulated tubes keep their lengths across a driver restart (docs/reliability.md).
+            overrides.setdefault("driver.state_file", str(self.log_dir / "driver_state.json"))
         files = list(self.files)
         if overrides:
             files.append(write_overrides_file(self.log_dir / f"{name}.overrides.yaml", name, overrides))
         argv = [find_executable(name), *ros_args(files, self.namespace)]
         return ChildProcess(name, argv, self.log_dir / f"{name}.log", child_environment(self.domain_id))
 
-    def start(self, nodes: tuple[str, ...]) -> None:
-        """Start those of ``nodes`` that run here (--only / --skip)."""
+    def start(self, nodes: tuple[str, ...], log_name: str | None = None) -> None:
+        """Start those of ``nodes`` that run here (--only / --skip); ``log_name``: another log file name."""
         for name in nodes:
             if name not in self.local_nodes:
                 continue
             child = self._child(name)
+            if log_name:
+                child.log_path = child.log_path.with_name(log_name)
             self.children[name] = child
             child.start()
             self.summary.setdefault("pids", {})[name] = child.pid
@@ -400,10 +413,26 @@ class Run:
                          "nodes run with normal scheduling")
 
     def check_alive(self) -> None:
-        for child in self.children.values():
-            if child.died_unexpectedly():
-                raise RunError(f"{child.name} exited with code {child.returncode} "
-                               f"(log {child.log_path}):\n{indent(child.tail())}")
+        """A node that exits on its own: before every node is up the run fails; later the others run on,
+        and with --respawn the node is started again after --respawn-delay (log <node>.<n>.log)."""
+        now = time.monotonic()
+        for name, child in list(self.children.items()):
+            if not child.died_unexpectedly():
+                continue
+            text = f"{name} exited with code {child.returncode} (log {child.log_path})"
+            if not self.up:
+                raise RunError(f"{text}:\n{indent(child.tail())}")
+            if name not in self.died_at:
+                self.died_at[name] = now
+                self.summary.setdefault("died", []).append({"node": name, "returncode": child.returncode})
+                self.say(f"      {text}; " + ("respawning it" if self.args.respawn else
+                                                "the other nodes run on (--respawn restarts it)"))
+            if self.args.respawn and now - self.died_at[name] >= self.args.respawn_delay:
+                count = self.summary.setdefault("respawns", {}).get(name, 0) + 1
+                self.summary["respawns"][name] = count
+                del self.died_at[name]
+                self.start((name,), log_name=f"{name}.{count}.log")
+                self.say(f"      respawned {name} (pid {self.children[name].pid})")
 
     def wait_up(self, checks: dict[str, Callable[[], bool]], timeout_s: float) -> float:
         """Spin until every check holds; RunError naming the nodes that did not come up."""
@@ -449,6 +478,7 @@ class Run:
         }
         took = self.wait_up(checks, a.startup_timeout)
         obs.spin_for(0.5)  # let every late subscription match before the trajectory starts
+        self.up = True
         self.say(f"[2/5] driver_node, fk_node, ik_node, trajectory_node up ({took:.1f} s); ik status: "
                  f"{obs.seen.last_ik_message or obs.seen.last_ik_code}")
         if a.hold:

@@ -22,6 +22,7 @@ Faults (fault.*) can be changed at run time; the change is validated and logged.
 from __future__ import annotations
 
 import math
+import os
 import time
 from array import array
 from dataclasses import fields
@@ -111,6 +112,9 @@ _DRIVER_SPECS = [
     ParameterSpec("driver.allowed_commanders", [""], "node names allowed to publish length setpoints "
                   "(e.g. ['/ik_node']; [''] = any one); with more than one publisher, or one not listed, the "
                   "driver holds and reports DUPLICATE_COMMANDER", read_only=True),
+    ParameterSpec("driver.state_file", "", "file the simulated tubes' lengths are kept in (float64 each, "
+                  "rewritten with every published measurement): a restarted driver resumes from it, not the "
+                  "initial lengths ('' = none)", read_only=True),
     ParameterSpec("driver.max_future_stamp_s", MAX_FUTURE_STAMP_S, "length setpoints stamped further ahead "
                   "of the node clock than this are rejected (INVALID_INPUT) [s]", 0.0, 3600.0),
     ParameterSpec("driver.max_setpoint_age_s", 1.0, "length setpoints stamped longer ago than this are "
@@ -175,6 +179,7 @@ class DriverNode(LifecycleNode):
         self._max_setpoint_age_s = float(self.params["driver.max_setpoint_age_s"])
         self._allowed_commanders = [n for n in self.params["driver.allowed_commanders"] if n]
         self.commander_problem = ""
+        self._state_fd: int | None = None
         self._flags: dict[str, Any] = {}
         self.faults = self._faults_from(self.params)
         self.scheduling = apply_realtime_priority(
@@ -255,6 +260,9 @@ class DriverNode(LifecycleNode):
 
     def _release(self) -> None:
         self.active = False
+        if self._state_fd is not None:
+            os.close(self._state_fd)
+            self._state_fd = None
         for timer in self._timers:
             self.destroy_timer(timer)
         self._timers = []
@@ -286,7 +294,41 @@ class DriverNode(LifecycleNode):
             initial = np.full(g.tube_count, initial_param)
         else:
             initial = np.asarray(g.home_lengths(), dtype=float)
-        return PneumaticDriver(config, initial, self.faults)
+        resumed = self._resume_lengths()
+        return PneumaticDriver(config, initial if resumed is None else resumed, self.faults)
+
+    def _resume_lengths(self) -> np.ndarray | None:
+        """The lengths kept in driver.state_file by a previous run of this driver (None: no usable file).
+
+        The simulated tubes do not jump home when the driver process restarts, as real ones would not."""
+        path = self.params["driver.state_file"]
+        if not path or not os.path.exists(path):
+            return None
+        try:
+            with open(path, "rb") as f:
+                raw = np.frombuffer(f.read(), dtype=np.float64)
+            lengths = validate_plausible_lengths(raw, self.geometry, name=path)
+        except (OSError, ValueError) as exc:
+            self.get_logger().warning(f"driver.state_file {path} not used ({exc}): starting from the "
+                                      "initial lengths")
+            return None
+        lengths = np.clip(lengths, self.geometry.lower, self.geometry.upper)
+        self.get_logger().info(f"resuming from {path}: {np.round(lengths * 1e3, 3).tolist()} mm")
+        return lengths
+
+    def _save_state(self, lengths: np.ndarray) -> None:
+        """The tubes' lengths to driver.state_file: one pwrite of tube_count float64 at offset 0 (a few µs;
+        a killed process leaves the last complete write)."""
+        if self._state_fd is None:
+            path = self.params["driver.state_file"]
+            if not path:
+                return
+            try:
+                self._state_fd = os.open(path, os.O_WRONLY | os.O_CREAT, 0o644)
+            except OSError as exc:
+                self.get_logger().warning(f"driver.state_file {path}: {exc}", throttle_duration_sec=10.0)
+                return
+        os.pwrite(self._state_fd, np.ascontiguousarray(lengths, dtype=np.float64).tobytes(), 0)
 
     @staticmethod
     def _faults_from(values: dict[str, Any]) -> Faults:
@@ -385,6 +427,7 @@ class DriverNode(LifecycleNode):
         self.pub_lengths.publish(lengths)
         self.pub_joints.publish(joints)
         self.pub_pressures.publish(pressures)
+        self._save_state(d.bank.length)
 
     def _log_transitions(self) -> None:
         """One log line when a condition starts or ends (not one per tick); text built only then."""
