@@ -17,7 +17,11 @@ One step (``ResolvedRateIK.step``), with J = dχ/dl (eqs. 5-6) evaluated at the 
   is re-solved with the others (active set); the result is finally clipped, so nothing outside the
   limits is ever commanded.
 
-The hot path uses Python floats (numpy call overhead dominates at 3×6 / 5×6).
+The code is these bullets as stages, one function each (``task_velocity`` -> ``limit_weights`` ->
+``damping`` -> ``damped_solve`` -> ``rate_scaling`` -> ``active_set`` -> ``step_status``), on one
+``kinematics.PoseJacobian``; ``ik_reference.reference_step`` states the same step in numpy and the tests hold
+the two equal. The stages work on Python floats (numpy call overhead dominates at 3×6); the 5-DOF task's
+5×5 algebra uses LAPACK (dsyev, dposv).
 """
 
 from __future__ import annotations
@@ -354,8 +358,21 @@ def rate_scaling(
 
     (same direction in tube space, so the same Cartesian direction to first order). Returns
     (s, l_next, whether l_next leaves [lo, hi] for some tube: then the active set decides)."""
-    peak = max(max(rates), -min(rates))
-    s = max_rate / peak if peak > max_rate else 1.0
+    peak = 0.0
+    new = []
+    leaves = False
+    for li, r, a, b in zip(lengths, rates, lo, hi, strict=True):  # one pass, assuming s = 1
+        x = li + r * dt
+        new.append(x)
+        if x < a or x > b:
+            leaves = True
+        if r > peak:
+            peak = r
+        elif -r > peak:
+            peak = -r
+    if peak <= max_rate:
+        return 1.0, new, leaves
+    s = max_rate / peak
     k = s * dt
     new = [li + r * k for li, r in zip(lengths, rates, strict=True)]
     return s, new, any(map(gt, lo, new)) or any(map(gt, new, hi))

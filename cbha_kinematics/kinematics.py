@@ -488,9 +488,10 @@ def _two_segment_fast(cg: _Compiled, l: Sequence[float], with_tilt: bool) -> Pos
     if cg.mount is not None:
         p, a = _to_world(cg, p, a)
         rows = _rows_to_world(cg, rows)
+    (px, py, pz), (ax, ay, az) = p, a
     if not with_tilt:
-        g = _tilt_gain(*a)
-        return PoseJacobian((g * a[0], g * a[1], p[0], p[1], p[2]), rows)
+        g = _tilt_gain(ax, ay, az)
+        return PoseJacobian((g * ax, g * ay, px, py, pz), rows)
     # ∂a/∂q1 = ∂R1/∂q1·a2, ∂a/∂q2 = R1·∂a2/∂q2 (∂a2/∂q2: third columns of ∂R2/∂q2), times dq/dl
     eu = ((m00u * a2x + m01u * a2y + m02u * a2z) * k1, (m01u * a2x + m11u * a2y + m12u * a2z) * k1,
           (m22u * a2z - m02u * a2x - m12u * a2y) * k1)  # fmt: skip
@@ -502,15 +503,16 @@ def _two_segment_fast(cg: _Compiled, l: Sequence[float], with_tilt: bool) -> Pos
           (r22 * c2z - r02 * c2x - r12 * c2y) * K2)  # fmt: skip
     if cg.mount is not None:
         eu, ev, eU, eV = (_rotate_to_world(cg, d) for d in (eu, ev, eU, eV))
-    tx, ty, T0, T1 = _tilt_jacobian(*a)
+    tx, ty, T0, T1 = _tilt_jacobian(ax, ay, az)
+    (eux, euy, euz), (evx, evy, evz), (eUx, eUy, eUz), (eVx, eVy, eVz) = eu, ev, eU, eV
     tilt_rows = []
     for t0, t1, t2 in (T0, T1):
-        u = t0 * eu[0] + t1 * eu[1] + t2 * eu[2]
-        v = t0 * ev[0] + t1 * ev[1] + t2 * ev[2]
-        U = t0 * eU[0] + t1 * eU[1] + t2 * eU[2]
-        V = t0 * eV[0] + t1 * eV[1] + t2 * eV[2]
+        u = t0 * eux + t1 * euy + t2 * euz
+        v = t0 * evx + t1 * evy + t2 * evz
+        U = t0 * eUx + t1 * eUy + t2 * eUz
+        V = t0 * eVx + t1 * eVy + t2 * eVz
         tilt_rows.append([-2.0 * u, u - v, u + v, -2.0 * U, U - V, U + V])
-    return PoseJacobian((tx, ty, p[0], p[1], p[2]), [*tilt_rows, *rows])
+    return PoseJacobian((tx, ty, px, py, pz), [*tilt_rows, *rows])
 
 
 def pose_jacobian(
