@@ -109,9 +109,10 @@ def read_bag(path) -> tuple[list[tuple[float, float, str]], np.ndarray, np.ndarr
 
 
 def test_make_run_path_one_circle_tracks_within_1mm_mean_3mm_max(tmp_path, ros_domain):
-    """`cbha run --validate` (what `make run` calls): all five nodes, one 12 s circle, recorded, validated;
+    """`cbha run --validate` (what `make run` calls) on simulated time (--sim-time, lockstep: machine load
+    slows the run down but cannot change its result): all five nodes, one 12 s circle, recorded, validated;
     then the bag is checked independently against eq. 10 written out in this file."""
-    proc = _run_cbha(tmp_path, ros_domain, "--validate", "--max-mean-error-mm", "1.0",
+    proc = _run_cbha(tmp_path, ros_domain, "--sim-time", "--validate", "--max-mean-error-mm", "1.0",
                      "--max-max-error-mm", "3.0")
     with _reaped(proc):
         out, _ = proc.communicate(timeout=120)

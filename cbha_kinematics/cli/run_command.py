@@ -8,6 +8,13 @@ lengths; fk: first tip pose; ik: first status; trajectory: its start service); c
 SIGINT (the recorder last, so nothing is lost), escalating to SIGTERM / SIGKILL after timeouts; with
 ``--validate`` validate the bag (``bag.validate.validate_bag``) and print its table.
 
+``--sim-time`` (docs/simtime.md): every node gets ``use_sim_time: true``; driver_node is the clock master
+and publishes /clock in lockstep, held at its start (1 s) until every node is up. Each phase is started
+while the clock holds and then run to a simulated time (``sim.pause_at_s``), so the phases begin at the
+same simulated instants in every run: same seed and parameters -> the same commands, message for message.
+``--realtime-factor X`` caps the clock at X simulated seconds per wall second (default 0: as fast as the
+nodes keep up).
+
 Logs: each child's stdout+stderr go to ``log/run/<run-name>/<node>.log`` (``--log-dir``); the bag goes to
 ``bags/<run-name>/``. A node that exits after all are up does not end the run: the others run on (exit
 code 1 at the end), or with ``--respawn`` it is started again (log ``<node>.<n>.log``; the simulated driver
@@ -43,7 +50,9 @@ from cbha_kinematics.cli.process_group import (
     stop_in_stages,
     write_overrides_file,
 )
+from cbha_kinematics.lockstep import NO_CLOCK_YET
 
+SIM_WARMUP_S = 0.1  # --sim-time: simulated time run before the approach (measurements, tip pose, IK up)
 
 class RunError(RuntimeError):
     """A phase of the run failed (message names the node and the reason)."""
@@ -100,6 +109,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--max-mean-error-mm", type=float, default=None, help="validation fails above this mean")
     p.add_argument("--max-max-error-mm", type=float, default=None, help="validation fails above this maximum")
     p.add_argument("--json", metavar="FILE", help="write the run summary (and validation) as JSON")
+    p.add_argument("--sim-time", action="store_true",
+                   help="simulated time in lockstep: driver_node publishes /clock, every node uses it "
+                        "(deterministic; a slow machine slows the run down instead of changing it)")
+    p.add_argument("--realtime-factor", type=float, default=0.0, metavar="X",
+                   help="with --sim-time: at most X simulated seconds per wall second (1 = paced to the "
+                        "wall clock; default 0 = as fast as possible)")
     p.set_defaults(func=run)
 
 
@@ -188,9 +203,13 @@ class Observed:
 
 
 class Observer:
-    """An rclpy node in the orchestrator: subscriptions for the up-checks and a live error estimate."""
+    """An rclpy node in the orchestrator: subscriptions for the up-checks and a live error estimate.
 
-    def __init__(self, domain_id: int, namespace: str = names.DEFAULT_NAMESPACE) -> None:
+    It runs on the wall clock; ``clock_ns`` is the newest /clock value seen (--sim-time).
+    """
+
+    def __init__(self, domain_id: int, namespace: str = names.DEFAULT_NAMESPACE, sim_time: bool = False
+                 ) -> None:
         os.environ["ROS_DOMAIN_ID"] = str(domain_id)
         self.namespace = namespace
         import rclpy
@@ -198,7 +217,7 @@ class Observer:
         from rclpy.signals import SignalHandlerOptions
         from std_srvs.srv import Trigger
 
-        from cbha_kinematics.nodes.common import STREAM_QOS
+        from cbha_kinematics.nodes.common import SIM_STREAM_QOS, STREAM_QOS
         from cbha_msgs.msg import IKStatus, TipPose, TrajectorySetpoint, TubeLengths
 
         self._rclpy = rclpy
@@ -210,12 +229,20 @@ class Observer:
         self.seen = Observed()
         self.tip_position: tuple[float, float, float] | None = None
         self.recording_errors = False
+        self.clock_ns = 0
+        self.tip_stamp_ns = 0
         n = self.node
         rel = names.relative  # this node lives in the arm's namespace
-        n.create_subscription(TubeLengths, rel(names.LENGTH_MEASURED), self._on_measured, STREAM_QOS)
-        n.create_subscription(TipPose, rel(names.TIP_POSE), self._on_tip, STREAM_QOS)
-        n.create_subscription(IKStatus, rel(names.IK_STATUS), self._on_status, STREAM_QOS)
-        n.create_subscription(TrajectorySetpoint, rel(names.SETPOINT), self._on_setpoint, STREAM_QOS)
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from rosgraph_msgs.msg import Clock
+
+        n.create_subscription(Clock, "/clock", self._on_clock,
+                              QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+        qos = SIM_STREAM_QOS if sim_time else STREAM_QOS  # sim time: a lockstep burst must not be dropped
+        n.create_subscription(TubeLengths, rel(names.LENGTH_MEASURED), self._on_measured, qos)
+        n.create_subscription(TipPose, rel(names.TIP_POSE), self._on_tip, qos)
+        n.create_subscription(IKStatus, rel(names.IK_STATUS), self._on_status, qos)
+        n.create_subscription(TrajectorySetpoint, rel(names.SETPOINT), self._on_setpoint, qos)
         self.start_client = n.create_client(Trigger, rel(names.TRAJECTORY_START))
         self._trigger = Trigger
 
@@ -223,11 +250,15 @@ class Observer:
     def _stamp(msg: Any) -> float:
         return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
 
+    def _on_clock(self, msg: Any) -> None:
+        self.clock_ns = max(self.clock_ns, msg.clock.sec * 1_000_000_000 + msg.clock.nanosec)
+
     def _on_measured(self, msg: Any) -> None:
         self.seen.measured += 1
 
     def _on_tip(self, msg: Any) -> None:
         self.seen.tip_pose += 1
+        self.tip_stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         self.tip_position = (msg.position.x, msg.position.y, msg.position.z)
         if self.recording_errors:
             p = msg.position
@@ -270,6 +301,17 @@ class Observer:
         while not future.done() and time.monotonic() < deadline:
             self._spin_once(0.05)
         return future.done()
+
+    def node_has(self, node: str, subscribed: tuple[str, ...] = (), published: tuple[str, ...] = ()) -> bool:
+        """``node`` is in the graph with these subscriptions and publishers (up-checks that need no data)."""
+        graph = self.node
+        try:
+            subs = {name for name, _ in graph.get_subscriber_names_and_types_by_node(node, self.namespace)}
+            pubs = {name for name, _ in graph.get_publisher_names_and_types_by_node(node, self.namespace)}
+        except Exception:  # node not (yet) in the graph
+            return False
+        wanted_subs = {names.in_namespace(t, self.namespace) for t in subscribed}
+        return wanted_subs <= subs and {names.in_namespace(t, self.namespace) for t in published} <= pubs
 
     def recorder_subscribed(self) -> bool:
         """The recorder has created its subscriptions (its setpoint subscription is visible in the graph)."""
@@ -389,11 +431,36 @@ class Run:
             overrides.setdefault("driver.autostart", True)
             # The simulated tubes keep their lengths across a driver restart (docs/reliability.md).
             overrides.setdefault("driver.state_file", str(self.log_dir / "driver_state.json"))
+        if self.args.sim_time:
+            overrides.update(self.sim_overrides(name))
         files = list(self.files)
         if overrides:
             files.append(write_overrides_file(self.log_dir / f"{name}.overrides.yaml", name, overrides))
         argv = [find_executable(name), *ros_args(files, self.namespace)]
         return ChildProcess(name, argv, self.log_dir / f"{name}.log", child_environment(self.domain_id))
+
+    def sim_overrides(self, name: str) -> dict[str, object]:
+        """--sim-time: use_sim_time for every node; the lockstep periods from the nodes' own rates; no
+        SCHED_FIFO (a lockstep run computes flat out: real-time priority would only starve the recorder)."""
+        out: dict[str, object] = {"use_sim_time": True}
+
+        def rate(node: str, key: str, default: float) -> float:
+            params = config.load_parameters(node, *self.files)
+            params.update(self.overrides.get(node, {}))
+            return float(params.get(key, default))
+
+        priority = {"driver_node": "driver.realtime_priority", "ik_node": "realtime_priority",
+                    "fk_node": "realtime_priority"}.get(name)
+        if priority:
+            out[priority] = 0
+        if name == "driver_node":
+            out.update({"sim.pause_at_s": 0.0, "sim.realtime_factor": float(self.args.realtime_factor),
+                        "sim.command_period_s": 1.0 / rate("ik_node", "ik.rate_hz", 100.0)})
+        elif name == "ik_node":
+            out.update({"lockstep.setpoint_period_s": 1.0 / rate("trajectory_node", "rate_hz", 100.0),
+                        "lockstep.measurement_period_s":
+                            1.0 / rate("driver_node", "driver.sensor_rate_hz", 200.0)})
+        return out
 
     def start(self, nodes: tuple[str, ...], log_name: str | None = None) -> None:
         """Start those of ``nodes`` that run here (--only / --skip); ``log_name``: another log file name."""
@@ -460,7 +527,7 @@ class Run:
         if elsewhere:
             self.say(f"  expected elsewhere on the network: {', '.join(elsewhere)}")
         self.say(f"  logs: {self.log_dir}/<node>.log" + ("" if a.no_recorder else f", bag: {self.bag_path}/"))
-        self.observer = Observer(self.domain_id, self.namespace)
+        self.observer = Observer(self.domain_id, self.namespace, a.sim_time)
         obs = self.observer
         if not a.no_recorder:
             self.start(("recorder_node",))
@@ -476,6 +543,13 @@ class Run:
             "ik_node": lambda: obs.seen.ik_status > 0,
             "trajectory_node": obs.start_client.service_is_ready,
         }
+        if a.sim_time:  # the clock holds until the run starts: no measurement, no IK cycle yet
+            checks.update({
+                "driver_node": lambda: obs.clock_ns > 0,
+                "fk_node": lambda: obs.node_has("fk_node", (names.LENGTH_MEASURED,), (names.TIP_POSE,)),
+                "ik_node": lambda: obs.node_has("ik_node", (names.SETPOINT, names.LENGTH_MEASURED),
+                                                (names.LENGTH_SETPOINT,)),
+            })
         took = self.wait_up(checks, a.startup_timeout)
         obs.spin_for(0.5)  # let every late subscription match before the trajectory starts
         self.up = True
@@ -485,18 +559,29 @@ class Run:
             return self.hold()
 
         name, trajectory = self.configured_trajectory()
+        if a.sim_time:
+            self.run_clock(SIM_WARMUP_S, 0.0, quiet=True)  # first measurements and tip pose, IK started
         if a.approach > 0.0:
             self.approach(trajectory, a.approach)
         obs.recording_errors = True
         obs.reset_trajectory_progress()
-        ok, message = obs.call_start()
+        ok, message = self.call_start()
         if not ok:
             raise RunError(f"trajectory_node refused {names.TRAJECTORY_START}: {message}")
         self.say(f"      {message}")
-        started = time.monotonic()
-        duration = self.wait_trajectory(started, name, trajectory)
-        self.say(f"[3/5] trajectory {name} done ({duration:.1f} s + {a.settle:g} s settle)")
-        obs.spin_for(a.settle)
+        if a.sim_time:
+            length = a.duration if a.duration is not None else (
+                float(trajectory.duration_s) if trajectory is not None else 12.0)
+            wall = self.run_clock(length + a.settle, length)
+            self.say(f"[3/5] trajectory {name} done ({length:g} s + {a.settle:g} s settle simulated in "
+                     f"{wall:.1f} s wall: real-time factor {(length + a.settle) / wall:.2f})")
+            self.summary["sim_time"] = {"realtime_factor": (length + a.settle) / wall, "wall_s": wall,
+                                        "end_s": obs.clock_ns * 1e-9}
+        else:
+            started = time.monotonic()
+            duration = self.wait_trajectory(started, name, trajectory)
+            self.say(f"[3/5] trajectory {name} done ({duration:.1f} s + {a.settle:g} s settle)")
+            obs.spin_for(a.settle)
         obs.recording_errors = False
         mean_mm, max_mm, count = obs.live_error_mm()
         self.summary["live_error_mm"] = {"mean": mean_mm, "max": max_mm, "samples": count}
@@ -533,17 +618,67 @@ class Run:
         if problem:
             raise RunError(f"trajectory_node refused the approach parameters: {problem}")
         obs.reset_trajectory_progress()
-        ok, message = obs.call_start()
+        ok, message = self.call_start()
         if not ok:
             raise RunError(f"trajectory_node refused the approach: {message}")
         distance = sum((a - b) ** 2 for a, b in zip(start, tip, strict=True)) ** 0.5
         self.say(f"      approach: {distance * 1e3:.1f} mm in {seconds:g} s to the start point "
                  f"({', '.join(f'{v * 1e3:.1f}' for v in start)}) mm")
-        self.wait_trajectory(time.monotonic(), "waypoints", None, seconds, quiet=True)
-        obs.spin_for(0.5)
+        if self.args.sim_time:
+            self.run_clock(seconds + 0.5, seconds, quiet=True)
+        else:
+            self.wait_trajectory(time.monotonic(), "waypoints", None, seconds, quiet=True)
+            obs.spin_for(0.5)
         problem = obs.set_parameters("trajectory_node", {"trajectory.name": self.trajectory_name})
         if problem:
             raise RunError(f"trajectory_node refused trajectory.name {self.trajectory_name!r}: {problem}")
+
+    def call_start(self) -> tuple[bool, str]:
+        """/cbha/trajectory/start; under --sim-time retried while trajectory_node has no /clock yet."""
+        assert self.observer is not None
+        deadline = time.monotonic() + self.args.startup_timeout
+        while True:
+            ok, message = self.observer.call_start()
+            if ok or NO_CLOCK_YET not in message or time.monotonic() > deadline:
+                return ok, message
+            self.observer.spin_for(0.2)
+
+    def run_clock(self, seconds: float, duration: float, quiet: bool = False) -> float:
+        """--sim-time: let the held clock run ``seconds`` of simulated time (rounded up to 10 ms), until it
+        holds again; returns the wall time taken. RunError when the clock stops moving for longer than
+        --startup-timeout (a stall the driver's log and /diagnostics name)."""
+        assert self.observer is not None
+        obs, a = self.observer, self.args
+        ns = 1_000_000_000
+        grid = 10_000_000  # 10 ms: every node's period divides it, so phases start on every node's tick
+        start_ns = obs.clock_ns
+        target_ns = start_ns + -(-round(seconds * ns) // grid) * grid
+        problem = obs.set_parameters("driver_node", {"sim.pause_at_s": target_ns / ns})
+        if problem:
+            raise RunError(f"driver_node refused sim.pause_at_s: {problem}")
+        wall0 = last_move = last_print = time.monotonic()
+        last_ns = obs.clock_ns
+        while obs.clock_ns < target_ns:
+            obs.spin_for(0.05)
+            self.check_alive()
+            now = time.monotonic()
+            if obs.clock_ns != last_ns:
+                last_ns, last_move = obs.clock_ns, now
+            elif now - last_move > a.startup_timeout:
+                raise RunError(f"simulated time stopped at {last_ns / ns:.3f} s for {now - last_move:.0f} s "
+                               f"(a stalled node: see {self.children['driver_node'].log_path})")
+            if now - last_print >= 3.0 and not quiet:
+                last_print = now
+                mean_mm, max_mm, _ = obs.live_error_mm()
+                self.say(f"      t = {obs.seen.trajectory_time:5.1f} / {duration:.1f} s (sim "
+                         f"{last_ns / ns:.2f} s, wall {now - wall0:.1f} s), live tip error mean "
+                         f"{mean_mm:.2f} mm, max {max_mm:.2f} mm, ik: {_code_name(obs.seen.last_ik_code)}")
+        # fk_node is not in the lockstep: wait (bounded) until it has turned every measurement into a pose.
+        deadline = time.monotonic() + a.startup_timeout
+        while obs.tip_stamp_ns < target_ns and time.monotonic() < deadline:
+            obs.spin_for(0.05)
+        obs.spin_for(0.2)  # the held tick's last messages
+        return time.monotonic() - wall0
 
     def wait_trajectory(self, started: float, name: str, trajectory: Any, duration: float | None = None,
                         quiet: bool = False) -> float:

@@ -34,6 +34,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from cbha_kinematics import names
 from cbha_kinematics.geometry import ManipulatorGeometry
+from cbha_kinematics.lockstep import ClockFilter, seconds_to_ns
 
 # --- QoS ---------------------------------------------------------------------------------------
 # Command and measurement streams: reliable (a lost length setpoint is a missed control cycle; loopback
@@ -42,6 +43,15 @@ from cbha_kinematics.geometry import ManipulatorGeometry
 STREAM_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+# The same under simulated time, for publishers: a deep writer history. A reliable keep-last writer drops
+# samples a slow reader has not acknowledged once its history is full; a lockstep run can outpace a reader
+# that is not in the lockstep (the recorder) for a while, and the bag must still hold every message.
+SIM_STREAM_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1000,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
@@ -68,6 +78,9 @@ def recorder_qos(reliable: bool = True) -> QoSProfile:
 RECORDER_QOS = recorder_qos()
 # Diagnostics: the ROS convention (reliable, keep last 10).
 DIAGNOSTICS_QOS = QoSProfile(depth=10)
+# /clock from the clock master: reliable keep-last 10 (matches rclpy's best-effort depth-1 TimeSource
+# subscription and reliable ones alike).
+CLOCK_QOS = QoSProfile(depth=10)
 
 
 # --- parameters --------------------------------------------------------------------------------
@@ -227,6 +240,74 @@ def stamp_to_nanoseconds(stamp: TimeMsg) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
+# --- simulated time (docs/simtime.md) ----------------------------------------------------------
+MAX_CLOCK_JUMP_S = 1.0  # a /clock step forward larger than this (or any step back) is rejected ...
+CLOCK_REBASE_AFTER = 3  # ... unless this many values in a row continue the new time: re-based
+
+
+def sim_time_enabled(node: Node) -> bool:
+    """The node runs on /clock (the standard ``use_sim_time`` parameter)."""
+    return bool(node.get_parameter("use_sim_time").value)
+
+
+def stream_qos(node: Node) -> QoSProfile:
+    """QoS of a command/measurement stream: STREAM_QOS, or SIM_STREAM_QOS under use_sim_time (a node
+    outside the lockstep, such as fk_node, must not drop an input it falls behind on)."""
+    return SIM_STREAM_QOS if sim_time_enabled(node) else STREAM_QOS
+
+
+def topic_publishers(node: Node, topic: str) -> str:
+    """'node_a, node_b' publishing ``topic`` now, or 'none' (for stall and stray-clock log lines)."""
+    names = sorted({f"{i.node_namespace.rstrip('/')}/{i.node_name}".lstrip("/")
+                    if i.node_name != "_NODE_NAME_UNKNOWN_" else "(a node not yet fully discovered)"
+                    for i in node.get_publishers_info_by_topic(topic)})
+    return ", ".join(names) or "none"
+
+
+def clock_subscription(node: Node) -> Any:
+    """The subscription of the node's TimeSource to /clock (use_sim_time), or None with a warning.
+
+    rclpy has no public hook to filter /clock values; its subscription's ``callback`` is replaced instead.
+    """
+    subscription = getattr(getattr(node, "_time_source", None), "_clock_sub", None)
+    if subscription is None:
+        node.get_logger().warning("use_sim_time: no /clock subscription found to guard; /clock values "
+                                  "are applied unfiltered")
+    return subscription
+
+
+def guard_clock(node: Node, on_rejected: Callable[[int], None] | None = None) -> ClockFilter | None:
+    """With use_sim_time: pass every /clock value through ``lockstep.ClockFilter`` before the node's clock
+    takes it (rclpy's TimeSource applies any value: a stray publisher could move time back or far ahead).
+
+    A rejected value is logged (throttled, naming the /clock publishers) and handed to ``on_rejected``;
+    the node's time, timers and stamps keep following the accepted clock. Returns the filter (None in
+    wall-clock mode).
+    """
+    if not sim_time_enabled(node):
+        return None
+    subscription = clock_subscription(node)
+    if subscription is None:
+        return None
+    apply = subscription.callback
+    clock_filter = ClockFilter(seconds_to_ns(MAX_CLOCK_JUMP_S), CLOCK_REBASE_AFTER)
+    logger = node.get_logger()
+
+    def on_clock(msg: Any) -> None:
+        t_ns = stamp_to_nanoseconds(msg.clock)
+        accepted, why = clock_filter.offer(t_ns)
+        if accepted:
+            apply(msg)
+        if why:
+            logger.warning(f"{why} (/clock publishers: {topic_publishers(node, '/clock')})",
+                           throttle_duration_sec=1.0)
+        if not accepted and on_rejected is not None:
+            on_rejected(t_ns)
+
+    subscription.callback = on_clock
+    return clock_filter
+
+
 # --- process entry -----------------------------------------------------------------------------
 def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> NoReturn:
     """Standard main(): init, spin until Ctrl-C/SIGTERM, close, destroy, shut down; exits the process.
@@ -234,8 +315,9 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> No
     SIGTERM is a clean shutdown as SIGINT, so `cbha run`, launch and systemd can stop nodes without losing
     what they were writing. A node whose parameters are invalid logs why and exits with code 2. Every node
     spins rclpy's C++ events executor (make_fast_executor): the SingleThreadedExecutor rebuilt its wait set
-    in Python on every wake-up, most of each node's CPU (docs/performance.md). It is driven by spin_once
-    with a short timeout, so the stop flag is seen within 0.2 s.
+    in Python on every wake-up, most of each node's CPU (docs/performance.md); under use_sim_time the
+    SingleThreadedExecutor (docs/simtime.md). It is driven by spin_once with a short timeout, so the stop
+    flag is seen within 0.2 s.
 
     Once the node is closed and destroyed and rclpy is shut down, the process ends with os._exit: the
     interpreter's own teardown of leftover rclpy/Fast DDS objects segfaulted now and then (exit -11 on
@@ -252,7 +334,10 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> No
                    signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         try:
             node = make_node()
-            executor = make_fast_executor()
+            # Under simulated time: the SingleThreadedExecutor. The events executor sometimes leaves a
+            # ROS-time timer due exactly at a held /clock value unfired (seen as stalls of the lockstep).
+            executor = (rclpy.executors.SingleThreadedExecutor() if sim_time_enabled(node)
+                        else make_fast_executor())
             executor.add_node(node)
             while not stop[0] and rclpy.ok():
                 executor.spin_once(timeout_sec=0.2)

@@ -16,6 +16,15 @@ or vents (driver.deactivate_mode); cleanup/shutdown release. driver.autostart (d
 configures and activates at start-up, since `cbha run` has no lifecycle manager. The model advances
 in 1 ms substeps by the measured (steady-clock) time between timer callbacks, in every state after
 configure, so venting and leaks keep acting while inactive.
+
+Simulated time (docs/simtime.md): with ``use_sim_time: true`` and ``sim.publish_clock: true`` this node
+is the clock master: it publishes ``/clock`` and advances simulated time one sensor tick at a time, in
+lockstep (``lockstep.LockstepClock``): the plant steps by exactly one tick (``_step_plant``), then the
+tick's measurements and ``/clock`` are published, and the next tick waits until the length setpoint due
+for this tick (matched by header stamp, period ``sim.command_period_s``) has arrived. A wait longer than
+``sim.stall_timeout_s`` (wall) is a stall: an ERROR log line and diagnostic naming the late topic and
+its publishers; time holds until it arrives (or a new publisher replaces a dead one).
+With ``use_sim_time: true`` and ``sim.publish_clock: false`` it follows an external /clock instead.
 Faults (fault.*) can be changed at run time; the change is validated and logged.
 """
 
@@ -31,27 +40,37 @@ from typing import Any
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
+from rclpy.time import Time
+from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
 from cbha_kinematics import names
 from cbha_kinematics.geometry import finite_array, validate_plausible_lengths
+from cbha_kinematics.lockstep import NS_PER_S, LockstepClock, StampedStream, seconds_to_ns
 from cbha_kinematics.nodes.common import (
+    CLOCK_QOS,
     DIAGNOSTICS_QOS,
     SOURCE_CHECK_PERIOD_S,
-    STREAM_QOS,
     ParameterSpec,
     apply_realtime_priority,
+    clock_subscription,
     declare_geometry,
     declare_parameters,
     diagnostic_array,
     diagnostic_status,
+    guard_clock,
     publisher_nodes,
     reject_change,
     run_node,
+    sim_time_enabled,
     single_source_problem,
+    stamp_to_nanoseconds,
     stamp_to_seconds,
+    stream_qos,
+    topic_publishers,
 )
 from cbha_kinematics.pneumatics import DriverStatus, Faults, PneumaticDriver, PneumaticsConfig, with_limits
 from cbha_kinematics.stamps import MAX_FUTURE_STAMP_S, stamp_problem
@@ -120,6 +139,23 @@ _DRIVER_SPECS = [
     ParameterSpec("driver.max_setpoint_age_s", 1.0, "length setpoints stamped longer ago than this are "
                   "rejected (INVALID_INPUT); arrival gaps: pneumatics.setpoint_timeout_s [s]", 0.001, 1e10),
 ]
+# Simulated time (docs/simtime.md); only with use_sim_time: true.
+_SIM_SPECS = [
+    ParameterSpec("sim.publish_clock", True, "with use_sim_time: this node is the clock master (publishes "
+                  "/clock in lockstep); false: follow an external /clock", read_only=True),
+    ParameterSpec("sim.realtime_factor", 0.0, "simulated seconds per wall second the clock may run at most "
+                  "(1 = paced to the wall clock; 0 = as fast as the nodes keep up) [-]", 0.0, 1000.0),
+    ParameterSpec("sim.pause_at_s", -1.0, "the clock holds once it reaches this simulated time [s] "
+                  "(< 0: never); set it again at run time to resume", -1.0, 1e9),
+    ParameterSpec("sim.command_period_s", 0.01, "lockstep period of the length setpoints (1 / ik.rate_hz): a "
+                  "tick waits for the setpoint due at or before it [s]", 1e-4, 10.0, True),
+    ParameterSpec("sim.stall_timeout_s", 1.0, "a lockstep wait longer than this (wall) is reported as a "
+                  "stall [s]", 0.01, 3600.0, True),
+]
+CLOCK_TOPIC = "/clock"
+SIM_START_S = 1.0  # simulated time starts here, not at 0: a zero stamp means "unset" in ROS
+CLOCK_REPUBLISH_S = 0.1  # while paused or waiting, /clock is republished this often (wall; late joiners)
+MAX_TICKS_PER_PUMP = 20  # ticks taken in one callback before other callbacks get their turn
 
 
 def pneumatics_parameter_specs() -> list[ParameterSpec]:
@@ -164,7 +200,8 @@ class DriverNode(LifecycleNode):
     def __init__(self) -> None:
         super().__init__(NODE_NAME, namespace=names.DEFAULT_NAMESPACE)
         self.geometry = declare_geometry(self)
-        self.params = declare_parameters(self, [*_DRIVER_SPECS, *pneumatics_parameter_specs(), *_FAULT_SPECS])
+        self.params = declare_parameters(self, [*_DRIVER_SPECS, *pneumatics_parameter_specs(), *_FAULT_SPECS,
+                                                *_SIM_SPECS])
         self.names = joint_names(self.geometry.tube_count)
         self.driver: PneumaticDriver | None = None
         self.active = False
@@ -182,6 +219,25 @@ class DriverNode(LifecycleNode):
         self._state_fd: int | None = None
         self._flags: dict[str, Any] = {}
         self.faults = self._faults_from(self.params)
+        self.sim_master = sim_time_enabled(self) and bool(self.params["sim.publish_clock"])
+        self.lockstep: LockstepClock | None = None
+        self._sensors_due = False  # master: the current tick's measurements are not out yet
+        self._published_clock: list[int] = []  # the newest /clock values sent (their echoes are not strays)
+        self._command_publishers: set[bytes] = set()
+        self._wall_start = time.monotonic()
+        if self.sim_master:
+            self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+            self.clock_pub = self.create_publisher(ClockMsg, CLOCK_TOPIC, CLOCK_QOS)
+            # "Pump now" is a one-shot steady timer (the events executor has no guard conditions).
+            self._kick = self.create_timer(1e-6, self._on_kick, clock=self._steady)
+            self._kick.cancel()
+            self._pace = self.create_timer(1.0, self._on_pace, clock=self._steady)
+            self._pace.cancel()
+            subscription = clock_subscription(self)
+            if subscription is not None:
+                subscription.callback = self._on_clock_echo
+        else:
+            guard_clock(self)
         self.scheduling = apply_realtime_priority(
             self, "driver.realtime_priority", int(self.params["driver.realtime_priority"]), all_threads=False
         )
@@ -198,12 +254,13 @@ class DriverNode(LifecycleNode):
         except ValueError as exc:
             self.get_logger().error(f"configure failed: {exc}")
             return TransitionCallbackReturn.FAILURE
+        qos = stream_qos(self)  # deep queues under sim time
         self.pub_lengths = self.create_lifecycle_publisher(TubeLengths,
-                                                           names.relative(names.LENGTH_MEASURED), STREAM_QOS)
+                                                           names.relative(names.LENGTH_MEASURED), qos)
         self.pub_joints = self.create_lifecycle_publisher(JointState,
-                                                          names.relative(names.JOINT_STATES), STREAM_QOS)
+                                                          names.relative(names.JOINT_STATES), qos)
         self.pub_pressures = self.create_lifecycle_publisher(TubePressures,
-                                                             names.relative(names.PRESSURES), STREAM_QOS)
+                                                             names.relative(names.PRESSURES), qos)
         self.pub_diag = self.create_lifecycle_publisher(DiagnosticArray, names.DIAGNOSTICS, DIAGNOSTICS_QOS)
         self._pubs = [self.pub_lengths, self.pub_joints, self.pub_pressures, self.pub_diag]
         self._msgs = (TubeLengths(), JointState(), TubePressures())
@@ -212,13 +269,22 @@ class DriverNode(LifecycleNode):
         self._msgs[1].name = self.names
         self._sub = self.create_subscription(TubeLengths,
                                              names.relative(names.LENGTH_SETPOINT), self._on_setpoint,
-                                             STREAM_QOS)
-        self._last_tick = time.monotonic()
+                                             qos)
+        self._last_tick = self._now_s()
         sensor_hz = self.get_parameter("driver.sensor_rate_hz").value
         diagnostics_hz = self.get_parameter("driver.diagnostics_rate_hz").value
-        self._timers = [self.create_timer(1.0 / sensor_hz, self._on_tick),
-                        self.create_timer(1.0 / diagnostics_hz, self._on_diagnostics),
-                        self.create_timer(SOURCE_CHECK_PERIOD_S, self._check_commanders)]
+        if self.sim_master:
+            self.lockstep = self._build_lockstep(1.0 / sensor_hz)
+            # The master's own timers run on the steady clock: simulated time moves only through it.
+            steady = self._steady
+            self._timers = [self.create_timer(CLOCK_REPUBLISH_S, self._on_watch, clock=steady),
+                            self.create_timer(1.0 / diagnostics_hz, self._on_diagnostics, clock=steady),
+                            self.create_timer(SOURCE_CHECK_PERIOD_S, self._check_commanders, clock=steady)]
+            self._publish_clock(self.lockstep.now_ns)
+        else:
+            self._timers = [self.create_timer(1.0 / sensor_hz, self._on_tick),
+                            self.create_timer(1.0 / diagnostics_hz, self._on_diagnostics),
+                            self.create_timer(SOURCE_CHECK_PERIOD_S, self._check_commanders)]
         c = self.driver.config
         self.get_logger().info(
             f"configured: {c.tube_count} tubes {c.length_min_m * 1e3:.1f}-{c.length_max_m * 1e3:.1f} mm, "
@@ -235,7 +301,11 @@ class DriverNode(LifecycleNode):
         self.active = True
         self.get_logger().info(f"active: tracking {names.LENGTH_SETPOINT}, "
                                f"publishing {names.LENGTH_MEASURED}")
-        return super().on_activate(state)
+        result = super().on_activate(state)
+        if self.lockstep is not None:
+            self._sensors_due = True  # the current tick's measurements go out when the clock first runs
+            self._kick.reset()
+        return result
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         assert self.driver is not None
@@ -337,8 +407,27 @@ class DriverNode(LifecycleNode):
                       stuck_sensor_tube=int(values["fault.stuck_sensor_tube"]),
                       supply_loss=bool(values["fault.supply_loss"]))
 
+    def _build_lockstep(self, tick_s: float) -> LockstepClock:
+        pause_at = float(self.get_parameter("sim.pause_at_s").value)
+        assert self._sub is not None
+        commands = StampedStream(self._sub.topic_name,  # resolved in the node's namespace
+                                 seconds_to_ns(self.get_parameter("sim.command_period_s").value))
+        clock = LockstepClock(seconds_to_ns(tick_s), [commands],
+                              realtime_factor=float(self.get_parameter("sim.realtime_factor").value),
+                              stall_timeout_s=float(self.get_parameter("sim.stall_timeout_s").value),
+                              start_ns=seconds_to_ns(SIM_START_S),
+                              pause_at_ns=seconds_to_ns(pause_at) if pause_at >= 0.0 else None)
+        self.get_logger().info(
+            f"clock master: /clock in lockstep, tick {tick_s * 1e3:g} ms, waiting for "
+            f"{names.LENGTH_SETPOINT} every {commands.period_ns * 1e-6:g} ms, realtime factor "
+            f"{clock.realtime_factor:g} (0 = as fast as possible), pause at {pause_at:g} s")
+        return clock
+
     def _on_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
-        """fault.* apply at once (validated); other driver parameters take effect at the next configure."""
+        """fault.* apply at once (validated); sim.realtime_factor / sim.pause_at_s at once; other driver
+        parameters take effect at the next configure."""
+        if self.lockstep is not None:
+            self._apply_sim_parameters(parameters)
         values = {k: self.get_parameter(k).value for k in self.params if k.startswith("fault.")}
         for p in parameters:
             if p.name.startswith("fault."):
@@ -366,11 +455,144 @@ class DriverNode(LifecycleNode):
             parts.append("supply loss")
         return ", ".join(parts) or "none"
 
+    def _apply_sim_parameters(self, parameters: list[Parameter]) -> None:
+        """sim.pause_at_s / sim.realtime_factor at run time (ranges checked by their descriptors)."""
+        assert self.lockstep is not None
+        for p in parameters:
+            if p.name == "sim.pause_at_s":
+                value = float(p.value)
+                was_paused = self.lockstep.paused()
+                self.lockstep.set_pause_at(seconds_to_ns(value) if value >= 0.0 else None)
+                if was_paused and not self.lockstep.paused():
+                    self._resume()
+                now_s = self.lockstep.now_ns * 1e-9
+                self.get_logger().info(f"clock: pause at {value:g} s (now {now_s:.3f} s)")
+            elif p.name == "sim.realtime_factor":
+                self.lockstep.set_realtime_factor(float(p.value))
+        self._kick.reset()
+
+    def _resume(self) -> None:
+        """The held clock runs again: a known command publisher owes the command of the held tick (the
+        resume instant is the same in every run, so the lockstep is exact from there on)."""
+        assert self.lockstep is not None
+        self._update_command_publishers()
+        if self._command_publishers:
+            self.lockstep.inputs[0].expect(self.lockstep.now_ns)
+
+    # --- simulated time (clock master) -----------------------------------------------------------
+    def _pump(self) -> None:
+        """Take every tick the lockstep allows now (bounded, then re-triggered so other callbacks run)."""
+        clock = self.lockstep
+        if clock is None or self.driver is None:
+            return
+        if self._sensors_due and not clock.paused():
+            self._publish_tick(clock.now_ns)
+        for _ in range(MAX_TICKS_PER_PUMP):
+            action, wait_s = clock.poll(time.monotonic())
+            if action == "pace":
+                self._pace_timer(wait_s)
+                return
+            if action != "tick":
+                return
+            now_ns, ended = clock.advance(time.monotonic())
+            self._step_plant(clock.tick_ns / NS_PER_S)
+            self._publish_tick(now_ns)
+            if ended is not None:
+                self.get_logger().info(f"lockstep resumed at t = {ended.now_ns * 1e-9:.3f} s: {ended.topic} "
+                                       f"arrived after {ended.waited_s:.1f} s wall")
+        self._kick.reset()
+
+    def _pace_timer(self, wait_s: float) -> None:
+        """One steady-clock wake-up after ``wait_s`` (realtime factor pacing)."""
+        self._pace.cancel()
+        self._pace.timer_period_ns = max(seconds_to_ns(wait_s), 100_000)
+        self._pace.reset()
+
+    def _on_kick(self) -> None:
+        self._kick.cancel()
+        self._pump()
+
+    def _on_pace(self) -> None:
+        self._pace.cancel()
+        self._pump()
+
+    def _step_plant(self, elapsed_s: float) -> None:
+        """The plant interface of the lockstep: advance the simulated hardware by one tick [s]."""
+        assert self.driver is not None
+        self.driver.advance(elapsed_s)
+
+    def _publish_tick(self, now_ns: int) -> None:
+        """The tick's measurements (stamped ``now_ns``), then /clock = ``now_ns``; the node clock follows."""
+        self.get_clock().set_ros_time_override(Time(nanoseconds=now_ns, clock_type=ClockType.ROS_TIME))
+        self._log_transitions()
+        if self.active:
+            self._publish_sensors()
+            self._sensors_due = False
+        self._publish_clock(now_ns)
+
+    def _publish_clock(self, now_ns: int) -> None:
+        msg = ClockMsg()
+        msg.clock.sec, msg.clock.nanosec = divmod(now_ns, NS_PER_S)
+        self.clock_pub.publish(msg)
+        self._published_clock = [*self._published_clock[-7:], now_ns]
+
+    def _on_clock_echo(self, msg: ClockMsg) -> None:
+        """/clock as received by the master: its own values come back; anything else is a stray publisher,
+        logged and answered with the master's time at once (followers reject the stray value anyway)."""
+        t_ns = stamp_to_nanoseconds(msg.clock)
+        if t_ns in self._published_clock or self.lockstep is None:
+            return
+        self.get_logger().warning(
+            f"stray /clock value {t_ns * 1e-9:.6f} s while the simulated time is "
+            f"{self.lockstep.now_ns * 1e-9:.6f} s (/clock publishers: "
+            f"{topic_publishers(self, CLOCK_TOPIC)}); republishing the master clock",
+            throttle_duration_sec=1.0)
+        self._publish_clock(self.lockstep.now_ns)
+
+    def _update_command_publishers(self) -> None:
+        """A new publisher of the length setpoints (a restarted ik_node): the stream starts again with its
+        first message (until then the clock runs at most at real time: it needs measurements to begin)."""
+        clock = self.lockstep
+        assert clock is not None
+        commands = clock.inputs[0]
+        gids = {bytes(i.endpoint_gid) for i in self.get_publishers_info_by_topic(commands.topic)}
+        if gids - self._command_publishers:
+            commands.reset()
+            self.get_logger().info(
+                f"{commands.topic} published by {topic_publishers(self, commands.topic)}: from its first "
+                "message on, each tick waits for the command due at or before it")
+        self._command_publishers = gids
+
+    def _on_watch(self) -> None:
+        """Steady-clock watchdog: stall report, a replaced command publisher, /clock republish when idle."""
+        clock = self.lockstep
+        if clock is None:
+            return
+        self._update_command_publishers()
+        stall = clock.check_stall(time.monotonic())
+        if stall is not None:
+            self.get_logger().error(stall.describe(topic_publishers(self, stall.topic)))
+            self._on_diagnostics()
+        action, _ = clock.poll(time.monotonic())
+        if action in ("paused", "input"):
+            self._publish_clock(clock.now_ns)
+        self._pump()
+
     # --- runtime ---------------------------------------------------------------------------------
+    def _now_s(self) -> float:
+        """Node time [s]: steady clock in wall-clock mode, simulated time with use_sim_time."""
+        if self.lockstep is not None:
+            return self.lockstep.now_ns / NS_PER_S
+        if sim_time_enabled(self):
+            return self.get_clock().now().nanoseconds / NS_PER_S
+        return time.monotonic()
+
     def _advance(self) -> None:
-        """Advance the model by the steady-clock time since the previous call."""
-        now = time.monotonic()
-        if self.driver is not None and self._last_tick is not None:
+        """Advance the model by the node time since the previous call (the clock master steps it per tick)."""
+        if self.lockstep is not None:
+            return
+        now = self._now_s()
+        if self.driver is not None and self._last_tick is not None and now > self._last_tick:
             self.driver.advance(now - self._last_tick)
         self._last_tick = now
 
@@ -383,6 +605,8 @@ class DriverNode(LifecycleNode):
             return  # holding: the setpoints of more than one commander are not used
         self._advance()
         stamp = stamp_to_seconds(msg.header.stamp)
+        if self.lockstep is not None:
+            self._count_command(stamp_to_nanoseconds(msg.header.stamp))
         try:
             problem = stamp_problem(stamp, self.get_clock().now().nanoseconds * 1e-9,
                                     self._max_setpoint_age_s, self._max_future_stamp_s)
@@ -407,14 +631,26 @@ class DriverNode(LifecycleNode):
                                       f"clamped (SETPOINT_CLAMPED): {', '.join(bad)}",
                                       throttle_duration_sec=1.0)
 
+    def _count_command(self, stamp_ns: int) -> None:
+        """Lockstep: the setpoint counts for its tick (matched by stamp), then the clock may move on."""
+        assert self.lockstep is not None
+        problem = self.lockstep.inputs[0].accept(stamp_ns, self.lockstep.now_ns)
+        if problem and "ahead" in problem:
+            self.get_logger().warning(problem, throttle_duration_sec=1.0)
+        self._kick.reset()
+
     def _on_tick(self) -> None:
         if self.driver is None:
             return
         self._advance()
         self._log_transitions()
-        if not self.active:
-            return
+        if self.active:
+            self._publish_sensors()
+
+    def _publish_sensors(self) -> None:
+        """Measured lengths, joint states and pressures of the model now, stamped with the node clock."""
         d = self.driver
+        assert d is not None
         # Message objects are reused and float64[] fields set from array('d') (rclpy's fast path).
         lengths, joints, pressures = self._msgs
         stamp = self.get_clock().now().to_msg()
@@ -516,6 +752,8 @@ class DriverNode(LifecycleNode):
             "commanders": ", ".join(publisher_nodes(self, names.LENGTH_SETPOINT)),
             "commander_problem": self.commander_problem,
         })]
+        if self.lockstep is not None:
+            statuses.append(self._lockstep_status())
         t = snap.tubes
         for i, name in enumerate(self.names):
             candidates = (("clamped_low", t.clamped_low[i]), ("clamped_high", t.clamped_high[i]),
@@ -532,6 +770,25 @@ class DriverNode(LifecycleNode):
                 **dict.fromkeys(flags, "true"),
             }))
         self.pub_diag.publish(diagnostic_array(self, statuses))
+
+
+    def _lockstep_status(self) -> DiagnosticStatus:
+        """'driver_node: lockstep': ERROR naming the late topic and its publishers while stalled."""
+        clock = self.lockstep
+        assert clock is not None
+        wall = time.monotonic() - self._wall_start
+        values = {"sim_time_s": f"{clock.now_ns * 1e-9:.3f}", "ticks": clock.ticks,
+                  "realtime_factor_setting": clock.realtime_factor,
+                  "realtime_factor_mean": f"{clock.now_ns * 1e-9 / wall:.3f}" if wall > 0 else "",
+                  "paused": clock.paused()}
+        stall = clock.stall
+        if stall is not None:
+            publishers = topic_publishers(self, stall.topic)
+            values.update(waiting_for=stall.topic, late=publishers, due_s=f"{stall.due_ns * 1e-9:.3f}")
+            return diagnostic_status(f"{NODE_NAME}: lockstep", DiagnosticStatus.ERROR,
+                                     stall.describe(publishers), values)
+        message = "paused" if clock.paused() else "running"
+        return diagnostic_status(f"{NODE_NAME}: lockstep", DiagnosticStatus.OK, message, values)
 
 
 def main(args: list[str] | None = None) -> int:

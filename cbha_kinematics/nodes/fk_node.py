@@ -29,18 +29,19 @@ from cbha_kinematics.kinematics import backbone_points, tilt_from_z_axis, tip_tr
 from cbha_kinematics.nodes.common import (
     DIAGNOSTICS_QOS,
     SOURCE_CHECK_PERIOD_S,
-    STREAM_QOS,
     ParameterSpec,
     apply_realtime_priority,
     declare_geometry,
     declare_parameters,
     diagnostic_array,
     diagnostic_status,
+    guard_clock,
     publisher_nodes,
     rotation_to_quaternion,
     run_node,
     single_source_problem,
     stamp_to_seconds,
+    stream_qos,
 )
 from cbha_kinematics.stamps import MAX_FUTURE_STAMP_S, stamp_problem
 from cbha_msgs.msg import TipPose, TubeLengths
@@ -94,14 +95,15 @@ class FkNode(Node):
         self.max_stamp_age_s = float(p["max_stamp_age_s"])
         self.max_future_stamp_s = float(p["max_future_stamp_s"])
 
-        self.pose_pub = self.create_publisher(TipPose, names.relative(names.TIP_POSE), STREAM_QOS)
+        qos = stream_qos(self)  # deep queues under sim time
+        self.pose_pub = self.create_publisher(TipPose, names.relative(names.TIP_POSE), qos)
         self.pose_stamped_pub = self.create_publisher(PoseStamped,
-                                                      names.relative(names.TIP_POSE_STAMPED), STREAM_QOS)
+                                                      names.relative(names.TIP_POSE_STAMPED), qos)
         self.marker_pub = self.create_publisher(MarkerArray,
-                                                names.relative(names.BACKBONE_MARKERS), STREAM_QOS)
+                                                names.relative(names.BACKBONE_MARKERS), qos)
         self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, DIAGNOSTICS_QOS)
         self.create_subscription(TubeLengths,
-                                 names.relative(names.LENGTH_MEASURED), self.on_lengths, STREAM_QOS)
+                                 names.relative(names.LENGTH_MEASURED), self.on_lengths, qos)
 
         # Reused messages (publish serialises at once): no per-message allocation on the hot path.
         self._tip = TipPose(child_frame_id=names.TIP_FRAME)
@@ -118,6 +120,7 @@ class FkNode(Node):
         self._latest_drawn = True
         self._markers: MarkerArray | None = None  # build_markers' reused array
 
+        guard_clock(self)
         rate = float(p["marker_rate_hz"])
         if rate > 0.0:
             self.create_timer(1.0 / rate, self.publish_markers)

@@ -11,6 +11,13 @@ every cycle, ``/diagnostics`` every ``diagnostics_period_s``. The cycle rate is 
 Run-time changes (``ros2 param set`` / SetParameters): every ``ik.*`` parameter (W = ``ik.joint_weights``,
 K = ``ik.gains``, damping, limits, task, rate) and the loop parameters, validated by building the new
 IKConfig / LoopSettings first: an invalid set is rejected with the reason, the running loop is untouched.
+
+Simulated time (``use_sim_time: true``, docs/simtime.md): the cycle due at simulated time t runs only once
+the inputs due at or before t have arrived (matched by header stamp: the setpoint stream every
+``lockstep.setpoint_period_s``, the measured lengths every ``lockstep.measurement_period_s``), so its
+result does not depend on message timing. An input missing for ``lockstep.input_timeout_s`` (wall) is
+logged; the setpoint stream is then treated as ended (a stopped trajectory) and the cycle runs without
+it; the measurements come with the clock itself, so the cycle keeps waiting for them.
 """
 
 from __future__ import annotations
@@ -22,6 +29,7 @@ from typing import Any
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -29,21 +37,26 @@ from cbha_kinematics import names
 from cbha_kinematics.config import subtree
 from cbha_kinematics.ik import IKConfig, ResolvedRateIK
 from cbha_kinematics.ik_loop import FEEDBACK_MODES, IKLoop, LoopSettings, parse_setpoint
+from cbha_kinematics.lockstep import StampedStream, seconds_to_ns
 from cbha_kinematics.nodes.common import (
     DIAGNOSTICS_QOS,
     SOURCE_CHECK_PERIOD_S,
-    STREAM_QOS,
     ParameterSpec,
     apply_realtime_priority,
     declare_geometry,
     declare_parameters,
     diagnostic_array,
     diagnostic_status,
+    guard_clock,
     publisher_nodes,
     reject_change,
     run_node,
+    sim_time_enabled,
     single_source_problem,
+    stamp_to_nanoseconds,
     stamp_to_seconds,
+    stream_qos,
+    topic_publishers,
 )
 from cbha_kinematics.stamps import MAX_FUTURE_STAMP_S, stamp_problem
 from cbha_kinematics.status import IKStatusCode
@@ -83,6 +96,16 @@ NODE_PARAMETERS = [
                   "are rejected (INVALID_INPUT); arrival gaps: feedback_timeout_s [s]", 0.001, 1e10),
     ParameterSpec("max_future_stamp_s", MAX_FUTURE_STAMP_S, "setpoints and measured lengths stamped further "
                   "ahead of the node clock than this are rejected (INVALID_INPUT) [s]", 0.0, 3600.0),
+]
+# Lockstep input matching under use_sim_time (docs/simtime.md).
+LOCKSTEP_PARAMETERS = [
+    ParameterSpec("lockstep.setpoint_period_s", 0.01, "period of the setpoint stream (1 / trajectory_node "
+                  "rate_hz): a cycle waits for the setpoint due at or before it [s]", 1e-4, 10.0, True),
+    ParameterSpec("lockstep.measurement_period_s", 0.005, "period of the measured lengths (1 / driver "
+                  "sensor_rate_hz): a cycle waits for the measurement due at or before it [s]", 1e-4, 10.0,
+                  True),
+    ParameterSpec("lockstep.input_timeout_s", 2.0, "an input missing this long (wall) is logged and "
+                  "treated as ended; the cycle runs without it [s]", 0.01, 3600.0, True),
 ]
 
 _DEFAULT_IK = IKConfig()
@@ -132,7 +155,8 @@ class IkNode(Node):
         n = self.geometry.tube_count
         self.ik_specs = {s.name: s for s in ik_parameter_specs(n)}
         self.loop_specs = {s.name: s for s in LOOP_PARAMETERS}
-        self.params = declare_parameters(self, [*self.ik_specs.values(), *LOOP_PARAMETERS, *NODE_PARAMETERS])
+        self.params = declare_parameters(self, [*self.ik_specs.values(), *LOOP_PARAMETERS, *NODE_PARAMETERS,
+                                                *LOCKSTEP_PARAMETERS])
         self.throttle_s = float(self.params["log_throttle_s"])
         self.max_future_stamp_s = float(self.params["max_future_stamp_s"])
         self.max_measurement_age_s = float(self.params["max_measurement_age_s"])
@@ -141,13 +165,14 @@ class IkNode(Node):
         self.loop = IKLoop(self.geometry, ResolvedRateIK(self.geometry, ik_config), settings)
         self.ik_config = ik_config
 
-        self.cmd_pub = self.create_publisher(TubeLengths, names.relative(names.LENGTH_SETPOINT), STREAM_QOS)
-        self.status_pub = self.create_publisher(IKStatus, names.relative(names.IK_STATUS), STREAM_QOS)
+        qos = stream_qos(self)  # deep queues under sim time
+        self.cmd_pub = self.create_publisher(TubeLengths, names.relative(names.LENGTH_SETPOINT), qos)
+        self.status_pub = self.create_publisher(IKStatus, names.relative(names.IK_STATUS), qos)
         self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, DIAGNOSTICS_QOS)
-        self.create_subscription(TrajectorySetpoint,
-                                 names.relative(names.SETPOINT), self.on_setpoint, STREAM_QOS)
+        self.setpoint_sub = self.create_subscription(TrajectorySetpoint,
+                                                     names.relative(names.SETPOINT), self.on_setpoint, qos)
         self.measured_sub = self.create_subscription(TubeLengths, names.relative(names.LENGTH_MEASURED),
-                                                     self.on_measured, STREAM_QOS)
+                                                     self.on_measured, qos)
         self.add_on_set_parameters_callback(self.on_parameters)
 
         # Reused messages: publish() serialises immediately, so one instance each is enough.
@@ -170,6 +195,20 @@ class IkNode(Node):
         self.realtime = apply_realtime_priority(
             self, "realtime_priority", int(self.params["realtime_priority"]), all_threads=False
         )
+        # Lockstep (use_sim_time): the inputs a cycle waits for, the cycle waiting for them.
+        self.lockstep_inputs: dict[str, StampedStream] = {}
+        self._pending_ns: int | None = None
+        self._last_cycle_ns = -1
+        self._pending_since = 0.0
+        if sim_time_enabled(self):
+            guard_clock(self)
+            self.lockstep_inputs = {
+                names.SETPOINT: StampedStream(self.setpoint_sub.topic_name, seconds_to_ns(
+                    self.params["lockstep.setpoint_period_s"]), required=False),
+                names.LENGTH_MEASURED: StampedStream(self.measured_sub.topic_name, seconds_to_ns(
+                    self.params["lockstep.measurement_period_s"]), required=True, wait_for_first=True),
+            }
+            self.create_timer(0.05, self._check_pending, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.timer = self.create_timer(settings.period_s, self.on_timer)
         self.create_timer(float(self.params["diagnostics_period_s"]), self.publish_diagnostics)
         self.create_timer(SOURCE_CHECK_PERIOD_S, self.check_drivers)
@@ -242,6 +281,7 @@ class IkNode(Node):
             self.get_logger().warning(text, throttle_duration_sec=self.throttle_s)
             return
         self.loop.on_setpoint(sp)
+        self._arrived(names.SETPOINT, msg.header.stamp)
 
     def check_drivers(self) -> None:
         """More than one publisher of measured lengths (a second driver): the loop holds, DUPLICATE_DRIVER."""
@@ -281,6 +321,44 @@ class IkNode(Node):
             assert cmd is not None
             self.get_logger().info("command initialised from the measured lengths [mm]: "
                                    f"{np.round(cmd * 1e3, 3).tolist()}")
+        self._arrived(names.LENGTH_MEASURED, msg.header.stamp)
+
+    # --- lockstep (use_sim_time) ------------------------------------------------------------------
+    def _arrived(self, topic: str, stamp: Any) -> None:
+        """An input arrived: count it for its stream, run a cycle that was waiting for it."""
+        stream = self.lockstep_inputs.get(topic)
+        if stream is None:
+            return
+        stream.accept(stamp_to_nanoseconds(stamp))
+        if self._pending_ns is not None and not self._missing(self._pending_ns):
+            self._run_pending()
+
+    def _missing(self, t_ns: int) -> list[StampedStream]:
+        return [s for s in self.lockstep_inputs.values() if s.missing_at(t_ns)]
+
+    def _run_pending(self) -> None:
+        t_ns, self._pending_ns = self._pending_ns, None
+        assert t_ns is not None
+        self.cycle(t_ns)
+
+    def _check_pending(self) -> None:
+        """Steady-clock check: an input missing longer than lockstep.input_timeout_s is treated as ended."""
+        if self._pending_ns is None:
+            return
+        waited = time.monotonic() - self._pending_since
+        if waited < float(self.params["lockstep.input_timeout_s"]):
+            return
+        self._pending_since = time.monotonic()  # the next report after another timeout
+        missing = self._missing(self._pending_ns)
+        for stream in missing:
+            due = "any time" if stream.due_ns is None else f"{stream.due_ns * 1e-9:.3f} s"
+            action = "treating it as ended" if not stream.required else "waiting (the clock master sends it)"
+            self.get_logger().warning(
+                f"lockstep: no {stream.topic} stamped {due} for {waited:.1f} s wall "
+                f"(publishers: {topic_publishers(self, stream.topic)}): {action}")
+            stream.ended = not stream.required
+        if not any(stream.required for stream in missing):
+            self._run_pending()
 
     def _reject(self, which: str, text: str) -> str:
         """Count a rejected input and tell the loop; return the log line (the caller logs it, throttled:
@@ -291,8 +369,25 @@ class IkNode(Node):
 
     # --- the cycle (hot path) ---------------------------------------------------------------------
     def on_timer(self) -> None:
-        start = time.perf_counter()
         now_ns = self.get_clock().now().nanoseconds
+        if self.lockstep_inputs:
+            # A timer made overdue by a clock step fires at the step's time: the cycle belongs to the last
+            # tick of the rate's grid (multiples of the period from t = 0), so its stamp is the same in
+            # every run and the clock master's expectation (previous stamp + period) holds.
+            now_ns -= now_ns % self.timer.timer_period_ns
+            if now_ns <= self._last_cycle_ns:
+                return
+            if self._pending_ns is not None:  # the clock moved on without our command: do not lose the cycle
+                self._run_pending()
+            if self._missing(now_ns):
+                self._pending_ns, self._pending_since = now_ns, time.monotonic()
+                return
+        self.cycle(now_ns)
+
+    def cycle(self, now_ns: int) -> None:
+        """One IK cycle at node time ``now_ns``: command + status published, stamped ``now_ns``."""
+        start = time.perf_counter()
+        self._last_cycle_ns = now_ns
         try:
             r = self.loop.cycle(now_ns * 1e-9)
         except (ValueError, ArithmeticError) as exc:  # never let a cycle kill the node: hold

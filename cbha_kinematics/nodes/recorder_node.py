@@ -34,6 +34,7 @@ from typing import Any
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
@@ -53,8 +54,10 @@ from cbha_kinematics.nodes.common import (
     ParameterSpec,
     declare_parameters,
     geometry_parameter_specs,
+    guard_clock,
     make_fast_executor,
     recorder_qos,
+    sim_time_enabled,
     stop_on_signals,
 )
 
@@ -172,8 +175,12 @@ class RecorderNode(Node):
         self.last_message_time = time.monotonic()
         for topic in topics:
             self._subscribe(topic, reliable=True)
-        self._timer = self.create_timer(DISCOVERY_PERIOD_S, self._on_timer)
-        self._drain_timer = self.create_timer(DRAIN_PERIOD_S, self.drain)
+        self.sim_time = sim_time_enabled(self)
+        guard_clock(self)
+        # Discovery, draining and chunk flushing run on the steady clock: a held /clock must not stop them.
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._timer = self.create_timer(DISCOVERY_PERIOD_S, self._on_timer, clock=steady)
+        self._drain_timer = self.create_timer(DRAIN_PERIOD_S, self.drain, clock=steady)
         self.get_logger().info(f"recording {len(topics)} topics to {self.bag_path}")
 
     @property
@@ -207,7 +214,8 @@ class RecorderNode(Node):
     def drain(self) -> int:
         """Write every message queued in the recording subscriptions, in receive order; the count.
 
-        Log time is the middleware's reception timestamp (system clock), else the time of the take.
+        Log time is the middleware's reception timestamp (system clock), else the time of the take; under
+        use_sim_time the node clock at the take (simulated time, as rosbag2 records with /clock).
         """
         batch = []
         for topic, sub in self._subs.items():
@@ -215,8 +223,9 @@ class RecorderNode(Node):
                 data, info = taken
                 batch.append((info.get("received_timestamp") or time.time_ns(), topic, data))
         batch.sort(key=lambda item: item[0])
+        sim_now = self.get_clock().now().nanoseconds if self.sim_time else 0
         for t_ns, topic, data in batch:
-            self._on_message(topic, data, t_ns)
+            self._on_message(topic, data, sim_now or t_ns)
         return len(batch)
 
     def _update_offers(self, topic: str) -> None:

@@ -4,11 +4,12 @@ Thin node: ``trajectories.trajectory_from_parameters`` builds the trajectory fro
 parameters, ``trajectories.check_reachable`` vets it before every start, ``Trajectory.sample`` gives the
 setpoints. Default: the paper's circle (eq. 10, 12 s).
 
-Timing: at each tick (``rate_hz``) with node time ``now``, the setpoint is the trajectory sampled at
-``t = now + lead_s - t0`` (t0 = start time) and ``header.stamp = now + lead_s``, i.e. the time at which the
-tip should be at ``position``. After the end (``duration_s``): ``loop`` restarts from t = 0 (the sample
-time wraps); else ``hold_at_end`` keeps publishing the final point with zero velocity (so the IK holds
-there instead of seeing stale setpoints); else publishing stops.
+Timing (node time: wall clock, or /clock with ``use_sim_time``; under simulated time the first setpoint
+is published at the start itself): at each tick (``rate_hz``) with node time ``now``, the setpoint is the
+trajectory sampled at ``t = now + lead_s - t0`` (t0 = start time) and ``header.stamp = now + lead_s``,
+i.e. the time at which the tip should be at ``position``. After the end (``duration_s``): ``loop``
+restarts from t = 0 (the sample time wraps); else ``hold_at_end`` keeps publishing the final point with
+zero velocity (so the IK holds there instead of seeing stale setpoints); else publishing stops.
 
 Services (std_srvs/Trigger):
 - ``/cbha/trajectory/start``: build the trajectory from the *current* parameters, check reachability,
@@ -35,16 +36,19 @@ from std_srvs.srv import Trigger
 
 from cbha_kinematics import names
 from cbha_kinematics.config import subtree
+from cbha_kinematics.lockstep import NO_CLOCK_YET
 from cbha_kinematics.nodes.common import (
     DIAGNOSTICS_QOS,
-    STREAM_QOS,
     ParameterSpec,
     declare_geometry,
     declare_parameters,
     diagnostic_array,
     diagnostic_status,
+    guard_clock,
     reject_change,
     run_node,
+    sim_time_enabled,
+    stream_qos,
 )
 from cbha_kinematics.trajectories import (
     TRAJECTORIES,
@@ -116,8 +120,9 @@ class TrajectoryNode(Node):
         self.values = declare_parameters(self, self.specs.values())
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
+        qos = stream_qos(self)  # deep queues under sim time
         self.setpoint_pub = self.create_publisher(TrajectorySetpoint,
-                                                  names.relative(names.SETPOINT), STREAM_QOS)
+                                                  names.relative(names.SETPOINT), qos)
         self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, DIAGNOSTICS_QOS)
         self.create_service(Trigger, names.relative(names.TRAJECTORY_START), self._on_start)
         self.create_service(Trigger, names.relative(names.TRAJECTORY_STOP), self._on_stop)
@@ -137,6 +142,8 @@ class TrajectoryNode(Node):
         # The tick timer runs only while a trajectory runs (no idle wake-ups).
         self.tick_timer = self.create_timer(1.0 / float(self.values["rate_hz"]), self._on_tick)
         self.tick_timer.cancel()
+        self.sim_time = sim_time_enabled(self)
+        guard_clock(self)
         self.create_timer(float(self.values["diagnostics_period_s"]), self.publish_diagnostics)
         if self.values["autostart"]:
             ok, message = self.start()
@@ -196,8 +203,11 @@ class TrajectoryNode(Node):
         return True, f"{trajectory.name}: {trajectory.duration_s:g} s; {report.message}"
 
     def start(self) -> tuple[bool, str]:
-        """Prepare and start at t = 0."""
-        ok, message = self.prepare()
+        """Prepare and start at t = 0 (refused under use_sim_time before the first /clock)."""
+        if self.sim_time and self.get_clock().now().nanoseconds == 0:
+            ok, message = False, f"{NO_CLOCK_YET} (use_sim_time): cannot start at simulated time 0"
+        else:
+            ok, message = self.prepare()
         self.last_refused = not ok
         if not ok:
             self.running = False
@@ -207,6 +217,10 @@ class TrajectoryNode(Node):
         self.t = 0.0
         self.running, self.finished = True, False
         self.tick_timer.reset()
+        if self.sim_time:
+            # Lockstep: the first setpoint (t = 0) goes out at once, stamped with the start time, so the IK's
+            # next cycle knows a setpoint stream is running and waits for its due messages (docs/simtime.md).
+            self._on_tick()
         self.last_message = f"started {message}"
         return True, self.last_message
 

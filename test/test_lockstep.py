@@ -1,0 +1,183 @@
+"""lockstep.py (rclpy-free): stamp matching, the clock master's schedule, the /clock filter.
+
+Truth: hand-derived tick sequences (200 Hz ticks, a 100 Hz command stream), wall times chosen by the test.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from cbha_kinematics.lockstep import (
+    ClockFilter,
+    LockstepClock,
+    StampedStream,
+    seconds_to_ns,
+)
+
+MS = 1_000_000
+S = 1_000_000_000
+
+
+def commands(period_ms: int = 10) -> StampedStream:
+    return StampedStream("/cbha/tube_lengths/setpoint", period_ms * MS)
+
+
+def test_stream_is_due_one_period_after_its_newest_stamp() -> None:
+    s = commands()
+    assert not s.missing_at(5 * S)  # nothing seen: nothing due
+    assert s.accept(1 * S) == ""
+    assert s.due_ns == 1 * S + 10 * MS
+    assert not s.missing_at(1 * S + 5 * MS)
+    assert s.missing_at(1 * S + 10 * MS)
+    assert s.accept(1 * S + 10 * MS) == ""
+    assert not s.missing_at(1 * S + 15 * MS)
+
+
+def test_stream_rejects_stamps_ahead_of_the_master_clock_and_repeats() -> None:
+    s = commands()
+    assert "ahead of the clock" in s.accept(2 * S, now_ns=1 * S)
+    assert s.newest_ns is None
+    assert s.accept(1 * S, now_ns=1 * S) == ""
+    assert "not newer" in s.accept(1 * S, now_ns=1 * S)
+    assert "not newer" in s.accept(S - 10 * MS)
+    assert s.newest_ns == 1 * S
+
+
+def test_wait_for_first_and_ended_streams() -> None:
+    s = StampedStream("/cbha/tube_lengths/measured", 5 * MS, wait_for_first=True)
+    assert s.missing_at(0)
+    s.ended = True
+    assert not s.missing_at(10 * S)
+    s.accept(S)  # a message revives an ended stream
+    assert not s.ended and s.missing_at(S + 5 * MS)
+
+
+def test_expect_and_reset() -> None:
+    s = commands()
+    s.accept(1 * S)
+    assert s.missing_at(3 * S)
+    s.expect(3 * S)  # resume at 3 s: the command of the held tick is owed
+    assert s.missing_at(3 * S) and not s.missing_at(3 * S - 1 * MS)
+    assert s.accept(3 * S) == "" and not s.missing_at(3 * S + 5 * MS)
+    s.expect(3 * S)  # already there: still not missing
+    assert not s.missing_at(3 * S + 5 * MS)
+    s.reset()  # a new publisher: nothing due before its first message
+    assert not s.missing_at(100 * S)
+
+
+def test_clock_waits_for_the_command_of_each_tick_only() -> None:
+    """200 Hz ticks, 100 Hz commands: the ticks with a command due wait for it, the others do not."""
+    cmd = commands()
+    clock = LockstepClock(5 * MS, [cmd], start_ns=S)
+    cmd.expect(S + 10 * MS)  # the commander's first command is due at 1.01 s
+    history = []
+    for _ in range(6):
+        action, _ = clock.poll(0.0)
+        if action == "input":
+            history.append(("wait", clock.now_ns))
+            assert cmd.accept(clock.now_ns, now_ns=clock.now_ns) == ""
+            action, _ = clock.poll(0.0)
+        assert action == "tick"
+        clock.advance(0.0)
+        history.append(("tick", clock.now_ns))
+    ms = [(kind, (t - S) // MS) for kind, t in history]
+    # Leaving t = 10 ms and t = 20 ms waits for their commands; leaving the odd ticks does not.
+    assert ms == [("tick", 5), ("tick", 10), ("wait", 10), ("tick", 15), ("tick", 20), ("wait", 20),
+                  ("tick", 25), ("tick", 30)]
+
+
+def test_clock_pauses_at_pause_at_and_resumes() -> None:
+    clock = LockstepClock(5 * MS, [], start_ns=S, pause_at_ns=S + 10 * MS)
+    for _ in range(2):
+        assert clock.poll(0.0)[0] == "tick"
+        clock.advance(0.0)
+    assert clock.now_ns == S + 10 * MS
+    assert clock.poll(0.0) == ("paused", 0.0)
+    clock.set_pause_at(None)
+    assert clock.poll(0.0)[0] == "tick"
+
+
+def test_free_running_clock_is_capped_at_real_time_until_a_stream_starts() -> None:
+    cmd = commands()
+    clock = LockstepClock(5 * MS, [cmd], start_ns=S)  # as fast as possible, once commands flow
+    assert clock.poll(10.0) == pytest.approx(("pace", 0.005))
+    cmd.accept(S)
+    assert clock.poll(10.0)[0] == "tick"
+
+
+def test_realtime_factor_paces_ticks_to_the_wall_clock() -> None:
+    clock = LockstepClock(5 * MS, [], start_ns=0, realtime_factor=0.5)  # 5 ms simulated per 10 ms wall
+    assert clock.poll(100.0) == pytest.approx(("pace", 0.010))
+    assert clock.poll(100.010)[0] == "tick"
+    clock.advance(100.010)
+    assert clock.poll(100.015) == pytest.approx(("pace", 0.005))
+    clock.set_realtime_factor(0.0)
+    assert clock.poll(100.015)[0] == "tick"
+
+
+def test_stall_is_reported_once_after_the_timeout_and_ends_with_the_tick() -> None:
+    cmd = commands()
+    clock = LockstepClock(5 * MS, [cmd], start_ns=S, stall_timeout_s=1.0)
+    cmd.accept(S - 10 * MS)  # the command due at 1 s is missing
+    assert clock.poll(50.0)[0] == "input"
+    assert clock.check_stall(50.5) is None
+    stall = clock.check_stall(51.2)
+    assert stall is not None and stall.topic == cmd.topic and stall.due_ns == S
+    assert stall.waited_s == pytest.approx(1.2)
+    assert "lockstep stalled at t = 1.000 s" in stall.describe("none")
+    assert clock.check_stall(52.0) is None  # reported once
+    cmd.accept(S, now_ns=S)
+    assert clock.poll(53.0)[0] == "tick"
+    now, ended = clock.advance(53.0)
+    assert now == S + 5 * MS and ended is not None and ended.waited_s == pytest.approx(3.0)
+    assert clock.stall is None
+
+
+def test_lockstep_clock_rejects_bad_settings() -> None:
+    with pytest.raises(ValueError, match="tick"):
+        LockstepClock(0, [])
+    with pytest.raises(ValueError, match="realtime factor"):
+        LockstepClock(MS, [], realtime_factor=-1.0)
+    with pytest.raises(ValueError, match="realtime factor"):
+        LockstepClock(MS, [], realtime_factor=float("nan"))
+    with pytest.raises(ValueError, match="stall timeout"):
+        LockstepClock(MS, [], stall_timeout_s=0.0)
+    with pytest.raises(ValueError, match="period"):
+        StampedStream("/x", 0)
+
+
+def test_clock_filter_rejects_backwards_and_far_jumps_of_a_stray_publisher() -> None:
+    f = ClockFilter(max_forward_jump_ns=S)
+    assert f.offer(10 * S) == (True, "")
+    assert f.offer(10 * S + 5 * MS) == (True, "")
+    ok, why = f.offer(3 * S)  # stray: backwards
+    assert not ok and "backwards by 7.005000 s" in why
+    ok, why = f.offer(10**6 * S)  # stray: far ahead
+    assert not ok and "ahead by" in why
+    assert f.offer(10 * S + 10 * MS) == (True, "")  # the real clock goes on
+    assert f.now_ns == 10 * S + 10 * MS and f.rejected == 2
+
+
+def test_clock_filter_rebases_on_a_new_clock_that_keeps_going() -> None:
+    f = ClockFilter(max_forward_jump_ns=S, rebase_after=3)
+    f.offer(100 * S)
+    assert not f.offer(1 * S)[0]
+    assert not f.offer(1 * S + 5 * MS)[0]
+    ok, why = f.offer(1 * S + 10 * MS)  # three values in a row continue the new time: a new clock
+    assert ok and "re-based" in why and f.now_ns == 1 * S + 10 * MS
+    assert f.offer(1 * S + 15 * MS) == (True, "")
+
+
+def test_clock_filter_interleaved_stray_values_never_rebase() -> None:
+    f = ClockFilter(max_forward_jump_ns=S, rebase_after=3)
+    t = 5 * S
+    f.offer(t)
+    for k in range(10):  # the master and a stray publisher alternate
+        assert f.offer(t + (k + 1) * 5 * MS)[0]
+        assert not f.offer(10**4 * S + k * 5 * MS)[0]
+    assert f.now_ns == t + 50 * MS
+
+
+def test_seconds_to_ns_rounds() -> None:
+    assert seconds_to_ns(0.01) == 10 * MS
+    assert seconds_to_ns(1.0 / 200.0) == 5 * MS
