@@ -196,6 +196,10 @@ def test_sigkill_leaves_a_bag_that_repair_makes_complete(tmp_path: Path, ros_dom
     pub = _publish(tmp_path, ros_domain, 3.0, list(TOPIC_TYPES))
     assert pub.stdout.readline().strip() == "started"
     time.sleep(1.5)
+    mcap = bag / "killed_busy.mcap"
+    deadline = time.monotonic() + 20  # a starved recorder (load) may not have flushed its first chunk yet
+    while mcap.stat().st_size < 1000 and time.monotonic() < deadline:
+        time.sleep(0.1)
     rec.send_signal(signal.SIGKILL)
     rec.wait(10)
     published = _published(pub)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import shutil
 import subprocess
+import time
 from pathlib import Path
 
 import pytest
@@ -303,3 +304,29 @@ def test_bag_check_finds_a_topic_the_index_lists_but_nobody_can_read(
     repair_bag(bag, backup=False)
     counts = check_bag(bag)
     assert all(n == r > 0 for n, r in counts.values())
+
+
+def test_a_sigkill_loses_only_the_chunk_younger_than_max_chunk_age(tmp_path: Path) -> None:
+    """The file on disk while recording (what a SIGKILL leaves) holds every message of the chunks closed
+    by age: poll() after max_chunk_age_s puts them on disk; what came after the last flush is all that is
+    lost."""
+    items = list(synthetic_run(0.2))
+    bag = tmp_path / "live"
+    w = BagWriter(bag, max_chunk_age_s=0.2).open()
+    conns = {}
+    for topic, msgtype, t_ns, data in items[:100]:
+        if topic not in conns:
+            conns[topic] = w.add_topic(topic, msgtype, [qos_profile()])
+        w.write_connection(conns[topic], t_ns, data)
+    time.sleep(0.25)
+    w.poll()  # the recorder's idle timer
+    for topic, _, t_ns, data in items[100:150]:  # still in the open chunk
+        w.write_connection(conns[topic], t_ns, data)
+    killed = tmp_path / "killed"
+    killed.mkdir()
+    shutil.copy(bag / "live.mcap", killed / "killed.mcap")  # the bytes the OS has now
+    w.close()
+    report = repair_bag(killed)
+    got = _all_messages(killed)
+    assert report.messages_recovered == len(got) == 100
+    assert sorted(d for _, _, d in got) == sorted(d for _, _, _, d in items[:100])
