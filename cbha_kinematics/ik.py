@@ -33,7 +33,6 @@ from operator import gt, mul
 from typing import Any
 
 import numpy as np
-from scipy.linalg.lapack import dposv, dsyev  # type: ignore[import-untyped]
 
 from .geometry import ManipulatorGeometry, tube_label, validate_lengths
 from .kinematics import PoseJacobian, Rows, lengths_from_arc, pose_jacobian, pose_jacobian_function
@@ -315,6 +314,9 @@ def damping(A: Gram, threshold: float, damping_max: float) -> tuple[float, float
     if type(A) is tuple:
         lmax, lmin, det = _eig_sym3(*A)
     else:
+        # scipy only here (the 5-DOF task): importing scipy.linalg costs node start-up seconds on a busy host
+        from scipy.linalg.lapack import dsyev  # type: ignore[import-untyped]
+
         ev = dsyev(A, compute_v=0)[0].tolist()
         lmax, lmin, det = ev[-1], ev[0], math.prod(ev)
     eps2 = threshold * threshold
@@ -340,6 +342,8 @@ def damped_solve(
         J0, J1, J2 = rows
         return [q + w * (j0 * y0 + j1 * y1 + j2 * y2)
                 for q, w, j0, j1, j2 in zip(l0, winv, J0, J1, J2, strict=True)]  # fmt: skip
+    from scipy.linalg.lapack import dposv  # type: ignore[import-untyped]  # (see damping)
+
     if lam2 > 0.0:
         A = A + lam2 * np.eye(A.shape[0])
     _, y, info = dposv(A, r)
