@@ -28,6 +28,27 @@
       deactivate_mode: hold      # hold: keep the regulator pressures; vent: pressures -> 0, tubes -> l_min
       initial_length_m: 0.0      # initial length of every tube [m]; 0 = geometry home (mid-range 107.5 mm)
       realtime_priority: 45      # SCHED_FIFO priority (0 = normal; refused -> warning); below ik_node's 50
+      # lumped: the tip is where the tube lengths put it; cosserat: a Cosserat rod under gravity (PyElastica)
+      # is the arm, and a simulated tracker publishes its true tip (docs/pneumatics.md, "Cosserat-rod plant").
+      plant: lumped
+    plant:                       # driver.plant cosserat only; derivations in docs/pneumatics.md
+      elements_per_segment: 10   # 20 elements: nodes on the CC arcs within 0.02 mm (weightless)
+      time_step_s: 0.0002        # PositionVerlet; the axial-wave limit is ~3.3e-4 s at 10 elements/segment
+      segment_mass_kg: 0.3       # assumed (bellows, plates, tubing of one segment)
+      tube_stiffness_n_per_m: 0.0  # 0 = the pneumatic static model's wall stiffness k (9353 N/m)
+      poisson_ratio: 0.5         # shear modulus E/3 (PyElastica's default for soft rods)
+      damping_ratio: 0.5         # first bending mode (~8.7 Hz)
+      gravity_m_s2: 9.81
+      mount_pitch_rad: 0.837758  # the Robotino-XT's 48 deg mount (the plant's truth, not the model's)
+      actuation_interval_s: 0.001
+    tracker:                     # simulated motion capture of the true tip -> /cbha/tip_pose_tracked
+      enabled: true
+      rate_hz: 120.0
+      noise_std_m: 0.0001        # 0.1 mm per axis
+      orientation_noise_std_rad: 0.001
+      latency_s: 0.008           # header.stamp = capture time; published 8 ms later
+      dropout_probability: 0.01
+      seed: 1
     pneumatics:
       # Static pressure -> length model, Table 1: V = 1.52e5 mm^3 at 90 mm, 2.046e5 mm^3 at 125 mm.
       volume_min_m3: 1.52e-4

@@ -26,6 +26,13 @@ for this tick (matched by header stamp, period ``sim.command_period_s``) has arr
 its publishers; time holds until it arrives (or a new publisher replaces a dead one).
 With ``use_sim_time: true`` and ``sim.publish_clock: false`` it follows an external /clock instead.
 Faults (fault.*) can be changed at run time; the change is validated and logged.
+
+driver.plant: ``lumped`` (default) = the tip is where the tube lengths put it (no tip output of its own);
+``cosserat`` = the tube lengths also actuate a Cosserat-rod model of the arm under gravity
+(cbha_kinematics.rod_plant, plant.*), stepped by the same elapsed time, and a simulated tracker
+(cbha_kinematics.tracker, tracker.*) publishes its true tip on names.TIP_TRACKED (geometry_msgs/PoseStamped,
+frame cbha_base, stamp = capture time). A diverging rod is logged once (ERROR), the tubes hold their
+pressures and the tracker stops.
 """
 
 from __future__ import annotations
@@ -39,6 +46,7 @@ from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -73,7 +81,9 @@ from cbha_kinematics.nodes.common import (
     topic_publishers,
 )
 from cbha_kinematics.pneumatics import DriverStatus, Faults, PneumaticDriver, PneumaticsConfig, with_limits
+from cbha_kinematics.rod_plant import RodDivergedError, RodPlant, RodPlantConfig
 from cbha_kinematics.stamps import MAX_FUTURE_STAMP_S, stamp_problem
+from cbha_kinematics.tracker import TipTracker, TrackerConfig
 from cbha_msgs.msg import TubeLengths, TubePressures
 
 NODE_NAME = names.DRIVER_NODE
@@ -158,6 +168,47 @@ CLOCK_REPUBLISH_S = 0.1  # while paused or waiting, /clock is republished this o
 MAX_TICKS_PER_PUMP = 20  # ticks taken in one callback before other callbacks get their turn
 
 
+PLANTS = ("lumped", "cosserat")
+# plant.* / tracker.* parameters: name -> (description, minimum, maximum); defaults from the dataclasses.
+_PLANT_DOC: dict[str, tuple[str, float | None, float | None]] = {
+    "elements_per_segment": ("Cosserat elements per segment [-]", 2, 100),
+    "time_step_s": ("explicit (PositionVerlet) time step [s]; too large diverges", 1e-6, 0.01),
+    "segment_mass_kg": ("mass of one segment [kg] (assumed)", 1e-3, 10.0),
+    "tube_stiffness_n_per_m": ("axial stiffness k of one tube [N/m]; 0 = the pneumatic static model's", 0.0,
+                               1e6),
+    "poisson_ratio": ("Poisson ratio of the equivalent section (shear modulus E/(2(1+nu))) [-]", 0.0, 0.5),
+    "damping_ratio": ("damping ratio of the first bending mode [-]", 0.0, 10.0),
+    "gravity_m_s2": ("gravitational acceleration, world -z [m/s^2] (0 = weightless)", 0.0, 100.0),
+    "mount_pitch_rad": ("true mount pitch of the arm base about the world y axis [rad] (Robotino-XT 48 deg)",
+                        -3.2, 3.2),
+    "actuation_interval_s": ("the rod's rest strains follow the tube lengths every this long [s]", 1e-5,
+                             0.1),
+}
+_TRACKER_DOC: dict[str, tuple[str, float | None, float | None]] = {
+    "enabled": ("publish the tracked tip (driver.plant cosserat only)", None, None),
+    "rate_hz": ("tracker frame rate [Hz]", 1.0, 1000.0),
+    "noise_std_m": ("position noise per axis, standard deviation [m]", 0.0, 0.01),
+    "orientation_noise_std_rad": ("orientation noise per axis, standard deviation [rad]", 0.0, 0.5),
+    "latency_s": ("capture -> publication latency; header.stamp = capture time [s]", 0.0, 1.0),
+    "dropout_probability": ("probability that a frame is lost [-]", 0.0, 0.99),
+    "seed": ("seed of the tracker's noise/dropout RNG [-]", 0, 2**31 - 1),
+}
+
+
+def _dataclass_specs(prefix: str, defaults: Any, docs: dict[str, tuple[str, float | None, float | None]]
+                     ) -> list[ParameterSpec]:
+    return [ParameterSpec(f"{prefix}.{name}", getattr(defaults, name), doc, lo, hi)
+            for name, (doc, lo, hi) in docs.items()]
+
+
+def plant_parameter_specs() -> list[ParameterSpec]:
+    """driver.plant, plant.* (RodPlantConfig) and tracker.* (TrackerConfig) parameters."""
+    return [ParameterSpec("driver.plant", "lumped", "arm model: 'lumped' (tip = tube lengths' CC shape) or "
+                          "'cosserat' (Cosserat rod under gravity + tracker on " + names.TIP_TRACKED + ")"),
+            *_dataclass_specs("plant", RodPlantConfig(), _PLANT_DOC),
+            *_dataclass_specs("tracker", TrackerConfig(), _TRACKER_DOC)]
+
+
 def pneumatics_parameter_specs() -> list[ParameterSpec]:
     """The pneumatics.* parameters, defaults from PneumaticsConfig (= config/cbha.yaml driver_node)."""
     specs = []
@@ -201,9 +252,13 @@ class DriverNode(LifecycleNode):
         super().__init__(NODE_NAME, namespace=names.DEFAULT_NAMESPACE)
         self.geometry = declare_geometry(self)
         self.params = declare_parameters(self, [*_DRIVER_SPECS, *pneumatics_parameter_specs(), *_FAULT_SPECS,
-                                                *_SIM_SPECS])
+                                                *_SIM_SPECS, *plant_parameter_specs()])
         self.names = joint_names(self.geometry.tube_count)
         self.driver: PneumaticDriver | None = None
+        self.plant: RodPlant | None = None
+        self.tracker: TipTracker | None = None
+        self.plant_failure = ""
+        self._plant_wall_s = 0.0
         self.active = False
         self._timers: list[Any] = []
         self._pubs: list[Any] = []
@@ -251,6 +306,7 @@ class DriverNode(LifecycleNode):
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         try:
             self.driver = self._build_driver()
+            self._build_plant()
         except ValueError as exc:
             self.get_logger().error(f"configure failed: {exc}")
             return TransitionCallbackReturn.FAILURE
@@ -285,6 +341,13 @@ class DriverNode(LifecycleNode):
             self._timers = [self.create_timer(1.0 / sensor_hz, self._on_tick),
                             self.create_timer(1.0 / diagnostics_hz, self._on_diagnostics),
                             self.create_timer(SOURCE_CHECK_PERIOD_S, self._check_commanders)]
+        if self.tracker is not None:
+            self.pub_tracked = self.create_lifecycle_publisher(PoseStamped, names.relative(names.TIP_TRACKED),
+                                                               qos)
+            self._pubs.append(self.pub_tracked)
+            self._tracked_msg = PoseStamped()
+            self._tracked_msg.header.frame_id = names.BASE_FRAME
+            self._next_frame_s = -math.inf
         c = self.driver.config
         self.get_logger().info(
             f"configured: {c.tube_count} tubes {c.length_min_m * 1e3:.1f}-{c.length_max_m * 1e3:.1f} mm, "
@@ -343,6 +406,8 @@ class DriverNode(LifecycleNode):
             self.destroy_lifecycle_publisher(pub)
         self._pubs = []
         self.driver = None
+        self.plant = None
+        self.tracker = None
 
     # --- building --------------------------------------------------------------------------------
     def _build_driver(self) -> PneumaticDriver:
@@ -399,6 +464,41 @@ class DriverNode(LifecycleNode):
                 self.get_logger().warning(f"driver.state_file {path}: {exc}", throttle_duration_sec=10.0)
                 return
         os.pwrite(self._state_fd, np.ascontiguousarray(lengths, dtype=np.float64).tobytes(), 0)
+
+    def _build_plant(self) -> None:
+        """driver.plant cosserat: the rod at the initial tube lengths, settled, and the tracker."""
+        kind = self.get_parameter("driver.plant").value
+        if kind not in PLANTS:
+            raise ValueError(f"driver.plant: expected one of {PLANTS}, got {kind!r}")
+        self.plant = self.tracker = None
+        self.plant_failure = ""
+        if kind == "lumped":
+            return
+        assert self.driver is not None
+        plant_params = {k.removeprefix("plant."): self.get_parameter(k).value
+                        for k in self.params if k.startswith("plant.")}
+        config = RodPlantConfig.from_parameters(plant_params)
+        config = config.with_tube_stiffness(self.driver.static.stiffness)
+        started = time.monotonic()
+        plant = RodPlant(config, self.geometry, self.driver.bank.length)
+        try:
+            plant.settle(max_time_s=1.0, speed_tol_m_s=1e-4)
+        except RodDivergedError as exc:
+            raise ValueError(f"plant: {exc}") from None
+        self.plant = plant
+        tracker_params = {k.removeprefix("tracker."): self.get_parameter(k).value
+                          for k in self.params if k.startswith("tracker.")}
+        tracker = TrackerConfig.from_parameters(tracker_params)
+        self.tracker = TipTracker(tracker) if tracker.enabled else None
+        self._plant_wall_s = 0.0
+        position, _ = plant.tip_pose_base()
+        self.get_logger().info(
+            f"plant: Cosserat rod, {plant.rod.n_elems} elements, dt {config.time_step_s:g} s (stable below "
+            f"~{plant.stable_time_step_s():.1e} s), gravity {config.gravity_m_s2:g} m/s^2, mount pitch "
+            f"{config.mount_pitch_rad:.4f} rad, first mode {plant.first_mode_rad_s / (2 * math.pi):.1f} Hz; "
+            f"settled tip {np.round(position * 1e3, 2).tolist()} mm (base frame) in "
+            f"{time.monotonic() - started:.1f} s; tracker "
+            + (f"{tracker.rate_hz:g} Hz on {names.TIP_TRACKED}" if self.tracker else "off"))
 
     @staticmethod
     def _faults_from(values: dict[str, Any]) -> Faults:
@@ -520,6 +620,8 @@ class DriverNode(LifecycleNode):
         """The plant interface of the lockstep: advance the simulated hardware by one tick [s]."""
         assert self.driver is not None
         self.driver.advance(elapsed_s)
+        if self.plant is not None:
+            self._advance_plant(elapsed_s)
 
     def _publish_tick(self, now_ns: int) -> None:
         """The tick's measurements (stamped ``now_ns``), then /clock = ``now_ns``; the node clock follows."""
@@ -594,7 +696,53 @@ class DriverNode(LifecycleNode):
         now = self._now_s()
         if self.driver is not None and self._last_tick is not None and now > self._last_tick:
             self.driver.advance(now - self._last_tick)
+            if self.plant is not None:
+                self._advance_plant(min(now - self._last_tick, self.driver.config.max_elapsed_s))
         self._last_tick = now
+
+    def _advance_plant(self, elapsed_s: float) -> None:
+        """Step the rod with the tubes' true lengths; record its tip for the tracker; divergence -> hold."""
+        assert self.plant is not None and self.driver is not None
+        started = time.monotonic()
+        try:
+            self.plant.advance(elapsed_s, self.driver.bank.length)
+        except RodDivergedError as exc:
+            self.plant_failure = str(exc)
+            self.plant = self.tracker = None
+            self.driver.set_mode("hold")
+            self.get_logger().error(f"PLANT_DIVERGED: {exc}; tubes holding their pressures, tracker stopped")
+            return
+        self._plant_wall_s += time.monotonic() - started
+        if self.tracker is not None:
+            position, rotation = self.plant.tip_pose_base()
+            self.tracker.record(self._stamp_clock_s(), position, rotation)
+
+    def _stamp_clock_s(self) -> float:
+        """Time of the node's stamps [s]: the lockstep's new tick, else the node clock."""
+        if self.lockstep is not None:
+            return self.lockstep.now_ns / NS_PER_S
+        return self.get_clock().now().nanoseconds / NS_PER_S
+
+    def _publish_tracked(self) -> None:
+        """The tracker frames due by now (grid 1/tracker.rate_hz), each the true tip one latency before its
+        publication time, stamped with that capture time; dropped frames are not published."""
+        if self.tracker is None:
+            return
+        now = self._stamp_clock_s()
+        period = 1.0 / self.tracker.config.rate_hz
+        if not math.isfinite(self._next_frame_s) or self._next_frame_s < now - 1.0:
+            self._next_frame_s = math.floor(now / period) * period
+        while self._next_frame_s <= now:
+            frame = self.tracker.measure(self._next_frame_s)
+            self._next_frame_s += period
+            if frame is None:
+                continue
+            msg = self._tracked_msg
+            msg.header.stamp = Time(nanoseconds=round(frame.stamp_s * NS_PER_S)).to_msg()
+            p, q = msg.pose.position, msg.pose.orientation
+            p.x, p.y, p.z = (float(v) for v in frame.position)
+            q.x, q.y, q.z, q.w = (float(v) for v in frame.quaternion)
+            self.pub_tracked.publish(msg)
 
     def _on_setpoint(self, msg: TubeLengths) -> None:
         if self.driver is None or not self.active:
@@ -663,6 +811,7 @@ class DriverNode(LifecycleNode):
         self.pub_lengths.publish(lengths)
         self.pub_joints.publish(joints)
         self.pub_pressures.publish(pressures)
+        self._publish_tracked()
         self._save_state(d.bank.length)
 
     def _log_transitions(self) -> None:
@@ -754,6 +903,7 @@ class DriverNode(LifecycleNode):
         })]
         if self.lockstep is not None:
             statuses.append(self._lockstep_status())
+        statuses.append(self._plant_status())
         t = snap.tubes
         for i, name in enumerate(self.names):
             candidates = (("clamped_low", t.clamped_low[i]), ("clamped_high", t.clamped_high[i]),
@@ -789,6 +939,21 @@ class DriverNode(LifecycleNode):
                                      stall.describe(publishers), values)
         message = "paused" if clock.paused() else "running"
         return diagnostic_status(f"{NODE_NAME}: lockstep", DiagnosticStatus.OK, message, values)
+
+    def _plant_status(self) -> DiagnosticStatus:
+        """`driver_node: plant`: which plant, the rod's simulated time and cost, the tracker's counts."""
+        kind = self.get_parameter("driver.plant").value
+        if self.plant_failure:
+            return diagnostic_status(f"{NODE_NAME}: plant", DiagnosticStatus.ERROR, "PLANT_DIVERGED",
+                                     {"plant": kind, "reason": self.plant_failure})
+        values: dict[str, Any] = {"plant": kind}
+        if self.plant is not None:
+            sim = self.plant.time_s
+            values.update(rod_time_s=f"{sim:.3f}", rod_wall_s=f"{self._plant_wall_s:.3f}",
+                          real_time_factor=f"{sim / self._plant_wall_s:.2f}" if self._plant_wall_s else "n/a")
+        if self.tracker is not None:
+            values.update(tracker_frames=self.tracker.frames, tracker_dropped=self.tracker.dropped)
+        return diagnostic_status(f"{NODE_NAME}: plant", DiagnosticStatus.OK, kind, values)
 
 
 def main(args: list[str] | None = None) -> int:
