@@ -17,12 +17,18 @@ command by one resolved-rate step (eq. 7, ``ik.ResolvedRateIK``); everything aro
   lead, makes the measured lengths follow l_cmd); ``measured``: x = FK(l_measured), J at l_measured, l_cmd
   integrated with those rates; ``hybrid``: x = FK(l_cmd) with an outer integral correction c of the target,
   ċ = correction_gain·(x_d(t_meas) − FK(l_meas)) (position only, |c| ≤ correction_limit_m), which removes a
-  steady plant offset without closing eq. 7's fast loop around the plant's lag.
+  steady plant offset without closing eq. 7's fast loop around the plant's lag; ``tracker``:
+  x = FK(l_cmd) + b, b the model bias seen by an external tip tracker: each frame (stamp = capture time) is
+  compared with FK(l_cmd) of that same instant (a short command history: latency-compensated), b
+  low-passes that difference (``tracker_filter_tau_s``, bounded by ``tracker_bias_limit_m``); no frame for
+  ``tracker_timeout_s``: TRACKER_LOST, b frozen (the model alone, corrected by the last bias), and the next
+  frames move b on from there (no jump).
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
@@ -33,7 +39,10 @@ from cbha_kinematics.geometry import ManipulatorGeometry, validate_plausible_len
 from cbha_kinematics.kinematics import tip_pose
 from cbha_kinematics.status import IKStatusCode
 
-FEEDBACK_MODES = ("commanded", "measured", "hybrid")
+# Step codes a lost tracker replaces (more severe conditions keep their own code).
+_TRACKER_LOST_OVERRIDES = (IKStatusCode.OK, IKStatusCode.RATE_LIMITED, IKStatusCode.NEAR_SINGULARITY)
+FEEDBACK_MODES = ("commanded", "measured", "hybrid", "tracker")
+COMMAND_HISTORY_S = 0.5  # FK(l_cmd) kept this long for latency-compensated tracker frames
 
 
 @dataclass(frozen=True)
@@ -49,6 +58,9 @@ class LoopSettings:
     feedback: str = "commanded"
     correction_gain: float = 0.0
     correction_limit_m: float = 0.005
+    tracker_timeout_s: float = 0.1
+    tracker_filter_tau_s: float = 0.05
+    tracker_bias_limit_m: float = 0.02
     max_dt_factor: float = 5.0
 
     def validated(self) -> LoopSettings:
@@ -59,10 +71,11 @@ class LoopSettings:
                 raise ValueError(f"{f.name} is not finite ({value})")
         if self.rate_hz <= 0.0:
             raise ValueError(f"rate_hz must be > 0, got {self.rate_hz}")
-        for name in ("setpoint_timeout_s", "feedback_timeout_s"):
+        for name in ("setpoint_timeout_s", "feedback_timeout_s", "tracker_timeout_s"):
             if getattr(self, name) <= 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        for name in ("stop_ramp_s", "max_extrapolation_s", "correction_gain", "correction_limit_m"):
+        for name in ("stop_ramp_s", "max_extrapolation_s", "correction_gain", "correction_limit_m",
+                     "tracker_filter_tau_s", "tracker_bias_limit_m"):
             if getattr(self, name) < 0.0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.max_dt_factor < 1.0:
@@ -140,6 +153,11 @@ class IKLoop:
         self.measured_stamp_s = 0.0
         self.measured_rx_s = -math.inf
         self.correction = np.zeros(3)
+        self.tracker_bias = np.zeros(3)  # tracked tip − FK(l_cmd) at the frame's capture time [m]
+        self.tracker_rx_s = -math.inf
+        self.tracker_stamp_s = -math.inf
+        self.tracker_frames = 0
+        self._model_history: deque[tuple[float, np.ndarray]] = deque()
         self.invalid_reason = ""  # newest input was rejected (cleared by the next valid one of that input)
         self.duplicate_driver = ""  # more than one publisher of measured lengths (the node's graph check)
         self._invalid_input = ""  # "setpoint" or "measurement"
@@ -164,7 +182,8 @@ class IKLoop:
 
     def on_measurement(self, lengths: Any, stamp_s: float, received_s: float) -> None:
         """Validated measured lengths: ValueError (validate_plausible_lengths) is the caller's to report."""
-        self.measured = validate_plausible_lengths(lengths, self.geometry, name="measured lengths")
+        readings = validate_plausible_lengths(lengths, self.geometry, name="measured lengths")
+        self.measured = self.geometry.model_lengths(readings)  # + calibrated sensor offsets (if any)
         self.measured_stamp_s = float(stamp_s)
         self.measured_rx_s = float(received_s)
         if self._invalid_input == "measurement":
@@ -172,6 +191,46 @@ class IKLoop:
         if self.command is None:
             self.command = np.clip(self.measured, self.geometry.lower, self.geometry.upper)
             self.initialised_from_measurement = True
+
+    def on_tracked(self, position: Any, stamp_s: float, received_s: float) -> None:
+        """A tracker frame (tip position [m] in the task frame, capture stamp [s]): update the model bias.
+
+        ValueError for a non-finite frame (the caller reports it); a frame older than the command history
+        or older than the previous frame is ignored.
+        """
+        p = np.asarray(position, dtype=float)
+        if p.shape != (3,) or not np.all(np.isfinite(p)) or not math.isfinite(stamp_s):
+            raise ValueError("tracked tip: expected 3 finite coordinates and a finite stamp, got "
+                             f"{p.tolist()}, {stamp_s}")
+        model = self._model_at(stamp_s)
+        if model is None or stamp_s <= self.tracker_stamp_s:
+            return
+        s = self.settings
+        frame_dt = min(stamp_s - self.tracker_stamp_s, s.tracker_timeout_s)
+        alpha = 1.0 - math.exp(-frame_dt / s.tracker_filter_tau_s) if s.tracker_filter_tau_s > 0 else 1.0
+        bias = self.tracker_bias + alpha * ((p - model) - self.tracker_bias)
+        norm = float(np.linalg.norm(bias))
+        if norm > s.tracker_bias_limit_m:
+            bias *= s.tracker_bias_limit_m / norm
+        self.tracker_bias = bias
+        self.tracker_stamp_s, self.tracker_rx_s = float(stamp_s), float(received_s)
+        self.tracker_frames += 1
+
+    def tracker_lost(self, now_s: float) -> bool:
+        """Tracker feedback is on and no frame arrived for tracker_timeout_s."""
+        s = self.settings
+        return s.feedback == "tracker" and now_s - self.tracker_rx_s > s.tracker_timeout_s
+
+    def _model_at(self, t_s: float) -> np.ndarray | None:
+        """FK position of the command at time t_s (linear between cycles), None outside the history."""
+        h = self._model_history
+        if not h or t_s < h[0][0] or t_s > h[-1][0] + self.settings.period_s * self.settings.max_dt_factor:
+            return None
+        for (t0, x0), (t1, x1) in zip(reversed(list(h)[:-1]), reversed(h), strict=False):
+            if t0 <= t_s:
+                w = min(1.0, (t_s - t0) / (t1 - t0)) if t1 > t0 else 1.0
+                return x0 + w * (x1 - x0)
+        return h[-1][1]
 
     def on_invalid(self, which: str, reason: str) -> None:
         """A rejected input (``which``: 'setpoint' / 'measurement'): decelerate, hold until a valid one."""
@@ -230,6 +289,8 @@ class IKLoop:
             if norm > s.correction_limit_m:
                 self.correction *= s.correction_limit_m / norm
             x_d[2:] += self.correction
+        if s.feedback == "tracker":
+            x_d[2:] -= self.tracker_bias
         if s.feedback == "measured":
             step = self.ik.step(self.measured, x_d, sp.chi_rate, dt)
             rates = np.asarray(step.rates, dtype=float)
@@ -245,7 +306,22 @@ class IKLoop:
         self.command, self.rates = command, rates
         code = IKStatusCode(int(step.code))
         message = step.message or ("tracking" if code == IKStatusCode.OK else code.name.lower())
+        if s.feedback == "tracker":
+            self._remember_model(now_s)
+            if self.tracker_lost(now_s) and code in _TRACKER_LOST_OVERRIDES:
+                code = IKStatusCode.TRACKER_LOST
+                message = (f"no tracker frame for {now_s - self.tracker_rx_s:.3f} s (timeout "
+                           f"{s.tracker_timeout_s:g} s): on the model, last bias "
+                           f"{np.round(self.tracker_bias * 1e3, 2).tolist()} mm held")
         return CycleResult(code, message, self.command, self.rates, step, period, age)
+
+    def _remember_model(self, now_s: float) -> None:
+        """Append FK(l_cmd) of this cycle's command to the history the tracker frames are compared with."""
+        assert self.command is not None
+        h = self._model_history
+        h.append((now_s, tip_pose(self.command, self.geometry)[2:]))
+        while len(h) > 2 and h[0][0] < now_s - COMMAND_HISTORY_S:
+            h.popleft()
 
     def hold_after_error(self, now_s: float, message: str) -> CycleResult:
         """A cycle that raised: stop the rates, keep the command, report INVALID_INPUT."""

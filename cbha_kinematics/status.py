@@ -19,3 +19,4 @@ class IKStatusCode(IntEnum):
     UNREACHABLE = 7
     INVALID_INPUT = 8
     DUPLICATE_DRIVER = 9
+    TRACKER_LOST = 10

@@ -96,9 +96,12 @@
     stop_ramp_s: 0.1              # stale/invalid input: tube rates ramp to zero over this time [s]
     max_extrapolation_s: 0.1      # x_d extrapolated along the setpoint velocity by its age, at most this [s]
     lead_time_s: 0.0              # task-space lead; 0: the driver's inner-loop lead compensates the lag [s]
-    feedback: commanded           # x of eq. 7: commanded = FK(l_cmd) | measured | hybrid (docs/nodes.md)
+    feedback: commanded           # x of eq. 7: commanded = FK(l_cmd) | measured | hybrid | tracker (docs/nodes.md)
     correction_gain: 0.0          # hybrid only: outer integral gain on the measured tip error [1/s]
     correction_limit_m: 0.005     # hybrid only: bound of that correction [m]
+    tracker_timeout_s: 0.1        # tracker only: no tracker frame this long -> TRACKER_LOST, model + last bias [s]
+    tracker_filter_tau_s: 0.05    # tracker only: low-pass of the model bias (tracked tip - FK(l_cmd)) [s]
+    tracker_bias_limit_m: 0.02    # tracker only: bound of that bias [m]
     following_error_warn_m: 0.005 # warn when a measured length is this far from the command [m]
     realtime_priority: 50         # SCHED_FIFO priority of the cycle thread (0 = normal; refused -> warning)
     diagnostics_period_s: 1.0     # /diagnostics period [s]

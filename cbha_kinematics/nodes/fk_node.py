@@ -143,7 +143,7 @@ class FkNode(Node):
         if lengths is None:
             return
         try:
-            transform = tip_transform(lengths, self.geometry)
+            transform = tip_transform(self.geometry.model_lengths(lengths), self.geometry)
             # chi of eq. 4 from the same frame (tilt of its z axis, position): one FK chain per message.
             tilt = tilt_from_z_axis(transform[:3, 2])
             if not (np.all(np.isfinite(transform)) and np.all(np.isfinite(tilt))):

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -78,10 +79,16 @@ LOOP_PARAMETERS = [
                   "compensation on top of the driver's inner-loop lead) [s]", -0.5, 0.5),
     ParameterSpec("feedback", "commanded", f"task-space feedback x of eq. 7, one of {FEEDBACK_MODES}: "
                   "'commanded' = FK(l_cmd), 'measured' = FK(measured lengths), 'hybrid' = FK(l_cmd) + "
-                  "an outer integral correction from the measured tip error"),
+                  "an outer integral correction from the measured tip error, 'tracker' = FK(l_cmd) + the "
+                  f"model bias seen on {names.TIP_TRACKED} (latency-compensated)"),
     ParameterSpec("correction_gain", 0.0, "hybrid: integral gain of the outer correction from the "
                   "measured tip error [1/s]", 0.0, 100.0),
     ParameterSpec("correction_limit_m", 0.005, "hybrid: bound of the outer correction [m]", 0.0, 0.1),
+    ParameterSpec("tracker_timeout_s", 0.1, "tracker: no frame for this long (arrival): TRACKER_LOST, the "
+                  "model with the last bias [s]", 0.001, 10.0),
+    ParameterSpec("tracker_filter_tau_s", 0.05, "tracker: low-pass time constant of the model bias [s]",
+                  0.0, 10.0),
+    ParameterSpec("tracker_bias_limit_m", 0.02, "tracker: bound of the model bias [m]", 0.0, 0.2),
 ]
 NODE_PARAMETERS = [
     ParameterSpec("realtime_priority", 0, "SCHED_FIFO priority of the cycle thread (1..99, needs "
@@ -173,6 +180,7 @@ class IkNode(Node):
                                                      names.relative(names.SETPOINT), self.on_setpoint, qos)
         self.measured_sub = self.create_subscription(TubeLengths, names.relative(names.LENGTH_MEASURED),
                                                      self.on_measured, qos)
+        self.create_subscription(PoseStamped, names.relative(names.TIP_TRACKED), self.on_tracked, qos)
         self.add_on_set_parameters_callback(self.on_parameters)
 
         # Reused messages: publish() serialises immediately, so one instance each is enough.
@@ -360,6 +368,17 @@ class IkNode(Node):
         if not any(stream.required for stream in missing):
             self._run_pending()
 
+    def on_tracked(self, msg: PoseStamped) -> None:
+        """A tracker frame (task frame; stamp = capture time): the loop's model bias (feedback tracker)."""
+        if self.loop.settings.feedback != "tracker":
+            return
+        p = msg.pose.position
+        try:
+            self.loop.on_tracked((p.x, p.y, p.z), stamp_to_seconds(msg.header.stamp), self._now_s())
+        except ValueError as exc:
+            self.get_logger().warning(f"rejected {names.TIP_TRACKED}: {exc}",
+                                      throttle_duration_sec=self.throttle_s)
+
     def _reject(self, which: str, text: str) -> str:
         """Count a rejected input and tell the loop; return the log line (the caller logs it, throttled:
         rclpy throttles per call site, so setpoints and measurements are throttled apart)."""
@@ -398,7 +417,7 @@ class IkNode(Node):
         if r.command is not None:
             cmd = self._cmd
             cmd.header.stamp.sec, cmd.header.stamp.nanosec = sec, nsec
-            cmd.lengths = r.command.tolist()
+            cmd.lengths = self.geometry.sensor_lengths(r.command).tolist()
             self.cmd_pub.publish(cmd)
         st = self._status
         st.header.stamp.sec, st.header.stamp.nanosec = sec, nsec

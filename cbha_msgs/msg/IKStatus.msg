@@ -9,6 +9,7 @@ int8 RATE_LIMITED = 6         # the step was scaled down to respect the tube-rat
 int8 UNREACHABLE = 7          # the target lies outside the workspace: converging to the closest point
 int8 INVALID_INPUT = 8        # NaN/Inf, wrong-sized, implausible or badly stamped input rejected: holding
 int8 DUPLICATE_DRIVER = 9     # more than one publisher of measured lengths: holding the last command
+int8 TRACKER_LOST = 10        # feedback tracker: no tracker frame for the timeout: on the model + last bias
 
 std_msgs/Header header
 # Most severe condition of this cycle: one of the constants above.
