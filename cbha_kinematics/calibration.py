@@ -11,13 +11,14 @@ frame's capture stamp. Model: p̂(l; θ) = FK(l + δ; r_1..r_n, pitch, offset), 
   rotation about the base's y axis and a shift (the mount's gravity plane is x-z), which they absorb.
 
 Fit: ``scipy.optimize.least_squares`` (trust region, soft-L1 loss against tracker outliers) on the tip
-position residuals, plus a weak prior pulling the offsets to 0 (σ = 10 mm) so the fit stays well-posed where
-a segment-length offset and a base shift look alike. The result is a params overlay for ik_node, fk_node
-and trajectory_node (never driver_node: the plant is the truth).
+position residuals, plus a weak prior pulling the offsets to 0 (σ = 3 mm for tube lengths, 10 mm for the
+base) so the fit stays well-posed where a segment-length offset and a base shift look alike. The result is
+a params overlay for ik_node, fk_node and trajectory_node (never driver_node: the plant is the truth).
 """
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -29,7 +30,8 @@ from cbha_kinematics.geometry import ManipulatorGeometry
 from cbha_kinematics.kinematics import batch_tip_pose
 
 OVERLAY_NODES = ("ik_node", "fk_node", "trajectory_node")
-OFFSET_PRIOR_M = 0.01  # σ of the prior on length offsets and the base shift
+LENGTH_OFFSET_PRIOR_M = 0.003  # σ of the prior on the tube length offsets
+OFFSET_PRIOR_M = 0.01  # σ of the prior on the base shift
 PITCH_PRIOR_RAD = 0.2
 PRIOR_RESIDUAL_M = 1e-3  # a parameter one prior σ away weighs like one 1 mm tip residual
 
@@ -89,9 +91,10 @@ class FitResult:
 
     def overlay(self) -> dict[str, Any]:
         """ROS params YAML mapping: the fitted geometry.* for ik_node, fk_node and trajectory_node (sections
-        ``/**/<node>``: the nodes in any namespace, as config/cbha.yaml names them)."""
-        section = {"ros__parameters": {"geometry": dict(self.parameters)}}
-        return {f"/**/{node}": section for node in OVERLAY_NODES}
+        ``/**/<node>``: the nodes in any namespace, as config/cbha.yaml names them); separate copies, so the
+        YAML has no anchors."""
+        return {f"/**/{node}": {"ros__parameters": {"geometry": copy.deepcopy(self.parameters)}}
+                for node in OVERLAY_NODES}
 
 
 def tip_errors(data: CalibrationData, geometry: ManipulatorGeometry) -> np.ndarray:
@@ -121,7 +124,8 @@ def fit(data: CalibrationData, nominal: ManipulatorGeometry, *, min_samples: int
                                f"got {len(data.lengths)}")
     x0 = np.concatenate([nominal.tube_circle_radius_m, nominal.tube_length_offset_m,
                          [nominal.mount_pitch_rad], nominal.mount_offset_m])
-    prior_scale = np.concatenate([np.full(m, OFFSET_PRIOR_M), [PITCH_PRIOR_RAD], np.full(3, OFFSET_PRIOR_M)])
+    prior_scale = np.concatenate([np.full(m, LENGTH_OFFSET_PRIOR_M), [PITCH_PRIOR_RAD],
+                                  np.full(3, OFFSET_PRIOR_M)])
 
     def residuals(x: np.ndarray) -> np.ndarray:
         g = _unpack(x, nominal)

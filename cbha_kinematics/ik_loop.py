@@ -19,10 +19,11 @@ command by one resolved-rate step (eq. 7, ``ik.ResolvedRateIK``); everything aro
   ċ = correction_gain·(x_d(t_meas) − FK(l_meas)) (position only, |c| ≤ correction_limit_m), which removes a
   steady plant offset without closing eq. 7's fast loop around the plant's lag; ``tracker``:
   x = FK(l_cmd) + b, b the model bias seen by an external tip tracker: each frame (stamp = capture time) is
-  compared with FK(l_cmd) of that same instant (a short command history: latency-compensated), b
-  low-passes that difference (``tracker_filter_tau_s``, bounded by ``tracker_bias_limit_m``); no frame for
-  ``tracker_timeout_s``: TRACKER_LOST, b frozen (the model alone, corrected by the last bias), and the next
-  frames move b on from there (no jump).
+  compared with FK(l_cmd) of that instant less the plant's response delay ``tracker_plant_delay_s`` (a
+  short command history: latency-compensated; the target leads by that delay); b low-passes the difference
+  (``tracker_filter_tau_s``, bounded by ``tracker_bias_limit_m``); no frame for ``tracker_timeout_s``:
+  TRACKER_LOST, b frozen (the model alone, corrected by the last bias), and the next frames move b on from
+  there (no jump).
 """
 
 from __future__ import annotations
@@ -61,6 +62,7 @@ class LoopSettings:
     tracker_timeout_s: float = 0.1
     tracker_filter_tau_s: float = 0.05
     tracker_bias_limit_m: float = 0.02
+    tracker_plant_delay_s: float = 0.02
     max_dt_factor: float = 5.0
 
     def validated(self) -> LoopSettings:
@@ -75,7 +77,7 @@ class LoopSettings:
             if getattr(self, name) <= 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         for name in ("stop_ramp_s", "max_extrapolation_s", "correction_gain", "correction_limit_m",
-                     "tracker_filter_tau_s", "tracker_bias_limit_m"):
+                     "tracker_filter_tau_s", "tracker_bias_limit_m", "tracker_plant_delay_s"):
             if getattr(self, name) < 0.0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.max_dt_factor < 1.0:
@@ -202,7 +204,7 @@ class IKLoop:
         if p.shape != (3,) or not np.all(np.isfinite(p)) or not math.isfinite(stamp_s):
             raise ValueError("tracked tip: expected 3 finite coordinates and a finite stamp, got "
                              f"{p.tolist()}, {stamp_s}")
-        model = self._model_at(stamp_s)
+        model = self._model_at(stamp_s - self.settings.tracker_plant_delay_s)
         if model is None or stamp_s <= self.tracker_stamp_s:
             return
         s = self.settings
@@ -224,7 +226,8 @@ class IKLoop:
     def _model_at(self, t_s: float) -> np.ndarray | None:
         """FK position of the command at time t_s (linear between cycles), None outside the history."""
         h = self._model_history
-        if not h or t_s < h[0][0] or t_s > h[-1][0] + self.settings.period_s * self.settings.max_dt_factor:
+        if not h or t_s < h[0][0] - self.settings.period_s or t_s > h[-1][0] + self.settings.period_s * (
+                self.settings.max_dt_factor):
             return None
         for (t0, x0), (t1, x1) in zip(reversed(list(h)[:-1]), reversed(h), strict=False):
             if t0 <= t_s:
@@ -275,6 +278,8 @@ class IKLoop:
         assert sp is not None and self.command is not None and self.measured is not None
         self._ramp_start_s = None
         tau = min(max(age, -s.max_extrapolation_s), s.max_extrapolation_s) + s.lead_time_s
+        if s.feedback == "tracker":
+            tau += s.tracker_plant_delay_s  # the tip follows the command that much later
         x_d = sp.chi + sp.chi_rate * tau
         if not sp.has_tilt:
             # No desired tilt: the position task ignores it; the pose task keeps the current tilt.

@@ -89,6 +89,8 @@ LOOP_PARAMETERS = [
     ParameterSpec("tracker_filter_tau_s", 0.05, "tracker: low-pass time constant of the model bias [s]",
                   0.0, 10.0),
     ParameterSpec("tracker_bias_limit_m", 0.02, "tracker: bound of the model bias [m]", 0.0, 0.2),
+    ParameterSpec("tracker_plant_delay_s", 0.02, "tracker: the tip's response delay to a command (frames are "
+                  "compared with FK(l_cmd) this much before their stamp; the IK leads by it) [s]", 0.0, 0.5),
 ]
 NODE_PARAMETERS = [
     ParameterSpec("realtime_priority", 0, "SCHED_FIFO priority of the cycle thread (1..99, needs "
