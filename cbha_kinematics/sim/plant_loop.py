@@ -30,7 +30,10 @@ IK_PERIOD_STEPS = 10
 
 @dataclass
 class LoopRecord:
-    """What happened, sampled every IK cycle (SI): times, desired and true tip, readings, codes; frames."""
+    """What happened, sampled every IK cycle (SI): times, desired and true tip, readings, codes; frames.
+
+    Times are trajectory time (0 = the trajectory's start, after the hold), tracker frames by their stamp.
+    """
 
     t_s: np.ndarray
     desired: np.ndarray
@@ -109,8 +112,9 @@ def run_loop(trajectory: Trajectory, *, controller: ManipulatorGeometry, plant_g
             blackout = dropout_s is not None and dropout_s[0] <= next_frame < dropout_s[1]
             if frame is not None and not blackout:
                 loop.on_tracked(frame.position, frame.stamp_s, next_frame)
-                rec["fs"].append(frame.stamp_s)
-                rec["fp"].append(frame.position)
+                if frame.stamp_s >= hold_s:
+                    rec["fs"].append(frame.stamp_s - hold_s)  # trajectory time, as t_s
+                    rec["fp"].append(frame.position)
             next_frame += frame_period
         driver.advance(PLANT_STEP_S)
         started = time.perf_counter()
