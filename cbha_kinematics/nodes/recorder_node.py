@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
+import rclpy.executors
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -55,7 +56,6 @@ from cbha_kinematics.nodes.common import (
     declare_parameters,
     geometry_parameter_specs,
     guard_clock,
-    make_fast_executor,
     recorder_qos,
     sim_time_enabled,
     stop_on_signals,
@@ -292,8 +292,15 @@ class RecorderNode(Node):
 def spin_until_stopped(
     node: RecorderNode, stop: list[bool], drain_s: float = 0.3, max_drain_s: float = 3.0
 ) -> None:
-    """Spin until stop[0]; then keep draining delivered messages until quiet for drain_s."""
-    executor = make_fast_executor(context=node.context)
+    """Spin until stop[0]; then keep draining delivered messages until quiet for drain_s.
+
+    A SingleThreadedExecutor, not the events executor of the other nodes: the recorder destroys and
+    re-creates subscriptions inside its timer (best-effort offers), and rclpy 7.1's events executor
+    segfaulted when a subscription's QoS event handler went while an event for it was pending (the
+    incompatible-QoS event that triggers the re-subscription). With the recording subscriptions hidden
+    (drain takes them), its wait set wakes only for the two timers, so the Python wait set costs little.
+    """
+    executor = rclpy.executors.SingleThreadedExecutor(context=node.context)
     executor.add_node(node)
     try:
         while not stop[0] and node.context.ok():
