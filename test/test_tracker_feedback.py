@@ -7,6 +7,7 @@ like gravity on the pitched arm), seen by a tracker at 120 Hz with 8 ms latency 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from cbha_kinematics.geometry import ManipulatorGeometry
 from cbha_kinematics.ik import IKConfig, ResolvedRateIK
@@ -76,3 +77,19 @@ def test_dropout_falls_back_with_a_status_and_resumes_without_a_jump() -> None:
     around = steps[lost[0] - 20:lost[-1] + 30]
     assert around.max() < 1.5 * steps[int(3 * RATE):].max() + 1e-5  # no jump at loss or return
     assert errors.max() < 2e-3  # the held bias keeps it close while blind
+
+
+@pytest.mark.slow
+def test_tracker_feedback_against_the_cosserat_rod_with_gravity() -> None:
+    """The nodes' core objects in lockstep (sim.plant_loop) on 3 s of the paper's circle: the rod sags by
+    millimetres open loop; with feedback tracker the true tip stays within the issue's bounds."""
+    from cbha_kinematics.rod_plant import RodPlant, RodPlantConfig
+    from cbha_kinematics.sim.plant_loop import run_loop
+
+    circle = make_trajectory("circle", duration_s=3.0)
+    plant = RodPlant(RodPlantConfig().with_tube_stiffness(9353.0), G, G.home_lengths())
+    open_loop = run_loop(circle, controller=G, plant_geometry=G, plant=plant, feedback="commanded",
+                         hold_s=1.0)
+    closed = run_loop(circle, controller=G, plant_geometry=G, plant=plant, feedback="tracker", hold_s=1.5)
+    assert open_loop.true_error().mean() > 2e-3
+    assert closed.true_error().mean() < 1.0e-3 and closed.true_error().max() < 3e-3
