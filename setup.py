@@ -21,7 +21,8 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(include=[PACKAGE, f"{PACKAGE}.*"]),
-    package_data={PACKAGE: ["py.typed"]},  # PEP 561: the package ships its type hints
+    # py.typed (PEP 561: the package ships its type hints); the parameter schema (cbha_kinematics/schema)
+    package_data={PACKAGE: ["py.typed", "schema/*.yaml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

@@ -4,7 +4,8 @@ Three layers, each importing only the ones before it (test/test_layers.py holds 
 
 - the core (this package's modules, ``bag`` and ``sim``; no rclpy): geometry, kinematics, ik,
   ik_reference, ik_loop, trajectories, workspace, pneumatics, rod_plant, tracker, calibration, truth,
-  paper_reference, stamps, lockstep, status, config, names, bag, sim (simulations on the core: IK
+  paper_reference, stamps, lockstep, status, config, names, parameters (the
+  parameter schema, schema/*.yaml), bag, sim (simulations on the core: IK
   tracking, the pneumatics demo);
 - the ROS layer ``nodes`` (one module per node, shared glue in ``nodes/common.py``);
 - the application layer ``cli`` (the ``cbha`` command and its process orchestration).
@@ -26,6 +27,7 @@ __all__ = [
     "lockstep",
     "names",
     "paper_reference",
+    "parameters",
     "pneumatics",
     "rod_plant",
     "sim",

@@ -36,28 +36,32 @@ import numpy as np
 
 from .geometry import ManipulatorGeometry, tube_label, validate_lengths
 from .kinematics import PoseJacobian, Rows, lengths_from_arc, pose_jacobian, pose_jacobian_function
+from .parameters import defaults
 from .status import IKStatusCode
 
 TASKS = ("position", "pose")
 _SHAPE5 = (5,)
 
 
+_IK_DEFAULTS = defaults("ik_node", "ik")  # schema/ik_node.yaml: the one home of these defaults
+
+
 @dataclass(frozen=True)
 class IKConfig:
     """Parameters of the resolved-rate IK (config/cbha.yaml, section ik_node, subtree ik)."""
 
-    task: str = "position"
-    joint_weights: tuple[float, ...] | float = 1.0
-    gains: tuple[float, float, float, float, float] = (1.0, 1.0, 40.0, 40.0, 40.0)
-    singular_value_threshold: float = 0.05
-    damping_max: float = 0.05
-    max_tube_rate_m_s: float = 0.1
-    limit_margin_m: float = 0.0005
-    joint_limit_avoidance: bool = True
-    limit_avoidance_gain: float = 1.0
-    nullspace_gain: float = 1.0
-    unreachable_error_m: float = 0.002
-    rate_hz: float = 100.0
+    task: str = _IK_DEFAULTS["task"]
+    joint_weights: tuple[float, ...] | float = _IK_DEFAULTS["joint_weights"]
+    gains: tuple[float, float, float, float, float] = _IK_DEFAULTS["gains"]
+    singular_value_threshold: float = _IK_DEFAULTS["singular_value_threshold"]
+    damping_max: float = _IK_DEFAULTS["damping_max"]
+    max_tube_rate_m_s: float = _IK_DEFAULTS["max_tube_rate_m_s"]
+    limit_margin_m: float = _IK_DEFAULTS["limit_margin_m"]
+    joint_limit_avoidance: bool = _IK_DEFAULTS["joint_limit_avoidance"]
+    limit_avoidance_gain: float = _IK_DEFAULTS["limit_avoidance_gain"]
+    nullspace_gain: float = _IK_DEFAULTS["nullspace_gain"]
+    unreachable_error_m: float = _IK_DEFAULTS["unreachable_error_m"]
+    rate_hz: float = _IK_DEFAULTS["rate_hz"]
 
     def __post_init__(self) -> None:
         if self.task not in TASKS:

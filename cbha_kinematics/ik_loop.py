@@ -38,6 +38,7 @@ import numpy as np
 
 from cbha_kinematics.geometry import ManipulatorGeometry, validate_plausible_lengths
 from cbha_kinematics.kinematics import tip_pose
+from cbha_kinematics.parameters import defaults
 from cbha_kinematics.status import IKStatusCode
 
 # Step codes a lost tracker replaces (more severe conditions keep their own code).
@@ -46,23 +47,26 @@ FEEDBACK_MODES = ("commanded", "measured", "hybrid", "tracker")
 COMMAND_HISTORY_S = 0.5  # FK(l_cmd) kept this long for latency-compensated tracker frames
 
 
+_LOOP_DEFAULTS = defaults("ik_node")  # schema/ik_node.yaml: the one home of these defaults
+
+
 @dataclass(frozen=True)
 class LoopSettings:
     """Timing and feedback settings of the cycle (node parameters of the same names)."""
 
-    rate_hz: float = 100.0
-    setpoint_timeout_s: float = 0.2
-    feedback_timeout_s: float = 0.25
-    stop_ramp_s: float = 0.1
-    max_extrapolation_s: float = 0.1
-    lead_time_s: float = 0.0
-    feedback: str = "commanded"
-    correction_gain: float = 0.0
-    correction_limit_m: float = 0.005
-    tracker_timeout_s: float = 0.1
-    tracker_filter_tau_s: float = 0.05
-    tracker_bias_limit_m: float = 0.02
-    tracker_plant_delay_s: float = 0.02
+    rate_hz: float = defaults("ik_node", "ik")["rate_hz"]
+    setpoint_timeout_s: float = _LOOP_DEFAULTS["setpoint_timeout_s"]
+    feedback_timeout_s: float = _LOOP_DEFAULTS["feedback_timeout_s"]
+    stop_ramp_s: float = _LOOP_DEFAULTS["stop_ramp_s"]
+    max_extrapolation_s: float = _LOOP_DEFAULTS["max_extrapolation_s"]
+    lead_time_s: float = _LOOP_DEFAULTS["lead_time_s"]
+    feedback: str = _LOOP_DEFAULTS["feedback"]
+    correction_gain: float = _LOOP_DEFAULTS["correction_gain"]
+    correction_limit_m: float = _LOOP_DEFAULTS["correction_limit_m"]
+    tracker_timeout_s: float = _LOOP_DEFAULTS["tracker_timeout_s"]
+    tracker_filter_tau_s: float = _LOOP_DEFAULTS["tracker_filter_tau_s"]
+    tracker_bias_limit_m: float = _LOOP_DEFAULTS["tracker_bias_limit_m"]
+    tracker_plant_delay_s: float = _LOOP_DEFAULTS["tracker_plant_delay_s"]
     max_dt_factor: float = 5.0
 
     def validated(self) -> LoopSettings:

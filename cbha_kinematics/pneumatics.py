@@ -39,12 +39,11 @@ from typing import Any
 import numpy as np
 
 from .geometry import finite_array
+from .parameters import defaults
 
 # Table 1 of the paper and §3 (compressor), SI units.
 TABLE1_LENGTH_MIN_M = 0.090
 TABLE1_LENGTH_MAX_M = 0.125
-TABLE1_VOLUME_MIN_M3 = 1.52e-4  # 1.52e5 mm³
-TABLE1_VOLUME_MAX_M3 = 2.046e-4  # 2.046e5 mm³
 COMPRESSOR_MAX_PA = 2.0e5  # "maximum allowable pressure of 2 bar" (gauge)
 SATURATION_MARGIN_PA = 1.0e3
 DETECT_EVERY = 10  # substeps between leak / stuck-sensor detector updates
@@ -76,44 +75,49 @@ def _lag_alpha(dt_s: float, tau_s: float) -> float:
 
 
 # --- configuration ---------------------------------------------------------------------------------
+# The defaults of the pneumatics.* and fault.* parameters: schema/driver_node.yaml, their one home.
+_PNEUMATICS_DEFAULTS = defaults("driver_node", "pneumatics")
+_FAULT_DEFAULTS = defaults("driver_node", "fault")
+
+
 @dataclass(frozen=True)
 class PneumaticsConfig:
-    """Every number of the plant, inner loop and sensors (defaults = config/cbha.yaml driver_node)."""
+    """Every number of the plant, inner loop and sensors (the driver_node's pneumatics.* parameters)."""
 
     tube_count: int = 6
     length_min_m: float = TABLE1_LENGTH_MIN_M
     length_max_m: float = TABLE1_LENGTH_MAX_M
     # Static model (Table 1 volumes at l_min / l_max; full_pressure_pa gives l_max at rest).
-    volume_min_m3: float = TABLE1_VOLUME_MIN_M3
-    volume_max_m3: float = TABLE1_VOLUME_MAX_M3
-    full_pressure_pa: float = COMPRESSOR_MAX_PA
+    volume_min_m3: float = _PNEUMATICS_DEFAULTS["volume_min_m3"]
+    volume_max_m3: float = _PNEUMATICS_DEFAULTS["volume_max_m3"]
+    full_pressure_pa: float = _PNEUMATICS_DEFAULTS["full_pressure_pa"]
     # Supply (compressor) and regulator.
-    supply_pressure_pa: float = COMPRESSOR_MAX_PA
-    supply_tau_s: float = 0.3  # supply rise/decay time constant (receiver tank bleed-down)
-    supply_min_pa: float = 0.5e5  # below this the driver reports SUPPLY_LOSS
-    regulator_tau_s: float = 0.05
-    transport_delay_s: float = 0.005
-    slew_rate_pa_s: float = 2.0e6
-    mechanical_tau_s: float = 0.02
-    substep_s: float = 0.001
-    max_elapsed_s: float = 0.25  # a stalled process advances the model by at most this much per call
+    supply_pressure_pa: float = _PNEUMATICS_DEFAULTS["supply_pressure_pa"]
+    supply_tau_s: float = _PNEUMATICS_DEFAULTS["supply_tau_s"]
+    supply_min_pa: float = _PNEUMATICS_DEFAULTS["supply_min_pa"]
+    regulator_tau_s: float = _PNEUMATICS_DEFAULTS["regulator_tau_s"]
+    transport_delay_s: float = _PNEUMATICS_DEFAULTS["transport_delay_s"]
+    slew_rate_pa_s: float = _PNEUMATICS_DEFAULTS["slew_rate_pa_s"]
+    mechanical_tau_s: float = _PNEUMATICS_DEFAULTS["mechanical_tau_s"]
+    substep_s: float = _PNEUMATICS_DEFAULTS["substep_s"]
+    max_elapsed_s: float = _PNEUMATICS_DEFAULTS["max_elapsed_s"]
     # Inner length loop.
-    kp_pa_per_m: float = 1.1e7  # loop gain kp·dl/dp ≈ 2 (dl/dp ≈ 35 mm / 2 bar)
-    ki_pa_per_m_s: float = 5.5e7  # integral time kp/ki = 0.2 s
-    lead_time_s: float = -1.0  # setpoint-rate lead; < 0: auto = regulator_tau + mechanical_tau + delay
-    rate_filter_tau_s: float = 0.02  # low-pass on the setpoint rate estimate
-    velocity_window_s: float = 0.05  # window of the measured-length rate fit (JointState.velocity)
-    max_setpoint_rate_m_s: float = 0.2  # rate estimate clamp (tube-rate sanity bound)
-    max_extrapolation_s: float = 0.05  # setpoints are extrapolated at most this far past arrival
-    setpoint_timeout_s: float = 0.5
+    kp_pa_per_m: float = _PNEUMATICS_DEFAULTS["kp_pa_per_m"]
+    ki_pa_per_m_s: float = _PNEUMATICS_DEFAULTS["ki_pa_per_m_s"]
+    lead_time_s: float = _PNEUMATICS_DEFAULTS["lead_time_s"]
+    rate_filter_tau_s: float = _PNEUMATICS_DEFAULTS["rate_filter_tau_s"]
+    velocity_window_s: float = _PNEUMATICS_DEFAULTS["velocity_window_s"]
+    max_setpoint_rate_m_s: float = _PNEUMATICS_DEFAULTS["max_setpoint_rate_m_s"]
+    max_extrapolation_s: float = _PNEUMATICS_DEFAULTS["max_extrapolation_s"]
+    setpoint_timeout_s: float = _PNEUMATICS_DEFAULTS["setpoint_timeout_s"]
     # String sensors.
-    noise_std_m: float = 5.0e-5
-    quantization_m: float = 1.0e-5
-    seed: int = 0
+    noise_std_m: float = _PNEUMATICS_DEFAULTS["noise_std_m"]
+    quantization_m: float = _PNEUMATICS_DEFAULTS["quantization_m"]
+    seed: int = _PNEUMATICS_DEFAULTS["seed"]
     # Fault detection.
-    leak_detect_pa: float = 5.0e3  # filtered sealed-chamber minus chamber pressure
-    leak_detect_tau_s: float = 0.5
-    stuck_detect_s: float = 0.5
+    leak_detect_pa: float = _PNEUMATICS_DEFAULTS["leak_detect_pa"]
+    leak_detect_tau_s: float = _PNEUMATICS_DEFAULTS["leak_detect_tau_s"]
+    stuck_detect_s: float = _PNEUMATICS_DEFAULTS["stuck_detect_s"]
 
     @classmethod
     def from_parameters(cls, params: Mapping[str, Any], **overrides: Any) -> PneumaticsConfig:
@@ -178,10 +182,10 @@ class PneumaticsConfig:
 class Faults:
     """Injected faults (the driver node's fault.* parameters); tube indices are 0-based, -1 = none."""
 
-    leak_tube: int = -1
-    leak_rate_per_s: float = 2.0  # chamber pressure lost per second as a fraction of itself
-    stuck_sensor_tube: int = -1
-    supply_loss: bool = False
+    leak_tube: int = _FAULT_DEFAULTS["leak_tube"]
+    leak_rate_per_s: float = _FAULT_DEFAULTS["leak_rate_per_s"]
+    stuck_sensor_tube: int = _FAULT_DEFAULTS["stuck_sensor_tube"]
+    supply_loss: bool = _FAULT_DEFAULTS["supply_loss"]
 
     def validated(self, tube_count: int) -> Faults:
         for name in ("leak_tube", "stuck_sensor_tube"):

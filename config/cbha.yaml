@@ -65,8 +65,8 @@
       substep_s: 0.001             # 1 kHz physics + inner loop
       max_elapsed_s: 0.25           # longest stall replayed in one callback (250 substeps)
       # Inner length loop: feedforward (inverse static model) + lead + PI with anti-windup.
-      kp_pa_per_m: 1.1e7           # loop gain kp * dl/dp ~ 2 (dl/dp ~ 35 mm / 2 bar)
-      ki_pa_per_m_s: 5.5e7         # integral time 0.2 s
+      kp_pa_per_m: 1.1e+7          # loop gain kp * dl/dp ~ 2 (dl/dp ~ 35 mm / 2 bar)
+      ki_pa_per_m_s: 5.5e+7        # integral time 0.2 s
       lead_time_s: -1.0            # < 0: auto = regulator_tau + mechanical_tau + transport_delay (75 ms)
       rate_filter_tau_s: 0.02
       velocity_window_s: 0.05      # line fit over the last 50 ms of readings -> JointState.velocity

@@ -14,6 +14,7 @@ import math
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -24,7 +25,9 @@ from helpers.ros_env import spawn, stop, wait_until
 from lifecycle_msgs.msg import State, Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from rcl_interfaces.msg import Log, Parameter, ParameterType, ParameterValue
-from rcl_interfaces.srv import SetParameters
+from rcl_interfaces.srv import GetParameters, SetParameters
+from rclpy.parameter import Parameter as RclpyParameter
+from rclpy.parameter import parameter_value_to_python
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
@@ -73,6 +76,7 @@ class DriverClient:
         self.node.create_subscription(Log, "/rosout", lambda m: self.logs.append(m.msg), rosout_qos)
         self.setpoint_pub = self.node.create_publisher(TubeLengths, names.LENGTH_SETPOINT, qos)
         self.set_params = self.node.create_client(SetParameters, "/cbha/driver_node/set_parameters")
+        self.get_params = self.node.create_client(GetParameters, "/cbha/driver_node/get_parameters")
         self.change_state = self.node.create_client(ChangeState, "/cbha/driver_node/change_state")
         self.get_state = self.node.create_client(GetState, "/cbha/driver_node/get_state")
 
@@ -137,6 +141,21 @@ class DriverClient:
         assert self.spin_until(future.done, 10.0)
         result = future.result().results[0]
         return result.successful, result.reason
+
+    def set_parameters(self, values: dict[str, Any]) -> list[tuple[bool, str]]:
+        """One SetParameters request with all ``values``: (successful, reason) per parameter."""
+        assert self.set_params.wait_for_service(timeout_sec=10.0)
+        request = SetParameters.Request(parameters=[RclpyParameter(k, value=v).to_parameter_msg()
+                                                    for k, v in values.items()])
+        future = self.set_params.call_async(request)
+        assert self.spin_until(future.done, 10.0)
+        return [(r.successful, r.reason) for r in future.result().results]
+
+    def get_parameters(self, names_: list[str]) -> dict[str, Any]:
+        assert self.get_params.wait_for_service(timeout_sec=10.0)
+        future = self.get_params.call_async(GetParameters.Request(names=names_))
+        assert self.spin_until(future.done, 10.0)
+        return {n: parameter_value_to_python(v) for n, v in zip(names_, future.result().values, strict=True)}
 
     def transition(self, transition_id: int) -> bool:
         assert self.change_state.wait_for_service(timeout_sec=10.0)
@@ -373,6 +392,26 @@ def test_a_commander_outside_the_allow_list_is_refused(tmp_path, ros_domain):
         np.testing.assert_allclose(client.latest_mean(), start, atol=0.2e-3)  # not followed
     finally:
         assert client.close() == 0
+
+
+@pytest.mark.ros
+def test_bad_driver_parameters_are_refused_when_set_and_a_bad_set_applies_nothing(driver):
+    """Issue 11 §4: deactivate_mode 'explode' was accepted and failed only at the next configure; a set with
+    one good and one bad value applied the good one."""
+    (ok, reason), = driver.set_parameters({"driver.deactivate_mode": "explode"})
+    assert not ok and "'explode' is not one of hold, vent" in reason, reason
+    results = driver.set_parameters({"fault.supply_loss": True, "driver.deactivate_mode": "explode"})
+    assert [ok for ok, _ in results] == [False, False] and all("explode" in r for _, r in results), results
+    # Valid value by value, invalid as a plant: an initial length outside the tubes' 90-125 mm.
+    results = driver.set_parameters({"fault.leak_tube": 2, "driver.initial_length_m": 0.2})
+    assert [ok for ok, _ in results] == [False, False], results
+    assert "driver.initial_length_m" in results[0][1]
+    assert driver.get_parameters(["fault.supply_loss", "fault.leak_tube", "driver.deactivate_mode",
+                                  "driver.initial_length_m"]) == {
+        "fault.supply_loss": False, "fault.leak_tube": -1, "driver.deactivate_mode": "hold",
+        "driver.initial_length_m": 0.0}
+    assert driver.set_parameters({"driver.deactivate_mode": "vent"}) == [(True, "")]
+    assert driver.set_parameters({"driver.deactivate_mode": "hold"}) == [(True, "")]
 
 
 @pytest.mark.ros

@@ -129,6 +129,58 @@ def test_parameters_come_from_config_files_and_change_only_when_valid(ros):
     assert rig.last_status().code == C.WAITING_FOR_SETPOINT
 
 
+def test_a_parameter_set_with_one_bad_value_applies_none_of_it(ros):
+    """Issue 11 §4: SetParameters with one good and one bad value applied the good one."""
+    rig, start_ik = ros
+    proc = start_ik()
+    rig.plant = L_BENT
+    wait_code(rig, proc, C.WAITING_FOR_SETPOINT, 20)
+    watched = ["ik.gains", "ik.nullspace_gain", "feedback"]
+    before = rig.get_parameters("ik_node", watched)
+    results = rig.set_parameters("ik_node", {"ik.gains": [0.0, 0.0, 20.0, 20.0, 5.0],
+                                             "ik.nullspace_gain": 0.5, "feedback": "psychic"})
+    assert [ok for ok, _ in results] == [False, False, False], results
+    assert all("psychic" in reason for _, reason in results), results
+    assert rig.get_parameters("ik_node", watched) == before
+    # A set that is valid value by value but not as a whole (5 weights for 6 tubes) is refused the same way.
+    results = rig.set_parameters("ik_node", {"ik.nullspace_gain": 0.5, "ik.joint_weights": [1.0] * 5})
+    assert [ok for ok, _ in results] == [False, False], results
+    assert rig.get_parameters("ik_node", watched) == before
+    # Read-only parameters are refused at run time, naming the parameter.
+    (ok, reason), = rig.set_parameters("ik_node", {"diagnostics_period_s": 5.0})
+    assert not ok and "diagnostics_period_s" in reason
+    assert_alive(proc)
+
+
+def test_an_unreachable_rate_is_warned_about_with_the_achieved_rate(ros):
+    """Issue 11 §4: ik.rate_hz = 2000 was accepted, the node ran at ~700 Hz and said nothing.
+
+    Truth from outside the node: its status messages (one per cycle, stamped by the node). This process may
+    drop some at 2 kHz, so the count gives a lower bound of the node's rate and the median stamp gap its
+    period; whether 2000 Hz is reached depends on the machine, so both outcomes are checked.
+    """
+    rig, start_ik = ros
+    proc = start_ik("-p", "ik_node:realtime_priority:=0")  # normal scheduling, as a user's first run
+    rig.plant = L_BENT
+    wait_code(rig, proc, C.WAITING_FOR_SETPOINT, 20)
+    assert rig.set_parameters("ik_node", {"ik.rate_hz": 2000.0}) == [(True, "")]
+    time.sleep(1.0)  # the new timer runs
+    since = time.monotonic()
+    time.sleep(4.5)  # two of the node's 2 s windows
+    stamps = np.array([s.stamp for s in rig.statuses_since(since)])
+    received_hz = (len(stamps) - 1) / (stamps[-1] - stamps[0])
+    median_hz = 1.0 / float(np.median(np.diff(stamps)))
+    warnings = [line for line in proc.log().splitlines() if "ik.rate_hz 2000 Hz is not reached" in line]
+    assert len(warnings) <= 1, "warned once per setting"
+    if warnings:
+        reported = float(warnings[0].split("achieved ")[1].split(" Hz")[0])
+        assert reported < 0.9 * 2000.0
+        assert reported >= 0.8 * received_hz, (reported, received_hz)
+    else:
+        assert median_hz > 0.8 * 2000.0, f"{median_hz:.0f} Hz (received {received_hz:.0f}) without a warning"
+    assert_alive(proc)
+
+
 def test_absent_setpoint_waits_and_holds_the_measured_lengths(ros):
     rig, start_ik = ros
     rig.plant = L_BENT

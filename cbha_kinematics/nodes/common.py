@@ -10,9 +10,10 @@ import math
 import os
 import signal
 import sys
+from array import array
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import replace
 from typing import Any, NoReturn
 
 import numpy as np
@@ -28,13 +29,16 @@ from rcl_interfaces.msg import (
     ParameterDescriptor,
     SetParametersResult,
 )
+from rcl_interfaces.srv import SetParameters
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from cbha_kinematics import names
 from cbha_kinematics.geometry import ManipulatorGeometry
 from cbha_kinematics.lockstep import ClockFilter, seconds_to_ns
+from cbha_kinematics.parameters import ParameterSpec, node_schema, shared_schema
 
 # --- QoS ---------------------------------------------------------------------------------------
 # Command and measurement streams: reliable (a lost length setpoint is a missed control cycle; loopback
@@ -84,61 +88,42 @@ CLOCK_QOS = QoSProfile(depth=10)
 
 
 # --- parameters --------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class ParameterSpec:
-    """One declared parameter: name (dotted), default, description and an optional closed range."""
+# The parameters themselves are declared in the schema (cbha_kinematics/schema/<node>.yaml,
+# cbha_kinematics/parameters.py); this section turns it into rclpy declarations and change callbacks.
+def descriptor(spec: ParameterSpec) -> ParameterDescriptor:
+    """The rclpy ParameterDescriptor of a schema entry: description, read-only, integer or float range."""
+    result = ParameterDescriptor(description=spec.description, read_only=spec.read_only)
+    if spec.minimum is not None and spec.maximum is not None:
+        if spec.type_name == "int":
+            result.integer_range = [
+                IntegerRange(from_value=int(spec.minimum), to_value=int(spec.maximum), step=0)
+            ]
+        elif spec.type_name == "double":
+            result.floating_point_range = [
+                FloatingPointRange(from_value=float(spec.minimum), to_value=float(spec.maximum), step=0.0)
+            ]
+    return result
 
-    name: str
-    default: Any
-    description: str
-    minimum: float | None = None
-    maximum: float | None = None
-    read_only: bool = False
 
-    def descriptor(self) -> ParameterDescriptor:
-        descriptor = ParameterDescriptor(description=self.description, read_only=self.read_only)
-        if self.minimum is not None and self.maximum is not None:
-            if isinstance(self.default, bool):
-                pass
-            elif isinstance(self.default, int):
-                descriptor.integer_range = [
-                    IntegerRange(from_value=int(self.minimum), to_value=int(self.maximum), step=0)
-                ]
-            elif isinstance(self.default, float):
-                descriptor.floating_point_range = [
-                    FloatingPointRange(from_value=float(self.minimum), to_value=float(self.maximum), step=0.0)
-                ]
-        return descriptor
-
-    def check(self, value: Any) -> str | None:
-        """None when ``value`` is acceptable, else the reason (also checks array elements' range)."""
-        values = value if isinstance(value, list | tuple) else [value]
-        for v in values:
-            if isinstance(v, bool) or not isinstance(v, int | float):
-                continue
-            if not math.isfinite(v):
-                return f"{self.name}: {v} is not finite"
-            if self.minimum is not None and v < self.minimum:
-                return f"{self.name}: {v} is below the minimum {self.minimum}"
-            if self.maximum is not None and v > self.maximum:
-                return f"{self.name}: {v} is above the maximum {self.maximum}"
-        return None
+def node_parameters(node_name: str) -> list[ParameterSpec]:
+    """The parameters ``node_name`` declares itself (schema/<node_name>.yaml, without the shared geometry)."""
+    return list(node_schema(node_name).values())
 
 
 def declare_parameters(node: Node, specs: Iterable[ParameterSpec]) -> dict[str, Any]:
     """Declare every spec (values from --params-file / -p override defaults); return name -> value.
 
-    Array ranges are checked here too (rclpy checks ranges of scalars only); a bad value (also one rclpy
-    refuses: wrong type, scalar out of its declared range) raises ValueError naming the parameter, before
-    the node does anything (run_node: one [FATAL] line, exit code 2).
+    Every value is checked against its spec here too (rclpy checks ranges of scalars only); a bad value
+    (also one rclpy refuses: wrong type, scalar out of its declared range) raises ValueError naming the
+    parameter, before the node does anything (run_node: one [FATAL] line, exit code 2).
     """
     values: dict[str, Any] = {}
     for spec in specs:
         try:
-            param = node.declare_parameter(spec.name, spec.default, spec.descriptor())
+            param = node.declare_parameter(spec.name, spec.default, descriptor(spec))
         except ParameterException as exc:
             raise ValueError(f"invalid parameter: {exc}") from None
-        value = param.value
+        value = _plain(param.value)
         problem = spec.check(value)
         if problem:
             raise ValueError(f"parameter {problem}")
@@ -146,37 +131,28 @@ def declare_parameters(node: Node, specs: Iterable[ParameterSpec]) -> dict[str, 
     return values
 
 
+def _plain(value: Any) -> Any:
+    """rclpy hands arrays over as array.array or lists: a list, so checks and comparisons see one kind."""
+    return list(value) if isinstance(value, array | list | tuple) else value
+
+
 def geometry_parameter_specs(defaults: ManipulatorGeometry | None = None) -> list[ParameterSpec]:
-    """The shared geometry.* parameters (config/cbha.yaml '/**' section), declared by every node."""
-    g = defaults or ManipulatorGeometry()
-    return [
-        ParameterSpec("geometry.segment_count", int(g.segment_count), "number of segments [-]", 1, 8, True),
-        ParameterSpec(
-            "geometry.tube_circle_radius_m",
-            [float(r) for r in g.tube_circle_radius_m],
-            "radius of the circle the three tube centres sit on, per segment [m]",
-            0.001,
-            0.5,
-            True,
-        ),
-        ParameterSpec("geometry.tube_length_min_m", float(np.min(g.tube_length_min_m)),
-                      "shortest tube length [m]",
-                      0.001, 2.0, True),
-        ParameterSpec("geometry.tube_length_max_m", float(np.max(g.tube_length_max_m)),
-                      "longest tube length [m]",
-                      0.001, 2.0, True),
-        ParameterSpec("geometry.mount_pitch_rad", float(g.mount_pitch_rad),
-                      "pitch of the arm base about the world y axis [rad] (Robotino-XT: 0.837758)",
-                      -math.pi, math.pi, True),
-        ParameterSpec("geometry.mount_offset_m", [float(v) for v in g.mount_offset_m],
-                      "arm base origin in the world frame [m] (cbha calibrate fits it)", -10.0, 10.0, True),
-        ParameterSpec("geometry.tube_length_offset_m", [float(v) for v in g.tube_length_offset_m],
-                      "string-sensor zero offsets per tube: model length = reading + offset [m] "
-                      "(cbha calibrate fits them)", -0.05, 0.05, True),
-        ParameterSpec("geometry.torsion_free", bool(g.torsion_free),
-                      "true: torsion-free segments Rz(b)Ry(ks)Rz(-b); false: the paper's printed eq. 2",
-                      read_only=True),
-    ]
+    """The shared geometry.* parameters (schema/shared.yaml, config/cbha.yaml '/**'), declared by every node.
+
+    ``defaults``: another geometry's values as the defaults (the recorder: the geometry of its params file).
+    """
+    specs = list(shared_schema().values())
+    if defaults is None:
+        return specs
+    g = defaults
+    values = {"segment_count": int(g.segment_count),
+              "tube_circle_radius_m": [float(r) for r in g.tube_circle_radius_m],
+              "tube_length_min_m": float(np.min(g.tube_length_min_m)),
+              "tube_length_max_m": float(np.max(g.tube_length_max_m)),
+              "mount_pitch_rad": float(g.mount_pitch_rad), "torsion_free": bool(g.torsion_free),
+              "mount_offset_m": [float(v) for v in g.mount_offset_m],
+              "tube_length_offset_m": [float(v) for v in g.tube_length_offset_m]}
+    return [replace(s, default=values[s.name.removeprefix("geometry.")]) for s in specs]
 
 
 def declare_geometry(node: Node) -> ManipulatorGeometry:
@@ -187,6 +163,99 @@ def declare_geometry(node: Node) -> ManipulatorGeometry:
 
 def reject_change(problem: str) -> SetParametersResult:
     return SetParametersResult(successful=False, reason=problem)
+
+
+def accept_parameter_changes(
+    node: Node, specs: Iterable[ParameterSpec],
+    apply: Callable[[list[Parameter]], SetParametersResult] | None = None,
+) -> None:
+    """Run-time parameter changes, validated when set and as a whole set (issue 11 §4).
+
+    Every value of a change to one of ``specs`` is checked against its spec (type, range of scalars and of
+    every array element, allowed strings; read-only ones are refused); then ``apply(changes)`` gets the
+    complete list of those changes (the node's own whole-set check, e.g. building the new config, and the
+    change itself). Parameters not in ``specs`` (rclpy's own, e.g. use_sim_time) are left to rclpy.
+    The node's ``set_parameters`` service applies a request's parameters atomically (rclpy's applies them
+    one by one): one bad value in a request refuses all of them, each result naming the reason.
+    """
+    by_name = {s.name: s for s in specs}
+
+    def on_set(parameters: list[Parameter]) -> SetParametersResult:
+        changes = [p for p in parameters if p.name in by_name]
+        for p in changes:
+            spec = by_name[p.name]
+            problem = (f"{p.name} is read-only (set at start)" if spec.read_only
+                       else spec.check(_plain(p.value)))
+            if problem:
+                return reject_change(problem)
+        if apply is not None and changes:
+            return apply(changes)
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(on_set)
+    _make_set_parameters_atomic(node)
+
+
+def _make_set_parameters_atomic(node: Node) -> None:
+    """Point the node's ~/set_parameters service at set_parameters_atomically: one result for the set."""
+
+    def set_parameters(request: Any, response: Any) -> Any:  # SetParameters.Request -> .Response
+        parameters = [Parameter.from_parameter_msg(p) for p in request.parameters]
+        try:
+            result = node.set_parameters_atomically(parameters)
+        except ParameterException as exc:  # e.g. ParameterNotDeclaredException
+            result = reject_change(str(exc))
+        if not result.successful:
+            node.get_logger().warning(f"parameter change refused (none of {[p.name for p in parameters]} "
+                                      f"applied): {result.reason}")
+        response.results = [result] * len(parameters)
+        return response
+
+    suffix = "/set_parameters"
+    for service in node.services:
+        if service.srv_name.endswith(suffix) and service.srv_type is SetParameters:
+            service.callback = set_parameters
+            return
+    raise RuntimeError(f"{node.get_name()}: no {suffix} service (start_parameter_services=False?)")
+
+
+class RateMonitor:
+    """The achieved rate of a timer against the rate asked for: one warning per setting when it falls short.
+
+    ``tick(now_s)`` once per callback; over each ``window_s`` the achieved rate (callbacks - 1) / elapsed is
+    compared with ``tolerance`` x the nominal rate (an overloaded CPU or a rate above what one cycle's
+    compute allows, e.g. ik.rate_hz 2000 Hz giving about 700 Hz).
+    """
+
+    def __init__(self, parameter: str, nominal_hz: float, window_s: float = 2.0,
+                 tolerance: float = 0.9) -> None:
+        self.parameter, self.window_s, self.tolerance = parameter, window_s, tolerance
+        self.achieved_hz = math.nan
+        self.reset(nominal_hz)
+
+    def reset(self, nominal_hz: float) -> None:
+        """A new nominal rate: measure afresh (and warn again if it is not reached)."""
+        self.nominal_hz = nominal_hz
+        self._first_s: float | None = None
+        self._ticks = 0
+        self._warned = False
+
+    def tick(self, now_s: float) -> str | None:
+        """Count a callback; the warning text when a window ends below the tolerance (once per setting)."""
+        if self._first_s is None:
+            self._first_s, self._ticks = now_s, 1
+            return None
+        self._ticks += 1
+        elapsed = now_s - self._first_s
+        if elapsed < self.window_s:
+            return None
+        self.achieved_hz = (self._ticks - 1) / elapsed
+        self._first_s, self._ticks = now_s, 1
+        if self._warned or self.achieved_hz >= self.tolerance * self.nominal_hz:
+            return None
+        self._warned = True
+        return (f"{self.parameter} {self.nominal_hz:g} Hz is not reached: achieved {self.achieved_hz:.0f} Hz "
+                f"over the last {elapsed:.1f} s (the cycle or the CPU is too slow for this rate)")
 
 
 # --- diagnostics -------------------------------------------------------------------------------

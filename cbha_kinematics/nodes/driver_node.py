@@ -41,7 +41,6 @@ import math
 import os
 import time
 from array import array
-from dataclasses import fields
 from typing import Any
 
 import numpy as np
@@ -63,6 +62,7 @@ from cbha_kinematics.nodes.common import (
     DIAGNOSTICS_QOS,
     SOURCE_CHECK_PERIOD_S,
     ParameterSpec,
+    accept_parameter_changes,
     apply_realtime_priority,
     clock_subscription,
     declare_geometry,
@@ -70,6 +70,7 @@ from cbha_kinematics.nodes.common import (
     diagnostic_array,
     diagnostic_status,
     guard_clock,
+    node_parameters,
     publisher_nodes,
     reject_change,
     run_node,
@@ -82,86 +83,14 @@ from cbha_kinematics.nodes.common import (
 )
 from cbha_kinematics.pneumatics import DriverStatus, Faults, PneumaticDriver, PneumaticsConfig, with_limits
 from cbha_kinematics.rod_plant import RodDivergedError, RodPlant, RodPlantConfig
-from cbha_kinematics.stamps import MAX_FUTURE_STAMP_S, stamp_problem
+from cbha_kinematics.stamps import stamp_problem
 from cbha_kinematics.tracker import TipTracker, TrackerConfig
 from cbha_msgs.msg import TubeLengths, TubePressures
 
 NODE_NAME = names.DRIVER_NODE
 INVALID_INPUT_HOLD_S = 2.0  # diagnostics report INVALID_INPUT this long after a rejected setpoint
 
-_DEFAULTS = PneumaticsConfig()
-# pneumatics.* parameters: name -> (description, minimum, maximum). tube_count and the length limits
-# come from geometry.* (their one home).
-_PNEUMATICS_DOC: dict[str, tuple[str, float | None, float | None]] = {
-    "volume_min_m3": ("chamber volume at the shortest length [m^3] (Table 1: 1.52e5 mm^3)", 1e-7, 1e-2),
-    "volume_max_m3": ("chamber volume at the longest length [m^3] (Table 1: 2.046e5 mm^3)", 1e-7, 1e-2),
-    "full_pressure_pa": ("gauge pressure whose rest length is the longest length [Pa] (2 bar)", 1e3, 1e6),
-    "supply_pressure_pa": ("nominal supply (compressor) gauge pressure [Pa] (at most 2 bar)", 1e3, 2e5),
-    "supply_tau_s": ("time constant of the supply rise / decay after supply loss [s]", 1e-3, 100.0),
-    "supply_min_pa": ("supply below this is reported as SUPPLY_LOSS [Pa]", 0.0, 2e5),
-    "regulator_tau_s": ("proportional regulator first-order lag [s]", 1e-4, 10.0),
-    "transport_delay_s": ("transport delay command -> regulator [s] (rounded to substeps)", 0.0, 1.0),
-    "slew_rate_pa_s": ("regulator slew limit [Pa/s]", 1.0, 1e9),
-    "mechanical_tau_s": ("lag of the length behind its pressure rest length [s] (0: none)", 0.0, 10.0),
-    "substep_s": ("physics/inner-loop substep [s]", 1e-5, 0.01),
-    "max_elapsed_s": ("most model time advanced per timer callback [s]", 1e-3, 10.0),
-    "kp_pa_per_m": ("inner length loop proportional gain [Pa/m]", 0.0, 1e10),
-    "ki_pa_per_m_s": ("inner length loop integral gain [Pa/(m s)]", 0.0, 1e11),
-    "lead_time_s": ("setpoint-rate lead [s]; < 0: auto = regulator_tau + mechanical_tau + delay", -1.0, 1.0),
-    "rate_filter_tau_s": ("low-pass time constant of the setpoint-rate estimate [s]", 0.0, 1.0),
-    "velocity_window_s": ("window of the line fit giving JointState.velocity [s]", 0.0, 1.0),
-    "max_setpoint_rate_m_s": ("clamp of the setpoint-rate estimate [m/s]", 0.0, 10.0),
-    "max_extrapolation_s": ("setpoints are extrapolated along their rate at most this long [s]", 0.0, 1.0),
-    "setpoint_timeout_s": ("no setpoint for this long: hold the last one [s]", 0.0, 60.0),
-    "noise_std_m": ("string-sensor noise standard deviation [m]", 0.0, 0.01),
-    "quantization_m": ("string-sensor quantisation step [m] (0 = none)", 0.0, 0.01),
-    "seed": ("seed of the sensor-noise RNG [-]", 0, 2**31 - 1),
-    "leak_detect_pa": ("filtered sealed-chamber minus chamber pressure that flags a leak [Pa]", 0.0, 2e5),
-    "leak_detect_tau_s": ("filter time constant of the leak detector [s]", 1e-3, 100.0),
-    "stuck_detect_s": ("an unchanged sensor reading for this long flags a stuck sensor [s]", 1e-3, 100.0),
-}
-_FAULT_SPECS = [
-    ParameterSpec("fault.leak_tube", -1, "tube index 0..n-1 with a chamber leak, -1 = none", -1, 63),
-    ParameterSpec("fault.leak_rate_per_s", 2.0, "leak: fraction of chamber pressure lost per second [1/s]",
-                  0.0, 100.0),
-    ParameterSpec("fault.stuck_sensor_tube", -1, "tube index whose string sensor freezes, -1 = none", -1, 63),
-    ParameterSpec("fault.supply_loss", False, "true: the compressor supply is lost (decays to 0)"),
-]
-_DRIVER_SPECS = [
-    ParameterSpec("driver.autostart", True, "configure and activate at start-up (no lifecycle manager)"),
-    ParameterSpec("driver.sensor_rate_hz", 200.0, "publish rate of lengths, joint states, pressures [Hz]",
-                  1.0, 1000.0),
-    ParameterSpec("driver.diagnostics_rate_hz", 1.0, "diagnostics publish rate [Hz]", 0.1, 10.0),
-    ParameterSpec("driver.deactivate_mode", "hold", "on deactivate: 'hold' or 'vent' the pressures"),
-    ParameterSpec("driver.realtime_priority", 0, "SCHED_FIFO priority of the executor thread (1..99, needs "
-                  "CAP_SYS_NICE; keeps the simulated plant on time when the CPU is contended); 0 = normal",
-                  0, 99, True),
-    ParameterSpec("driver.initial_length_m", 0.0, "initial length of every tube [m]; 0 = geometry home",
-                  0.0, 2.0),
-    ParameterSpec("driver.allowed_commanders", [""], "node names allowed to publish length setpoints "
-                  "(e.g. ['/ik_node']; [''] = any one); with more than one publisher, or one not listed, the "
-                  "driver holds and reports DUPLICATE_COMMANDER", read_only=True),
-    ParameterSpec("driver.state_file", "", "file the simulated tubes' lengths are kept in (float64 each, "
-                  "rewritten with every published measurement): a restarted driver resumes from it, not the "
-                  "initial lengths ('' = none)", read_only=True),
-    ParameterSpec("driver.max_future_stamp_s", MAX_FUTURE_STAMP_S, "length setpoints stamped further ahead "
-                  "of the node clock than this are rejected (INVALID_INPUT) [s]", 0.0, 3600.0),
-    ParameterSpec("driver.max_setpoint_age_s", 1.0, "length setpoints stamped longer ago than this are "
-                  "rejected (INVALID_INPUT); arrival gaps: pneumatics.setpoint_timeout_s [s]", 0.001, 1e10),
-]
-# Simulated time (docs/simtime.md); only with use_sim_time: true.
-_SIM_SPECS = [
-    ParameterSpec("sim.publish_clock", True, "with use_sim_time: this node is the clock master (publishes "
-                  "/clock in lockstep); false: follow an external /clock", read_only=True),
-    ParameterSpec("sim.realtime_factor", 0.0, "simulated seconds per wall second the clock may run at most "
-                  "(1 = paced to the wall clock; 0 = as fast as the nodes keep up) [-]", 0.0, 1000.0),
-    ParameterSpec("sim.pause_at_s", -1.0, "the clock holds once it reaches this simulated time [s] "
-                  "(< 0: never); set it again at run time to resume", -1.0, 1e9),
-    ParameterSpec("sim.command_period_s", 0.01, "lockstep period of the length setpoints (1 / ik.rate_hz): a "
-                  "tick waits for the setpoint due at or before it [s]", 1e-4, 10.0, True),
-    ParameterSpec("sim.stall_timeout_s", 1.0, "a lockstep wait longer than this (wall) is reported as a "
-                  "stall [s]", 0.01, 3600.0, True),
-]
+# Simulated time (docs/simtime.md; the sim.* parameters act only with use_sim_time: true).
 CLOCK_TOPIC = "/clock"
 SIM_START_S = 1.0  # simulated time starts here, not at 0: a zero stamp means "unset" in ROS
 CLOCK_REPUBLISH_S = 0.1  # while paused or waiting, /clock is republished this often (wall; late joiners)
@@ -209,14 +138,10 @@ def plant_parameter_specs() -> list[ParameterSpec]:
             *_dataclass_specs("tracker", TrackerConfig(), _TRACKER_DOC)]
 
 
-def pneumatics_parameter_specs() -> list[ParameterSpec]:
-    """The pneumatics.* parameters, defaults from PneumaticsConfig (= config/cbha.yaml driver_node)."""
-    specs = []
-    for f in fields(PneumaticsConfig):
-        if f.name in _PNEUMATICS_DOC:
-            doc, lo, hi = _PNEUMATICS_DOC[f.name]
-            specs.append(ParameterSpec(f"pneumatics.{f.name}", getattr(_DEFAULTS, f.name), doc, lo, hi))
-    return specs
+# Parameters: schema/driver_node.yaml, plus driver.plant / plant.* / tracker.* (still derived from
+# RodPlantConfig / TrackerConfig above). fault.* apply at once; driver.* and pneumatics.* at the next
+# configure (validated when set, as a whole set).
+PARAMETERS = [*node_parameters(NODE_NAME), *plant_parameter_specs()]
 
 
 def joint_names(tube_count: int) -> list[str]:
@@ -251,8 +176,7 @@ class DriverNode(LifecycleNode):
     def __init__(self) -> None:
         super().__init__(NODE_NAME, namespace=names.DEFAULT_NAMESPACE)
         self.geometry = declare_geometry(self)
-        self.params = declare_parameters(self, [*_DRIVER_SPECS, *pneumatics_parameter_specs(), *_FAULT_SPECS,
-                                                *_SIM_SPECS, *plant_parameter_specs()])
+        self.params = declare_parameters(self, PARAMETERS)
         self.names = joint_names(self.geometry.tube_count)
         self.driver: PneumaticDriver | None = None
         self.plant: RodPlant | None = None
@@ -296,7 +220,7 @@ class DriverNode(LifecycleNode):
         self.scheduling = apply_realtime_priority(
             self, "driver.realtime_priority", int(self.params["driver.realtime_priority"]), all_threads=False
         )
-        self.add_on_set_parameters_callback(self._on_parameters)
+        accept_parameter_changes(self, PARAMETERS, self._on_parameters)
         if self.params["driver.autostart"]:
             if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
                 raise ValueError("driver_node: configure failed (see the log line above); not starting")
@@ -373,10 +297,7 @@ class DriverNode(LifecycleNode):
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         assert self.driver is not None
         self._advance()
-        mode = self.get_parameter("driver.deactivate_mode").value
-        if mode not in ("hold", "vent"):
-            self.get_logger().error(f"driver.deactivate_mode {mode!r} is not 'hold' or 'vent': holding")
-            mode = "hold"
+        mode = self.get_parameter("driver.deactivate_mode").value  # 'hold' or 'vent' (checked when set)
         self.driver.set_mode(mode)
         self.active = False
         self.get_logger().info(f"inactive: {'holding the pressures' if mode == 'hold' else 'venting'}")
@@ -411,26 +332,26 @@ class DriverNode(LifecycleNode):
 
     # --- building --------------------------------------------------------------------------------
     def _build_driver(self) -> PneumaticDriver:
+        config, initial = self._plant_setup({k: self.get_parameter(k).value for k in self.params})
+        resumed = self._resume_lengths()
+        return PneumaticDriver(config, initial if resumed is None else resumed, self.faults)
+
+    def _plant_setup(self, values: dict[str, Any]) -> tuple[PneumaticsConfig, np.ndarray]:
+        """The plant's config and initial lengths from these parameter values (ValueError naming one)."""
         g = self.geometry
         lower, upper = np.asarray(g.lower), np.asarray(g.upper)
         if np.ptp(lower) > 0 or np.ptp(upper) > 0:
             raise ValueError("geometry: per-tube length limits differ; the pneumatic model needs one range")
-        pneumatics = {k.removeprefix("pneumatics."): self.get_parameter(k).value
-                      for k in self.params if k.startswith("pneumatics.")}
+        pneumatics = {k.removeprefix("pneumatics."): v for k, v in values.items()
+                      if k.startswith("pneumatics.")}
         config = with_limits(PneumaticsConfig.from_parameters(pneumatics), g.tube_count, lower[0], upper[0])
-        mode = self.get_parameter("driver.deactivate_mode").value
-        if mode not in ("hold", "vent"):
-            raise ValueError(f"driver.deactivate_mode: expected 'hold' or 'vent', got {mode!r}")
-        initial_param = float(self.get_parameter("driver.initial_length_m").value)
+        initial_param = float(values["driver.initial_length_m"])
         if initial_param > 0.0:
             if not config.length_min_m <= initial_param <= config.length_max_m:
                 raise ValueError(f"driver.initial_length_m: {initial_param} m outside the tube range "
                                  f"[{config.length_min_m}, {config.length_max_m}] m")
-            initial = np.full(g.tube_count, initial_param)
-        else:
-            initial = np.asarray(g.home_lengths(), dtype=float)
-        resumed = self._resume_lengths()
-        return PneumaticDriver(config, initial if resumed is None else resumed, self.faults)
+            return config, np.full(g.tube_count, initial_param)
+        return config, np.asarray(g.home_lengths(), dtype=float)
 
     def _resume_lengths(self) -> np.ndarray | None:
         """The lengths kept in driver.state_file by a previous run of this driver (None: no usable file).
@@ -524,19 +445,20 @@ class DriverNode(LifecycleNode):
         return clock
 
     def _on_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
-        """fault.* apply at once (validated); sim.realtime_factor / sim.pause_at_s at once; other driver
-        parameters take effect at the next configure."""
-        if self.lockstep is not None:
-            self._apply_sim_parameters(parameters)
-        values = {k: self.get_parameter(k).value for k in self.params if k.startswith("fault.")}
-        for p in parameters:
-            if p.name.startswith("fault."):
-                values[p.name] = p.value
+        """A change (each value already checked) is validated as a whole set first: the faults and the plant
+        they describe; then fault.*, sim.realtime_factor and sim.pause_at_s apply at once, driver.* and
+        pneumatics.* at the next configure."""
+        values = {k: self.get_parameter(k).value for k in self.params}
+        values.update({p.name: p.value for p in parameters})
         try:
             faults = self._faults_from(values).validated(self.geometry.tube_count)
+            if any(not p.name.startswith("fault.") for p in parameters):
+                self._plant_setup(values)
         except (ValueError, TypeError) as exc:
-            self.get_logger().warning(f"fault parameter rejected: {exc}")
+            self.get_logger().warning(f"parameter change rejected: {exc}")
             return reject_change(str(exc))
+        if self.lockstep is not None:
+            self._apply_sim_parameters(parameters)
         if faults != self.faults:
             self.get_logger().warning(f"faults now: {self._describe_faults(faults)}")
             self.faults = faults

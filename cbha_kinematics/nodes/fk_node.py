@@ -29,13 +29,14 @@ from cbha_kinematics.kinematics import backbone_points, tilt_from_z_axis, tip_tr
 from cbha_kinematics.nodes.common import (
     DIAGNOSTICS_QOS,
     SOURCE_CHECK_PERIOD_S,
-    ParameterSpec,
+    accept_parameter_changes,
     apply_realtime_priority,
     declare_geometry,
     declare_parameters,
     diagnostic_array,
     diagnostic_status,
     guard_clock,
+    node_parameters,
     publisher_nodes,
     rotation_to_quaternion,
     run_node,
@@ -43,27 +44,12 @@ from cbha_kinematics.nodes.common import (
     stamp_to_seconds,
     stream_qos,
 )
-from cbha_kinematics.stamps import MAX_FUTURE_STAMP_S, stamp_problem
+from cbha_kinematics.stamps import stamp_problem
 from cbha_msgs.msg import TipPose, TubeLengths
 
 NODE_NAME = names.FK_NODE
 
-PARAMETERS = [
-    ParameterSpec("marker_rate_hz", 20.0, "backbone MarkerArray publish rate [Hz] (0 = no markers)",
-                  0.0, 1000.0),
-    ParameterSpec("backbone_points_per_segment", 16, "points per segment arc in the markers [-]", 2, 512),
-    ParameterSpec("frame_id", "", "frame of the poses and markers ('' = the input's frame_id, else "
-                  "cbha_base; set the world frame's name when geometry.mount_pitch_rad is set)"),
-    ParameterSpec("realtime_priority", 0, "SCHED_FIFO priority of the node's threads (1..99, needs "
-                  "CAP_SYS_NICE or an rtprio limit; 0 = normal scheduling)", 0, 99, True),
-    ParameterSpec("diagnostics_period_s", 1.0, "period of the /diagnostics status [s]", 0.05, 60.0),
-    ParameterSpec("log_throttle_s", 1.0, "minimum period between repeated bad-input log lines [s]",
-                  0.01, 3600.0),
-    ParameterSpec("max_stamp_age_s", 1.0, "measured lengths stamped longer ago than this (node clock) are "
-                  "rejected [s]", 0.001, 1e10),
-    ParameterSpec("max_future_stamp_s", MAX_FUTURE_STAMP_S, "measured lengths stamped further ahead of the "
-                  "node clock than this are rejected [s]", 0.0, 3600.0),
-]
+PARAMETERS = node_parameters(NODE_NAME)  # schema/fk_node.yaml (all read at start)
 
 # Marker look (RViz/Foxglove): line widths and sphere diameter [m], colours RGBA.
 BACKBONE_WIDTH_M = 0.004
@@ -88,6 +74,7 @@ class FkNode(Node):
         super().__init__(NODE_NAME, namespace=names.DEFAULT_NAMESPACE)
         self.geometry = declare_geometry(self)
         p = declare_parameters(self, PARAMETERS)
+        accept_parameter_changes(self, PARAMETERS)  # all read-only: refused with the reason
         self.points_per_segment = int(p["backbone_points_per_segment"])
         self.throttle_s = float(p["log_throttle_s"])
         self.tube_count = int(self.geometry.tube_count)

@@ -37,18 +37,20 @@ from rclpy.parameter import Parameter
 from cbha_kinematics import names
 from cbha_kinematics.config import subtree
 from cbha_kinematics.ik import IKConfig, ResolvedRateIK
-from cbha_kinematics.ik_loop import FEEDBACK_MODES, IKLoop, LoopSettings, parse_setpoint
+from cbha_kinematics.ik_loop import IKLoop, LoopSettings, parse_setpoint
 from cbha_kinematics.lockstep import StampedStream, seconds_to_ns
 from cbha_kinematics.nodes.common import (
     DIAGNOSTICS_QOS,
     SOURCE_CHECK_PERIOD_S,
-    ParameterSpec,
+    RateMonitor,
+    accept_parameter_changes,
     apply_realtime_priority,
     declare_geometry,
     declare_parameters,
     diagnostic_array,
     diagnostic_status,
     guard_clock,
+    node_parameters,
     publisher_nodes,
     reject_change,
     run_node,
@@ -59,100 +61,17 @@ from cbha_kinematics.nodes.common import (
     stream_qos,
     topic_publishers,
 )
-from cbha_kinematics.stamps import MAX_FUTURE_STAMP_S, stamp_problem
+from cbha_kinematics.stamps import stamp_problem
 from cbha_kinematics.status import IKStatusCode
 from cbha_msgs.msg import IKStatus, TrajectorySetpoint, TubeLengths
 
 NODE_NAME = names.IK_NODE
 
-# The cycle around the IK step (ik_loop.LoopSettings; the rate is ik.rate_hz).
-LOOP_PARAMETERS = [
-    ParameterSpec("setpoint_timeout_s", 0.2, "a setpoint older than this (header stamp vs now) is stale: "
-                  "decelerate and hold [s]", 0.001, 60.0),
-    ParameterSpec("feedback_timeout_s", 0.25, "measured lengths older than this (arrival time): hold the "
-                  "command, NO_FEEDBACK [s]", 0.001, 60.0),
-    ParameterSpec("stop_ramp_s", 0.1, "stale/invalid setpoint: the tube rates ramp linearly to zero over "
-                  "this time [s]", 0.0, 10.0),
-    ParameterSpec("max_extrapolation_s", 0.1, "x_d is extrapolated along the setpoint velocity by its age, "
-                  "at most this much [s]", 0.0, 1.0),
-    ParameterSpec("lead_time_s", 0.0, "task-space lead: the IK aims at x_d(t + lead) (actuator lag "
-                  "compensation on top of the driver's inner-loop lead) [s]", -0.5, 0.5),
-    ParameterSpec("feedback", "commanded", f"task-space feedback x of eq. 7, one of {FEEDBACK_MODES}: "
-                  "'commanded' = FK(l_cmd), 'measured' = FK(measured lengths), 'hybrid' = FK(l_cmd) + "
-                  "an outer integral correction from the measured tip error, 'tracker' = FK(l_cmd) + the "
-                  f"model bias seen on {names.TIP_TRACKED} (latency-compensated)"),
-    ParameterSpec("correction_gain", 0.0, "hybrid: integral gain of the outer correction from the "
-                  "measured tip error [1/s]", 0.0, 100.0),
-    ParameterSpec("correction_limit_m", 0.005, "hybrid: bound of the outer correction [m]", 0.0, 0.1),
-    ParameterSpec("tracker_timeout_s", 0.1, "tracker: no frame for this long (arrival): TRACKER_LOST, the "
-                  "model with the last bias [s]", 0.001, 10.0),
-    ParameterSpec("tracker_filter_tau_s", 0.05, "tracker: low-pass time constant of the model bias [s]",
-                  0.0, 10.0),
-    ParameterSpec("tracker_bias_limit_m", 0.02, "tracker: bound of the model bias [m]", 0.0, 0.2),
-    ParameterSpec("tracker_plant_delay_s", 0.02, "tracker: the tip's response delay to a command (frames are "
-                  "compared with FK(l_cmd) this much before their stamp; the IK leads by it) [s]", 0.0, 0.5),
-]
-NODE_PARAMETERS = [
-    ParameterSpec("realtime_priority", 0, "SCHED_FIFO priority of the cycle thread (1..99, needs "
-                  "CAP_SYS_NICE); 0 = normal scheduling", 0, 99, True),
-    ParameterSpec("following_error_warn_m", 0.005, "warn (log + diagnostics) when a measured tube length is "
-                  "this far from the command: the driver is not following (supply loss, fault) [m]",
-                  0.0001, 0.1),
-    ParameterSpec("diagnostics_period_s", 1.0, "period of the /diagnostics status [s]", 0.05, 60.0),
-    ParameterSpec("log_throttle_s", 1.0, "minimum period between repeated log lines of one kind [s]",
-                  0.01, 3600.0),
-    ParameterSpec("max_measurement_age_s", 1.0, "measured lengths stamped longer ago than this (node clock) "
-                  "are rejected (INVALID_INPUT); arrival gaps: feedback_timeout_s [s]", 0.001, 1e10),
-    ParameterSpec("max_future_stamp_s", MAX_FUTURE_STAMP_S, "setpoints and measured lengths stamped further "
-                  "ahead of the node clock than this are rejected (INVALID_INPUT) [s]", 0.0, 3600.0),
-]
-# Lockstep input matching under use_sim_time (docs/simtime.md).
-LOCKSTEP_PARAMETERS = [
-    ParameterSpec("lockstep.setpoint_period_s", 0.01, "period of the setpoint stream (1 / trajectory_node "
-                  "rate_hz): a cycle waits for the setpoint due at or before it [s]", 1e-4, 10.0, True),
-    ParameterSpec("lockstep.measurement_period_s", 0.005, "period of the measured lengths (1 / driver "
-                  "sensor_rate_hz): a cycle waits for the measurement due at or before it [s]", 1e-4, 10.0,
-                  True),
-    ParameterSpec("lockstep.input_timeout_s", 2.0, "an input missing this long (wall) is logged and "
-                  "treated as ended; the cycle runs without it [s]", 0.01, 3600.0, True),
-]
-
-_DEFAULT_IK = IKConfig()
+# Parameters: schema/ik_node.yaml. Changeable at run time: every ik.* (ik.IKConfig) and the cycle's
+# (ik_loop.LoopSettings; the rate is ik.rate_hz); the others are read-only.
+PARAMETERS = node_parameters(NODE_NAME)
 _LEVEL = {IKStatusCode.OK: DiagnosticStatus.OK, IKStatusCode.WAITING_FOR_SETPOINT: DiagnosticStatus.OK,
           IKStatusCode.RATE_LIMITED: DiagnosticStatus.OK}
-
-
-def ik_parameter_specs(tube_count: int) -> list[ParameterSpec]:
-    """The ik.* parameters (ik.IKConfig fields) with descriptions and ranges."""
-    d = _DEFAULT_IK
-    weights = list(d.weights_for(tube_count))
-    return [
-        ParameterSpec("ik.task", d.task, "IK task: 'position' (x, y, z; redundancy centres the tubes) or "
-                      "'pose' (the paper's 5-DOF chi)"),
-        ParameterSpec("ik.joint_weights", [float(w) for w in weights], "W of eqs. 7-8: weight per tube "
-                      f"({tube_count} values, > 0; larger = that tube moves less) [-]", 1e-6, 1e6),
-        ParameterSpec("ik.gains", [float(k) for k in d.gains], "K of eqs. 7, 9: gains for "
-                      "[theta_x, theta_y, x, y, z] [1/s]", 0.0, 1e4),
-        ParameterSpec("ik.singular_value_threshold", float(d.singular_value_threshold),
-                      "damped least squares starts below this smallest singular value of J W^-1/2 [-]",
-                      1e-9, 10.0),
-        ParameterSpec("ik.damping_max", float(d.damping_max), "damping lambda at a singularity [-]",
-                      0.0, 10.0),
-        ParameterSpec("ik.max_tube_rate_m_s", float(d.max_tube_rate_m_s),
-                      "tube-rate limit: the whole step is scaled to respect it [m/s]", 1e-6, 10.0),
-        ParameterSpec("ik.limit_margin_m", float(d.limit_margin_m),
-                      "commands stay this far inside the tube limits [m]", 0.0, 0.01),
-        ParameterSpec("ik.joint_limit_avoidance", bool(d.joint_limit_avoidance),
-                      "Chan-Dubey weighted least norm: W grows as a tube approaches a limit"),
-        ParameterSpec("ik.limit_avoidance_gain", float(d.limit_avoidance_gain),
-                      "gain g of the joint-limit weighting 1 + g |dH/dl| [-]", 0.0, 1e6),
-        ParameterSpec("ik.nullspace_gain", float(d.nullspace_gain),
-                      "position task: null-space centring gain towards the home lengths [1/s]", 0.0, 1e3),
-        ParameterSpec("ik.unreachable_error_m", float(d.unreachable_error_m),
-                      "clamped at a limit with a larger position error than this = UNREACHABLE [m]",
-                      0.0, 1.0),
-        ParameterSpec("ik.rate_hz", float(d.rate_hz), "IK cycle (timer) rate [Hz]", 1.0, 2000.0),
-    ]
 
 
 class IkNode(Node):
@@ -162,10 +81,7 @@ class IkNode(Node):
         super().__init__(NODE_NAME, namespace=names.DEFAULT_NAMESPACE)
         self.geometry = declare_geometry(self)
         n = self.geometry.tube_count
-        self.ik_specs = {s.name: s for s in ik_parameter_specs(n)}
-        self.loop_specs = {s.name: s for s in LOOP_PARAMETERS}
-        self.params = declare_parameters(self, [*self.ik_specs.values(), *LOOP_PARAMETERS, *NODE_PARAMETERS,
-                                                *LOCKSTEP_PARAMETERS])
+        self.params = declare_parameters(self, PARAMETERS)
         self.throttle_s = float(self.params["log_throttle_s"])
         self.max_future_stamp_s = float(self.params["max_future_stamp_s"])
         self.max_measurement_age_s = float(self.params["max_measurement_age_s"])
@@ -183,7 +99,7 @@ class IkNode(Node):
         self.measured_sub = self.create_subscription(TubeLengths, names.relative(names.LENGTH_MEASURED),
                                                      self.on_measured, qos)
         self.create_subscription(PoseStamped, names.relative(names.TIP_TRACKED), self.on_tracked, qos)
-        self.add_on_set_parameters_callback(self.on_parameters)
+        accept_parameter_changes(self, PARAMETERS, self.on_parameters)
 
         # Reused messages: publish() serialises immediately, so one instance each is enough.
         self._cmd = TubeLengths()
@@ -220,6 +136,7 @@ class IkNode(Node):
             }
             self.create_timer(0.05, self._check_pending, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.timer = self.create_timer(settings.period_s, self.on_timer)
+        self.rate_monitor = RateMonitor("ik.rate_hz", settings.rate_hz)
         self.create_timer(float(self.params["diagnostics_period_s"]), self.publish_diagnostics)
         self.create_timer(SOURCE_CHECK_PERIOD_S, self.check_drivers)
         self.get_logger().info(
@@ -241,18 +158,9 @@ class IkNode(Node):
         return LoopSettings.from_parameters(loop)
 
     def on_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
-        """Validate a run-time change as a whole (IKConfig / LoopSettings built first), then apply it."""
-        values = dict(self.params)
-        for p in parameters:
-            spec = self.ik_specs.get(p.name) or self.loop_specs.get(p.name)
-            if spec is None:
-                if p.name in values:
-                    return reject_change(f"{p.name} cannot be changed at run time")
-                continue
-            problem = spec.check(p.value)
-            if problem:
-                return reject_change(problem)
-            values[p.name] = p.value
+        """Apply a run-time change (each value already checked) once the whole set builds a valid IKConfig /
+        LoopSettings; else reject it with the reason, the running loop untouched."""
+        values = {**self.params, **{p.name: p.value for p in parameters}}
         try:
             ik_config = self._ik_config(values)
             settings = self._settings(values, ik_config)
@@ -269,6 +177,7 @@ class IkNode(Node):
             self.timer.cancel()
             self.destroy_timer(self.timer)
             self.timer = self.create_timer(settings.period_s, self.on_timer)
+            self.rate_monitor.reset(settings.rate_hz)
         self.get_logger().info("parameters changed: " + ", ".join(f"{p.name}={p.value}" for p in parameters))
         return SetParametersResult(successful=True)
 
@@ -409,6 +318,9 @@ class IkNode(Node):
         """One IK cycle at node time ``now_ns``: command + status published, stamped ``now_ns``."""
         start = time.perf_counter()
         self._last_cycle_ns = now_ns
+        rate_warning = self.rate_monitor.tick(now_ns * 1e-9)
+        if rate_warning:
+            self.get_logger().warning(rate_warning)
         try:
             r = self.loop.cycle(now_ns * 1e-9)
         except (ValueError, ArithmeticError) as exc:  # never let a cycle kill the node: hold
@@ -485,6 +397,7 @@ class IkNode(Node):
             "code": code.name,
             "cycles": self.cycles,
             "rate_hz": self.loop.settings.rate_hz,
+            "rate_achieved_hz": f"{self.rate_monitor.achieved_hz:.1f}",
             "period_max_s": f"{self.period_max_s:.6f}",
             "compute_mean_s": f"{mean_compute:.6f}",
             "compute_max_s": f"{self.compute_max_s:.6f}",

@@ -44,18 +44,15 @@ from rclpy.subscription import Subscription
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
 from cbha_kinematics import config, names
-from cbha_kinematics.bag.writer import (
-    DEFAULT_CHUNK_SIZE_BYTES,
-    DEFAULT_MAX_CHUNK_AGE_S,
-    BagWriter,
-)
+from cbha_kinematics.bag.writer import BagWriter
 from cbha_kinematics.geometry import ManipulatorGeometry
 from cbha_kinematics.names import TOPIC_TYPES
 from cbha_kinematics.nodes.common import (
-    ParameterSpec,
+    accept_parameter_changes,
     declare_parameters,
     geometry_parameter_specs,
     guard_clock,
+    node_parameters,
     recorder_qos,
     sim_time_enabled,
     stop_on_signals,
@@ -65,16 +62,7 @@ NODE_NAME = names.RECORDER_NODE
 DISCOVERY_PERIOD_S = 0.1
 DRAIN_PERIOD_S = 0.05
 
-PARAMETERS = [
-    ParameterSpec("bag_path", "", "bag directory to create ('' = bags/run_<date>_<time>)"),
-    ParameterSpec("topics", list(TOPIC_TYPES), "topics to record (of cbha_kinematics/names.py; names of the "
-                  "default namespace /cbha or relative, recorded in the recorder's namespace)"),
-    ParameterSpec("compression", "zstd", "MCAP chunk compression: 'zstd' or 'none'"),
-    ParameterSpec("chunk_size_bytes", DEFAULT_CHUNK_SIZE_BYTES, "MCAP chunk size [bytes]"),
-    ParameterSpec("max_chunk_age_s", DEFAULT_MAX_CHUNK_AGE_S,
-                  "a chunk is closed (written, flushed) once it is older than this [s]"),
-    ParameterSpec("params_file", "", "params file stored in the bag ('' = config/cbha.yaml)"),
-]
+PARAMETERS = node_parameters(NODE_NAME)  # schema/recorder_node.yaml (all read at start)
 
 
 def message_class(msgtype: str) -> Any:
@@ -141,6 +129,7 @@ class RecorderNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **{"namespace": names.DEFAULT_NAMESPACE, **kwargs})
         p = declare_parameters(self, PARAMETERS)  # a wrong type: ValueError naming it (exit 2)
+        accept_parameter_changes(self, PARAMETERS)
         bag_path = str(p["bag_path"])
         topics = list(p["topics"])
         compression = str(p["compression"])

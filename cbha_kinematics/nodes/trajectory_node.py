@@ -24,7 +24,6 @@ Services (std_srvs/Trigger):
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -39,12 +38,13 @@ from cbha_kinematics.config import subtree
 from cbha_kinematics.lockstep import NO_CLOCK_YET
 from cbha_kinematics.nodes.common import (
     DIAGNOSTICS_QOS,
-    ParameterSpec,
+    accept_parameter_changes,
     declare_geometry,
     declare_parameters,
     diagnostic_array,
     diagnostic_status,
     guard_clock,
+    node_parameters,
     reject_change,
     run_node,
     sim_time_enabled,
@@ -55,7 +55,6 @@ from cbha_kinematics.trajectories import (
     Trajectory,
     TrajectorySample,
     check_reachable,
-    make_trajectory,
     trajectory_from_parameters,
 )
 from cbha_msgs.msg import TrajectorySetpoint
@@ -64,50 +63,8 @@ NODE_NAME = names.TRAJECTORY_NODE
 
 NAMES = tuple(TRAJECTORIES)  # the core's trajectories ('hold' included)
 
-PARAMETERS = [
-    ParameterSpec("trajectory.name", "circle", f"trajectory to play: {', '.join(NAMES)}"),
-    ParameterSpec("rate_hz", 100.0, "setpoint publish rate [Hz]", 1.0, 2000.0, True),
-    ParameterSpec("lead_s", 0.0, "setpoints are stamped and sampled this far ahead of now [s]", 0.0, 10.0),
-    ParameterSpec("autostart", False, "start the trajectory at node start (else: the start service)"),
-    ParameterSpec("loop", False, "restart from t = 0 at the end of the trajectory"),
-    ParameterSpec("hold_at_end", True, "after the end (no loop), keep publishing the final point at rest"),
-    ParameterSpec("frame_id", names.BASE_FRAME, "header.frame_id of the setpoints (frame of tip_pose)"),
-    ParameterSpec("reachability_samples", 120, "samples of the reachability check before a start [-]",
-                  2, 10000),
-    ParameterSpec("diagnostics_period_s", 1.0, "period of the /diagnostics status [s]", 0.05, 60.0, True),
-]
-
-
-def _ros_value(value: Any) -> Any:
-    """A core parameter value as a ROS parameter value (python scalars, float lists)."""
-    if isinstance(value, bool | str):
-        return value
-    if isinstance(value, int | float):
-        return float(value)
-    if isinstance(value, list | tuple):
-        return [float(v) for v in value]
-    return value
-
-
-def trajectory_parameter_specs() -> list[ParameterSpec]:
-    """trajectory.<name>.<key> for every core trajectory, with the core's defaults (no duplicated defaults).
-
-    Waypoints have no default trajectory in the core: ``trajectory.waypoints.waypoints`` (flat
-    [t, x, y, z, ...]) defaults to the core's two-point WaypointTrajectory, ``trajectory.waypoints.file``
-    (a YAML/CSV waypoint file, wins when set) to ''.
-    """
-    specs = []
-    for name in TRAJECTORIES:
-        if name == "waypoints":
-            from cbha_kinematics.trajectories import WaypointTrajectory
-
-            defaults: Mapping[str, Any] = {"waypoints": WaypointTrajectory().params["waypoints"], "file": ""}
-        else:
-            defaults = make_trajectory(name).params
-        for key, value in defaults.items():
-            specs.append(ParameterSpec(f"trajectory.{name}.{key}", _ros_value(value),
-                                       f"{name} trajectory parameter {key} (SI; trajectories.py)"))
-    return specs
+# Parameters: schema/trajectory_node.yaml and trajectory.<name>.<key> from the core's trajectories.
+PARAMETERS = node_parameters(NODE_NAME)
 
 
 class TrajectoryNode(Node):
@@ -116,9 +73,8 @@ class TrajectoryNode(Node):
     def __init__(self) -> None:
         super().__init__(NODE_NAME, namespace=names.DEFAULT_NAMESPACE)
         self.geometry = declare_geometry(self)
-        self.specs = {s.name: s for s in [*PARAMETERS, *trajectory_parameter_specs()]}
-        self.values = declare_parameters(self, self.specs.values())
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.values = declare_parameters(self, PARAMETERS)
+        accept_parameter_changes(self, PARAMETERS, self._on_set_parameters)
 
         qos = stream_qos(self)  # deep queues under sim time
         self.setpoint_pub = self.create_publisher(TrajectorySetpoint,
@@ -159,19 +115,12 @@ class TrajectoryNode(Node):
 
     # --- parameters -------------------------------------------------------------------------------
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        """A change (each value already checked): a known trajectory.name, then stored for the next start."""
         for p in params:
-            spec = self.specs.get(p.name)
-            if spec is None:
-                continue
-            problem = spec.check(p.value)
-            if problem:
-                return reject_change(problem)
             if p.name == "trajectory.name" and p.value not in NAMES:
                 return reject_change(f"trajectory.name: unknown trajectory {p.value!r} "
                                      f"(known: {', '.join(NAMES)})")
-        for p in params:
-            if p.name in self.specs:
-                self.values[p.name] = p.value
+        self.values.update({p.name: p.value for p in params})
         return SetParametersResult(successful=True)
 
     def selection(self) -> tuple[str, dict[str, Any]]:

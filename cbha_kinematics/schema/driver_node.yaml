@@ -1,0 +1,293 @@
+# driver_node (nodes/driver_node.py). pneumatics.*: pneumatics.PneumaticsConfig's fields and defaults (tube count
+# and length limits come from geometry.*); fault.*: pneumatics.Faults. Format: cbha_kinematics/parameters.py.
+driver_node:
+  driver:
+    autostart:
+      type: bool
+      default_value: true
+      description: configure and activate at start-up (no lifecycle manager)
+    sensor_rate_hz:
+      type: double
+      default_value: 200.0
+      description: "publish rate of lengths, joint states, pressures [Hz]"
+      validation:
+        bounds<>: [1.0, 1000.0]
+    diagnostics_rate_hz:
+      type: double
+      default_value: 1.0
+      description: "diagnostics publish rate [Hz]"
+      validation:
+        bounds<>: [0.1, 10.0]
+    deactivate_mode:
+      type: string
+      default_value: hold
+      description: "on deactivate: 'hold' or 'vent' the pressures"
+      validation:
+        one_of<>: [[hold, vent]]
+    realtime_priority:
+      type: int
+      default_value: 0
+      description: >-
+        SCHED_FIFO priority of the executor thread (1..99, needs CAP_SYS_NICE; keeps the simulated plant on
+        time when the CPU is contended); 0 = normal
+      read_only: true
+      validation:
+        bounds<>: [0, 99]
+    initial_length_m:
+      type: double
+      default_value: 0.0
+      description: "initial length of every tube [m]; 0 = geometry home"
+      validation:
+        bounds<>: [0.0, 2.0]
+    state_file:
+      type: string
+      default_value: ""
+      description: >-
+        file the simulated tubes' lengths are kept in (float64 each, rewritten with every published
+        measurement): a restarted driver resumes from it, not the initial lengths ('' = none)
+      read_only: true
+    max_future_stamp_s:
+      type: double
+      default_from: "cbha_kinematics.stamps:MAX_FUTURE_STAMP_S"
+      description: >-
+        length setpoints stamped further ahead of the node clock than this are rejected (INVALID_INPUT) [s]
+      read_only: true
+      validation:
+        bounds<>: [0.0, 3600.0]
+    allowed_commanders:
+      type: string_array
+      default_value: [""]
+      description: >-
+        node names allowed to publish length setpoints (e.g. ['/ik_node']; [''] = any one); with more than one
+        publisher, or one not listed, the driver holds and reports DUPLICATE_COMMANDER
+      read_only: true
+    max_setpoint_age_s:
+      type: double
+      default_value: 1.0
+      description: >-
+        length setpoints stamped longer ago than this are rejected (INVALID_INPUT); arrival gaps:
+        pneumatics.setpoint_timeout_s [s]
+      read_only: true
+      validation:
+        bounds<>: [0.001, 1.0e+10]
+  pneumatics:
+    volume_min_m3:
+      type: double
+      default_value: 1.52e-4
+      description: "chamber volume at the shortest length [m^3] (Table 1: 1.52e5 mm^3)"
+      validation:
+        bounds<>: [1.0e-7, 0.01]
+    volume_max_m3:
+      type: double
+      default_value: 2.046e-4
+      description: "chamber volume at the longest length [m^3] (Table 1: 2.046e5 mm^3)"
+      validation:
+        bounds<>: [1.0e-7, 0.01]
+    full_pressure_pa:
+      type: double
+      default_value: 2.0e+5
+      description: "gauge pressure whose rest length is the longest length [Pa] (2 bar)"
+      validation:
+        bounds<>: [1000.0, 1.0e+6]
+    supply_pressure_pa:
+      type: double
+      default_value: 2.0e+5
+      description: "nominal supply (compressor) gauge pressure [Pa] (at most 2 bar)"
+      validation:
+        bounds<>: [1000.0, 2.0e+5]
+    supply_tau_s:
+      type: double
+      default_value: 0.3
+      description: "time constant of the supply rise / decay after supply loss [s]"
+      validation:
+        bounds<>: [0.001, 100.0]
+    supply_min_pa:
+      type: double
+      default_value: 50000.0
+      description: "supply below this is reported as SUPPLY_LOSS [Pa]"
+      validation:
+        bounds<>: [0.0, 2.0e+5]
+    regulator_tau_s:
+      type: double
+      default_value: 0.05
+      description: "proportional regulator first-order lag [s]"
+      validation:
+        bounds<>: [1.0e-4, 10.0]
+    transport_delay_s:
+      type: double
+      default_value: 0.005
+      description: "transport delay command -> regulator [s] (rounded to substeps)"
+      validation:
+        bounds<>: [0.0, 1.0]
+    slew_rate_pa_s:
+      type: double
+      default_value: 2.0e+6
+      description: "regulator slew limit [Pa/s]"
+      validation:
+        bounds<>: [1.0, 1.0e+9]
+    mechanical_tau_s:
+      type: double
+      default_value: 0.02
+      description: "lag of the length behind its pressure rest length [s] (0: none)"
+      validation:
+        bounds<>: [0.0, 10.0]
+    substep_s:
+      type: double
+      default_value: 0.001
+      description: "physics/inner-loop substep [s]"
+      validation:
+        bounds<>: [1.0e-5, 0.01]
+    max_elapsed_s:
+      type: double
+      default_value: 0.25
+      description: "most model time advanced per timer callback [s]"
+      validation:
+        bounds<>: [0.001, 10.0]
+    kp_pa_per_m:
+      type: double
+      default_value: 1.1e+7
+      description: >-
+        inner length loop proportional gain [Pa/m] (loop gain kp·dl/dp ≈ 2; dl/dp ≈ 35 mm / 2 bar)
+      validation:
+        bounds<>: [0.0, 1.0e+10]
+    ki_pa_per_m_s:
+      type: double
+      default_value: 5.5e+7
+      description: "inner length loop integral gain [Pa/(m s)] (integral time kp/ki = 0.2 s)"
+      validation:
+        bounds<>: [0.0, 1.0e+11]
+    lead_time_s:
+      type: double
+      default_value: -1.0
+      description: "setpoint-rate lead [s]; < 0: auto = regulator_tau + mechanical_tau + delay"
+      validation:
+        bounds<>: [-1.0, 1.0]
+    rate_filter_tau_s:
+      type: double
+      default_value: 0.02
+      description: "low-pass time constant of the setpoint-rate estimate [s]"
+      validation:
+        bounds<>: [0.0, 1.0]
+    velocity_window_s:
+      type: double
+      default_value: 0.05
+      description: "window of the line fit giving JointState.velocity [s]"
+      validation:
+        bounds<>: [0.0, 1.0]
+    max_setpoint_rate_m_s:
+      type: double
+      default_value: 0.2
+      description: "clamp of the setpoint-rate estimate [m/s]"
+      validation:
+        bounds<>: [0.0, 10.0]
+    max_extrapolation_s:
+      type: double
+      default_value: 0.05
+      description: "setpoints are extrapolated along their rate at most this long [s]"
+      validation:
+        bounds<>: [0.0, 1.0]
+    setpoint_timeout_s:
+      type: double
+      default_value: 0.5
+      description: "no setpoint for this long: hold the last one [s]"
+      validation:
+        bounds<>: [0.0, 60.0]
+    noise_std_m:
+      type: double
+      default_value: 5.0e-5
+      description: "string-sensor noise standard deviation [m]"
+      validation:
+        bounds<>: [0.0, 0.01]
+    quantization_m:
+      type: double
+      default_value: 1.0e-5
+      description: "string-sensor quantisation step [m] (0 = none)"
+      validation:
+        bounds<>: [0.0, 0.01]
+    seed:
+      type: int
+      default_value: 0
+      description: "seed of the sensor-noise RNG [-]"
+      validation:
+        bounds<>: [0, 2147483647]
+    leak_detect_pa:
+      type: double
+      default_value: 5000.0
+      description: "filtered sealed-chamber minus chamber pressure that flags a leak [Pa]"
+      validation:
+        bounds<>: [0.0, 2.0e+5]
+    leak_detect_tau_s:
+      type: double
+      default_value: 0.5
+      description: "filter time constant of the leak detector [s]"
+      validation:
+        bounds<>: [0.001, 100.0]
+    stuck_detect_s:
+      type: double
+      default_value: 0.5
+      description: "an unchanged sensor reading for this long flags a stuck sensor [s]"
+      validation:
+        bounds<>: [0.001, 100.0]
+  fault:
+    leak_tube:
+      type: int
+      default_value: -1
+      description: "tube index 0..n-1 with a chamber leak, -1 = none"
+      validation:
+        bounds<>: [-1, 63]
+    leak_rate_per_s:
+      type: double
+      default_value: 2.0
+      description: "leak: fraction of chamber pressure lost per second [1/s]"
+      validation:
+        bounds<>: [0.0, 100.0]
+    stuck_sensor_tube:
+      type: int
+      default_value: -1
+      description: "tube index whose string sensor freezes, -1 = none"
+      validation:
+        bounds<>: [-1, 63]
+    supply_loss:
+      type: bool
+      default_value: false
+      description: "true: the compressor supply is lost (decays to 0)"
+  sim:
+    publish_clock:
+      type: bool
+      default_value: true
+      description: >-
+        with use_sim_time: this node is the clock master (publishes /clock in lockstep); false: follow an
+        external /clock
+      read_only: true
+    realtime_factor:
+      type: double
+      default_value: 0.0
+      description: >-
+        simulated seconds per wall second the clock may run at most (1 = paced to the wall clock; 0 = as fast
+        as the nodes keep up) [-]
+      validation:
+        bounds<>: [0.0, 1000.0]
+    pause_at_s:
+      type: double
+      default_value: -1.0
+      description: >-
+        the clock holds once it reaches this simulated time [s] (< 0: never); set it again at run time to
+        resume
+      validation:
+        bounds<>: [-1.0, 1.0e+9]
+    command_period_s:
+      type: double
+      default_value: 0.01
+      description: >-
+        lockstep period of the length setpoints (1 / ik.rate_hz): a tick waits for the setpoint due at or
+        before it [s]
+      read_only: true
+      validation:
+        bounds<>: [1.0e-4, 10.0]
+    stall_timeout_s:
+      type: double
+      default_value: 1.0
+      description: "a lockstep wait longer than this (wall) is reported as a stall [s]"
+      read_only: true
+      validation:
+        bounds<>: [0.01, 3600.0]

@@ -1,0 +1,50 @@
+# trajectory_node (nodes/trajectory_node.py). trajectory.<name>.<key> come from the trajectory classes'
+# defaults in trajectories.py (parameters.trajectory_parameter_specs). Format: cbha_kinematics/parameters.py.
+trajectory_node:
+  trajectory:
+    name:
+      type: string
+      default_value: circle
+      description: "trajectory to play: circle, line, figure_eight, waypoints, hold"
+  rate_hz:
+    type: double
+    default_value: 100.0
+    description: "setpoint publish rate [Hz]"
+    read_only: true
+    validation:
+      bounds<>: [1.0, 2000.0]
+  lead_s:
+    type: double
+    default_value: 0.0
+    description: "setpoints are stamped and sampled this far ahead of now [s]"
+    validation:
+      bounds<>: [0.0, 10.0]
+  autostart:
+    type: bool
+    default_value: false
+    description: "start the trajectory at node start (else: the start service)"
+  loop:
+    type: bool
+    default_value: false
+    description: restart from t = 0 at the end of the trajectory
+  hold_at_end:
+    type: bool
+    default_value: true
+    description: "after the end (no loop), keep publishing the final point at rest"
+  frame_id:
+    type: string
+    default_value: cbha_base
+    description: header.frame_id of the setpoints (frame of tip_pose)
+  reachability_samples:
+    type: int
+    default_value: 120
+    description: "samples of the reachability check before a start [-]"
+    validation:
+      bounds<>: [2, 10000]
+  diagnostics_period_s:
+    type: double
+    default_value: 1.0
+    description: "period of the /diagnostics status [s]"
+    read_only: true
+    validation:
+      bounds<>: [0.05, 60.0]
