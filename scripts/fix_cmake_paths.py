@@ -1,4 +1,4 @@
-"""Rewrite the wheel builder's paths in the venv's *Export.cmake files (docs/ros2-from-pypi.md, fix 1).
+"""Rewrite the wheel builder's paths in the venv's *Export.cmake files (docs/install.md, step 2).
 
 The ROS wheels' exported cmake targets name /opt/python/cp311-cp311/... include dirs that do not
 exist here; cmake then fails with "Imported target ... includes non-existent path".
