@@ -5,6 +5,7 @@ No ROS needed: the schema and its checks are core (rclpy-free).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 import subprocess
@@ -174,6 +175,10 @@ def test_core_defaults_come_from_the_schema():
     assert shared["geometry.tube_length_max_m"].default == float(max(g.tube_length_max_m))
     assert shared["geometry.mount_pitch_rad"].default == g.mount_pitch_rad
     assert shared["geometry.torsion_free"].default == g.torsion_free
+    assert shared["geometry.mount_offset_m"].default == list(g.mount_offset_m)
+    assert shared["geometry.tube_length_offset_m"].default == list(g.tube_length_offset_m)
+    fields_ = {f"geometry.{f.name}" for f in dataclasses.fields(ManipulatorGeometry) if f.init}
+    assert fields_ == set(shared), "every geometry field is a shared parameter and vice versa"
 
 
 def test_docs_parameter_tables_are_generated_from_the_schema():
