@@ -290,7 +290,8 @@ def check_values(specs: Mapping[str, ParameterSpec], values: Mapping[str, Any]) 
 def check_params_file(path: str | Path) -> list[str]:
     """Every problem of a ROS 2 params file against the schema, one line each ([] = it is valid).
 
-    A ``/**`` key must be a shared parameter, a key of a node's section one that node declares (ROS
+    A ``/**`` key must be a shared parameter, a key of a node's section (``ik_node``, ``/**/ik_node``, a
+    namespaced ``/arm1/ik_node``) one that node declares (ROS
     silently ignores an undeclared one, so a typo would otherwise go unnoticed); every value must have the
     declared type and lie in its range. Sections of nodes without a schema are reported.
     """
@@ -300,7 +301,7 @@ def check_params_file(path: str | Path) -> list[str]:
         return [f"{path}: expected a mapping of node names to 'ros__parameters'"]
     problems = []
     for section, body in document.items():
-        node = str(section).lstrip("/")
+        node = str(section).rstrip("/").split("/")[-1]  # ik_node, /ik_node, /**/ik_node, /arm1/ik_node
         if section == "/**":
             specs = shared_schema()
         elif node in node_names():
