@@ -16,7 +16,8 @@ node declares: geometry), in the spirit of generate_parameter_library's YAML (mo
             one_of<>: [[a, b]]           # strings: the allowed values
 
 ``default_from: module:ATTRIBUTE`` instead of ``default_value`` takes the default from the one place the
-value lives in code (e.g. ``cbha_kinematics.names:TOPIC_TYPES``).
+value lives in code (e.g. ``cbha_kinematics.names:TOPIC_TYPES``, or a dataclass field's default as
+``cbha_kinematics.tracker:TrackerConfig.rate_hz``).
 
 From this schema come the ROS ParameterDescriptors (nodes/common.py), the defaults of the core dataclasses
 (IKConfig, LoopSettings, PneumaticsConfig, Faults: ``defaults(node, group)``), the parameter tables of
@@ -135,7 +136,9 @@ def _coerce(value: Any, type_name: str, where: str) -> Any:
 def _default(entry: Mapping[str, Any], where: str) -> Any:
     if "default_from" in entry:
         module, _, attribute = str(entry["default_from"]).partition(":")
-        value = getattr(importlib.import_module(module), attribute)
+        value: Any = importlib.import_module(module)
+        for part in attribute.split("."):  # NAME or Class.field (a dataclass field's default)
+            value = getattr(value, part)
         return list(value) if isinstance(value, Mapping | tuple | list) else value
     if "default_value" not in entry:
         raise ValueError(f"{where}: needs default_value or default_from")

@@ -61,7 +61,6 @@ from cbha_kinematics.nodes.common import (
     CLOCK_QOS,
     DIAGNOSTICS_QOS,
     SOURCE_CHECK_PERIOD_S,
-    ParameterSpec,
     accept_parameter_changes,
     apply_realtime_priority,
     clock_subscription,
@@ -98,50 +97,9 @@ MAX_TICKS_PER_PUMP = 20  # ticks taken in one callback before other callbacks ge
 
 
 PLANTS = ("lumped", "cosserat")
-# plant.* / tracker.* parameters: name -> (description, minimum, maximum); defaults from the dataclasses.
-_PLANT_DOC: dict[str, tuple[str, float | None, float | None]] = {
-    "elements_per_segment": ("Cosserat elements per segment [-]", 2, 100),
-    "time_step_s": ("explicit (PositionVerlet) time step [s]; too large diverges", 1e-6, 0.01),
-    "segment_mass_kg": ("mass of one segment [kg] (assumed)", 1e-3, 10.0),
-    "tube_stiffness_n_per_m": ("axial stiffness k of one tube [N/m]; 0 = the pneumatic static model's", 0.0,
-                               1e6),
-    "poisson_ratio": ("Poisson ratio of the equivalent section (shear modulus E/(2(1+nu))) [-]", 0.0, 0.5),
-    "damping_ratio": ("damping ratio of the first bending mode [-]", 0.0, 10.0),
-    "gravity_m_s2": ("gravitational acceleration, world -z [m/s^2] (0 = weightless)", 0.0, 100.0),
-    "mount_pitch_rad": ("true mount pitch of the arm base about the world y axis [rad] (Robotino-XT 48 deg)",
-                        -3.2, 3.2),
-    "actuation_interval_s": ("the rod's rest strains follow the tube lengths every this long [s]", 1e-5,
-                             0.1),
-}
-_TRACKER_DOC: dict[str, tuple[str, float | None, float | None]] = {
-    "enabled": ("publish the tracked tip (driver.plant cosserat only)", None, None),
-    "rate_hz": ("tracker frame rate [Hz]", 1.0, 1000.0),
-    "noise_std_m": ("position noise per axis, standard deviation [m]", 0.0, 0.01),
-    "orientation_noise_std_rad": ("orientation noise per axis, standard deviation [rad]", 0.0, 0.5),
-    "latency_s": ("capture -> publication latency; header.stamp = capture time [s]", 0.0, 1.0),
-    "dropout_probability": ("probability that a frame is lost [-]", 0.0, 0.99),
-    "seed": ("seed of the tracker's noise/dropout RNG [-]", 0, 2**31 - 1),
-}
-
-
-def _dataclass_specs(prefix: str, defaults: Any, docs: dict[str, tuple[str, float | None, float | None]]
-                     ) -> list[ParameterSpec]:
-    return [ParameterSpec(f"{prefix}.{name}", getattr(defaults, name), doc, lo, hi)
-            for name, (doc, lo, hi) in docs.items()]
-
-
-def plant_parameter_specs() -> list[ParameterSpec]:
-    """driver.plant, plant.* (RodPlantConfig) and tracker.* (TrackerConfig) parameters."""
-    return [ParameterSpec("driver.plant", "lumped", "arm model: 'lumped' (tip = tube lengths' CC shape) or "
-                          "'cosserat' (Cosserat rod under gravity + tracker on " + names.TIP_TRACKED + ")"),
-            *_dataclass_specs("plant", RodPlantConfig(), _PLANT_DOC),
-            *_dataclass_specs("tracker", TrackerConfig(), _TRACKER_DOC)]
-
-
-# Parameters: schema/driver_node.yaml, plus driver.plant / plant.* / tracker.* (still derived from
-# RodPlantConfig / TrackerConfig above). fault.* apply at once; driver.* and pneumatics.* at the next
-# configure (validated when set, as a whole set).
-PARAMETERS = [*node_parameters(NODE_NAME), *plant_parameter_specs()]
+# Parameters: schema/driver_node.yaml (plant.* / tracker.* defaults: RodPlantConfig / TrackerConfig).
+# fault.* apply at once; driver.* and pneumatics.* at the next configure (validated when set, as a whole set).
+PARAMETERS = node_parameters(NODE_NAME)
 
 
 def joint_names(tube_count: int) -> list[str]:

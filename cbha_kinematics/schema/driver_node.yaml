@@ -70,6 +70,14 @@ driver_node:
       read_only: true
       validation:
         bounds<>: [0.001, 1.0e+10]
+    plant:
+      type: string
+      default_value: lumped
+      description: >-
+        arm model: 'lumped' (tip = tube lengths' CC shape) or 'cosserat' (Cosserat rod under gravity + tracker
+        on /cbha/tip_pose_tracked)
+      validation:
+        one_of<>: [[lumped, cosserat]]
   pneumatics:
     volume_min_m3:
       type: double
@@ -291,3 +299,99 @@ driver_node:
       read_only: true
       validation:
         bounds<>: [0.01, 3600.0]
+  plant:
+    elements_per_segment:
+      type: int
+      default_from: "cbha_kinematics.rod_plant:RodPlantConfig.elements_per_segment"
+      description: "Cosserat elements per segment [-]"
+      validation:
+        bounds<>: [2, 100]
+    time_step_s:
+      type: double
+      default_from: "cbha_kinematics.rod_plant:RodPlantConfig.time_step_s"
+      description: "explicit (PositionVerlet) time step [s]; too large diverges"
+      validation:
+        bounds<>: [1.0e-6, 0.01]
+    segment_mass_kg:
+      type: double
+      default_from: "cbha_kinematics.rod_plant:RodPlantConfig.segment_mass_kg"
+      description: "mass of one segment [kg] (assumed)"
+      validation:
+        bounds<>: [0.001, 10.0]
+    tube_stiffness_n_per_m:
+      type: double
+      default_from: "cbha_kinematics.rod_plant:RodPlantConfig.tube_stiffness_n_per_m"
+      description: "axial stiffness k of one tube [N/m]; 0 = the pneumatic static model's"
+      validation:
+        bounds<>: [0.0, 1.0e+6]
+    poisson_ratio:
+      type: double
+      default_from: "cbha_kinematics.rod_plant:RodPlantConfig.poisson_ratio"
+      description: "Poisson ratio of the equivalent section (shear modulus E/(2(1+nu))) [-]"
+      validation:
+        bounds<>: [0.0, 0.5]
+    damping_ratio:
+      type: double
+      default_from: "cbha_kinematics.rod_plant:RodPlantConfig.damping_ratio"
+      description: "damping ratio of the first bending mode [-]"
+      validation:
+        bounds<>: [0.0, 10.0]
+    gravity_m_s2:
+      type: double
+      default_from: "cbha_kinematics.rod_plant:RodPlantConfig.gravity_m_s2"
+      description: "gravitational acceleration, world -z [m/s^2] (0 = weightless)"
+      validation:
+        bounds<>: [0.0, 100.0]
+    mount_pitch_rad:
+      type: double
+      default_from: "cbha_kinematics.rod_plant:RodPlantConfig.mount_pitch_rad"
+      description: "true mount pitch of the arm base about the world y axis [rad] (Robotino-XT 48 deg)"
+      validation:
+        bounds<>: [-3.2, 3.2]
+    actuation_interval_s:
+      type: double
+      default_from: "cbha_kinematics.rod_plant:RodPlantConfig.actuation_interval_s"
+      description: "the rod's rest strains follow the tube lengths every this long [s]"
+      validation:
+        bounds<>: [1.0e-5, 0.1]
+  tracker:
+    enabled:
+      type: bool
+      default_from: "cbha_kinematics.tracker:TrackerConfig.enabled"
+      description: publish the tracked tip (driver.plant cosserat only)
+    rate_hz:
+      type: double
+      default_from: "cbha_kinematics.tracker:TrackerConfig.rate_hz"
+      description: "tracker frame rate [Hz]"
+      validation:
+        bounds<>: [1.0, 1000.0]
+    noise_std_m:
+      type: double
+      default_from: "cbha_kinematics.tracker:TrackerConfig.noise_std_m"
+      description: "position noise per axis, standard deviation [m]"
+      validation:
+        bounds<>: [0.0, 0.01]
+    orientation_noise_std_rad:
+      type: double
+      default_from: "cbha_kinematics.tracker:TrackerConfig.orientation_noise_std_rad"
+      description: "orientation noise per axis, standard deviation [rad]"
+      validation:
+        bounds<>: [0.0, 0.5]
+    latency_s:
+      type: double
+      default_from: "cbha_kinematics.tracker:TrackerConfig.latency_s"
+      description: "capture -> publication latency; header.stamp = capture time [s]"
+      validation:
+        bounds<>: [0.0, 1.0]
+    dropout_probability:
+      type: double
+      default_from: "cbha_kinematics.tracker:TrackerConfig.dropout_probability"
+      description: "probability that a frame is lost [-]"
+      validation:
+        bounds<>: [0.0, 0.99]
+    seed:
+      type: int
+      default_from: "cbha_kinematics.tracker:TrackerConfig.seed"
+      description: "seed of the tracker's noise/dropout RNG [-]"
+      validation:
+        bounds<>: [0, 2147483647]
