@@ -18,10 +18,11 @@ flock 9
 pick_python() {
   for cand in "${PYTHON:-}" python3.11 python3; do
     [ -n "$cand" ] || continue
-    if command -v "$cand" >/dev/null 2>&1 && \
-       "$cand" -c 'import sys; sys.exit(0 if sys.version_info[:2] == (3, 11) else 1)' 2>/dev/null; then
-      command -v "$cand"; return 0
-    fi
+    command -v "$cand" >/dev/null 2>&1 || continue
+    # The base interpreter, never a venv's: with ./env.sh sourced, python3.11 is .venv/bin/python3.11,
+    # which the rm -rf below would delete while creating the new venv from it.
+    base="$("$cand" -c 'import sys; assert sys.version_info[:2] == (3, 11); print(sys._base_executable)' 2>/dev/null)" \
+      && [ -x "$base" ] && { echo "$base"; return 0; }
   done
   echo "setup: the ROS 2 Jazzy wheels need CPython 3.11; none found (set PYTHON=/path/to/python3.11)" >&2
   return 1
