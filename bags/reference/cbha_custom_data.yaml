@@ -114,5 +114,5 @@ cbha.parameters_yaml: "# cbha: the single source of defaults for every node (ros
   \ 0.0, 0.215]   # flat [t, x, y, z, ...] [s, m]\n      hold:                 # a\
   \ fixed point for duration_s (then hold_at_end / loop)\n        position_m: [0.0,\
   \ 0.0, 0.215]\n        duration_s: 1.0\n"
-cbha.params_file: /work/main/config/cbha.yaml
+cbha.params_file: config/cbha.yaml
 cbha.run_name: ref_raw3
