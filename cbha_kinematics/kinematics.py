@@ -541,14 +541,24 @@ def _as_floats(lengths: Any, geometry: ManipulatorGeometry, check_limits: bool) 
     return validate_lengths(lengths, geometry, check_limits=check_limits).tolist()
 
 
-def tip_transform(lengths: Any, geometry: ManipulatorGeometry, *, check_limits: bool = False) -> np.ndarray:
-    """Eq. 3: H_2h^w (4, 4), the tip frame in the world frame (base transform included)."""
+def segment_transforms(lengths: Any, geometry: ManipulatorGeometry, *, check_limits: bool = False
+                       ) -> list[np.ndarray]:
+    """Eq. 2 per segment: H_k (4, 4), the end of segment k in the frame of the end of segment k - 1 (the arm
+    base for k = 1), with the geometry's torsion model (the TF frames cbha_segment_k)."""
     l = _as_floats(lengths, geometry, check_limits)  # noqa: E741
     cg = _compiled(geometry)
-    H = geometry.base_transform
+    out = []
     for k in range(cg.n):
         u, v, s = _eq1(l[3 * k], l[3 * k + 1], l[3 * k + 2], cg.c1[k], cg.c2[k])
-        H = H @ segment_transform(u, v, s, torsion_free=cg.torsion_free)
+        out.append(segment_transform(u, v, s, torsion_free=cg.torsion_free))
+    return out
+
+
+def tip_transform(lengths: Any, geometry: ManipulatorGeometry, *, check_limits: bool = False) -> np.ndarray:
+    """Eq. 3: H_2h^w (4, 4), the tip frame in the world frame (base transform included)."""
+    H = geometry.base_transform
+    for segment in segment_transforms(lengths, geometry, check_limits=check_limits):
+        H = H @ segment
     return H
 
 

@@ -45,6 +45,15 @@ SERVO_POSE = "/cbha/servo/pose"
 
 BASE_FRAME = "cbha_base"
 TIP_FRAME = "cbha_tip"
+WORLD_FRAME = "world"  # parent of cbha_base on /tf_static (geometry.mount_pitch_rad)
+# TF (tf2_msgs/TFMessage, global names as in every ROS system): fk_node's frame chain and the static mount.
+TF = "/tf"
+TF_STATIC = "/tf_static"
+
+
+def segment_frame(segment: int, segment_count: int) -> str:
+    """TF frame at the end of segment ``segment`` (1-based): cbha_segment_<k>, the last one is cbha_tip."""
+    return TIP_FRAME if segment == segment_count else f"cbha_segment_{segment}"
 
 # Topic -> ROS message type name, for the recorder and replay.
 TOPIC_TYPES: dict[str, str] = {
@@ -59,6 +68,8 @@ TOPIC_TYPES: dict[str, str] = {
     BACKBONE_MARKERS: "visualization_msgs/msg/MarkerArray",
     TIP_TRACKED: "geometry_msgs/msg/PoseStamped",
     DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
+    TF: "tf2_msgs/msg/TFMessage",
+    TF_STATIC: "tf2_msgs/msg/TFMessage",
 }
 
 # --- services ----------------------------------------------------------------------------------

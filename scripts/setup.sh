@@ -52,7 +52,7 @@ cat > "$ROOT/env.sh" <<ENV
 _cbha_root="$ROOT"
 export VIRTUAL_ENV="\$_cbha_root/.venv"
 case ":\$PATH:" in *":\$VIRTUAL_ENV/bin:"*) ;; *) export PATH="\$VIRTUAL_ENV/bin:\$PATH" ;; esac
-export LD_LIBRARY_PATH="${ld_parts#:}:\$VIRTUAL_ENV/lib:\$_cbha_root/install/cbha_msgs/lib\${LD_LIBRARY_PATH:+:\$LD_LIBRARY_PATH}"
+export LD_LIBRARY_PATH="${ld_parts#:}:\$VIRTUAL_ENV/lib:\$_cbha_root/install/cbha_msgs/lib:\$_cbha_root/install/tf2_msgs/lib\${LD_LIBRARY_PATH:+:\$LD_LIBRARY_PATH}"
 export _ROS_WHEELS_BOOTSTRAP_COMPLETE=1
 export RMW_IMPLEMENTATION=rmw_fastrtps_cpp
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
@@ -78,15 +78,23 @@ unset _cbha_root
 ENV
 
 # --- 3. colcon build ---------------------------------------------------------------------------
-src_hash="$( (git ls-files -co --exclude-standard -- cbha_msgs package.xml setup.py setup.cfg resource config launch 2>/dev/null \
-  || find cbha_msgs package.xml setup.py setup.cfg resource config launch -type f) | sort | xargs sha256sum | sha256sum | cut -c1-16)"
+# tf2_msgs has no wheel: where none is installed (outside this workspace), interfaces/tf2_msgs (Jazzy's
+# TFMessage definition, hence Jazzy's type hash) is built too; a real Jazzy install's tf2_msgs is used as is.
+packages=". cbha_msgs"
+if ! PYTHONPATH="$(printf '%s' "${PYTHONPATH:-}" | tr ':' '\n' | grep -v "^$ROOT" | paste -sd: -)" \
+    _ROS_WHEELS_BOOTSTRAP_COMPLETE=1 "$VENV/bin/python" -c 'import tf2_msgs.msg' >/dev/null 2>&1; then
+  packages="$packages interfaces/tf2_msgs"
+fi
+src_hash="$(echo "$packages" | sha256sum | cut -c1-16)$( (git ls-files -co --exclude-standard -- cbha_msgs interfaces package.xml setup.py setup.cfg resource config launch 2>/dev/null \
+  || find cbha_msgs interfaces package.xml setup.py setup.cfg resource config launch -type f) | sort | xargs sha256sum | sha256sum | cut -c1-16)"
 if [ ! -f install/setup.bash ] || [ "$(cat "$STAMPS/build" 2>/dev/null)" != "$src_hash" ]; then
   echo "setup: colcon build (cbha_msgs, cbha_kinematics)"
   set +u
   # shellcheck disable=SC1091
   . "$ROOT/env.sh"
   set -u
-  colcon --log-base log/colcon build --symlink-install --base-paths . cbha_msgs \
+  # shellcheck disable=SC2086
+  colcon --log-base log/colcon build --symlink-install --base-paths $packages \
     --cmake-args -DPython3_EXECUTABLE="$VENV/bin/python" -DBUILD_TESTING=OFF \
     --event-handlers console_cohesion+ summary+ > log/colcon-build.txt 2>&1 \
     || { tail -40 log/colcon-build.txt >&2; echo "setup: colcon build failed, full log: log/colcon-build.txt" >&2; exit 1; }

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import random
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -343,3 +344,68 @@ def test_second_driver_is_reported_on_diagnostics_within_1_s(fk_run):
         second.destroy_node()
     assert probe.wait(lambda: "DUPLICATE" not in probe.diagnostics.get("_message", ""), 5.0)
     assert "one driver again" in log.read_text()
+
+
+def _compose(transforms) -> np.ndarray:
+    """Product of geometry_msgs/Transform messages as one (4, 4) transform (scipy's quaternion maths)."""
+    H = np.eye(4)
+    for t in transforms:
+        step = np.eye(4)
+        q = t.transform.rotation
+        step[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
+        step[:3, 3] = [t.transform.translation.x, t.transform.translation.y, t.transform.translation.z]
+        H = H @ step
+    return H
+
+
+@pytest.mark.ros
+def test_tf_chain_world_base_segments_tip_composes_to_the_published_tip_pose(fk_run):
+    """/tf_static world -> cbha_base (the Robotino mount pitch), /tf cbha_base -> cbha_segment_1 ->
+    cbha_tip stamped with each input's stamp: the composed chain is the TipPose to <= 1e-9 m."""
+    from rclpy.qos import DurabilityPolicy, QoSProfile
+    from tf2_msgs.msg import TFMessage
+
+    probe, proc, log = fk_run(f"geometry.mount_pitch_rad:={MOUNT_PITCH}")
+    tf: list[TFMessage] = []
+    static: list[TFMessage] = []
+    probe.node.create_subscription(TFMessage, names.TF, tf.append, QoSProfile(depth=100))
+    probe.node.create_subscription(TFMessage, names.TF_STATIC, static.append,
+                                   QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    assert probe.wait(lambda: static, 15.0), f"no /tf_static (transient local)\n{log.read_text()}"
+    (mount,) = static[0].transforms
+    assert (mount.header.frame_id, mount.child_frame_id) == (names.WORLD_FRAME, names.BASE_FRAME)
+    geometry = configured_geometry(mount_pitch_rad=MOUNT_PITCH)
+    np.testing.assert_allclose(_compose([mount]), geometry.base_transform, rtol=0, atol=1e-12)
+    inputs = random_lengths(random.Random(5), geometry, 20)
+    for i, lengths in enumerate(inputs):
+        probe.send(lengths, 2000 + i)
+        if i % 5 == 4:
+            probe.confirm(2000 + i)
+    assert probe.wait(lambda: len(tf) >= len(inputs) and len(probe.poses) >= len(inputs)), log.read_text()
+    poses = {_stamp_key(m): m for m in probe.poses}
+    for msg in tf:
+        frames = [(t.header.frame_id, t.child_frame_id) for t in msg.transforms]
+        assert frames == [(names.BASE_FRAME, "cbha_segment_1"), ("cbha_segment_1", names.TIP_FRAME)]
+        key = _stamp_key(msg.transforms[0])
+        assert all(_stamp_key(t) == key for t in msg.transforms)
+        pose = poses[key]
+        tip = _compose([mount, *msg.transforms])
+        position = [pose.position.x, pose.position.y, pose.position.z]
+        assert np.max(np.abs(tip[:3, 3] - position)) <= 1e-9, (key, tip[:3, 3], position)
+        np.testing.assert_allclose(tip[:3, 2], [pose.z_axis.x, pose.z_axis.y, pose.z_axis.z], atol=1e-9)
+    assert proc.poll() is None
+
+
+def test_built_tfmessage_has_jazzys_type_hash():
+    """tf2_msgs/TFMessage built here from its interface definition (or the installed one of a real Jazzy)
+    has the Jazzy type hash, computed independently by rosbags' Jazzy type store."""
+    import json
+
+    from ament_index_python.packages import get_package_share_directory
+    from rosbags.typesys import Stores, get_typestore
+
+    description = Path(get_package_share_directory("tf2_msgs")) / "msg" / "TFMessage.json"
+    hashes = {h["type_name"]: h["hash_string"] for h in json.loads(description.read_text())["type_hashes"]}
+    jazzy = get_typestore(Stores.ROS2_JAZZY).hash_rihs01("tf2_msgs/msg/TFMessage")
+    assert hashes["tf2_msgs/msg/TFMessage"] == jazzy
+    assert jazzy == "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087"

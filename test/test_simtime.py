@@ -89,6 +89,7 @@ def test_sim_time_runs_are_identical_message_for_message_even_next_to_two_busy_l
     counts = {k: v for k, v in quiet["validation"]["message_counts"].items() if k not in other}
     assert counts == {k: v for k, v in loaded["validation"]["message_counts"].items() if k not in other}
     assert counts["/cbha/tip_pose"] == counts["/cbha/tube_lengths/measured"]  # nothing lost on the way
+    assert counts["/tf"] == counts["/cbha/tube_lengths/measured"] and counts["/tf_static"] >= 1  # TF in bags
     assert quiet["validation"]["mean_error_m"] < 1.0e-3
 
 

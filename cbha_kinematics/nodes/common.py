@@ -59,6 +59,9 @@ SIM_STREAM_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
+# TF as tf2 broadcasters publish it: /tf reliable keep last 100; /tf_static reliable, transient local.
+TF_QOS = QoSProfile(depth=100)
+TF_STATIC_QOS = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # Visualisation (markers, PoseStamped for RViz/Foxglove): best effort, newest only matters.
 VISUALIZATION_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
@@ -68,14 +71,15 @@ VISUALIZATION_QOS = QoSProfile(
 )
 
 
-def recorder_qos(reliable: bool = True) -> QoSProfile:
+def recorder_qos(reliable: bool = True, latched: bool = False) -> QoSProfile:
     """Recorder subscriptions: a deep keep-last queue, so bursts are buffered, not dropped; reliable, or
-    best effort when a publisher offers only that (recorder_node re-subscribes, as rosbag2 adapts)."""
+    best effort when a publisher offers only that (recorder_node re-subscribes, as rosbag2 adapts);
+    ``latched`` (/tf_static): transient local, so a transform published before the match is delivered."""
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
         depth=1000,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-        durability=DurabilityPolicy.VOLATILE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
     )
 
 

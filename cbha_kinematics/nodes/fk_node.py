@@ -18,17 +18,20 @@ import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from geometry_msgs.msg import Point, PoseStamped
+from geometry_msgs.msg import Point, PoseStamped, TransformStamped
 from rclpy.node import Node
 from std_msgs.msg import ColorRGBA
+from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import Marker, MarkerArray
 
 from cbha_kinematics import names
 from cbha_kinematics.geometry import finite_array, validate_plausible_lengths
-from cbha_kinematics.kinematics import backbone_points, tilt_from_z_axis, tip_transform, tube_points
+from cbha_kinematics.kinematics import backbone_points, segment_transforms, tilt_from_z_axis, tube_points
 from cbha_kinematics.nodes.common import (
     DIAGNOSTICS_QOS,
     SOURCE_CHECK_PERIOD_S,
+    TF_QOS,
+    TF_STATIC_QOS,
     accept_parameter_changes,
     apply_realtime_priority,
     declare_geometry,
@@ -92,6 +95,17 @@ class FkNode(Node):
         self.create_subscription(TubeLengths,
                                  names.relative(names.LENGTH_MEASURED), self.on_lengths, qos)
 
+        self.tf_pub = None
+        if p["publish_tf"]:
+            self.tf_pub = self.create_publisher(TFMessage, names.TF, TF_QOS)
+            self.tf_static_pub = self.create_publisher(TFMessage, names.TF_STATIC, TF_STATIC_QOS)
+            self.tf_static_pub.publish(TFMessage(transforms=[self._transform_msg(
+                self.geometry.base_transform, names.WORLD_FRAME, names.BASE_FRAME)]))
+            n = self.geometry.segment_count
+            self._tf = TFMessage(transforms=[
+                self._transform_msg(np.eye(4), names.BASE_FRAME if k == 1 else names.segment_frame(k - 1, n),
+                                    names.segment_frame(k, n)) for k in range(1, n + 1)])
+
         # Reused messages (publish serialises at once): no per-message allocation on the hot path.
         self._tip = TipPose(child_frame_id=names.TIP_FRAME)
         self._pose = PoseStamped()
@@ -130,7 +144,10 @@ class FkNode(Node):
         if lengths is None:
             return
         try:
-            transform = tip_transform(self.geometry.model_lengths(lengths), self.geometry)
+            segments = segment_transforms(self.geometry.model_lengths(lengths), self.geometry)
+            transform = self.geometry.base_transform
+            for segment in segments:  # eq. 3, the tip in the world frame (= kinematics.tip_transform)
+                transform = transform @ segment
             # chi of eq. 4 from the same frame (tilt of its z axis, position): one FK chain per message.
             tilt = tilt_from_z_axis(transform[:3, 2])
             if not (np.all(np.isfinite(transform)) and np.all(np.isfinite(tilt))):
@@ -164,6 +181,11 @@ class FkNode(Node):
         o = stamped.pose.orientation
         o.x, o.y, o.z, o.w = (float(v) for v in quaternion)
         self.pose_stamped_pub.publish(stamped)
+        if self.tf_pub is not None:
+            for msg_k, segment in zip(self._tf.transforms, segments, strict=True):
+                msg_k.header.stamp = msg.header.stamp
+                self._set_transform(msg_k, segment)
+            self.tf_pub.publish(self._tf)
 
         self.published += 1
         self._latest = (lengths, msg)
@@ -171,6 +193,20 @@ class FkNode(Node):
         elapsed = time.perf_counter() - start
         self._compute_time_sum_s += elapsed
         self.compute_time_max_s = max(self.compute_time_max_s, elapsed)
+
+    @staticmethod
+    def _set_transform(msg: TransformStamped, H: np.ndarray) -> None:
+        """geometry_msgs/TransformStamped.transform from a (4, 4) homogeneous transform [m]."""
+        t, q = msg.transform.translation, msg.transform.rotation
+        t.x, t.y, t.z = (float(v) for v in H[:3, 3])
+        q.x, q.y, q.z, q.w = rotation_to_quaternion(H)
+
+    def _transform_msg(self, H: np.ndarray, parent: str, child: str) -> TransformStamped:
+        msg = TransformStamped(child_frame_id=child)
+        msg.header.frame_id = parent
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self._set_transform(msg, H)
+        return msg
 
     def _checked(self, msg: TubeLengths) -> np.ndarray | None:
         """The lengths as an array, or None after counting and logging (throttled) why they are rejected.

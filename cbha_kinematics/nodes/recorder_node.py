@@ -196,7 +196,7 @@ class RecorderNode(Node):
         # The callback is what an executor would call; none sees these subscriptions (drain takes them).
         self._subs[topic] = self.create_subscription(
             cls, topic, lambda data, t=topic: self._on_message(t, data, time.time_ns()),
-            recorder_qos(reliable), raw=True,
+            recorder_qos(reliable, latched=topic == names.TF_STATIC), raw=True,
         )
         self._reliable[topic] = reliable
 

@@ -1,5 +1,12 @@
 # fk_node (nodes/fk_node.py): all read at start. Format: cbha_kinematics/parameters.py.
 fk_node:
+  publish_tf:
+    type: bool
+    default_value: true
+    description: >-
+      publish /tf (cbha_base -> cbha_segment_k -> cbha_tip, every input, its stamp) and /tf_static
+      (world -> cbha_base, geometry.mount_pitch_rad); docs/tf.md
+    read_only: true
   marker_rate_hz:
     type: double
     default_value: 20.0
