@@ -212,9 +212,9 @@ class RecorderNode(Node):
                 data, info = taken
                 batch.append((info.get("received_timestamp") or time.time_ns(), topic, data))
         batch.sort(key=lambda item: item[0])
-        sim_now = self.get_clock().now().nanoseconds if self.sim_time else 0
+        sim_now = self.get_clock().now().nanoseconds if self.sim_time else 0  # 0 before the first /clock
         for t_ns, topic, data in batch:
-            self._on_message(topic, data, sim_now or t_ns)
+            self._on_message(topic, data, sim_now if self.sim_time else t_ns)
         return len(batch)
 
     def _update_offers(self, topic: str) -> None:
