@@ -68,9 +68,10 @@ TOPIC_TYPES: dict[str, str] = {
     BACKBONE_MARKERS: "visualization_msgs/msg/MarkerArray",
     TIP_TRACKED: "geometry_msgs/msg/PoseStamped",
     DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
-    TF: "tf2_msgs/msg/TFMessage",
-    TF_STATIC: "tf2_msgs/msg/TFMessage",
 }
+# What the recorder records by default: the suite's topics and the TF topics (docs/tf.md).
+RECORDED_TYPES: dict[str, str] = {**TOPIC_TYPES, TF: "tf2_msgs/msg/TFMessage",
+                                  TF_STATIC: "tf2_msgs/msg/TFMessage"}
 
 # --- services ----------------------------------------------------------------------------------
 # trajectory_node (std_srvs/srv/Trigger each): start the configured trajectory, stop it, select the

@@ -424,6 +424,7 @@ class Run:
         overrides: dict[str, object] = dict(self.overrides.get(name, {}))
         if name == "recorder_node":
             overrides.setdefault("bag_path", str(self.bag_path))
+            overrides.setdefault("topics", list(names.RECORDED_TYPES))  # the suite's topics and TF
             overrides.setdefault("params_file", str(self.files[0]))
         if name == "trajectory_node":
             overrides.setdefault("autostart", False)

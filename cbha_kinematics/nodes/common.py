@@ -74,7 +74,7 @@ VISUALIZATION_QOS = QoSProfile(
 def recorder_qos(reliable: bool = True, latched: bool = False) -> QoSProfile:
     """Recorder subscriptions: a deep keep-last queue, so bursts are buffered, not dropped; reliable, or
     best effort when a publisher offers only that (recorder_node re-subscribes, as rosbag2 adapts);
-    ``latched`` (/tf_static): transient local, so a transform published before the match is delivered."""
+    ``latched``: transient local, for topics whose publishers all offer it (/tf_static)."""
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
         depth=1000,

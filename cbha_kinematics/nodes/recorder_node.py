@@ -37,7 +37,7 @@ import rclpy.executors
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
@@ -46,7 +46,7 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 from cbha_kinematics import config, names
 from cbha_kinematics.bag.writer import BagWriter
 from cbha_kinematics.geometry import ManipulatorGeometry
-from cbha_kinematics.names import TOPIC_TYPES
+from cbha_kinematics.names import RECORDED_TYPES
 from cbha_kinematics.nodes.common import (
     accept_parameter_changes,
     declare_parameters,
@@ -140,9 +140,9 @@ class RecorderNode(Node):
             bag_path = f"bags/run_{time.strftime('%Y%m%d_%H%M%S')}"
         namespace = self.get_namespace()
         suite = [self.suite_name(t) for t in topics]
-        unknown = [t for t, name in zip(topics, suite, strict=True) if name not in TOPIC_TYPES]
+        unknown = [t for t, name in zip(topics, suite, strict=True) if name not in RECORDED_TYPES]
         if unknown:
-            raise ValueError(f"parameter topics: unknown topic(s) {unknown}; known: {sorted(TOPIC_TYPES)}")
+            raise ValueError(f"parameter topics: unknown topic(s) {unknown}; known: {sorted(RECORDED_TYPES)}")
         # This arm's topics: the suite's names in the recorder's namespace (bags of two arms never mix).
         full = {names.in_namespace(name, namespace): name for name in suite}
         topics = list(full)
@@ -155,10 +155,11 @@ class RecorderNode(Node):
             custom_data={**run_custom_data(self, params_file, self.bag_path.name),
                          "cbha.namespace": namespace},
         ).open()
-        self._types = {t: TOPIC_TYPES[full[t]] for t in topics}
+        self._types = {t: RECORDED_TYPES[full[t]] for t in topics}
         self._hardware_id = names.hardware_id(namespace)
         self._subs: dict[str, Any] = {}
         self._reliable: dict[str, bool] = {}
+        self._latched: dict[str, bool] = {}
         self._offers: dict[str, dict[bytes, Qos]] = {t: {} for t in topics}
         self._conns: dict[str, Any] = {}
         self.last_message_time = time.monotonic()
@@ -186,7 +187,7 @@ class RecorderNode(Node):
             topic = topic[len(own):]
         return names.in_namespace(topic)
 
-    def _subscribe(self, topic: str, reliable: bool) -> None:
+    def _subscribe(self, topic: str, reliable: bool, latched: bool = False) -> None:
         old = self._subs.get(topic)
         if old is not None:
             self.drain()  # what the old subscription holds is recorded before it goes
@@ -196,9 +197,10 @@ class RecorderNode(Node):
         # The callback is what an executor would call; none sees these subscriptions (drain takes them).
         self._subs[topic] = self.create_subscription(
             cls, topic, lambda data, t=topic: self._on_message(t, data, time.time_ns()),
-            recorder_qos(reliable, latched=topic == names.TF_STATIC), raw=True,
+            recorder_qos(reliable, latched), raw=True,
         )
         self._reliable[topic] = reliable
+        self._latched[topic] = latched
 
     def drain(self) -> int:
         """Write every message queued in the recording subscriptions, in receive order; the count.
@@ -228,6 +230,12 @@ class RecorderNode(Node):
                 # connections on them), so a publisher appearing later is not added.
                 offers[gid] = to_rosbags_qos(info.qos_profile)
         best_effort = any(i.qos_profile.reliability != ReliabilityPolicy.RELIABLE for i in infos)
+        # Every publisher transient local (/tf_static) and nothing recorded yet: subscribe so too, which
+        # delivers what they published before the match (as rosbag2 adapts durability).
+        latched = bool(infos) and all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                                      for i in infos)
+        if latched and not self._latched[topic] and topic not in self._conns and not best_effort:
+            self._subscribe(topic, reliable=self._reliable[topic], latched=True)
         if best_effort and self._reliable[topic]:
             self.get_logger().info(f"{topic}: a publisher offers best effort; subscribing best effort")
             self._subscribe(topic, reliable=False)

@@ -9,8 +9,9 @@ recorder_node:
     type: string_array
     default_from: "cbha_kinematics.names:TOPIC_TYPES"
     description: >-
-      topics to record (default: every topic of cbha_kinematics/names.py TOPIC_TYPES; names of the default
-      namespace /cbha or relative, recorded in the recorder's namespace)
+      topics to record, of names.RECORDED_TYPES (default: every topic of names.TOPIC_TYPES; cbha run adds
+      /tf and /tf_static; names of the default namespace /cbha or relative, recorded in the recorder's
+      namespace)
     read_only: true
   compression:
     type: string
