@@ -36,5 +36,6 @@ __all__ = [
     "tracker",
     "trajectories",
     "truth",
+    "view_scene",
     "workspace",
 ]

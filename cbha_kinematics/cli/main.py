@@ -15,6 +15,7 @@ COMMAND_MODULES = (
     "cbha_kinematics.cli.run_command",  # run
     "cbha_kinematics.cli.bag_commands",  # record, replay, validate, bag
     "cbha_kinematics.cli.calibrate_command",  # calibrate
+    "cbha_kinematics.cli.view_command",  # view
 )
 
 

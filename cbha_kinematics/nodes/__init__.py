@@ -6,5 +6,5 @@ imports the core and ``common``, never the application layer (``cbha_kinematics.
 
 __all__ = [
     "bag_player", "bag_player_args", "common", "driver_node", "fk_node", "ik_node", "recorder_node",
-    "trajectory_node",
+    "trajectory_node", "view_node",
 ]

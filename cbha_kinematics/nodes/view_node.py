@@ -1,0 +1,106 @@
+"""view_node (`cbha view`): a Foxglove WebSocket server (foxglove-sdk) fed from the suite's topics.
+
+Subscribes (best effort, ``VISUALIZATION_QOS``) to the measured tube lengths, tube pressures, setpoint and IK
+status; at ``RATE_HZ`` (newest inputs only, so it costs little next to the suite) it publishes the scene
+(``view_scene.scene_entities`` on ``kinematics.backbone_points`` / ``tube_points``) as foxglove.SceneUpdate
+on ``/cbha/scene`` and the numbers as JSON channels: ``/cbha/view/tip_error`` (IKStatus.position_error [m]
+and code) and ``/cbha/view/pressures`` [Pa]. docs/view.md.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Any
+
+import foxglove
+import numpy as np
+from foxglove import messages as fm
+from foxglove.channels import SceneUpdateChannel
+from rclpy.node import Node
+
+from cbha_kinematics import names
+from cbha_kinematics.geometry import validate_plausible_lengths
+from cbha_kinematics.kinematics import backbone_points, tube_points
+from cbha_kinematics.nodes.common import VISUALIZATION_QOS, declare_geometry
+from cbha_kinematics.view_scene import scene_entities
+from cbha_msgs.msg import IKStatus, TrajectorySetpoint, TubeLengths, TubePressures
+
+NODE_NAME = "cbha_view"
+RATE_HZ = 20.0
+TRAIL_POINTS = 400  # desired path and tip trail: the newest points kept
+SCENE_TOPIC = "/cbha/scene"
+TIP_ERROR_TOPIC = "/cbha/view/tip_error"
+PRESSURES_TOPIC = "/cbha/view/pressures"
+
+
+def _entity(d: dict[str, Any], stamp: fm.Timestamp) -> fm.SceneEntity:
+    def color(c: tuple[float, ...]) -> fm.Color:
+        return fm.Color(r=c[0], g=c[1], b=c[2], a=c[3])
+    lines = [fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineStrip, thickness=line["thickness"],
+                              color=color(line["color"]),
+                              points=[fm.Point3(x=x, y=y, z=z) for x, y, z in line["points"]])
+             for line in d["lines"]]
+    return fm.SceneEntity(timestamp=stamp, frame_id=d["frame_id"], id=d["id"], lines=lines)
+
+
+class ViewNode(Node):
+    """Suite topics -> Foxglove WebSocket server on ``host:port``."""
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 8765) -> None:
+        super().__init__(NODE_NAME, namespace=names.DEFAULT_NAMESPACE)
+        self.geometry = declare_geometry(self)
+        self._lengths: np.ndarray | None = None
+        self._pressures: TubePressures | None = None
+        self._desired: deque[tuple[float, float, float]] = deque(maxlen=TRAIL_POINTS)
+        self._trail: deque[tuple[float, float, float]] = deque(maxlen=TRAIL_POINTS)
+        self._server = foxglove.start_server(host=host, port=port, name="cbha")
+        self._scene = SceneUpdateChannel(SCENE_TOPIC)
+        self._tip_error = foxglove.Channel(TIP_ERROR_TOPIC)
+        self._pressure_channel = foxglove.Channel(PRESSURES_TOPIC)
+        rel = names.relative
+        qos = VISUALIZATION_QOS
+        self.create_subscription(TubeLengths, rel(names.LENGTH_MEASURED), self._on_lengths, qos)
+        self.create_subscription(TubePressures, rel(names.PRESSURES), self._on_pressures, qos)
+        self.create_subscription(TrajectorySetpoint, rel(names.SETPOINT), self._on_setpoint, qos)
+        self.create_subscription(IKStatus, rel(names.IK_STATUS), self._on_status, qos)
+        self.create_timer(1.0 / RATE_HZ, self._publish_scene)
+        self.get_logger().info(f"Foxglove WebSocket server on ws://{host}:{self._server.port}")
+
+    def _on_lengths(self, msg: TubeLengths) -> None:
+        try:
+            self._lengths = validate_plausible_lengths(msg.lengths, self.geometry, name="measured lengths")
+        except ValueError as exc:
+            self.get_logger().warn(f"view: ignoring measured lengths: {exc}", throttle_duration_sec=5.0)
+
+    def _on_pressures(self, msg: TubePressures) -> None:
+        if len(msg.pressures) != self.geometry.tube_count:
+            self.get_logger().warn(f"view: ignoring {len(msg.pressures)} pressures (expected "
+                                   f"{self.geometry.tube_count})", throttle_duration_sec=5.0)
+            return
+        self._pressures = msg
+        self._pressure_channel.log({"pressures_pa": list(msg.pressures), "supply_pa": msg.supply_pressure})
+
+    def _on_setpoint(self, msg: TrajectorySetpoint) -> None:
+        p = msg.position
+        if np.isfinite([p.x, p.y, p.z]).all():
+            self._desired.append((p.x, p.y, p.z))
+
+    def _on_status(self, msg: IKStatus) -> None:
+        self._tip_error.log({"position_error_m": msg.position_error, "code": int(msg.code)})
+
+    def _publish_scene(self) -> None:
+        if self._lengths is None:
+            return
+        backbone = backbone_points(self._lengths, self.geometry)
+        self._trail.append(tuple(float(c) for c in backbone[-1, -1]))
+        pressures = self._pressures
+        entities = scene_entities(backbone, tube_points(self._lengths, self.geometry),
+                                  list(pressures.pressures) if pressures else None,
+                                  pressures.supply_pressure if pressures else float("nan"),
+                                  list(self._desired), list(self._trail))
+        sec, nsec = self.get_clock().now().seconds_nanoseconds()
+        stamp = fm.Timestamp(sec=sec, nsec=nsec)
+        self._scene.log(fm.SceneUpdate(entities=[_entity(e, stamp) for e in entities]))
+
+    def close(self) -> None:
+        self._server.stop()
