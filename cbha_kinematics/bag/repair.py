@@ -42,6 +42,7 @@ from cbha_kinematics.bag.metadata import (
     write_metadata_yaml,
 )
 from cbha_kinematics.bag.reader import MCAP_MAGIC, read_metadata
+from cbha_kinematics.bag.typestore import jazzy_typestore
 
 __all__ = ["RepairReport", "Salvage", "find_mcap", "repair_bag", "scan_mcap"]
 
@@ -251,6 +252,11 @@ def _salvage_chunk(
             q = len(records) if q == -1 else q
             skipped += q - p
             p = q
+    garbled = 0
+    if problem is not None:  # no CRC vouches for these payloads: keep only those that decode as their type
+        known = {**s.suspect_schemas, **s.schemas, **{r.id: r for r in found if isinstance(r, Schema)}}
+        kept = [r for r in found if not isinstance(r, Message) or _decodes(r, channels, known)]
+        garbled, found = len(found) - len(kept), kept
     schemas, chans = (s.schemas, s.channels) if problem is None else (s.suspect_schemas, s.suspect_channels)
     for rec in found:
         if isinstance(rec, Schema):
@@ -266,8 +272,29 @@ def _salvage_chunk(
         s.unverified_messages += n
         s.problems.append(
             f"chunk at byte {at} is damaged ({problem}): kept the {n} messages whose records are whole"
-            f" (payloads not verifiable), skipped {skipped} bytes of records"
+            f" and decode (payloads not verifiable), dropped {garbled} whose payload does not decode,"
+            f" skipped {skipped} bytes of records"
         )
+
+
+def _decodes(msg: Message, channels: dict[int, Channel], schemas: dict[int, Schema]) -> bool:
+    """Whether a message of a damaged chunk deserializes as its channel's type (CDR, Jazzy + cbha_msgs).
+
+    A record whose frame survived can still carry garbled payload bytes; most garbage fails to decode
+    (`cbha validate` would then fail on the repaired bag). A type this store does not know is kept.
+    """
+    channel = channels.get(msg.channel_id)
+    schema = schemas.get(channel.schema_id) if channel is not None else None
+    store = jazzy_typestore()
+    if channel is None or schema is None or channel.message_encoding != "cdr":
+        return True
+    if schema.name not in store.types:
+        return True
+    try:
+        store.deserialize_cdr(msg.data, schema.name)
+    except Exception:  # garbage: any parser error means the payload is not intact
+        return False
+    return True
 
 
 def _summary_definitions(data: bytes, s: Salvage) -> None:
