@@ -1,11 +1,10 @@
 """view_node (`cbha view`): a Foxglove WebSocket server (foxglove-sdk) fed from the suite's topics.
 
 Subscribes (best effort, ``VISUALIZATION_QOS``) to the measured tube lengths, tube pressures, setpoint and IK
-status; at ``RATE_HZ`` (newest inputs only, so it costs little next to the suite) it publishes the scene
-(``view_scene.scene_entities`` on ``kinematics.backbone_points`` / ``tube_points``) as foxglove.SceneUpdate
-on ``/cbha/scene`` and the numbers as JSON channels: ``/cbha/view/tip_error`` (IKStatus.position_error [m]
-and code) and ``/cbha/view/pressures`` [Pa]. docs/view.md.
-"""
+status; a callback only keeps the newest message. At ``RATE_HZ`` (so it costs little next to the suite) it
+publishes the scene (``view_scene.scene_entities`` on ``kinematics.backbone_points`` / ``tube_points``) as
+foxglove.SceneUpdate on ``/cbha/scene`` and the numbers as JSON channels: ``/cbha/view/tip_error``
+(IKStatus.position_error [m] and code) and ``/cbha/view/pressures`` [Pa]. docs/view.md."""
 
 from __future__ import annotations
 
@@ -27,7 +26,7 @@ from cbha_msgs.msg import IKStatus, TrajectorySetpoint, TubeLengths, TubePressur
 
 NODE_NAME = "cbha_view"
 RATE_HZ = 20.0
-TRAIL_POINTS = 400  # desired path and tip trail: the newest points kept
+TRAIL_POINTS = 200  # desired path and tip trail: the newest points kept
 SCENE_TOPIC = "/cbha/scene"
 TIP_ERROR_TOPIC = "/cbha/view/tip_error"
 PRESSURES_TOPIC = "/cbha/view/pressures"
@@ -53,6 +52,7 @@ class ViewNode(Node):
         self._pressures: TubePressures | None = None
         self._desired: deque[tuple[float, float, float]] = deque(maxlen=TRAIL_POINTS)
         self._trail: deque[tuple[float, float, float]] = deque(maxlen=TRAIL_POINTS)
+        self._inputs: dict[str, Any] = {}  # newest message per input since the last tick
         self._server = foxglove.start_server(host=host, port=port, name="cbha")
         self._scene = SceneUpdateChannel(SCENE_TOPIC)
         self._tip_error = foxglove.Channel(TIP_ERROR_TOPIC)
@@ -63,38 +63,55 @@ class ViewNode(Node):
         self.create_subscription(TubePressures, rel(names.PRESSURES), self._on_pressures, qos)
         self.create_subscription(TrajectorySetpoint, rel(names.SETPOINT), self._on_setpoint, qos)
         self.create_subscription(IKStatus, rel(names.IK_STATUS), self._on_status, qos)
-        self.create_timer(1.0 / RATE_HZ, self._publish_scene)
+        self.create_timer(1.0 / RATE_HZ, self._publish)
         self.get_logger().info(f"Foxglove WebSocket server on ws://{host}:{self._server.port}")
 
     def _on_lengths(self, msg: TubeLengths) -> None:
-        try:
-            self._lengths = validate_plausible_lengths(msg.lengths, self.geometry, name="measured lengths")
-        except ValueError as exc:
-            self.get_logger().warn(f"view: ignoring measured lengths: {exc}", throttle_duration_sec=5.0)
+        self._inputs["lengths"] = msg
 
     def _on_pressures(self, msg: TubePressures) -> None:
-        if len(msg.pressures) != self.geometry.tube_count:
-            self.get_logger().warn(f"view: ignoring {len(msg.pressures)} pressures (expected "
-                                   f"{self.geometry.tube_count})", throttle_duration_sec=5.0)
-            return
-        self._pressures = msg
-        self._pressure_channel.log({"pressures_pa": list(msg.pressures), "supply_pa": msg.supply_pressure})
+        self._inputs["pressures"] = msg
 
     def _on_setpoint(self, msg: TrajectorySetpoint) -> None:
-        p = msg.position
-        if np.isfinite([p.x, p.y, p.z]).all():
-            self._desired.append((p.x, p.y, p.z))
+        self._inputs["setpoint"] = msg
 
     def _on_status(self, msg: IKStatus) -> None:
-        self._tip_error.log({"position_error_m": msg.position_error, "code": int(msg.code)})
+        self._inputs["status"] = msg
 
-    def _publish_scene(self) -> None:
-        if self._lengths is None:
-            return
-        backbone = backbone_points(self._lengths, self.geometry)
-        self._trail.append(tuple(float(c) for c in backbone[-1, -1]))
+    def _take(self, key: str) -> Any:
+        return self._inputs.pop(key, None)
+
+    def _publish(self) -> None:
+        """Every tick: the newest message of each input since the last tick (older ones were overwritten)."""
+        warn = self.get_logger().warn
+        if (msg := self._take("lengths")) is not None:
+            try:
+                self._lengths = validate_plausible_lengths(msg.lengths, self.geometry, name="measured")
+            except ValueError as exc:
+                warn(f"view: ignoring measured lengths: {exc}", throttle_duration_sec=5.0)
+        if (msg := self._take("pressures")) is not None:
+            if len(msg.pressures) == self.geometry.tube_count:
+                self._pressures = msg
+                self._pressure_channel.log({"pressures_pa": list(msg.pressures),
+                                            "supply_pa": msg.supply_pressure})
+            else:
+                warn(f"view: ignoring {len(msg.pressures)} pressures (expected {self.geometry.tube_count})",
+                     throttle_duration_sec=5.0)
+        if (msg := self._take("setpoint")) is not None:
+            p = msg.position
+            if np.isfinite([p.x, p.y, p.z]).all():
+                self._desired.append((p.x, p.y, p.z))
+        if (msg := self._take("status")) is not None:
+            self._tip_error.log({"position_error_m": msg.position_error, "code": int(msg.code)})
+        if self._lengths is not None:
+            self._publish_scene(self._lengths)
+
+    def _publish_scene(self, lengths: np.ndarray) -> None:
+        backbone = backbone_points(lengths, self.geometry)
+        tip = backbone[-1, -1]
+        self._trail.append((float(tip[0]), float(tip[1]), float(tip[2])))
         pressures = self._pressures
-        entities = scene_entities(backbone, tube_points(self._lengths, self.geometry),
+        entities = scene_entities(backbone, tube_points(lengths, self.geometry),
                                   list(pressures.pressures) if pressures else None,
                                   pressures.supply_pressure if pressures else float("nan"),
                                   list(self._desired), list(self._trail))
