@@ -11,16 +11,17 @@ setup:
 run: setup
 	@$(ENV) cbha run --validate
 
-## test: the whole test suite (pytest) and ruff
+## test: ruff, mypy on the core (mypy.ini), then the whole test suite (pytest)
 test: setup
-	@$(ENV) ruff check cbha_kinematics test bench scripts launch && python -m pytest
+	@$(ENV) ruff check cbha_kinematics test bench scripts launch && mypy && python -m pytest
 
 ## bench: speed and accuracy figures (printed, not asserted); BENCH=name runs only matching scripts
 bench: setup
 	@$(ENV) python bench/run_all.py $(BENCH)
 
+## lint: ruff, and mypy on the core (every module but nodes/ and cli/; mypy.ini)
 lint: setup
-	@$(ENV) ruff check cbha_kinematics test bench scripts launch
+	@$(ENV) ruff check cbha_kinematics test bench scripts launch && mypy
 
 clean:
 	rm -rf build install log .stamps env.sh

@@ -21,12 +21,12 @@ from __future__ import annotations
 import copy
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from scipy.optimize import least_squares
 
-from cbha_kinematics.geometry import ManipulatorGeometry
+from cbha_kinematics.geometry import Floats, ManipulatorGeometry
 from cbha_kinematics.kinematics import batch_tip_pose
 
 OVERLAY_NODES = ("ik_node", "fk_node", "trajectory_node")
@@ -154,8 +154,8 @@ def fit(data: CalibrationData, nominal: ManipulatorGeometry, *, min_samples: int
 def overlay_parameters(geometry: ManipulatorGeometry) -> dict[str, Any]:
     """The geometry.* values a calibration sets (plain floats/lists: YAML- and ROS-parameter-ready)."""
     return {
-        "tube_circle_radius_m": [float(r) for r in geometry.tube_circle_radius_m],
-        "tube_length_offset_m": [float(v) for v in geometry.tube_length_offset_m],
+        "tube_circle_radius_m": [float(r) for r in cast(Floats, geometry.tube_circle_radius_m)],
+        "tube_length_offset_m": [float(v) for v in cast(Floats, geometry.tube_length_offset_m)],
         "mount_pitch_rad": float(geometry.mount_pitch_rad),
         "mount_offset_m": [float(v) for v in geometry.mount_offset_m],
     }

@@ -13,11 +13,14 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
 TUBES_PER_SEGMENT = 3
+#: The type of ManipulatorGeometry's per-segment / per-tube fields once ``__post_init__`` has expanded a
+#: scalar (``cast(Floats, geometry.tube_circle_radius_m)`` is then exact, not a guess).
+Floats = tuple[float, ...]
 #: Angular position of tube j (j = 1, 2, 3) in the segment base frame [rad] (Fig. 3: 0°, 120°, 240°).
 TUBE_ANGLES_RAD = (0.0, 2.0 * math.pi / 3.0, 4.0 * math.pi / 3.0)
 
@@ -140,7 +143,7 @@ class ManipulatorGeometry:
     @property
     def has_length_offsets(self) -> bool:
         """True when some tube_length_offset_m is not 0 (a calibration overlay is loaded)."""
-        return any(self.tube_length_offset_m)
+        return any(cast(Floats, self.tube_length_offset_m))
 
     def model_lengths(self, readings: np.ndarray) -> np.ndarray:
         """String-sensor readings [m] (..., tube_count) -> the model's tube lengths: reading + offset."""
@@ -164,7 +167,8 @@ class ManipulatorGeometry:
         unknown = sorted(set(params) - known)
         if unknown:
             raise ValueError(f"unknown geometry parameter(s): {', '.join(unknown)} (known: {sorted(known)})")
-        return cls(**{key: tuple(v) if isinstance(v, list) else v for key, v in params.items()})
+        kwargs: dict[str, Any] = {key: tuple(v) if isinstance(v, list) else v for key, v in params.items()}
+        return cls(**kwargs)
 
     @classmethod
     def default(cls, *paths: str) -> ManipulatorGeometry:
@@ -178,9 +182,9 @@ class ManipulatorGeometry:
 
         A new ``segment_count`` without new radii or limits keeps their first value for every segment / tube.
         """
-        kwargs = {f.name: getattr(self, f.name) for f in fields(self) if f.init}
+        kwargs: dict[str, Any] = {f.name: getattr(self, f.name) for f in fields(self) if f.init}
         if "segment_count" in changes and "tube_circle_radius_m" not in changes:
-            kwargs["tube_circle_radius_m"] = self.tube_circle_radius_m[0]
+            kwargs["tube_circle_radius_m"] = cast(Floats, self.tube_circle_radius_m)[0]
         if "segment_count" in changes:
             for key in ("tube_length_min_m", "tube_length_max_m", "tube_length_offset_m"):
                 if key not in changes:

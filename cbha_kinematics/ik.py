@@ -319,7 +319,7 @@ def damping(A: Gram, threshold: float, damping_max: float) -> tuple[float, float
         lmax, lmin, det = _eig_sym3(*A)
     else:
         # scipy only here (the 5-DOF task): importing scipy.linalg costs node start-up seconds on a busy host
-        from scipy.linalg.lapack import dsyev  # type: ignore[import-untyped]
+        from scipy.linalg.lapack import dsyev
 
         ev = dsyev(A, compute_v=0)[0].tolist()
         lmax, lmin, det = ev[-1], ev[0], math.prod(ev)
@@ -346,7 +346,7 @@ def damped_solve(
         J0, J1, J2 = rows
         return [q + w * (j0 * y0 + j1 * y1 + j2 * y2)
                 for q, w, j0, j1, j2 in zip(l0, winv, J0, J1, J2, strict=True)]  # fmt: skip
-    from scipy.linalg.lapack import dposv  # type: ignore[import-untyped]  # (see damping)
+    from scipy.linalg.lapack import dposv  # (see damping)
 
     if lam2 > 0.0:
         A = A + lam2 * np.eye(A.shape[0])

@@ -128,7 +128,7 @@ class PneumaticsConfig:
             raise ValueError(f"unknown pneumatics parameter(s): {', '.join(unknown)}")
         values = {**params, **overrides}
         ints = {name for name, value in vars(cls()).items() if type(value) is int}  # one default instance
-        converted = {k: (int(v) if k in ints else float(v)) for k, v in values.items()}
+        converted: dict[str, Any] = {k: (int(v) if k in ints else float(v)) for k, v in values.items()}
         return cls(**converted).validated()
 
     def validated(self) -> PneumaticsConfig:

@@ -34,12 +34,18 @@ import functools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields, replace
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from cbha_kinematics.geometry import TUBE_ANGLES_RAD, TUBES_PER_SEGMENT, ManipulatorGeometry, finite_array
+from cbha_kinematics.geometry import (
+    TUBE_ANGLES_RAD,
+    TUBES_PER_SEGMENT,
+    Floats,
+    ManipulatorGeometry,
+    finite_array,
+)
 
 ROBOTINO_XT_MOUNT_PITCH_RAD = math.radians(48.0)
 FIRST_CANTILEVER_MODE = 1.875104068711961  # root of 1 + cos(x)·cosh(x) = 0
@@ -70,7 +76,8 @@ class RodPlantConfig:
         unknown = sorted(set(params) - names)
         if unknown:
             raise ValueError(f"unknown plant parameter(s): {', '.join(unknown)}")
-        kwargs = {k: (int(v) if k == "elements_per_segment" else float(v)) for k, v in params.items()}
+        kwargs: dict[str, Any] = {k: (int(v) if k == "elements_per_segment" else float(v))
+                                  for k, v in params.items()}  # fmt: skip
         return cls(**kwargs).validated()
 
     def validated(self) -> RodPlantConfig:
@@ -137,19 +144,13 @@ def rest_strains(lengths: np.ndarray, geometry: ManipulatorGeometry, reference_l
     return stretch, np.stack([theta1, theta2], axis=1)
 
 
-def _elastica() -> Any:
-    """Import PyElastica lazily: the lumped plant and the rest of the suite never pay its import."""
-    import elastica
-
-    return elastica
-
-
 class RodPlant:
     """The Cosserat rod, actuated by tube lengths, stepped in simulated time (module docstring)."""
 
     def __init__(self, config: RodPlantConfig, geometry: ManipulatorGeometry,
                  initial_lengths: Sequence[float] | np.ndarray) -> None:
-        ea = _elastica()
+        import elastica as ea  # lazily: the lumped plant and the rest of the suite never pay its import
+
         self.config = config.validated()
         self.geometry = geometry
         self.n_per_segment = config.elements_per_segment
@@ -158,7 +159,8 @@ class RodPlant:
         self.reference_length_m = float(np.mean(geometry.home_lengths()))
         self.mount = geometry.replace(mount_pitch_rad=config.mount_pitch_rad, mount_offset_m=(0.0, 0.0, 0.0)
                                       ).mount_rotation
-        sections = [rod_section(config, r, self.reference_length_m) for r in geometry.tube_circle_radius_m]
+        radii = cast(Floats, geometry.tube_circle_radius_m)
+        sections = [rod_section(config, r, self.reference_length_m) for r in radii]
         s0 = sections[0]
 
         class _Simulator(ea.BaseSystemCollection, ea.Constraints, ea.Forcing, ea.Damping):
@@ -325,7 +327,7 @@ class RodPlant:
 @functools.cache
 def _actuated_clamp() -> type:
     """The clamp constraint class (built on first use: PyElastica is imported lazily)."""
-    ea = _elastica()
+    import elastica as ea  # lazily (see RodPlant.__init__)
 
     class ActuatedClamp(ea.ConstraintBase):
         """The base node fixed at the origin; the first element's directors follow ``base_directors``."""

@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import csv
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .geometry import ManipulatorGeometry
 from .ik import solve_point_ik  # at import: scipy's LAPACK loads in 1-3 s, not in the first start
@@ -138,9 +139,9 @@ class WaypointTrajectory(Trajectory):
     waypoint is held, after the last the last. Optional ``tilts_rad`` (N, 2) are interpolated the same way.
     """
 
-    times_s: Sequence[float] = (0.0, 1.0)
-    positions_m: Sequence[Sequence[float]] = ((0.0, 0.0, 0.215), (0.0, 0.0, 0.215))
-    tilts_rad: Sequence[Sequence[float]] | None = None
+    times_s: ArrayLike = (0.0, 1.0)  # (N,)
+    positions_m: ArrayLike = ((0.0, 0.0, 0.215), (0.0, 0.0, 0.215))  # (N, 3)
+    tilts_rad: ArrayLike | None = None  # (N, 2)
     name: str = field(default="waypoints", init=False)
     params: dict[str, Any] = field(default_factory=dict, init=False)
 
@@ -324,7 +325,7 @@ def _waypoints(waypoints: Any = None, file: str | None = None, tilts_rad: Any = 
     return WaypointTrajectory(arr[:, 0], arr[:, 1:], tilts_rad)
 
 
-TRAJECTORIES = {
+TRAJECTORIES: dict[str, Callable[..., Trajectory]] = {
     "circle": lambda **kw: CircleTrajectory(**_rename(kw, {"duration_s": "duration"})),
     "line": _line,
     "figure_eight": lambda **kw: FigureEightTrajectory(**_rename(kw, {"duration_s": "duration"})),

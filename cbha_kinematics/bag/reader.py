@@ -405,7 +405,7 @@ def load_run(path: str | Path, progress: bool = False) -> RunData:
                 logs[topic].append(t_ns)
                 values[topic].append(fast[1])
                 continue
-            msg = deserialize(raw, conn.msgtype)
+            msg: Any = deserialize(raw, conn.msgtype)  # its class is known only at run time (msgtype)
             stamps[topic].append(_stamp(msg))
             logs[topic].append(t_ns)
             values[topic].append(_EXTRACT[topic][1](msg))

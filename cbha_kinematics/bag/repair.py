@@ -26,6 +26,7 @@ from contextlib import suppress
 from dataclasses import dataclass, field
 from io import BytesIO
 from pathlib import Path
+from typing import BinaryIO
 
 import yaml
 import zstandard
@@ -82,7 +83,7 @@ class _DamagedRecordError(Exception):
     """A record that does not parse or does not fit its frame."""
 
 
-def _records(data: bytes, pos: int) -> Iterator[tuple[McapRecord | None, int, int]]:
+def _records(data: bytes, pos: int) -> Iterator[tuple[McapRecord, int, int]]:
     """(record, start, end) of the records from ``pos`` on, read by the mcap library; chunks unopened.
 
     Each record is checked against its own frame (its fields end where its length says), else
@@ -452,7 +453,7 @@ def _topics(s: Salvage, counts: dict[int, int]) -> list[TopicRecord]:
     return out
 
 
-def _write(out: BytesIO, s: Salvage, file_name: str, custom: dict[str, str] | None) -> dict:
+def _write(out: BinaryIO, s: Salvage, file_name: str, custom: dict[str, str] | None) -> dict:
     """Write the salvaged records as a complete MCAP; returns its metadata.yaml mapping."""
     messages = [m for m in s.messages if m.channel_id in s.channels]
     counts: dict[int, int] = defaultdict(int)

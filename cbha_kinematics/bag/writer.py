@@ -23,6 +23,7 @@ import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from importlib.metadata import version
+from io import BufferedWriter
 from pathlib import Path
 from types import TracebackType
 
@@ -162,7 +163,7 @@ class BagWriter:
         self.max_chunk_age_s = float(max_chunk_age_s)
         self.custom_data = {str(k): str(v) for k, v in (custom_data or {}).items()}
         self.mcap_path = self.path / f"{self.path.name}.mcap"
-        self._file = None
+        self._file: BufferedWriter | None = None
         self._mcap: Writer | None = None
         self._schemas: dict[str, int] = {}  # msgtype -> schema id
         self._topics: dict[tuple[str, str], BagTopic] = {}
@@ -257,7 +258,8 @@ class BagWriter:
         writer = self._mcap
         if writer is None:
             raise RuntimeError(f"bag {self.path} is not open")
-        writer.add_message(conn.id, t_ns, data, t_ns)
+        # mcap only len()s and writes the payload, so a memoryview goes through uncopied; its hint says bytes
+        writer.add_message(conn.id, t_ns, data, t_ns)  # type: ignore[arg-type]
         self._channel_counts[conn.id] += 1
         self.counts[conn.topic] += 1
         if t_ns < self._start_ns:
