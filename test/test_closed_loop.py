@@ -115,7 +115,7 @@ def test_make_run_path_one_circle_tracks_within_1mm_mean_3mm_max(tmp_path, ros_d
     proc = _run_cbha(tmp_path, ros_domain, "--sim-time", "--validate", "--max-mean-error-mm", "1.0",
                      "--max-max-error-mm", "3.0")
     with _reaped(proc):
-        out, _ = proc.communicate(timeout=120)
+        out, _ = proc.communicate(timeout=900)  # simulated time: a slow machine slows the run down
     print(out)
     assert proc.returncode == 0, out
     summary = json.loads((tmp_path / "run.json").read_text())

@@ -436,7 +436,9 @@ def stop_on_signals() -> Iterator[list[bool]]:
     work first (recorder_node drains and closes its bag, bag_player stops between messages); the previous
     handlers are back on exit. Pair with ``rclpy.init(signal_handler_options=SignalHandlerOptions.NO)``.
     """
-    stop = [False]
+    from cbha_kinematics.nodes import EARLY_STOP
+
+    stop = [EARLY_STOP[0]]
 
     def on_signal(_signum: int, _frame: Any) -> None:
         stop[0] = True
