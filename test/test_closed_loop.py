@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from helpers.ik_rig import NodeProcess, Rig
-from helpers.ros_env import REPO, child_env
+from helpers.ros_env import REPO, child_env, read_until
 
 from cbha_kinematics.geometry import ManipulatorGeometry
 from cbha_kinematics.kinematics import batch_tip_pose, tip_pose
@@ -222,25 +222,13 @@ def _child_pid(parent: int, exe: str) -> int | None:
     return None
 
 
-def _read_until(proc: subprocess.Popen, marker: str, timeout_s: float = 60.0) -> list[str]:
-    lines: list[str] = []
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        if not line:
-            break
-        lines.append(line)
-        if marker in line:
-            return lines
-    raise AssertionError(f"no {marker!r} in:\n{''.join(lines)}")
-
 
 def test_cbha_run_runs_on_when_a_node_dies_mid_run(tmp_path, ros_domain):
     """Issue 11 finding 7: `cbha run` aborted everything when one node died. Now the others run on (the
     trajectory completes, every other node stops cleanly) and the exit code is 1, naming the node."""
     proc = _run_cbha(tmp_path, ros_domain, "--no-recorder", "--approach", "0", "--duration", "4")
     with _reaped(proc):
-        lines = _read_until(proc, "[2/5]")
+        lines = read_until(proc, "[2/5]")
         pid = _child_pid(proc.pid, "ik_node")
         assert pid is not None
         os.kill(pid, signal.SIGKILL)
@@ -260,7 +248,7 @@ def test_cbha_run_respawn_restarts_a_killed_driver_where_its_tubes_were(tmp_path
     resumes from its last lengths (it started at home: a 16.7 mm jump in the measured lengths)."""
     proc = _run_cbha(tmp_path, ros_domain, "--respawn", "--approach", "3", "--duration", "6")
     with _reaped(proc):
-        lines = _read_until(proc, "started circle")
+        lines = read_until(proc, "started circle")
         time.sleep(1.0)  # mid-circle, the tubes far from home
         pid = _child_pid(proc.pid, "driver_node")
         assert pid is not None

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers.ros_env import REPO
+from helpers.ros_env import REPO, read_until
 
 from cbha_kinematics.geometry import ManipulatorGeometry
 from cbha_kinematics.kinematics import batch_tip_pose
@@ -78,18 +78,6 @@ def _cbha_run(ns: str, domain: int, tmp: Path, name: str, *args: str) -> subproc
                             text=True, start_new_session=True)
 
 
-def _read_until(proc: subprocess.Popen, marker: str, timeout_s: float) -> list[str]:
-    lines: list[str] = []
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        if not line:
-            break
-        lines.append(line)
-        if marker in line:
-            return lines
-    raise AssertionError(f"no {marker!r} within {timeout_s:g} s:\n{''.join(lines)}")
-
 
 def _messages(bag: Path) -> dict[str, list]:
     from rosbags.highlevel import AnyReader
@@ -112,7 +100,7 @@ def test_two_hosts_link_cut_mid_circle_holds_with_no_feedback_and_recovers(hosts
     host_b = None
     try:
         host_b = _cbha_run(ns_b, ros_domain, tmp_path, "host_b", "--skip", "driver_node", "--validate")
-        lines_b = _read_until(host_b, "started circle", 120.0)
+        lines_b = read_until(host_b, "started circle", 120.0)
         time.sleep(5.0)  # mid-circle, tracking
         t_cut = time.time()
         _ip("-n", ns_a, "link", "set", veth_a, "down")

@@ -56,4 +56,19 @@ def wait_until(
     return predicate()
 
 
+def read_until(proc: subprocess.Popen, marker: str, timeout_s: float = 60.0) -> list[str]:
+    """Lines of ``proc``'s text stdout up to and including the first holding ``marker``; AssertionError
+    (with what was read) if it does not come within ``timeout_s`` or stdout ends first."""
+    lines: list[str] = []
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        lines.append(line)
+        if marker in line:
+            return lines
+    raise AssertionError(f"no {marker!r} within {timeout_s:g} s:\n{''.join(lines)}")
+
+
 PYTHON = sys.executable
