@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields
+from functools import cache
 from operator import gt, mul
 from typing import Any
 
@@ -206,8 +207,19 @@ def _as_list(x: Any, size: int, name: str, allow_nan: tuple[int, ...] = ()) -> l
 # ----------------------------------------------------------------------------------------------------
 # the stages of one step, pure functions chained by ``ResolvedRateIK.step`` (docs/architecture.md)
 # ----------------------------------------------------------------------------------------------------
-Gram = Any  # A = J W⁻¹ Jᵀ: the 6-tuple (a, b, c, d, e, f) of [[a, b, c], [b, d, e], [c, e, f]] for 3 task
-#             rows (``limit_weights``), else an (m, m) numpy array (``weighted_gram``)
+# Hot path: per-tube sequences all have the solver's tube count (``step`` checks the inputs), so their zips
+# go without strict=True (B905), which costs ~0.15 µs per zip in CPython 3.11.
+@dataclass(slots=True)
+class WeightedGram:
+    """A = J W⁻¹ Jᵀ (m, m) and J W⁻¹ (m, f) of m task rows over f tubes, in numpy (``weighted_gram``)."""
+
+    A: np.ndarray
+    JW: np.ndarray
+
+
+Gram = tuple[float, float, float, float, float, float] | WeightedGram
+# A = J W⁻¹ Jᵀ: the 6-tuple (a, b, c, d, e, f) of [[a, b, c], [b, d, e], [c, e, f]] for 3 task rows
+# (``limit_weights``), else a ``WeightedGram``
 
 
 @dataclass(frozen=True)
@@ -258,15 +270,14 @@ def limit_weights(
     Returns (W⁻¹ diagonal, |∂H/∂x| for the next call, l̇0, r, A).
     """
     gain, kn = limits.gain, limits.centring_gain
-    grads = []
-    winv = []
-    l0 = []
+    grads: list[float] = []
+    winv: list[float] = []
+    l0: list[float] = []
     prev = previous_gradient if previous_gradient is not None else limits.zeros
     three = len(rows) == 3
     a = b = c = d = e = f = s0 = s1 = s2 = 0.0
     J0, J1, J2 = rows[-3:]  # the position rows (both tasks)
-    terms = zip(lengths, J0, J1, J2, limits.lower, limits.inv_range, limits.inv_weights, limits.home, prev,
-                strict=True)  # fmt: skip
+    terms = zip(lengths, J0, J1, J2, limits.lower, limits.inv_range, limits.inv_weights, limits.home, prev)  # noqa: B905
     for li, j0, j1, j2, lo, ir, w, h, pg in terms:
         x = (li - lo) * ir
         x = 1e-6 if x < 1e-6 else (0.999999 if x > 0.999999 else x)
@@ -297,13 +308,24 @@ def limit_weights(
     return winv, grads, l0, r, weighted_gram(rows, winv)
 
 
-def weighted_gram(rows: Rows, winv: Sequence[float], free: Sequence[int] | None = None) -> np.ndarray:
-    """A = J_f W⁻¹ J_fᵀ (m, m) over the free tubes f (all when None): the matrix eq. 7 inverts."""
+@cache
+def _lapack() -> Any:
+    """scipy.linalg.lapack (dsyev, dposv of the m×m algebra), imported on first use, not with this module:
+    importing scipy.linalg costs node start-up seconds on a busy host, and only the 5-DOF task and the
+    active set need it."""
+    from scipy.linalg import lapack
+
+    return lapack
+
+
+def weighted_gram(rows: Rows, winv: Sequence[float], free: Sequence[int] | None = None) -> WeightedGram:
+    """A = J_f W⁻¹ J_fᵀ (m, m) over the free tubes f (all when None): the matrix eq. 7 inverts; and J_f W⁻¹,
+    whose transpose maps its solution y to the rates W⁻¹J_fᵀy (``damped_solve``)."""
     J = np.array(rows)
-    W = np.array(winv)
     if free is not None:
-        J, W = J[:, free], W[free]
-    return (J * W) @ J.T
+        J, winv = J[:, free], [winv[i] for i in free]
+    JW = J * winv
+    return WeightedGram(JW @ J.T, JW)
 
 
 def damping(A: Gram, threshold: float, damping_max: float) -> tuple[float, float, float, float]:
@@ -315,14 +337,12 @@ def damping(A: Gram, threshold: float, damping_max: float) -> tuple[float, float
     A singular A (λ_min ≤ 1e-300) that gets no damping (λ_max = 0) gets λ² = 1e-18: a finite solve.
     3x3 in closed form (``_eig_sym3``), otherwise LAPACK dsyev. Returns (λ², λ_max(A), λ_min(A), det A).
     """
-    if type(A) is tuple:
-        lmax, lmin, det = _eig_sym3(*A)
-    else:
-        # scipy only here (the 5-DOF task): importing scipy.linalg costs node start-up seconds on a busy host
-        from scipy.linalg.lapack import dsyev
-
-        ev = dsyev(A, compute_v=0)[0].tolist()
+    if isinstance(A, WeightedGram):
+        ev = _lapack().dsyev(A.A, compute_v=0)[0].tolist()
         lmax, lmin, det = ev[-1], ev[0], math.prod(ev)
+    else:
+        a, b, c, d, e, f = A
+        lmax, lmin, det = _eig_sym3(a, b, c, d, e, f)
     eps2 = threshold * threshold
     if lmin >= eps2:
         return 0.0, lmax, lmin, det
@@ -340,20 +360,17 @@ def damped_solve(
         l̇ = l̇0 + W⁻¹Jᵀ y,   y = (J W⁻¹ Jᵀ + λ²I)⁻¹ r
 
     (y = 0, no task motion, if A + λ²I is singular: damping_max = 0 and a rank-deficient free set)."""
-    if type(A) is tuple:
-        a, b, c, d, e, f = A
-        y0, y1, y2 = _solve_sym3(a + lam2, b, c, d + lam2, e, f + lam2, r[0], r[1], r[2])
-        J0, J1, J2 = rows
-        return [q + w * (j0 * y0 + j1 * y1 + j2 * y2)
-                for q, w, j0, j1, j2 in zip(l0, winv, J0, J1, J2, strict=True)]  # fmt: skip
-    from scipy.linalg.lapack import dposv  # (see damping)
-
-    if lam2 > 0.0:
-        A = A + lam2 * np.eye(A.shape[0])
-    _, y, info = dposv(A, r)
-    if info != 0:
-        return list(l0)
-    return (np.array(l0) + np.array(winv) * (y @ np.array(rows))).tolist()
+    if isinstance(A, WeightedGram):
+        M = A.A if lam2 == 0.0 else A.A + lam2 * np.eye(len(r))
+        _, y, info = _lapack().dposv(M, r)
+        if info != 0:
+            return list(l0)
+        return [q + x for q, x in zip(l0, (y @ A.JW).tolist())]  # noqa: B905  (W⁻¹Jᵀy = (J W⁻¹)ᵀ y)
+    a, b, c, d, e, f = A
+    y0, y1, y2 = _solve_sym3(a + lam2, b, c, d + lam2, e, f + lam2, r[0], r[1], r[2])
+    J0, J1, J2 = rows
+    return [q + w * (j0 * y0 + j1 * y1 + j2 * y2)
+            for q, w, j0, j1, j2 in zip(l0, winv, J0, J1, J2)]  # noqa: B905  # fmt: skip
 
 
 def rate_scaling(
@@ -369,7 +386,7 @@ def rate_scaling(
     peak = 0.0
     new = []
     leaves = False
-    for li, r, a, b in zip(lengths, rates, lo, hi, strict=True):  # one pass, assuming s = 1
+    for li, r, a, b in zip(lengths, rates, lo, hi):  # noqa: B905  (one pass, assuming s = 1)
         x = li + r * dt
         new.append(x)
         if x < a or x > b:
@@ -382,7 +399,7 @@ def rate_scaling(
         return 1.0, new, leaves
     s = max_rate / peak
     k = s * dt
-    new = [li + r * k for li, r in zip(lengths, rates, strict=True)]
+    new = [li + r * k for li, r in zip(lengths, rates)]  # noqa: B905
     return s, new, any(map(gt, lo, new)) or any(map(gt, new, hi))
 
 
@@ -432,12 +449,11 @@ def step_status(
     """Stage 7: the one code of a step, the most severe condition (severity = IKStatusCode value):
     UNREACHABLE (held by a limit with position error > ``unreachable_error_m``) > TUBE_LIMIT (held by a
     limit, not rate limited) > RATE_LIMITED (s < 1) > NEAR_SINGULARITY (damping on) > OK; and its message."""
-    names = ", ".join(limit_names)
     if limited and position_error_m > unreachable_error_m:
         return IKStatusCode.UNREACHABLE, (f"unreachable: {position_error_m * 1e3:.2f} mm position error with "
-                                          f"{names or 'tubes'} on the limit")  # fmt: skip
+                                          f"{', '.join(limit_names) or 'tubes'} on the limit")  # fmt: skip
     if limited and scale >= 1.0:
-        return IKStatusCode.TUBE_LIMIT, f"tube limit: {names or 'clamped'}"
+        return IKStatusCode.TUBE_LIMIT, f"tube limit: {', '.join(limit_names) or 'clamped'}"
     if scale < 1.0:
         return IKStatusCode.RATE_LIMITED, f"rate limited: step scaled by {scale:.3f}"
     if lam > 0.0:
@@ -449,9 +465,9 @@ class ResolvedRateIK:
     """Eq. 7 resolved-rate controller; stateful only through the Chan & Dubey gradient history.
 
     ``step`` chains the stages above: FK + J (``kinematics.pose_jacobian``) -> ``task_velocity`` ->
-    ``limit_weights`` -> ``centring_motion`` (position task) -> ``weighted_gram`` / ``gram_spectrum`` ->
-    ``damping`` -> ``damped_solve`` / ``joint_rates`` -> ``rate_scale`` -> ``active_set`` (only when a
-    tube would leave its limits) -> clip + ``step_status``. ``ik_reference.reference_step`` states the
+    ``limit_weights`` (W⁻¹, centring motion, A = J W⁻¹ Jᵀ: in its loop for 3 task rows, else
+    ``weighted_gram``) -> ``damping`` -> ``damped_solve`` -> ``rate_scaling`` -> ``active_set`` (only when
+    a tube would leave its limits) -> clip + ``step_status``. ``ik_reference.reference_step`` states the
     same step in numpy; the tests hold the two equal.
     """
 
@@ -520,7 +536,6 @@ class ResolvedRateIK:
         """The step's result: command ``new`` = l + s·l̇·dt with the rates s·l̇, flags and status. After the
         active set (``clamped``) the command is clipped into [min + margin, max − margin]; a clipped tube's
         rate follows its clip and its flag is set."""
-        n = self._n
         pos_err = math.sqrt(err[2] * err[2] + err[3] * err[3] + err[4] * err[4])
         at_lo = at_hi = self._no_flags
         names: list[str] = []
@@ -530,15 +545,14 @@ class ResolvedRateIK:
             rates = [(x - li) / dt for x, li in zip(new, l, strict=True)]
             flags_lo = [x <= a for x, a in zip(new, lo, strict=True)]
             flags_hi = [x >= b for x, b in zip(new, hi, strict=True)]
-            names = [tube_label(i) for i in range(n) if flags_lo[i] or flags_hi[i]]
+            names = [tube_label(i) for i in range(self._n) if flags_lo[i] or flags_hi[i]]
             at_lo, at_hi = np.array(flags_lo), np.array(flags_hi)
         elif scale < 1.0:
             rates = [r * scale for r in rates]
         code, message = step_status(scale, lam, cond, clamped, names, pos_err,
                                     self.config.unreachable_error_m)  # fmt: skip
-        arr = np.array(new + rates + err)
-        return IKStep(arr[:n], arr[n : 2 * n], arr[2 * n :], pos_err, cond, manip, lam, at_lo, at_hi, scale,
-                      code, message)  # fmt: skip
+        return IKStep(np.array(new), np.array(rates), np.array(err), pos_err, cond, manip, lam, at_lo, at_hi,
+                      scale, code, message)  # fmt: skip
 
     def _inputs(self, lengths: Any, x_desired: Any, xdot_desired: Any) -> tuple[list[float], ...]:
         """Lengths, x_d, ẋ_d as lists of floats; ValueError naming a bad input (NaN tilt allowed for the
@@ -610,7 +624,7 @@ def _lm_position(
             free.append(i)
         if not free:
             break
-        (a, b, c), (_, d, ee), (_, _, f) = weighted_gram(pj.rows, ones, free).tolist()  # J_f J_fᵀ
+        (a, b, c), (_, d, ee), (_, _, f) = weighted_gram(pj.rows, ones, free).A.tolist()  # J_f J_fᵀ
         accepted = False
         while mu < 1e3:
             y = _solve_sym3(a + mu, b, c, d + mu, ee, f + mu, e[0], e[1], e[2])

@@ -192,12 +192,16 @@ def _full(m: tuple[Any, ...]) -> tuple[Any, ...]:
     return (m0, m1, m2, m1, m3, m4, -m2, -m4, m5)
 
 
-def _segment_terms(l1: float, l2: float, l3: float, c1: float, c2: float) -> tuple[float, ...]:
+def _segment_terms(
+    l1: float, l2: float, l3: float, c1: float, c2: float, rotation_derivatives: bool = True
+) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """Eqs. 1-2 of one segment (tube lengths l1..l3, c1 = 1/(3r), c2 = 1/(√3·r)) and the derivatives of
     eq. 2 in q = (θx, θy, s) = (u, v, s).
 
-    Returns one flat tuple of 30 floats: R, ∂R/∂θx, ∂R/∂θy (6 each, ``_bend``'s form), p, ∂p/∂θx, ∂p/∂θy,
-    ∂p/∂s (3 each). By the chain rule with ∂A/∂θx = 2θx·A'(t), ∂B/∂θx = 2θx·B'(t) (t = θ², ``sinc_terms``).
+    Returns two flat tuples: R (6 floats, ``_bend``'s form), p, ∂p/∂θx, ∂p/∂θy, ∂p/∂s (3 each); and
+    ∂R/∂θx, ∂R/∂θy (6 each, ``_bend``'s form), or () without ``rotation_derivatives`` (the tip segment of
+    the position task needs none). By the chain rule with ∂A/∂θx = 2θx·A'(t), ∂B/∂θx = 2θx·B'(t) (t = θ²,
+    ``sinc_terms``).
     """
     u, v, s = (l2 + l3 - 2.0 * l1) * c1, (l3 - l2) * c2, (l1 + l2 + l3) * (1.0 / 3.0)  # _eq1
     t = u * u + v * v
@@ -205,12 +209,14 @@ def _segment_terms(l1: float, l2: float, l3: float, c1: float, c2: float) -> tup
     (r00, r01, r02, r11, r12, r22), (px, py, pz) = _bend(u, v, s, t, A, B)
     e, f = 2.0 * dB, 2.0 * dA
     uu, vv, uv = u * u, v * v, u * v
+    Rp = (r00, r01, r02, r11, r12, r22,  # R, p, then ∂p/∂θx, ∂p/∂θy, ∂p/∂s
+          px, py, pz, s * (e * uu + B), s * e * uv, s * f * u, s * e * uv, s * (e * vv + B), s * f * v,
+          B * u, B * v, A)  # fmt: skip
+    if not rotation_derivatives:
+        return Rp, ()
     w = dB * t + B
-    return (r00, r01, r02, r11, r12, r22,  # R, then ∂R/∂θx, ∂R/∂θy
-            -2.0 * u * (dB * uu + B), -v * (e * uu + B), f * uu + A, -e * u * vv, f * uv, -2.0 * u * w,
-            -e * v * uu, -u * (e * vv + B), f * uv, -2.0 * v * (dB * vv + B), f * vv + A, -2.0 * v * w,
-            px, py, pz, s * (e * uu + B), s * e * uv, s * f * u, s * e * uv, s * (e * vv + B), s * f * v,
-            B * u, B * v, A)  # fmt: skip
+    return Rp, (-2.0 * u * (dB * uu + B), -v * (e * uu + B), f * uu + A, -e * u * vv, f * uv, -2.0 * u * w,
+                -e * v * uu, -u * (e * vv + B), f * uv, -2.0 * v * (dB * vv + B), f * vv + A, -2.0 * v * w)
 
 
 def _segment_rp(
@@ -354,9 +360,9 @@ def _segment_with_derivs(
     l1, l2, l3 = lengths
     u, v, _ = _eq1(l1, l2, l3, c1, c2)
     t = u * u + v * v
-    terms = _segment_terms(l1, l2, l3, c1, c2)
-    R, Ru, Rv = _full(terms[0:6]), _full(terms[6:12]), _full(terms[12:18])
-    p, pu, pv, ps = terms[18:21], terms[21:24], terms[24:27], terms[27:30]
+    terms, dR = _segment_terms(l1, l2, l3, c1, c2)
+    R, Ru, Rv = _full(terms[0:6]), _full(dR[0:6]), _full(dR[6:12])
+    p, pu, pv, ps = terms[6:9], terms[9:12], terms[12:15], terms[15:18]
     if not torsion_free:
         c, sn = _cos_sin_beta(u, v, t)
         Rt = _post_rz(R, c, sn)
@@ -449,14 +455,13 @@ def _two_segment_fast(cg: _Compiled, l: Sequence[float], with_tilt: bool) -> Pos
     c1, c2 = cg.c1, cg.c2
     k1, k2, K1, K2 = c1[0], c2[0], c1[1], c2[1]
     third = 1.0 / 3.0
-    (r00, r01, r02, r11, r12, r22, m00u, m01u, m02u, m11u, m12u, m22u, m00v, m01v, m02v, m11v, m12v, m22v,
-     p1x, p1y, p1z, p1ux, p1uy, p1uz, p1vx, p1vy, p1vz, p1sx, p1sy, p1sz,
+    ((r00, r01, r02, r11, r12, r22, p1x, p1y, p1z, p1ux, p1uy, p1uz, p1vx, p1vy, p1vz, p1sx, p1sy, p1sz),
+     (m00u, m01u, m02u, m11u, m12u, m22u, m00v, m01v, m02v, m11v, m12v, m22v),
      ) = _segment_terms(l[0], l[1], l[2], k1, k2)
     # R1 = [[r00, r01, r02], [r01, r11, r12], [−r02, −r12, r22]], ∂R1/∂θx = [[m00u, m01u, m02u], …] alike
-    (_, _, a2x, _, a2y, a2z, _, _, b2x, _, b2y, b2z, _, _, c2x, _, c2y, c2z,
-     p2x, p2y, p2z, qux, quy, quz, qvx, qvy, qvz, qsx, qsy, qsz,
-     ) = _segment_terms(l[3], l[4], l[5], K1, K2)
-    # a2, b2 = ∂a2/∂θx, c2 = ∂a2/∂θy: the third columns of R2 and its derivatives (segment-2 z axis)
+    ((_, _, a2x, _, a2y, a2z, p2x, p2y, p2z, qux, quy, quz, qvx, qvy, qvz, qsx, qsy, qsz),
+     dR2) = _segment_terms(l[3], l[4], l[5], K1, K2, with_tilt)  # fmt: skip
+    # a2: the third column of R2 (segment-2 z axis); its derivatives dR2 only for the tilt rows
     # eq. 3: p = p1 + R1·p2, a = R1·a2 (base frame)
     p = (p1x + r00 * p2x + r01 * p2y + r02 * p2z, p1y + r01 * p2x + r11 * p2y + r12 * p2z,
          p1z - r02 * p2x - r12 * p2y + r22 * p2z)  # fmt: skip
@@ -492,7 +497,9 @@ def _two_segment_fast(cg: _Compiled, l: Sequence[float], with_tilt: bool) -> Pos
     if not with_tilt:
         g = _tilt_gain(ax, ay, az)
         return PoseJacobian((g * ax, g * ay, px, py, pz), rows)
-    # ∂a/∂q1 = ∂R1/∂q1·a2, ∂a/∂q2 = R1·∂a2/∂q2 (∂a2/∂q2: third columns of ∂R2/∂q2), times dq/dl
+    # ∂a/∂q1 = ∂R1/∂q1·a2, ∂a/∂q2 = R1·∂a2/∂q2 (b2 = ∂a2/∂θx, c2 = ∂a2/∂θy: third columns of ∂R2/∂q2),
+    # times dq/dl
+    _, _, b2x, _, b2y, b2z, _, _, c2x, _, c2y, c2z = dR2
     eu = ((m00u * a2x + m01u * a2y + m02u * a2z) * k1, (m01u * a2x + m11u * a2y + m12u * a2z) * k1,
           (m22u * a2z - m02u * a2x - m12u * a2y) * k1)  # fmt: skip
     ev = ((m00v * a2x + m01v * a2y + m02v * a2z) * k2, (m01v * a2x + m11v * a2y + m12v * a2z) * k2,
