@@ -47,8 +47,25 @@ BASE_FRAME = "cbha_base"
 TIP_FRAME = "cbha_tip"
 WORLD_FRAME = "world"  # parent of cbha_base on /tf_static (geometry.mount_pitch_rad)
 # TF (tf2_msgs/TFMessage, global names as in every ROS system): fk_node's frame chain and the static mount.
+# The frames of an arm outside the default namespace carry its namespace as a prefix (tf_prefix, as
+# robot_state_publisher's frame_prefix): /arm1 -> arm1/cbha_base ... arm1/cbha_tip; see frame().
 TF = "/tf"
 TF_STATIC = "/tf_static"
+
+
+def frame_prefix(namespace: str) -> str:
+    """Prefix of the arm's TF frame names: '' in the default namespace, else the namespace + '/'.
+
+    ``frame_prefix('/cbha') == ''``, ``frame_prefix('/lab/arm1') == 'lab/arm1/'`` (no leading slash: tf2
+    frame ids have none). The shared parent WORLD_FRAME has no prefix.
+    """
+    ns = namespace.strip("/")
+    return "" if ns in ("", DEFAULT_NAMESPACE.strip("/")) else ns + "/"
+
+
+def frame(name: str, namespace: str) -> str:
+    """TF frame ``name`` (BASE_FRAME, TIP_FRAME, a segment_frame) of the arm in ``namespace``."""
+    return frame_prefix(namespace) + name
 
 
 def segment_frame(segment: int, segment_count: int) -> str:

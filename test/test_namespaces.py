@@ -43,21 +43,24 @@ def reap(*procs: subprocess.Popen) -> None:
             proc.wait()
 
 
-def bag_contents(bag: Path) -> tuple[set[str], set[str], np.ndarray]:
-    """(topics, diagnostics hardware ids, measured lengths of the last 0.5 s) straight from the MCAP."""
+def bag_contents(bag: Path) -> tuple[set[str], set[str], set[str], np.ndarray]:
+    """(topics, diagnostics hardware ids, TF child frames, measured lengths of the last 0.5 s) from the MCAP."""
     from rosbags.highlevel import AnyReader
 
     hardware: set[str] = set()
+    frames: set[str] = set()
     rows: list[tuple[int, np.ndarray]] = []
     with AnyReader([bag]) as reader:
         topics = {c.topic for c in reader.connections if c.msgcount}
         for conn, t, raw in reader.messages():
             if conn.topic == "/diagnostics":
                 hardware |= {s.hardware_id for s in reader.deserialize(raw, conn.msgtype).status}
+            elif conn.topic in ("/tf", "/tf_static"):
+                frames |= {t.child_frame_id for t in reader.deserialize(raw, conn.msgtype).transforms}
             elif conn.topic.endswith("/tube_lengths/measured"):
                 rows.append((t, np.array(reader.deserialize(raw, conn.msgtype).lengths)))
     end = rows[-1][0]
-    return topics, hardware, np.array([r for t, r in rows if t > end - 0.5e9])
+    return topics, hardware, frames, np.array([r for t, r in rows if t > end - 0.5e9])
 
 
 def test_two_namespaced_arms_on_one_domain_hold_their_own_points_and_record_only_their_own_topics(
@@ -78,11 +81,15 @@ def test_two_namespaced_arms_on_one_domain_hold_their_own_points_and_record_only
     for ns, target in TARGETS.items():
         summary = json.loads((tmp_path / f"{ns.strip('/')}.json").read_text())
         assert summary["namespace"] == ns and all(v["clean"] for v in summary["stop"].values())
-        topics, hardware, lengths = bag_contents(Path(summary["bag"]))
-        foreign = sorted(t for t in topics if not t.startswith(ns + "/") and t != "/diagnostics")
+        topics, hardware, frames, lengths = bag_contents(Path(summary["bag"]))
+        shared = ("/diagnostics", "/tf", "/tf_static")  # global topics: the recorder keeps this arm's part
+        foreign = sorted(t for t in topics if not t.startswith(ns + "/") and t not in shared)
         assert not foreign, f"{ns}'s bag holds {foreign}"
         assert f"{ns}/setpoint" in topics and f"{ns}/tube_lengths/measured" in topics
         assert hardware == {ns.strip("/")}, f"{ns}'s bag holds diagnostics of {hardware}"
+        # each arm's TF tree under its own prefix (world -> arm1/cbha_base -> ... -> arm1/cbha_tip)
+        prefix = ns.strip("/") + "/"
+        assert frames == {prefix + f for f in ("cbha_base", "cbha_segment_1", "cbha_tip")}, frames
         tip = batch_tip_pose(lengths, GEOMETRY)[:, 2:].mean(axis=0)
         # each arm holds its own point (the two are 60 mm apart: cross-talk would show)
         assert np.linalg.norm(tip - np.array(target)) < 1.5e-3, (ns, tip, outs[ns])
@@ -139,3 +146,12 @@ def test_bad_only_and_skip_lists_are_named():
         selected_nodes("ik", "")
     with pytest.raises(ValueError, match="no node left"):
         selected_nodes("ik_node", "ik_node")
+
+
+def test_frame_names_carry_the_namespace_except_in_the_default_one():
+    from cbha_kinematics import names
+
+    assert names.frame(names.BASE_FRAME, "/cbha") == "cbha_base"  # the single-arm default: plain names
+    assert names.frame(names.TIP_FRAME, "/arm1") == "arm1/cbha_tip"
+    assert names.frame("cbha_segment_1", "/lab/arm2/") == "lab/arm2/cbha_segment_1"  # tf2 ids: no leading /
+    assert names.frame_prefix("/") == ""

@@ -203,7 +203,7 @@ class DriverNode(LifecycleNode):
         self._pubs = [self.pub_lengths, self.pub_joints, self.pub_pressures, self.pub_diag]
         self._msgs = (TubeLengths(), JointState(), TubePressures())
         for msg in self._msgs:
-            msg.header.frame_id = names.BASE_FRAME
+            msg.header.frame_id = names.frame(names.BASE_FRAME, self.get_namespace())
         self._msgs[1].name = self.names
         self._sub = self.create_subscription(TubeLengths,
                                              names.relative(names.LENGTH_SETPOINT), self._on_setpoint,
@@ -228,7 +228,7 @@ class DriverNode(LifecycleNode):
                                                                qos)
             self._pubs.append(self.pub_tracked)
             self._tracked_msg = PoseStamped()
-            self._tracked_msg.header.frame_id = names.BASE_FRAME
+            self._tracked_msg.header.frame_id = names.frame(names.BASE_FRAME, self.get_namespace())
             self._next_frame_s = -math.inf
         c = self.driver.config
         self.get_logger().info(

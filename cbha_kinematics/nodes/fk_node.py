@@ -95,19 +95,22 @@ class FkNode(Node):
         self.create_subscription(TubeLengths,
                                  names.relative(names.LENGTH_MEASURED), self.on_lengths, qos)
 
+        ns = self.get_namespace()
+        self.base_frame = names.frame(names.BASE_FRAME, ns)
         self.tf_pub = None
         if p["publish_tf"]:
             self.tf_pub = self.create_publisher(TFMessage, names.TF, TF_QOS)
             self.tf_static_pub = self.create_publisher(TFMessage, names.TF_STATIC, TF_STATIC_QOS)
             self.tf_static_pub.publish(TFMessage(transforms=[self._transform_msg(
-                self.geometry.base_transform, names.WORLD_FRAME, names.BASE_FRAME)]))
+                self.geometry.base_transform, names.WORLD_FRAME, self.base_frame)]))
             n = self.geometry.segment_count
+            chain = [names.BASE_FRAME] + [names.segment_frame(k, n) for k in range(1, n + 1)]
             self._tf = TFMessage(transforms=[
-                self._transform_msg(np.eye(4), names.BASE_FRAME if k == 1 else names.segment_frame(k - 1, n),
-                                    names.segment_frame(k, n)) for k in range(1, n + 1)])
+                self._transform_msg(np.eye(4), names.frame(parent, ns), names.frame(child, ns))
+                for parent, child in zip(chain, chain[1:])])
 
         # Reused messages (publish serialises at once): no per-message allocation on the hot path.
-        self._tip = TipPose(child_frame_id=names.TIP_FRAME)
+        self._tip = TipPose(child_frame_id=names.frame(names.TIP_FRAME, ns))
         self._pose = PoseStamped()
 
         self.received = 0
@@ -156,7 +159,7 @@ class FkNode(Node):
             text = self._reject("fk_error", f"FK failed for lengths {np.round(lengths, 6).tolist()}: {exc}")
             self.get_logger().error(text, throttle_duration_sec=self.throttle_s)
             return
-        frame = self.frame_id or msg.header.frame_id or names.BASE_FRAME
+        frame = self.frame_id or msg.header.frame_id or self.base_frame
 
         tip = self._tip
         tip.header.stamp = msg.header.stamp
@@ -273,7 +276,7 @@ class FkNode(Node):
         if self._markers is None:
             self._markers = self._new_markers(len(backbone), len(tubes), backbone.shape[1])
         header = source.header
-        frame = self.frame_id or header.frame_id or names.BASE_FRAME
+        frame = self.frame_id or header.frame_id or self.base_frame
         curves = [*backbone.tolist(), *tubes.tolist(), backbone[:, -1, :].tolist()]
         for m, curve in zip(self._markers.markers, curves, strict=True):
             m.header.stamp = header.stamp

@@ -103,7 +103,7 @@ class IkNode(Node):
 
         # Reused messages: publish() serialises immediately, so one instance each is enough.
         self._cmd = TubeLengths()
-        self._cmd.header.frame_id = names.BASE_FRAME
+        self._cmd.header.frame_id = names.frame(names.BASE_FRAME, self.get_namespace())
         self._status = IKStatus()
         self._no_flags = [False] * n
 

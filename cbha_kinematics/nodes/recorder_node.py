@@ -35,6 +35,7 @@ from typing import Any
 import rclpy
 import rclpy.executors
 from diagnostic_msgs.msg import DiagnosticArray
+from tf2_msgs.msg import TFMessage
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -157,6 +158,7 @@ class RecorderNode(Node):
         ).open()
         self._types = {t: RECORDED_TYPES[full[t]] for t in topics}
         self._hardware_id = names.hardware_id(namespace)
+        self._frame_prefix = names.frame_prefix(namespace)
         self._subs: dict[str, Any] = {}
         self._reliable: dict[str, bool] = {}
         self._latched: dict[str, bool] = {}
@@ -190,7 +192,7 @@ class RecorderNode(Node):
     def _subscribe(self, topic: str, reliable: bool, latched: bool = False) -> None:
         old = self._subs.get(topic)
         if old is not None:
-            self.drain()  # what the old subscription holds is recorded before it goes
+            self.drain(before_clock=True)  # what the old subscription holds is recorded before it goes
             del self._subs[topic]
             self.destroy_subscription(old)
         cls = message_class(self._types[topic])
@@ -202,19 +204,24 @@ class RecorderNode(Node):
         self._reliable[topic] = reliable
         self._latched[topic] = latched
 
-    def drain(self) -> int:
+    def drain(self, before_clock: bool = False) -> int:
         """Write every message queued in the recording subscriptions, in receive order; the count.
 
         Log time is the middleware's reception timestamp (system clock), else the time of the take; under
-        use_sim_time the node clock at the take (simulated time, as rosbag2 records with /clock).
+        use_sim_time the node clock at the take (simulated time, as rosbag2 records with /clock). Under
+        use_sim_time, before the first /clock the messages stay queued (log time 0 would depend on what
+        arrived before the clock, so two identical runs would give different bags), unless
+        ``before_clock`` (a subscription is replaced, or the recording ends).
         """
+        sim_now = self.get_clock().now().nanoseconds if self.sim_time else 0  # 0 before the first /clock
+        if self.sim_time and sim_now == 0 and not before_clock:
+            return 0
         batch = []
         for topic, sub in self._subs.items():
             while (taken := sub.handle.take_message(sub.msg_type, True)) is not None:
                 data, info = taken
                 batch.append((info.get("received_timestamp") or time.time_ns(), topic, data))
         batch.sort(key=lambda item: item[0])
-        sim_now = self.get_clock().now().nanoseconds if self.sim_time else 0  # 0 before the first /clock
         for t_ns, topic, data in batch:
             self._on_message(topic, data, sim_now if self.sim_time else t_ns)
         return len(batch)
@@ -248,6 +255,8 @@ class RecorderNode(Node):
     def _on_message(self, topic: str, data: bytes, t_ns: int) -> None:
         if topic == names.DIAGNOSTICS and not self._own_diagnostics(data):
             return
+        if topic in (names.TF, names.TF_STATIC) and not self._own_transforms(data):
+            return
         conn = self._conns.get(topic)
         if conn is None:
             self._update_offers(topic)
@@ -265,6 +274,18 @@ class RecorderNode(Node):
         except Exception:  # record what cannot be judged
             return True
         return not array.status or any(s.hardware_id == self._hardware_id for s in array.status)
+
+    def _own_transforms(self, data: bytes) -> bool:
+        """/tf and /tf_static are global: keep a TFMessage only if a child frame is this arm's (its
+        namespace's frame prefix, names.frame_prefix, and no deeper one); undecodable data is kept."""
+        try:
+            msg = deserialize_message(data, TFMessage)
+        except Exception:  # record what cannot be judged
+            return True
+        prefix = self._frame_prefix
+        return not msg.transforms or any(
+            t.child_frame_id.startswith(prefix) and "/" not in t.child_frame_id[len(prefix):]
+            for t in msg.transforms)
 
     def _check_type_hash(self, topic: str, recorded: str) -> None:
         """Warn when a publisher's advertised RIHS01 differs from the definition embedded in the bag
@@ -305,7 +326,7 @@ def spin_until_stopped(
         t_end = time.monotonic() + max_drain_s
         while time.monotonic() < t_end and node.context.ok():
             executor.spin_once(timeout_sec=0.02)
-            node.drain()
+            node.drain(before_clock=True)
             if time.monotonic() - node.last_message_time > drain_s:
                 break
     finally:
