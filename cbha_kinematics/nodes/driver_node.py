@@ -142,7 +142,7 @@ class DriverNode(LifecycleNode):
         self.plant_failure = ""
         self._plant_wall_s = 0.0
         self.active = False
-        self._timers: list[Any] = []
+        self._io_timers: list[Any] = []
         self._pubs: list[Any] = []
         self._sub = None
         self._last_tick: float | None = None
@@ -215,12 +215,12 @@ class DriverNode(LifecycleNode):
             self.lockstep = self._build_lockstep(1.0 / sensor_hz)
             # The master's own timers run on the steady clock: simulated time moves only through it.
             steady = self._steady
-            self._timers = [self.create_timer(CLOCK_REPUBLISH_S, self._on_watch, clock=steady),
+            self._io_timers = [self.create_timer(CLOCK_REPUBLISH_S, self._on_watch, clock=steady),
                             self.create_timer(1.0 / diagnostics_hz, self._on_diagnostics, clock=steady),
                             self.create_timer(SOURCE_CHECK_PERIOD_S, self._check_commanders, clock=steady)]
             self._publish_clock(self.lockstep.now_ns)
         else:
-            self._timers = [self.create_timer(1.0 / sensor_hz, self._on_tick),
+            self._io_timers = [self.create_timer(1.0 / sensor_hz, self._on_tick),
                             self.create_timer(1.0 / diagnostics_hz, self._on_diagnostics),
                             self.create_timer(SOURCE_CHECK_PERIOD_S, self._check_commanders)]
         if self.tracker is not None:
@@ -275,9 +275,9 @@ class DriverNode(LifecycleNode):
         if self._state_fd is not None:
             os.close(self._state_fd)
             self._state_fd = None
-        for timer in self._timers:
+        for timer in self._io_timers:
             self.destroy_timer(timer)
-        self._timers = []
+        self._io_timers = []
         if self._sub is not None:
             self.destroy_subscription(self._sub)
             self._sub = None
