@@ -44,7 +44,7 @@ def reap(*procs: subprocess.Popen) -> None:
 
 
 def bag_contents(bag: Path) -> tuple[set[str], set[str], set[str], np.ndarray]:
-    """(topics, diagnostics hardware ids, TF child frames, measured lengths of the last 0.5 s) from the MCAP."""
+    """(topics, diagnostics hardware ids, TF child frames, measured lengths of the last 0.5 s) of the MCAP."""
     from rosbags.highlevel import AnyReader
 
     hardware: set[str] = set()

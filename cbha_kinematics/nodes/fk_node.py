@@ -14,6 +14,7 @@ publisher matches both reliable subscribers (the recorder, RViz's default) and b
 
 from __future__ import annotations
 
+import itertools
 import time
 
 import numpy as np
@@ -107,7 +108,7 @@ class FkNode(Node):
             chain = [names.BASE_FRAME] + [names.segment_frame(k, n) for k in range(1, n + 1)]
             self._tf = TFMessage(transforms=[
                 self._transform_msg(np.eye(4), names.frame(parent, ns), names.frame(child, ns))
-                for parent, child in zip(chain, chain[1:])])
+                for parent, child in itertools.pairwise(chain)])
 
         # Reused messages (publish serialises at once): no per-message allocation on the hot path.
         self._tip = TipPose(child_frame_id=names.frame(names.TIP_FRAME, ns))

@@ -35,7 +35,6 @@ from typing import Any
 import rclpy
 import rclpy.executors
 from diagnostic_msgs.msg import DiagnosticArray
-from tf2_msgs.msg import TFMessage
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -43,6 +42,7 @@ from rclpy.serialization import deserialize_message
 from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from tf2_msgs.msg import TFMessage
 
 from cbha_kinematics import config, names
 from cbha_kinematics.bag.writer import BagWriter
