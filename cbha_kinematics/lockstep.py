@@ -5,9 +5,10 @@ Three small pieces, used by the nodes' thin rclpy glue:
 - ``StampedStream``: one periodic input stream matched by header stamp. Its next message is *due* at
   ``newest stamp + period``; a consumer at time t waits while a message due at or before t is missing.
 - ``LockstepClock``: the clock master's schedule (driver_node). Simulated time moves from t_k to
-  t_{k+1} = t_k + tick only when no required input is missing for t_k, not before the wall-clock instant
+  t_{k+1} = t_k + tick only when no input is missing for t_k, not before the wall-clock instant
   the real-time factor allows, and not past ``pause_at_ns``. A wait longer than ``stall_timeout_s``
-  (wall) is a stall: reported, never skipped. Until a required stream has started (no message yet),
+  (wall) is a stall: reported, never skipped (an optional input, such as fk_node's poses, is then no
+  longer waited for until its next message). Until a required stream has started (no message yet),
   nothing can be waited for: the clock then runs at most at real time (``FREE_RUN_FACTOR``), so nodes
   that are still starting see time pass at a natural pace.
 - ``ClockFilter``: what a node accepts from ``/clock``: forward steps up to ``max_forward_jump_ns``; a
@@ -42,12 +43,15 @@ class StampedStream:
     optional stream (setpoints, which legitimately stop) is declared ``ended`` after a wall timeout.
     ``wait_for_first``: before its first message the stream is missing too (an input nothing can be done
     without, such as the IK's measured lengths).
+    ``slack_ns``: a consumer may run this far ahead of the stream before it waits (a follower outside the
+    tick's chain, such as fk_node's poses: its lag is bounded, not its every message awaited).
     """
 
     topic: str
     period_ns: int
     required: bool = True
     wait_for_first: bool = False
+    slack_ns: int = 0
     newest_ns: int | None = None
     ended: bool = False
 
@@ -81,11 +85,11 @@ class StampedStream:
         return self.newest_ns + self.period_ns
 
     def missing_at(self, t_ns: int) -> bool:
-        """True while a message due at or before ``t_ns`` has not arrived."""
+        """True while a message due at or before ``t_ns`` - slack has not arrived."""
         if self.newest_ns is None:
             return self.wait_for_first and not self.ended
         due = self.due_ns
-        return due is not None and due <= t_ns + STAMP_TOLERANCE_NS
+        return due is not None and due <= t_ns - self.slack_ns + STAMP_TOLERANCE_NS
 
     def expect(self, due_ns: int) -> None:
         """A message is due at ``due_ns`` at the latest (the clock resumes and the publisher is known); one
@@ -109,11 +113,14 @@ class Stall:
     due_ns: int
     now_ns: int
     waited_s: float
+    required: bool = True
 
     def describe(self, publishers: str) -> str:
+        then = ("simulated time holds until it arrives" if self.required else
+                "an optional stream: no longer waited for, until its next message")
         return (f"lockstep stalled at t = {self.now_ns * 1e-9:.3f} s: no message on {self.topic} stamped "
                 f"{self.due_ns * 1e-9:.3f} s for {self.waited_s:.1f} s wall (publishers: {publishers}); "
-                "simulated time holds until it arrives")
+                f"{then}")
 
 
 class LockstepClock:
@@ -152,9 +159,10 @@ class LockstepClock:
         self._pace_origin = None
 
     def missing(self) -> StampedStream | None:
-        """The first required input whose message for the current tick has not arrived."""
+        """The first input whose message for the current tick has not arrived (an optional one until it
+        is declared ended by ``check_stall``)."""
         for stream in self.inputs:
-            if stream.required and stream.missing_at(self.now_ns):
+            if stream.missing_at(self.now_ns):
                 return stream
         return None
 
@@ -199,6 +207,10 @@ class LockstepClock:
             return None
         due = stream.due_ns
         assert due is not None
+        if not stream.required:  # not waited for any more; its next message (accept) revives it
+            stream.ended = True
+            self._wait_since = None
+            return Stall(stream.topic, due, self.now_ns, waited, required=False)
         self.stall = Stall(stream.topic, due, self.now_ns, waited)
         return self.stall
 

@@ -133,6 +133,36 @@ def test_stall_is_reported_once_after_the_timeout_and_ends_with_the_tick() -> No
     assert clock.stall is None
 
 
+def test_a_follower_with_slack_may_lag_that_far_and_no_further() -> None:
+    """fk_node's poses (one per 5 ms tick, 20 ms slack): the clock runs on while the pose due 20 ms ago has
+    arrived and waits once it is missing."""
+    poses = StampedStream("/cbha/tip_pose", 5 * MS, required=False, slack_ns=20 * MS)
+    clock = LockstepClock(5 * MS, [poses], start_ns=S)
+    poses.accept(S)  # the pose of t = 1.000 s; the next one is due at 1.005 s
+    ticks = 0
+    while clock.poll(0.0)[0] == "tick":
+        clock.advance(0.0)
+        ticks += 1
+    # leaving 1.025 s needs the pose due at 1.025 - 0.020 = 1.005 s: the newest lags 20 ms + one tick
+    assert ticks == 5 and clock.now_ns == S + 25 * MS
+    assert clock.poll(0.0)[0] == "input" and clock.missing() is poses
+    poses.accept(S + 5 * MS)
+    assert clock.poll(0.0)[0] == "tick"
+
+
+def test_an_optional_stream_that_stays_away_is_reported_and_then_no_longer_awaited() -> None:
+    poses = StampedStream("/cbha/tip_pose", 5 * MS, required=False)
+    clock = LockstepClock(5 * MS, [poses], start_ns=S, stall_timeout_s=1.0)
+    poses.accept(S - 5 * MS)
+    assert clock.poll(10.0)[0] == "input"
+    stall = clock.check_stall(11.5)
+    assert stall is not None and not stall.required and "no longer waited for" in stall.describe("fk_node")
+    assert clock.poll(11.5)[0] == "tick" and clock.stall is None  # the clock runs on without it
+    clock.advance(11.5)
+    poses.accept(S + 5 * MS)  # its next message revives it: awaited again from then on
+    assert not poses.ended and poses.due_ns == S + 10 * MS
+
+
 def test_lockstep_clock_rejects_bad_settings() -> None:
     with pytest.raises(ValueError, match="tick"):
         LockstepClock(0, [])

@@ -84,7 +84,7 @@ from cbha_kinematics.pneumatics import DriverStatus, Faults, PneumaticDriver, Pn
 from cbha_kinematics.rod_plant import RodDivergedError, RodPlant, RodPlantConfig
 from cbha_kinematics.stamps import stamp_problem
 from cbha_kinematics.tracker import TipTracker, TrackerConfig
-from cbha_msgs.msg import TubeLengths, TubePressures
+from cbha_msgs.msg import TipPose, TubeLengths, TubePressures
 
 NODE_NAME = names.DRIVER_NODE
 INVALID_INPUT_HOLD_S = 2.0  # diagnostics report INVALID_INPUT this long after a rejected setpoint
@@ -145,6 +145,7 @@ class DriverNode(LifecycleNode):
         self._io_timers: list[Any] = []
         self._pubs: list[Any] = []
         self._sub = None
+        self._tip_sub = None  # clock master: fk_node's poses, for the bounded follower lag
         self._last_tick: float | None = None
         self._last_invalid_s = -math.inf
         self._last_invalid_reason = ""
@@ -160,7 +161,7 @@ class DriverNode(LifecycleNode):
         self.lockstep: LockstepClock | None = None
         self._sensors_due = False  # master: the current tick's measurements are not out yet
         self._published_clock: list[int] = []  # the newest /clock values sent (their echoes are not strays)
-        self._command_publishers: set[bytes] = set()
+        self._input_publishers: dict[str, set[bytes]] = {}  # lockstep input topic -> publisher gids
         self._wall_start = time.monotonic()
         if self.sim_master:
             self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -212,6 +213,8 @@ class DriverNode(LifecycleNode):
         sensor_hz = self.get_parameter("driver.sensor_rate_hz").value
         diagnostics_hz = self.get_parameter("driver.diagnostics_rate_hz").value
         if self.sim_master:
+            self._tip_sub = self.create_subscription(TipPose, names.relative(names.TIP_POSE),
+                                                     self._on_tip_pose, qos)
             self.lockstep = self._build_lockstep(1.0 / sensor_hz)
             # The master's own timers run on the steady clock: simulated time moves only through it.
             steady = self._steady
@@ -278,9 +281,10 @@ class DriverNode(LifecycleNode):
         for timer in self._io_timers:
             self.destroy_timer(timer)
         self._io_timers = []
-        if self._sub is not None:
-            self.destroy_subscription(self._sub)
-            self._sub = None
+        for sub in (self._sub, self._tip_sub):
+            if sub is not None:
+                self.destroy_subscription(sub)
+        self._sub = self._tip_sub = None
         for pub in self._pubs:
             self.destroy_lifecycle_publisher(pub)
         self._pubs = []
@@ -388,10 +392,13 @@ class DriverNode(LifecycleNode):
 
     def _build_lockstep(self, tick_s: float) -> LockstepClock:
         pause_at = float(self.get_parameter("sim.pause_at_s").value)
-        assert self._sub is not None
+        assert self._sub is not None and self._tip_sub is not None
         commands = StampedStream(self._sub.topic_name,  # resolved in the node's namespace
                                  seconds_to_ns(self.get_parameter("sim.command_period_s").value))
-        clock = LockstepClock(seconds_to_ns(tick_s), [commands],
+        # fk_node's poses (one per measurement): optional, awaited only when they lag by more than the slack
+        poses = StampedStream(self._tip_sub.topic_name, seconds_to_ns(tick_s), required=False,
+                              slack_ns=seconds_to_ns(self.get_parameter("sim.follower_slack_s").value))
+        clock = LockstepClock(seconds_to_ns(tick_s), [commands, poses],
                               realtime_factor=float(self.get_parameter("sim.realtime_factor").value),
                               stall_timeout_s=float(self.get_parameter("sim.stall_timeout_s").value),
                               start_ns=seconds_to_ns(SIM_START_S),
@@ -455,8 +462,8 @@ class DriverNode(LifecycleNode):
         """The held clock runs again: a known command publisher owes the command of the held tick (the
         resume instant is the same in every run, so the lockstep is exact from there on)."""
         assert self.lockstep is not None
-        self._update_command_publishers()
-        if self._command_publishers:
+        self._update_input_publishers()
+        if self._input_publishers.get(self.lockstep.inputs[0].topic):
             self.lockstep.inputs[0].expect(self.lockstep.now_ns)
 
     # --- simulated time (clock master) -----------------------------------------------------------
@@ -531,29 +538,32 @@ class DriverNode(LifecycleNode):
             throttle_duration_sec=1.0)
         self._publish_clock(self.lockstep.now_ns)
 
-    def _update_command_publishers(self) -> None:
-        """A new publisher of the length setpoints (a restarted ik_node): the stream starts again with its
-        first message (until then the clock runs at most at real time: it needs measurements to begin)."""
+    def _update_input_publishers(self) -> None:
+        """A new publisher of a lockstep input (a restarted ik_node or fk_node): its stream starts again
+        with its first message (until commands come, the clock runs at most at real time: the IK needs
+        measurements to begin)."""
         clock = self.lockstep
         assert clock is not None
-        commands = clock.inputs[0]
-        gids = {bytes(i.endpoint_gid) for i in self.get_publishers_info_by_topic(commands.topic)}
-        if gids - self._command_publishers:
-            commands.reset()
-            self.get_logger().info(
-                f"{commands.topic} published by {topic_publishers(self, commands.topic)}: from its first "
-                "message on, each tick waits for the command due at or before it")
-        self._command_publishers = gids
+        for stream in clock.inputs:
+            gids = {bytes(i.endpoint_gid) for i in self.get_publishers_info_by_topic(stream.topic)}
+            if gids - self._input_publishers.get(stream.topic, set()):
+                stream.reset()
+                self.get_logger().info(
+                    f"{stream.topic} published by {topic_publishers(self, stream.topic)}: from its first "
+                    "message on, each tick waits for its message due at or before it"
+                    + ("" if not stream.slack_ns else f" minus {stream.slack_ns * 1e-9:g} s"))
+            self._input_publishers[stream.topic] = gids
 
     def _on_watch(self) -> None:
         """Steady-clock watchdog: stall report, a replaced command publisher, /clock republish when idle."""
         clock = self.lockstep
         if clock is None:
             return
-        self._update_command_publishers()
+        self._update_input_publishers()
         stall = clock.check_stall(time.monotonic())
         if stall is not None:
-            self.get_logger().error(stall.describe(topic_publishers(self, stall.topic)))
+            log = self.get_logger().error if stall.required else self.get_logger().warning
+            log(stall.describe(topic_publishers(self, stall.topic)))
             self._on_diagnostics()
         action, _ = clock.poll(time.monotonic())
         if action in ("paused", "input"):
@@ -658,6 +668,16 @@ class DriverNode(LifecycleNode):
             self.get_logger().warning(f"length setpoint outside [{c.length_min_m}, {c.length_max_m}] m "
                                       f"clamped (SETPOINT_CLAMPED): {', '.join(bad)}",
                                       throttle_duration_sec=1.0)
+
+    def _on_tip_pose(self, msg: TipPose) -> None:
+        """Lockstep (clock master): fk_node's pose for a tick; the clock may be waiting for it."""
+        clock = self.lockstep
+        if clock is not None:
+            poses = clock.inputs[1]
+            waiting = clock.missing() is poses
+            poses.accept(stamp_to_nanoseconds(msg.header.stamp), clock.now_ns)
+            if waiting:
+                self._kick.reset()
 
     def _count_command(self, stamp_ns: int) -> None:
         """Lockstep: the setpoint counts for its tick (matched by stamp), then the clock may move on."""

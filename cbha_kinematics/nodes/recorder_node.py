@@ -164,6 +164,9 @@ class RecorderNode(Node):
         self._latched: dict[str, bool] = {}
         self._offers: dict[str, dict[bytes, Qos]] = {t: {} for t in topics}
         self._conns: dict[str, Any] = {}
+        self._held: list[tuple[int, str, bytes]] = []  # taken before the first /clock (sim time)
+        self._last_payload: dict[str, bytes] = {}  # the newest message taken per topic
+        self._redelivered: dict[str, bytes] = {}  # skipped once: a latched re-subscription repeats it
         self.last_message_time = time.monotonic()
         for topic in topics:
             self._subscribe(topic, reliable=True)
@@ -192,9 +195,12 @@ class RecorderNode(Node):
     def _subscribe(self, topic: str, reliable: bool, latched: bool = False) -> None:
         old = self._subs.get(topic)
         if old is not None:
-            self.drain(before_clock=True)  # what the old subscription holds is recorded before it goes
+            self.drain()  # what the old subscription holds is taken before it goes
             del self._subs[topic]
             self.destroy_subscription(old)
+            if latched and topic in self._last_payload:
+                # a transient-local subscription delivers the publisher's kept message again
+                self._redelivered[topic] = self._last_payload[topic]
         cls = message_class(self._types[topic])
         # The callback is what an executor would call; none sees these subscriptions (drain takes them).
         self._subs[topic] = self.create_subscription(
@@ -204,24 +210,32 @@ class RecorderNode(Node):
         self._reliable[topic] = reliable
         self._latched[topic] = latched
 
-    def drain(self, before_clock: bool = False) -> int:
-        """Write every message queued in the recording subscriptions, in receive order; the count.
+    def drain(self, final: bool = False) -> int:
+        """Take every message queued in the recording subscriptions and write them in receive order; the
+        count taken.
 
         Log time is the middleware's reception timestamp (system clock), else the time of the take; under
         use_sim_time the node clock at the take (simulated time, as rosbag2 records with /clock). Under
-        use_sim_time, before the first /clock the messages stay queued (log time 0 would depend on what
-        arrived before the clock, so two identical runs would give different bags), unless
-        ``before_clock`` (a subscription is replaced, or the recording ends).
+        use_sim_time, what arrives before the first /clock is held and written with that first clock value
+        (log time 0 would depend on what arrived before the clock, so two identical runs would give
+        different bags); ``final``: the recording ends, the held messages are written as they are.
         """
         sim_now = self.get_clock().now().nanoseconds if self.sim_time else 0  # 0 before the first /clock
-        if self.sim_time and sim_now == 0 and not before_clock:
-            return 0
         batch = []
         for topic, sub in self._subs.items():
             while (taken := sub.handle.take_message(sub.msg_type, True)) is not None:
                 data, info = taken
+                if self._redelivered.get(topic) == data:
+                    del self._redelivered[topic]  # the same message again, from the re-subscription
+                    continue
+                self._last_payload[topic] = data
                 batch.append((info.get("received_timestamp") or time.time_ns(), topic, data))
         batch.sort(key=lambda item: item[0])
+        if self.sim_time and sim_now == 0 and not final:
+            self._held.extend(batch)
+            return len(batch)
+        if self._held:
+            batch, self._held = self._held + batch, []
         for t_ns, topic, data in batch:
             self._on_message(topic, data, sim_now if self.sim_time else t_ns)
         return len(batch)
@@ -326,7 +340,7 @@ def spin_until_stopped(
         t_end = time.monotonic() + max_drain_s
         while time.monotonic() < t_end and node.context.ok():
             executor.spin_once(timeout_sec=0.02)
-            node.drain(before_clock=True)
+            node.drain(final=True)
             if time.monotonic() - node.last_message_time > drain_s:
                 break
     finally:

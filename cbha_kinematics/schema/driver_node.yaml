@@ -299,6 +299,15 @@ driver_node:
       read_only: true
       validation:
         bounds<>: [0.01, 3600.0]
+    follower_slack_s:
+      type: double
+      default_value: 0.1
+      description: >-
+        how far simulated time may run ahead of fk_node's newest tip pose (fk_node is outside the tick's
+        chain: its lag is bounded, so it never falls behind its stale-stamp limit) [s]
+      read_only: true
+      validation:
+        bounds<>: [0.0, 3600.0]
   plant:
     elements_per_segment:
       type: int
