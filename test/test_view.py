@@ -15,6 +15,8 @@ import struct
 import sys
 import threading
 import time
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -104,6 +106,49 @@ def _varint(buf: bytes, i: int) -> tuple[int, int]:
             return value, i
 
 
+def scene_rate_hz(port: int, alive: Any, log: Path, count: int = 20) -> float:
+    """Connect as a Foxglove client (retrying until the server listens), subscribe to the scene channel,
+    check the first SceneUpdate's entities and return the rate of ``count`` scene messages [Hz]."""
+    ws = None
+    deadline = time.monotonic() + 60.0
+    while ws is None:
+        try:
+            ws = connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], open_timeout=2)
+        except OSError:
+            assert alive(), log.read_text()
+            assert time.monotonic() < deadline, "cbha view never listened"
+            time.sleep(0.2)
+    with ws:
+        assert ws.subprotocol == "foxglove.sdk.v1"
+        channels: dict[str, dict] = {}
+        while "/cbha/scene" not in channels:
+            msg = ws.recv(timeout=10)
+            if isinstance(msg, str) and json.loads(msg)["op"] == "advertise":
+                channels |= {c["topic"]: c for c in json.loads(msg)["channels"]}
+        scene = channels["/cbha/scene"]
+        assert scene["schemaName"] == "foxglove.SceneUpdate" and scene["encoding"] == "protobuf"
+        assert {"/cbha/view/tip_error", "/cbha/view/pressures"} <= set(channels)
+        ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": scene["id"]}]}))
+        arrivals: list[float] = []
+        deadline = time.monotonic() + 30.0
+        while len(arrivals) < count and time.monotonic() < deadline:
+            msg = ws.recv(timeout=10)
+            if not isinstance(msg, bytes):
+                continue
+            opcode, sub_id, _stamp_ns = struct.unpack_from("<BIQ", msg)
+            assert (opcode, sub_id) == (0x01, 7)
+            entities = [dict((n, v) for n, v in _fields(e) if n in (2, 3))
+                        | {"lines": sum(1 for n, _ in _fields(e) if n == 11)}
+                        for n, e in _fields(msg[13:]) if n == 2]
+            by_id = {e[3].decode(): e for e in entities}
+            if not arrivals:  # the first frame may come before the lengths; check its content once
+                assert {"backbone", "tubes"} <= set(by_id), by_id
+                assert by_id["tubes"]["lines"] == 6 and by_id["backbone"][2] == names.WORLD_FRAME.encode()
+            arrivals.append(time.monotonic())
+        assert len(arrivals) == count, f"{len(arrivals)} scene messages in 30 s"
+        return (len(arrivals) - 1) / (arrivals[-1] - arrivals[0])
+
+
 def test_view_serves_scene_to_a_foxglove_client(ros_domain: int, tmp_path) -> None:
     port = _free_port()
     proc = spawn([sys.executable, "-m", "cbha_kinematics.cli.main", "view", "--port", str(port)],
@@ -121,49 +166,42 @@ def test_view_serves_scene_to_a_foxglove_client(ros_domain: int, tmp_path) -> No
     publisher = threading.Thread(target=publish, daemon=True)
     publisher.start()
     try:
-        ws = None
-        deadline = time.monotonic() + 30.0
-        while ws is None:
-            try:
-                ws = connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], open_timeout=2)
-            except OSError:
-                assert proc.poll() is None, (tmp_path / "view.log").read_text()
-                assert time.monotonic() < deadline, "cbha view never listened"
-                time.sleep(0.2)
-        with ws:
-            assert ws.subprotocol == "foxglove.sdk.v1"
-            channels: dict[str, dict] = {}
-            while "/cbha/scene" not in channels:
-                msg = ws.recv(timeout=10)
-                if isinstance(msg, str) and json.loads(msg)["op"] == "advertise":
-                    channels |= {c["topic"]: c for c in json.loads(msg)["channels"]}
-            scene = channels["/cbha/scene"]
-            assert scene["schemaName"] == "foxglove.SceneUpdate" and scene["encoding"] == "protobuf"
-            assert {"/cbha/view/tip_error", "/cbha/view/pressures"} <= set(channels)
-            ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": scene["id"]}]}))
-            arrivals: list[float] = []
-            deadline = time.monotonic() + 30.0
-            while len(arrivals) < 20 and time.monotonic() < deadline:
-                msg = ws.recv(timeout=10)
-                if not isinstance(msg, bytes):
-                    continue
-                opcode, sub_id, _stamp_ns = struct.unpack_from("<BIQ", msg)
-                assert (opcode, sub_id) == (0x01, 7)
-                entities = [dict((n, v) for n, v in _fields(e) if n in (2, 3))
-                            | {"lines": sum(1 for n, _ in _fields(e) if n == 11)}
-                            for n, e in _fields(msg[13:]) if n == 2]
-                by_id = {e[3].decode(): e for e in entities}
-                if not arrivals:  # the first frame may come before the lengths; check its content once
-                    assert {"backbone", "tubes"} <= set(by_id), by_id
-                    assert by_id["tubes"]["lines"] == 6 and by_id["backbone"][2] == names.WORLD_FRAME.encode()
-                arrivals.append(time.monotonic())
-            assert len(arrivals) == 20, f"{len(arrivals)} scene messages in 30 s"
-            rate_hz = (len(arrivals) - 1) / (arrivals[-1] - arrivals[0])
-            print(f"scene messages at {rate_hz:.1f} Hz")
-            assert rate_hz >= 5.0
+        rate_hz = scene_rate_hz(port, lambda: proc.poll() is None, tmp_path / "view.log")
+        print(f"scene messages at {rate_hz:.1f} Hz")
+        assert rate_hz >= 5.0
     finally:
         stop_publishing.set()
         publisher.join()
         node.destroy_node()
         rclpy.shutdown(context=context)
         assert stop(proc) == 0, (tmp_path / "view.log").read_text()
+
+
+def test_cbha_run_view_serves_a_live_sim_time_run_and_then_its_replay(ros_domain: int, tmp_path) -> None:
+    """`cbha run --sim-time --view`: the view comes up with the suite and serves scenes while the run goes
+    on; then `cbha view` + `cbha replay --clock` of the run's bag serve the same scenes from the bag."""
+    port = _free_port()
+    run = spawn([sys.executable, "-m", "cbha_kinematics.cli.main", "run", "--sim-time", "--view",
+                 "--view-port", str(port), "--name", "viewrun", "--bags-dir", str(tmp_path / "bags"),
+                 "--log-dir", str(tmp_path / "logs"), "--realtime-factor", "1", "--approach", "1",
+                 "--duration", "6", "--settle", "0.5"], ros_domain, tmp_path / "run.log")
+    try:
+        live_hz = scene_rate_hz(port, lambda: run.poll() is None, tmp_path / "run.log")
+        assert run.wait(timeout=300) == 0, (tmp_path / "run.log").read_text()
+    finally:
+        stop(run)
+    out = (tmp_path / "run.log").read_text()
+    assert "view: open ws://127.0.0.1:" in out and "view ok" in out, out  # stopped cleanly with the suite
+    port = _free_port()
+    view = spawn([sys.executable, "-m", "cbha_kinematics.cli.main", "view", "--port", str(port)],
+                 ros_domain, tmp_path / "view.log")
+    replay = spawn([sys.executable, "-m", "cbha_kinematics.cli.main", "replay", "--clock", "--delay", "3",
+                    "--wait-for-subscribers", "0", str(tmp_path / "bags" / "viewrun")],
+                   ros_domain, tmp_path / "replay.log")
+    try:
+        replay_hz = scene_rate_hz(port, lambda: view.poll() is None, tmp_path / "view.log")
+    finally:
+        stop(replay)
+        assert stop(view) == 0, (tmp_path / "view.log").read_text()
+    print(f"scene messages: live {live_hz:.1f} Hz, replay {replay_hz:.1f} Hz")
+    assert live_hz >= 5.0 and replay_hz >= 5.0

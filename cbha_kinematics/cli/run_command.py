@@ -115,6 +115,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--realtime-factor", type=float, default=0.0, metavar="X",
                    help="with --sim-time: at most X simulated seconds per wall second (1 = paced to the "
                         "wall clock; default 0 = as fast as possible)")
+    p.add_argument("--view", action="store_true",
+                   help="also start `cbha view` (the live Foxglove view, docs/view.md) with the suite, in "
+                        "its namespace (and on simulated time with --sim-time); log <log dir>/view.log")
+    p.add_argument("--view-port", type=int, default=8765, metavar="PORT",
+                   help="with --view: its WebSocket port on 127.0.0.1 (default 8765)")
     p.set_defaults(func=run)
 
 
@@ -480,6 +485,21 @@ class Run:
                 self.say(f"      note: SCHED_FIFO {self.args.realtime_priority} refused ({problem}): "
                          "nodes run with normal scheduling")
 
+    def start_view(self) -> None:
+        """--view: `cbha view` as one more child (stopped with the producers; not supervised: a view that
+        exits is named at the stop, the run goes on)."""
+        a = self.args
+        argv = [find_executable("cbha"), "view", "--port", str(a.view_port),
+                *ros_args(self.files, self.namespace)]
+        if a.sim_time:
+            argv += ["-p", "use_sim_time:=true"]
+        child = ChildProcess("view", argv, self.log_dir / "view.log", child_environment(self.domain_id))
+        child.start()
+        self.children["view"] = child
+        self.summary.setdefault("pids", {})["view"] = child.pid
+        self.say(f"      view: open ws://127.0.0.1:{a.view_port} in Foxglove "
+                 "(layout config/cbha.foxglove.json)")
+
     def check_alive(self) -> None:
         """A node that exits on its own: before every node is up the run fails; later the others run on,
         and with --respawn the node is started again after --respawn-delay (log <node>.<n>.log)."""
@@ -488,6 +508,11 @@ class Run:
             if not child.died_unexpectedly():
                 continue
             text = f"{name} exited with code {child.returncode} (log {child.log_path})"
+            if name == "view":  # not part of the loop: named once, the run goes on
+                if name not in self.died_at:
+                    self.died_at[name] = now
+                    self.say(f"      {text}; the suite runs on:\n{indent(child.tail())}")
+                continue
             if not self.up:
                 raise RunError(f"{text}:\n{indent(child.tail())}")
             if name not in self.died_at:
@@ -538,6 +563,8 @@ class Run:
         else:
             self.say("[1/5] recorder skipped (--no-recorder)")
         self.start(("driver_node", "fk_node", "ik_node", "trajectory_node"))
+        if a.view:
+            self.start_view()
         checks = {
             "driver_node": lambda: obs.seen.measured > 0,
             "fk_node": lambda: obs.seen.tip_pose > 0,
@@ -735,8 +762,8 @@ class Run:
 
     def stop(self) -> bool:
         """SIGINT every node (recorder last); True when all stopped cleanly."""
-        producers = [self.children[n] for n in ("trajectory_node", "ik_node", "driver_node", "fk_node")
-                     if n in self.children]
+        order = ("trajectory_node", "ik_node", "driver_node", "fk_node", "view")
+        producers = [self.children[n] for n in order if n in self.children]
         recorder = [[self.children["recorder_node"]]] if "recorder_node" in self.children else []
         stages = [producers, *recorder]
         timeouts = {"sigint_timeout_s": self.args.stop_timeout}

@@ -1,7 +1,8 @@
 """view_node (`cbha view`): a Foxglove WebSocket server (foxglove-sdk) fed from the suite's topics.
 
 Subscribes (best effort, ``VISUALIZATION_QOS``) to the measured tube lengths, tube pressures, setpoint and IK
-status; a callback only keeps the newest message. At ``RATE_HZ`` (so it costs little next to the suite) it
+status; a callback only keeps the newest message. At ``RATE_HZ`` of the wall clock (so it costs little next
+to the suite, and under simulated time a display rate whatever the clock does) it
 publishes the scene (``view_scene.scene_entities`` on ``kinematics.backbone_points`` / ``tube_points``) as
 foxglove.SceneUpdate on ``/cbha/scene`` and the numbers as JSON channels: ``/cbha/view/tip_error``
 (IKStatus.position_error [m] and code) and ``/cbha/view/pressures`` [Pa]. docs/view.md."""
@@ -15,6 +16,7 @@ import foxglove
 import numpy as np
 from foxglove import messages as fm
 from foxglove.channels import SceneUpdateChannel
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from cbha_kinematics import names
@@ -63,7 +65,8 @@ class ViewNode(Node):
         self.create_subscription(TubePressures, rel(names.PRESSURES), self._on_pressures, qos)
         self.create_subscription(TrajectorySetpoint, rel(names.SETPOINT), self._on_setpoint, qos)
         self.create_subscription(IKStatus, rel(names.IK_STATUS), self._on_status, qos)
-        self.create_timer(1.0 / RATE_HZ, self._publish)
+        # Wall clock (steady): a display rate for people, also under use_sim_time (a held or fast /clock)
+        self.create_timer(1.0 / RATE_HZ, self._publish, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"Foxglove WebSocket server on ws://{host}:{self._server.port}")
 
     def _on_lengths(self, msg: TubeLengths) -> None:
