@@ -10,7 +10,7 @@ node (``/**/`` so that it matches the node in any namespace: ``/cbha``, ``/arm1`
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -98,3 +98,36 @@ def subtree(params: Mapping[str, Any], prefix: str) -> dict[str, Any]:
     """The keys under ``prefix.`` with the prefix removed (``subtree(p, 'geometry')``)."""
     cut = prefix + "."
     return {k[len(cut):]: v for k, v in params.items() if k.startswith(cut)}
+
+
+def sim_time_parameters(node_name: str, paths: Sequence[str | os.PathLike[str]],
+                        overrides: Mapping[str, Mapping[str, Any]] | None = None,
+                        realtime_factor: float = 0.0, pause_at_s: float = -1.0) -> dict[str, Any]:
+    """Parameters of ``node_name`` for a simulated-time run (docs/simtime.md; `cbha run --sim-time`, the
+    launch file's ``use_sim_time:=true``).
+
+    use_sim_time for every node; the lockstep periods from the nodes' own rates in the params files
+    ``paths`` (+ per-node ``overrides``); the clock master's real-time factor (0 = as fast as possible) and
+    pause (< 0: never); no SCHED_FIFO (a lockstep run computes flat out: real-time priority would only
+    starve the recorder).
+    """
+    extra = overrides or {}
+
+    def rate_hz(node: str, key: str, default: float) -> float:
+        params = load_parameters(node, *paths)
+        params.update(extra.get(node, {}))
+        return float(params.get(key, default))
+
+    out: dict[str, Any] = {"use_sim_time": True}
+    priority = {"driver_node": "driver.realtime_priority", "ik_node": "realtime_priority",
+                "fk_node": "realtime_priority"}.get(node_name)
+    if priority:
+        out[priority] = 0
+    if node_name == "driver_node":
+        out.update({"sim.pause_at_s": float(pause_at_s), "sim.realtime_factor": float(realtime_factor),
+                    "sim.command_period_s": 1.0 / rate_hz("ik_node", "ik.rate_hz", 100.0)})
+    elif node_name == "ik_node":
+        out.update({"lockstep.setpoint_period_s": 1.0 / rate_hz("trajectory_node", "rate_hz", 100.0),
+                    "lockstep.measurement_period_s":
+                        1.0 / rate_hz("driver_node", "driver.sensor_rate_hz", 200.0)})
+    return out

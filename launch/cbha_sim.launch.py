@@ -3,6 +3,7 @@
     ros2 launch cbha_kinematics cbha_sim.launch.py
     ros2 launch cbha_kinematics cbha_sim.launch.py autostart_trajectory:=true bag_name:=circle_01
     ros2 launch cbha_kinematics cbha_sim.launch.py params_file:=/path/my.yaml gains_preset:=paper
+    ros2 launch cbha_kinematics cbha_sim.launch.py use_sim_time:=true realtime_factor:=1.0
 
 Nodes (package cbha_kinematics; names, start order and gain presets from cbha_kinematics/names.py, as
 `cbha run` uses them): recorder_node, driver_node, fk_node, ik_node, trajectory_node. Each gets
@@ -11,7 +12,10 @@ share/cbha_kinematics/config/cbha.yaml), then the ``gains_preset`` file, as in `
 'none' (default: cbha.yaml's gains), 'paper' (config/paper_gains.yaml, the paper's W and K), any
 config/<PRESET>.yaml name, or a path. Then per-node overrides from the launch arguments: recorder_node
 ``bag_path`` = <bag_dir>/<bag_name> (empty name: the recorder picks bags/run_<date>_<time>) and
-``params_file`` (stored in the bag's metadata); trajectory_node ``autostart``.
+``params_file`` (stored in the bag's metadata); trajectory_node ``autostart``. With ``use_sim_time:=true``
+every node runs on simulated time in lockstep, driver_node publishing /clock (the parameters
+``config.sim_time_parameters`` gives, as `cbha run --sim-time`; the clock runs from the start, at most
+``realtime_factor`` simulated seconds per wall second, 0 = as fast as the nodes keep up).
 
 The recorder starts first, so the bag holds the run from its first message.
 """
@@ -25,6 +29,7 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
+from cbha_kinematics.config import sim_time_parameters
 from cbha_kinematics.names import DEFAULT_NAMESPACE, GAIN_PRESETS, NODES, TRAJECTORY_START
 from launch import LaunchContext, LaunchDescription
 
@@ -53,6 +58,16 @@ def _nodes(context: LaunchContext) -> list[Node]:
     autostart = LaunchConfiguration("autostart_trajectory").perform(context).strip().lower()
     if autostart not in ("true", "false"):
         raise ValueError(f"autostart_trajectory must be true or false, got {autostart!r}")
+    sim_time = LaunchConfiguration("use_sim_time").perform(context).strip().lower()
+    if sim_time not in ("true", "false"):
+        raise ValueError(f"use_sim_time must be true or false, got {sim_time!r}")
+    factor_text = LaunchConfiguration("realtime_factor").perform(context).strip()
+    try:
+        realtime_factor = float(factor_text)
+    except ValueError:
+        raise ValueError(f"realtime_factor must be a number >= 0, got {factor_text!r}") from None
+    if not realtime_factor >= 0.0:
+        raise ValueError(f"realtime_factor must be a number >= 0, got {factor_text!r}")
     files = [params_file] + ([gains_preset] if gains_preset else [])
     for path in files:
         if not os.path.isfile(path):
@@ -65,6 +80,10 @@ def _nodes(context: LaunchContext) -> list[Node]:
         },
         "trajectory_node": {"autostart": autostart == "true"},
     }
+    if sim_time == "true":
+        for name in NODES:
+            overrides[name] = {**overrides.get(name, {}),
+                               **sim_time_parameters(name, files, overrides, realtime_factor)}
     return [
         Node(
             package=PACKAGE,
@@ -82,8 +101,8 @@ def _nodes(context: LaunchContext) -> list[Node]:
 
 
 def generate_launch_description() -> LaunchDescription:
-    """Launch arguments (params_file, gains_preset, bag_name, bag_dir, namespace, autostart_trajectory) and
-    the nodes."""
+    """Launch arguments (params_file, gains_preset, bag_name, bag_dir, namespace, autostart_trajectory,
+    use_sim_time, realtime_factor) and the nodes."""
     return LaunchDescription(
         [
             DeclareLaunchArgument(
@@ -109,6 +128,16 @@ def generate_launch_description() -> LaunchDescription:
                 "autostart_trajectory", default_value="false",
                 description="true: trajectory_node starts its trajectory at once (else call "
                             f"{TRAJECTORY_START})",
+            ),
+            DeclareLaunchArgument(
+                "use_sim_time", default_value="false",
+                description="true: simulated time in lockstep, driver_node publishes /clock "
+                            "(as cbha run --sim-time)",
+            ),
+            DeclareLaunchArgument(
+                "realtime_factor", default_value="0.0",
+                description="with use_sim_time: at most this many simulated seconds per wall second "
+                            "(0 = as fast as the nodes keep up, 1 = paced to the wall clock)",
             ),
             OpaqueFunction(function=_nodes),
         ]

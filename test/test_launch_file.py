@@ -19,6 +19,8 @@ from ament_index_python.packages import get_package_share_directory
 from helpers.ros_env import REPO
 
 from cbha_kinematics.names import NODES
+from cbha_kinematics.nodes.driver_node import PARAMETERS as DRIVER_PARAMETERS
+from cbha_kinematics.nodes.ik_node import PARAMETERS as IK_PARAMETERS
 from cbha_kinematics.nodes.recorder_node import PARAMETERS as RECORDER_PARAMETERS
 from cbha_kinematics.nodes.trajectory_node import PARAMETERS as TRAJECTORY_PARAMETERS
 
@@ -169,3 +171,35 @@ def test_every_node_is_respawned(launch_nodes):
     run, _ = launch_nodes
     for name, kwargs in run().items():
         assert kwargs.get("respawn") is True and kwargs.get("respawn_delay", 0) > 0, name
+
+
+def test_use_sim_time_puts_every_node_on_the_lockstep_clock(launch_nodes, tmp_path):
+    """use_sim_time:=true: every node on /clock, the periods from the rates of the params file (written
+    here: ik 50 Hz, trajectory 25 Hz, driver 400 Hz), the clock running from the start."""
+    import yaml
+
+    run, defaults = launch_nodes
+    assert defaults["use_sim_time"] == "false"
+    assert all("use_sim_time" not in k["parameters"][-1] for k in run().values()
+               if isinstance(k["parameters"][-1], dict))
+    doc = yaml.safe_load((REPO / "config/cbha.yaml").read_text())
+    doc["/**/ik_node"]["ros__parameters"]["ik"]["rate_hz"] = 50.0
+    doc["/**/trajectory_node"]["ros__parameters"]["rate_hz"] = 25.0
+    doc["/**/driver_node"]["ros__parameters"]["driver"]["sensor_rate_hz"] = 400.0
+    mine = tmp_path / "rates.yaml"
+    mine.write_text(yaml.safe_dump(doc))
+    nodes = run(params_file=str(mine), use_sim_time="true", realtime_factor="1.5")
+    last = {name: kwargs["parameters"][-1] for name, kwargs in nodes.items()}
+    assert all(p["use_sim_time"] is True for p in last.values())
+    driver, ik = last["driver_node"], last["ik_node"]
+    assert driver["sim.command_period_s"] == pytest.approx(1 / 50.0)
+    assert driver["sim.realtime_factor"] == 1.5 and driver["sim.pause_at_s"] < 0  # runs from the start
+    assert ik["lockstep.setpoint_period_s"] == pytest.approx(1 / 25.0)
+    assert ik["lockstep.measurement_period_s"] == pytest.approx(1 / 400.0)
+    assert last["trajectory_node"]["autostart"] is False  # the other overrides stay
+    assert set(driver) - {"use_sim_time"} <= {s.name for s in DRIVER_PARAMETERS}
+    assert set(ik) - {"use_sim_time"} <= {s.name for s in IK_PARAMETERS}
+    with pytest.raises(ValueError, match="use_sim_time"):
+        run(use_sim_time="1")
+    with pytest.raises(ValueError, match="realtime_factor"):
+        run(use_sim_time="true", realtime_factor="-2")

@@ -446,27 +446,10 @@ class Run:
         return ChildProcess(name, argv, self.log_dir / f"{name}.log", child_environment(self.domain_id))
 
     def sim_overrides(self, name: str) -> dict[str, object]:
-        """--sim-time: use_sim_time for every node; the lockstep periods from the nodes' own rates; no
-        SCHED_FIFO (a lockstep run computes flat out: real-time priority would only starve the recorder)."""
-        out: dict[str, object] = {"use_sim_time": True}
-
-        def rate(node: str, key: str, default: float) -> float:
-            params = config.load_parameters(node, *self.files)
-            params.update(self.overrides.get(node, {}))
-            return float(params.get(key, default))
-
-        priority = {"driver_node": "driver.realtime_priority", "ik_node": "realtime_priority",
-                    "fk_node": "realtime_priority"}.get(name)
-        if priority:
-            out[priority] = 0
-        if name == "driver_node":
-            out.update({"sim.pause_at_s": 0.0, "sim.realtime_factor": float(self.args.realtime_factor),
-                        "sim.command_period_s": 1.0 / rate("ik_node", "ik.rate_hz", 100.0)})
-        elif name == "ik_node":
-            out.update({"lockstep.setpoint_period_s": 1.0 / rate("trajectory_node", "rate_hz", 100.0),
-                        "lockstep.measurement_period_s":
-                            1.0 / rate("driver_node", "driver.sensor_rate_hz", 200.0)})
-        return out
+        """--sim-time: ``config.sim_time_parameters`` with the clock held at its start (the phases resume
+        it)."""
+        return config.sim_time_parameters(name, self.files, self.overrides,
+                                          float(self.args.realtime_factor), pause_at_s=0.0)
 
     def start(self, nodes: tuple[str, ...], log_name: str | None = None) -> None:
         """Start those of ``nodes`` that run here (--only / --skip); ``log_name``: another log file name."""
