@@ -18,6 +18,14 @@ import yaml
 
 PACKAGE = "cbha_kinematics"
 DEFAULT_CONFIG_NAME = "cbha.yaml"
+# libyaml's loader when PyYAML was built with it (the wheels are): the same documents, ~10x less CPU than
+# the pure-Python SafeLoader (the parameter schema, parsed at every node's start, cost ~0.1 s).
+_YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+def load_yaml(text: str) -> Any:
+    """``yaml.safe_load(text)`` with libyaml's C loader where available (same result, same errors)."""
+    return yaml.load(text, Loader=_YAML_LOADER)
 
 
 def config_dir() -> Path:
@@ -85,7 +93,7 @@ def load_parameters(node_name: str, *paths: str | os.PathLike[str],
     for path in files:
         if not path.is_file():
             raise FileNotFoundError(f"parameter file not found: {path}")
-        document = yaml.safe_load(path.read_text()) or {}
+        document = load_yaml(path.read_text()) or {}
         if not isinstance(document, Mapping):
             raise ValueError(f"{path}: expected a mapping of node names to 'ros__parameters'")
         own = f"{namespace.rstrip('/')}/{node_name}"

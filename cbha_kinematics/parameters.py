@@ -35,9 +35,7 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from cbha_kinematics.config import flatten
+from cbha_kinematics.config import flatten, load_yaml
 
 SCHEMA_DIR = Path(__file__).resolve().parent / "schema"
 SHARED = "shared"  # schema/shared.yaml: the '/**' parameters (geometry), declared by every node
@@ -190,7 +188,7 @@ def _load(group: str) -> tuple[ParameterSpec, ...]:
     if not path.is_file():
         known = sorted(p.stem for p in SCHEMA_DIR.glob("*.yaml"))
         raise FileNotFoundError(f"no parameter schema {path.name} in {SCHEMA_DIR} (have: {', '.join(known)})")
-    document = yaml.safe_load(path.read_text()) or {}
+    document = load_yaml(path.read_text()) or {}
     key = "/**" if group == SHARED else group
     if set(document) != {key}:
         raise ValueError(f"{path}: expected one top-level key {key!r}, got {sorted(document)}")
@@ -299,7 +297,7 @@ def check_params_file(path: str | Path) -> list[str]:
     declared type and lie in its range. Sections of nodes without a schema are reported.
     """
     path = Path(path)
-    document = yaml.safe_load(path.read_text()) or {}
+    document = load_yaml(path.read_text()) or {}
     if not isinstance(document, Mapping):
         return [f"{path}: expected a mapping of node names to 'ros__parameters'"]
     problems = []

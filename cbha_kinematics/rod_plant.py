@@ -37,7 +37,6 @@ from dataclasses import dataclass, fields, replace
 from typing import Any, cast
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from cbha_kinematics.geometry import (
     TUBE_ANGLES_RAD,
@@ -218,6 +217,8 @@ class RodPlant:
         rod.rest_sigma[2, :] = np.repeat(stretch, n) - 1.0
         voronoi = rod.rest_voronoi_lengths
         kappa = np.repeat(per_element, n, axis=0)[1:].T.copy()  # node k sits between elements k and k+1
+        from scipy.spatial.transform import Rotation  # lazily, as PyElastica (driver_node's start)
+
         half = [Rotation.from_rotvec(0.5 * w) for w in per_element]
         for i in range(1, self.segment_count):
             kappa[:, i * n - 1] = (half[i - 1] * half[i]).as_rotvec()
@@ -229,6 +230,8 @@ class RodPlant:
     def _place_at_rest(self) -> None:
         """Put the rod in its stress-free shape of the current lengths (nodes on the arcs), at rest."""
         rod = self.rod
+        from scipy.spatial.transform import Rotation  # lazily (see set_lengths)
+
         rotation = self._base_directors[..., 0].T.copy()
         position = np.zeros(3)
         stretch = 1.0 + rod.rest_sigma[2]

@@ -18,7 +18,6 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 
 @dataclass(frozen=True)
@@ -71,6 +70,10 @@ class TipTracker:
     """Frames of the true tip with the configured imperfections (module docstring)."""
 
     def __init__(self, config: TrackerConfig, history_s: float | None = None) -> None:
+        # scipy only once a tracker exists (driver.plant cosserat): the lumped driver starts without it.
+        from scipy.spatial.transform import Rotation
+
+        self._rotation = Rotation
         self.config = config.validated()
         self._rng = np.random.default_rng(config.seed)
         self._history: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
@@ -85,7 +88,7 @@ class TipTracker:
                 raise ValueError(f"tracker truth at {t_s} s is older than the newest one "
                                  f"({self._history[-1][0]} s)")
             self._history.pop()
-        quaternion = Rotation.from_matrix(rotation).as_quat()
+        quaternion = self._rotation.from_matrix(rotation).as_quat()
         self._history.append((float(t_s), np.array(position, dtype=float), quaternion))
         while len(self._history) > 2 and self._history[1][0] < t_s - self._history_s:
             self._history.popleft()
@@ -117,6 +120,6 @@ class TipTracker:
         position, quaternion = truth
         position = position + self._rng.normal(0.0, c.noise_std_m, 3) if c.noise_std_m > 0 else position
         if c.orientation_noise_std_rad > 0.0:
-            turn = Rotation.from_rotvec(self._rng.normal(0.0, c.orientation_noise_std_rad, 3))
-            quaternion = (Rotation.from_quat(quaternion) * turn).as_quat()
+            turn = self._rotation.from_rotvec(self._rng.normal(0.0, c.orientation_noise_std_rad, 3))
+            quaternion = (self._rotation.from_quat(quaternion) * turn).as_quat()
         return TrackedFrame(capture_s, position, quaternion)
