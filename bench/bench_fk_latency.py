@@ -6,6 +6,9 @@ system time at publish, and records receive time - header.stamp of every TipPose
 same system clock). Prints median / p90 / p99 / max latency, loss, and fk_node's own compute time
 (from its /diagnostics). Target: median <= 1 ms.
 
+fk_node's CPU per message is printed in total and by thread kind (the executor thread named after the
+node, Fast DDS's dds.shm receive thread, ...).
+
 Run twice by default: normal scheduling, and with ``realtime_priority`` 40 (config/cbha.yaml's value:
 SCHED_FIFO for fk_node's threads, and for this process's), which keeps the latency low on a machine
 loaded by other work.
@@ -49,6 +52,19 @@ def cpu_seconds(pid: int) -> float:
         return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
     except (OSError, ValueError, IndexError):
         return math.nan
+
+
+def thread_cpu_seconds(pid: int) -> dict[str, float]:
+    """Thread kind (comm without its number: ``dds.shm``, ``fk_node``, ...) -> CPU seconds of its threads."""
+    result: dict[str, float] = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            comm = (task / "comm").read_text().strip().rstrip("0123456789.")
+            fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        result[comm] = result.get(comm, 0.0) + (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return result
 
 
 def run(rates: list[float], seconds: float, domain: int, priority: int) -> int:
@@ -134,6 +150,7 @@ def run(rates: list[float], seconds: float, domain: int, priority: int) -> int:
             count = int(rate * seconds)
             period = 1.0 / rate
             cpu_before = cpu_seconds(fk.pid)
+            threads_before = thread_cpu_seconds(fk.pid)
             start = time.monotonic()
             for i in range(count):
                 target = start + i * period
@@ -144,11 +161,15 @@ def run(rates: list[float], seconds: float, domain: int, priority: int) -> int:
             while len(latencies) < count and time.monotonic() < drain:
                 executor.spin_once(timeout_sec=0.05)
             cpu_per_msg_ms = (cpu_seconds(fk.pid) - cpu_before) / count * 1e3
+            per_thread = {k: (v - threads_before.get(k, 0.0)) / count * 1e3
+                          for k, v in thread_cpu_seconds(fk.pid).items()}
             ms = np.asarray(latencies, dtype=float) * 1e-6
             med, p90, p99, worst = np.percentile(ms, [50, 90, 99, 100]) if ms.size else [math.nan] * 4
             results.append(med)
             print(f"{rate:>6g}Hz {count:>6} {ms.size:>6} {med:>7.3f}ms {p90:>7.3f}ms {p99:>7.3f}ms "
                   f"{worst:>7.3f}ms {cpu_per_msg_ms:>9.3f}ms")
+            print("         fk CPU/msg by thread: " + ", ".join(
+                f"{k} {v:.3f} ms" for k, v in sorted(per_thread.items(), key=lambda kv: -kv[1]) if v > 0))
         wait = time.monotonic() + 2.5
         while "compute_time_mean_s" not in diag and time.monotonic() < wait:
             executor.spin_once(timeout_sec=0.1)

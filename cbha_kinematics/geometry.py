@@ -212,6 +212,11 @@ def finite_array(values: Any, expected_size: int, what: str) -> np.ndarray:
 PLAUSIBILITY_MARGIN_M = 0.005
 
 
+def plausible_limits(geometry: ManipulatorGeometry) -> tuple[np.ndarray, np.ndarray]:
+    """(lower, upper) per tube [m]: the range validate_plausible_lengths accepts (limits ± the margin)."""
+    return geometry.lower - PLAUSIBILITY_MARGIN_M, geometry.upper + PLAUSIBILITY_MARGIN_M
+
+
 def validate_plausible_lengths(lengths: Any, geometry: ManipulatorGeometry, *, name: str = "lengths"
                                ) -> np.ndarray:
     """validate_lengths with the limits widened by PLAUSIBILITY_MARGIN_M (the rule every node applies)."""

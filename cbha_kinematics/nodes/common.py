@@ -468,9 +468,7 @@ def rotation_to_quaternion(rotation: Any) -> tuple[float, float, float, float]:
     Shepperd's method (the largest of w, x, y, z is recovered first, so it is stable for every rotation);
     plain floats: ~10x faster than scipy's Rotation for one matrix, for per-message conversions.
     """
-    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = (
-        (float(v) for v in row) for row in np.asarray(rotation, dtype=float)[:3, :3]
-    )
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = np.asarray(rotation, dtype=float)[:3, :3].tolist()
     trace = m00 + m11 + m22
     if trace > 0.0:
         s = 2.0 * math.sqrt(trace + 1.0)

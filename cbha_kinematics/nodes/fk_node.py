@@ -26,7 +26,7 @@ from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import Marker, MarkerArray
 
 from cbha_kinematics import names
-from cbha_kinematics.geometry import finite_array, validate_plausible_lengths
+from cbha_kinematics.geometry import finite_array, plausible_limits, validate_plausible_lengths
 from cbha_kinematics.kinematics import backbone_points, segment_transforms, tilt_from_z_axis, tube_points
 from cbha_kinematics.nodes.common import (
     DIAGNOSTICS_QOS,
@@ -85,6 +85,11 @@ class FkNode(Node):
         self.frame_id = str(p["frame_id"])
         self.max_stamp_age_s = float(p["max_stamp_age_s"])
         self.max_future_stamp_s = float(p["max_future_stamp_s"])
+        # (lower, upper) per tube of the plausibility rule, for the check of a good input in plain floats;
+        # any input outside them takes the validating path that names the reason.
+        lower, upper = plausible_limits(self.geometry)
+        self._base_transform = self.geometry.base_transform  # (4, 4); the geometry is read-only
+        self._plausible = tuple(zip(lower.tolist(), upper.tolist(), strict=True)) if lower.min() > 0 else ()
 
         qos = stream_qos(self)  # deep queues under sim time
         self.pose_pub = self.create_publisher(TipPose, names.relative(names.TIP_POSE), qos)
@@ -149,7 +154,7 @@ class FkNode(Node):
             return
         try:
             segments = segment_transforms(self.geometry.model_lengths(lengths), self.geometry)
-            transform = self.geometry.base_transform
+            transform = self._base_transform
             for segment in segments:  # eq. 3, the tip in the world frame (= kinematics.tip_transform)
                 transform = transform @ segment
             # chi of eq. 4 from the same frame (tilt of its z axis, position): one FK chain per message.
@@ -167,8 +172,9 @@ class FkNode(Node):
         tip.header.frame_id = frame
         tip.theta_x = float(tilt[0])
         tip.theta_y = float(tilt[1])
-        tip.position.x, tip.position.y, tip.position.z = (float(v) for v in transform[:3, 3])
-        tip.z_axis.x, tip.z_axis.y, tip.z_axis.z = (float(v) for v in transform[:3, 2])
+        position = transform[:3, 3].tolist()
+        tip.position.x, tip.position.y, tip.position.z = position
+        tip.z_axis.x, tip.z_axis.y, tip.z_axis.z = transform[:3, 2].tolist()
         self.pose_pub.publish(tip)  # first: the 5-DOF pose is the latency-critical output
 
         try:
@@ -179,11 +185,9 @@ class FkNode(Node):
             return
         stamped = self._pose
         stamped.header = tip.header
-        stamped.pose.position.x, stamped.pose.position.y, stamped.pose.position.z = (
-            float(v) for v in transform[:3, 3]
-        )
+        stamped.pose.position.x, stamped.pose.position.y, stamped.pose.position.z = position
         o = stamped.pose.orientation
-        o.x, o.y, o.z, o.w = (float(v) for v in quaternion)
+        o.x, o.y, o.z, o.w = quaternion
         self.pose_stamped_pub.publish(stamped)
         if self.tf_pub is not None:
             for msg_k, segment in zip(self._tf.transforms, segments, strict=True):
@@ -202,7 +206,7 @@ class FkNode(Node):
     def _set_transform(msg: TransformStamped, H: np.ndarray) -> None:
         """geometry_msgs/TransformStamped.transform from a (4, 4) homogeneous transform [m]."""
         t, q = msg.transform.translation, msg.transform.rotation
-        t.x, t.y, t.z = (float(v) for v in H[:3, 3])
+        t.x, t.y, t.z = H[:3, 3].tolist()
         q.x, q.y, q.z, q.w = rotation_to_quaternion(H)
 
     def _transform_msg(self, H: np.ndarray, parent: str, child: str) -> TransformStamped:
@@ -215,8 +219,34 @@ class FkNode(Node):
     def _checked(self, msg: TubeLengths) -> np.ndarray | None:
         """The lengths as an array, or None after counting and logging (throttled) why they are rejected.
 
-        Each reason logs from its own call site, so rclpy throttles each reason on its own.
+        A plausible input is recognised in plain floats (the per-input CPU, docs/performance.md); any other
+        goes through the core's checks, which name the reason. Each reason logs from its own call site, so
+        rclpy throttles each reason on its own.
         """
+        values = msg.lengths
+        plausible = self._plausible
+        if len(values) == len(plausible) and all(
+                lo <= v <= hi for v, (lo, hi) in zip(values, plausible, strict=True)):
+            lengths = np.array(values, dtype=float)  # count, finite, > 0, in range: as the path below
+        else:
+            lengths = self._validated(msg)
+            if lengths is None:
+                return None
+        stamp_s, now_s = stamp_to_seconds(msg.header.stamp), self.get_clock().now().nanoseconds * 1e-9
+        problem = stamp_problem(stamp_s, now_s, self.max_stamp_age_s, self.max_future_stamp_s)
+        if problem and stamp_s > now_s:
+            self.get_logger().warning(self._reject("future_stamp", problem),
+                                      throttle_duration_sec=self.throttle_s)
+            return None
+        if problem:
+            self.get_logger().warning(self._reject("old_stamp", problem),
+                                      throttle_duration_sec=self.throttle_s)
+            return None
+        return lengths
+
+    def _validated(self, msg: TubeLengths) -> np.ndarray | None:
+        """The lengths by the core's checks (count, finite, plausible), or None after counting and logging
+        (throttled) why they are rejected."""
         log = self.get_logger()
         if len(msg.lengths) != self.tube_count:
             detail = f"expected {self.tube_count} tube lengths, got {len(msg.lengths)}"
@@ -233,14 +263,6 @@ class FkNode(Node):
             lengths = validate_plausible_lengths(lengths, self.geometry, name="measured tube lengths")
         except ValueError as exc:
             log.warning(self._reject("invalid", str(exc)), throttle_duration_sec=self.throttle_s)
-            return None
-        stamp_s, now_s = stamp_to_seconds(msg.header.stamp), self.get_clock().now().nanoseconds * 1e-9
-        problem = stamp_problem(stamp_s, now_s, self.max_stamp_age_s, self.max_future_stamp_s)
-        if problem and stamp_s > now_s:
-            log.warning(self._reject("future_stamp", problem), throttle_duration_sec=self.throttle_s)
-            return None
-        if problem:
-            log.warning(self._reject("old_stamp", problem), throttle_duration_sec=self.throttle_s)
             return None
         return lengths
 
