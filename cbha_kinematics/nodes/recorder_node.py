@@ -36,6 +36,7 @@ import rclpy
 import rclpy.executors
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
@@ -203,9 +204,14 @@ class RecorderNode(Node):
                 self._redelivered[topic] = self._last_payload[topic]
         cls = message_class(self._types[topic])
         # The callback is what an executor would call; none sees these subscriptions (drain takes them).
+        # No QoS event handlers either (rclpy's defaults only log incompatible QoS or types; the offers are
+        # polled in _update_offers): in rmw_fastrtps an event handler waits on its subscription's listener,
+        # which every arriving message notifies, so the executor woke ~500 times a second and rebuilt its
+        # Python wait set each time, ~0.28 CPU-s/s at 1,000 messages/s (docs/performance.md).
         self._subs[topic] = self.create_subscription(
             cls, topic, lambda data, t=topic: self._on_message(t, data, time.time_ns()),
             recorder_qos(reliable, latched), raw=True,
+            event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False),
         )
         self._reliable[topic] = reliable
         self._latched[topic] = latched
