@@ -20,3 +20,6 @@ class IKStatusCode(IntEnum):
     INVALID_INPUT = 8
     DUPLICATE_DRIVER = 9
     TRACKER_LOST = 10
+    DECELERATING = 11
+    HALTED = 12
+    POSE_ACHIEVED = 13

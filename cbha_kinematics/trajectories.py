@@ -172,6 +172,11 @@ class WaypointTrajectory(Trajectory):
         self.duration_s = float(t[-1])
         self.params = {"waypoints": np.column_stack([t, p]).ravel().tolist()}
 
+    @property
+    def waypoint_positions(self) -> np.ndarray:
+        """(N, 3) waypoint positions [m]."""
+        return self._p
+
     def sample(self, t_s: float) -> TrajectorySample:
         t = _finite(t_s, "t_s")
         T = self._t

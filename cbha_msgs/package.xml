@@ -3,7 +3,7 @@
 <package format="3">
   <name>cbha_msgs</name>
   <version>0.1.0</version>
-  <description>Messages of the cbha node suite for the Festo Robotino-XT CBHA continuum manipulator: tube lengths, tube pressures, 5-DOF tip pose, trajectory setpoints, IK status.</description>
+  <description>Messages of the cbha node suite for the Festo Robotino-XT CBHA continuum manipulator: tube lengths, tube pressures, 5-DOF tip pose, trajectory setpoints, IK status, tip waypoints, the FollowTipTrajectory action and its path outcome.</description>
   <maintainer email="dev@cbha-robotics.org">cbha developers</maintainer>
   <license>Apache-2.0</license>
 
@@ -12,6 +12,8 @@
 
   <depend>std_msgs</depend>
   <depend>geometry_msgs</depend>
+  <depend>builtin_interfaces</depend>
+  <depend>action_msgs</depend>
 
   <exec_depend>rosidl_default_runtime</exec_depend>
   <member_of_group>rosidl_interface_packages</member_of_group>

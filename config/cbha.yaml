@@ -107,6 +107,14 @@
     realtime_priority: 50         # SCHED_FIFO priority of the cycle thread (0 = normal; refused -> warning)
     diagnostics_period_s: 1.0     # /diagnostics period [s]
     log_throttle_s: 1.0           # repeated log lines of one kind at most once per this period [s]
+    servo:                        # servo/twist, servo/pose streaming (docs/commands.md)
+      command_timeout_s: 0.1      # a command older than this (receipt time) decelerates to a halt [s]
+      stop_ramp_s: 0.1            # stale or zero command: velocity ramps to zero over this time [s]
+      max_speed_m_s: 0.05         # tip speed limit: faster twists are scaled down; pose approach speed [m/s]
+      max_tilt_rate_rad_s: 0.5    # tilt-rate limit (pose task) [rad/s]
+      pose_gain: 4.0              # servo/pose: speed = min(max_speed, gain * distance) [1/s]
+      pose_tolerance_m: 0.0005    # servo/pose: POSE_ACHIEVED within this distance [m]
+      max_lead_m: 0.005           # servo target at most this far ahead of FK(command): no wind-up [m]
     ik:
       # position: track (x, y, z) only, the 3 redundant DOF keep the tubes centred (default);
       # pose: the paper's 5-DOF chi = [theta_x, theta_y, x, y, z] (eq. 4).
@@ -145,6 +153,15 @@
     hold_at_end: true       # after the end: keep publishing the final point at rest (IK holds there)
     frame_id: cbha_base
     reachability_samples: 120   # point-IK samples checked before every start
+    feedback_period_s: 0.05     # action feedback period (>= 10 Hz) [s]
+    goal:                       # follow_tip_trajectory goals and trajectory/path (docs/commands.md)
+      max_approach_speed_m_s: 0.02   # peak speed of the approach to the first point [m/s]
+      min_approach_s: 0.5            # shortest approach [s]
+      approach_threshold_m: 0.0005   # no approach closer than this to the first point [m]
+      goal_tolerance_m: 0.002        # default goal tolerance (goal_tolerance_m = 0) [m]
+      goal_time_tolerance_s: 1.0     # default time after the end to get within it [s]
+      stop_time_s: 0.3               # cancel / abort: velocity ramps to zero over this time [s]
+      path_speed_m_s: 0.02           # trajectory/path with all-zero stamps: spacing speed [m/s]
     trajectory:
       name: circle          # circle | line | figure_eight | waypoints | hold | excitation
       # Eq. 10: x = 0.09 cos(2 pi t / 12), y = -0.005 + 0.09 sin(2 pi t / 12), z = 0.18 m (paper: 0.52 rad/s).

@@ -189,4 +189,4 @@ def test_embedded_type_hashes_equal_rosidl_generated_hashes(roundtrip_bag) -> No
         name = f"cbha_msgs/msg/{js.stem}"
         assert hashes[name] == want[name]
         checked += 1
-    assert checked == 5
+    assert checked == len(list((REPO / "cbha_msgs/msg").glob("*.msg")))  # every message type

@@ -13,6 +13,7 @@ import sys
 COMMAND_MODULES = (
     "cbha_kinematics.cli.kinematics_commands",  # fk, ik, track, workspace
     "cbha_kinematics.cli.run_command",  # run
+    "cbha_kinematics.cli.command_commands",  # send, jog
     "cbha_kinematics.cli.bag_commands",  # record, replay, validate, bag
     "cbha_kinematics.cli.calibrate_command",  # calibrate
     "cbha_kinematics.cli.view_command",  # view

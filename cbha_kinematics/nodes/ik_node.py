@@ -8,6 +8,10 @@ messages <-> arrays, declares the parameters and publishes.
 Topics: subscribes ``/cbha/setpoint`` (TrajectorySetpoint) and ``/cbha/tube_lengths/measured``
 (TubeLengths); publishes ``/cbha/tube_lengths/setpoint`` (TubeLengths) and ``/cbha/ik/status`` (IKStatus)
 every cycle, ``/diagnostics`` every ``diagnostics_period_s``. The cycle rate is ``ik.rate_hz``.
+Servo streaming (``servo.Servo``, docs/commands.md): ``servo/twist`` (TwistStamped) and ``servo/pose``
+(PoseStamped) become the setpoint of each cycle while no trajectory setpoints arrive; the servo's
+DECELERATING / HALTED / POSE_ACHIEVED replace OK on the IK status. Fresh setpoints (a goal, a trajectory)
+preempt the servo; servo commands while setpoints are fresh are refused, counted and warned about.
 Run-time changes (``ros2 param set`` / SetParameters): every ``ik.*`` parameter (W = ``ik.joint_weights``,
 K = ``ik.gains``, damping, limits, task, rate) and the loop parameters, validated by building the new
 IKConfig / LoopSettings first: an invalid set is rejected with the reason, the running loop is untouched.
@@ -28,7 +32,7 @@ from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, TwistStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -37,7 +41,8 @@ from rclpy.parameter import Parameter
 from cbha_kinematics import names
 from cbha_kinematics.config import subtree
 from cbha_kinematics.ik import IKConfig, ResolvedRateIK
-from cbha_kinematics.ik_loop import IKLoop, LoopSettings, parse_setpoint
+from cbha_kinematics.ik_loop import IKLoop, LoopSettings, Setpoint, parse_setpoint
+from cbha_kinematics.kinematics import tip_pose
 from cbha_kinematics.lockstep import StampedStream, seconds_to_ns
 from cbha_kinematics.nodes.common import (
     DIAGNOSTICS_QOS,
@@ -61,6 +66,7 @@ from cbha_kinematics.nodes.common import (
     stream_qos,
     topic_publishers,
 )
+from cbha_kinematics.servo import Servo, ServoSettings, tilt_from_quaternion
 from cbha_kinematics.stamps import stamp_problem
 from cbha_kinematics.status import IKStatusCode
 from cbha_msgs.msg import IKStatus, TrajectorySetpoint, TubeLengths
@@ -70,6 +76,7 @@ NODE_NAME = names.IK_NODE
 # Parameters: schema/ik_node.yaml. Changeable at run time: every ik.* (ik.IKConfig) and the cycle's
 # (ik_loop.LoopSettings; the rate is ik.rate_hz); the others are read-only.
 PARAMETERS = node_parameters(NODE_NAME)
+_SERVO_CODES = (IKStatusCode.OK, IKStatusCode.RATE_LIMITED)  # the servo's own code replaces these
 _LEVEL = {IKStatusCode.OK: DiagnosticStatus.OK, IKStatusCode.WAITING_FOR_SETPOINT: DiagnosticStatus.OK,
           IKStatusCode.RATE_LIMITED: DiagnosticStatus.OK}
 
@@ -82,6 +89,9 @@ class IkNode(Node):
         self.geometry = declare_geometry(self)
         n = self.geometry.tube_count
         self.params = declare_parameters(self, PARAMETERS)
+        self.servo = Servo(ServoSettings.from_parameters(subtree(self.params, "servo")))
+        self.servo_counts = {"twist": 0, "pose": 0, "refused": 0, "rejected": 0, "scaled": 0}
+        self._setpoint_rx_s = -math.inf
         self.throttle_s = float(self.params["log_throttle_s"])
         self.max_future_stamp_s = float(self.params["max_future_stamp_s"])
         self.max_measurement_age_s = float(self.params["max_measurement_age_s"])
@@ -99,6 +109,8 @@ class IkNode(Node):
         self.measured_sub = self.create_subscription(TubeLengths, names.relative(names.LENGTH_MEASURED),
                                                      self.on_measured, qos)
         self.create_subscription(PoseStamped, names.relative(names.TIP_TRACKED), self.on_tracked, qos)
+        self.create_subscription(TwistStamped, names.relative(names.SERVO_TWIST), self.on_twist, qos)
+        self.create_subscription(PoseStamped, names.relative(names.SERVO_POSE), self.on_pose, qos)
         accept_parameter_changes(self, PARAMETERS, self.on_parameters)
 
         # Reused messages: publish() serialises immediately, so one instance each is enough.
@@ -165,12 +177,14 @@ class IkNode(Node):
             ik_config = self._ik_config(values)
             settings = self._settings(values, ik_config)
             ik = ResolvedRateIK(self.geometry, ik_config)
+            servo_settings = ServoSettings.from_parameters(subtree(values, "servo"))
         except (ValueError, TypeError) as exc:
             self.get_logger().warning(f"parameter change rejected: {exc}")
             return reject_change(str(exc))
         old_rate = self.loop.settings.rate_hz
         self.loop.set_ik(ik)
         self.loop.set_settings(settings)
+        self.servo.settings = servo_settings
         self.ik_config = ik_config
         self.params = values
         if settings.rate_hz != old_rate:
@@ -199,12 +213,59 @@ class IkNode(Node):
             text = self._reject("setpoint", f"rejected {names.SETPOINT}: {exc}")
             self.get_logger().warning(text, throttle_duration_sec=self.throttle_s)
             return
+        self._setpoint_rx_s = self._now_s()
+        if self.servo.active:
+            self.servo.reset()
+            self.get_logger().info("servo streaming preempted by setpoints (a goal or trajectory)",
+                                   throttle_duration_sec=self.throttle_s)
         self.loop.on_setpoint(sp)
         self._arrived(names.SETPOINT, msg.header.stamp)
 
+    # --- servo streaming --------------------------------------------------------------------------
+    def _servo_allowed(self, which: str, now_s: float) -> bool:
+        """One source at a time: refused (counted, warned) while trajectory setpoints are fresh."""
+        if now_s - self._setpoint_rx_s <= self.loop.settings.setpoint_timeout_s:
+            self.servo_counts["refused"] += 1
+            self.get_logger().warning(f"servo/{which} refused: a trajectory or goal is running (setpoints "
+                                      f"arriving; {self.servo_counts['refused']} refused so far); cancel it "
+                                      "first",
+                                      throttle_duration_sec=self.throttle_s)
+            return False
+        return True
+
+    def _servo_input(self, which: str, apply: Any) -> None:
+        now = self._now_s()
+        if not self._servo_allowed(which, now):
+            return
+        try:
+            warning = apply(now)
+        except ValueError as exc:
+            self.servo_counts["rejected"] += 1
+            self.get_logger().warning(f"rejected servo/{which}: {exc}", throttle_duration_sec=self.throttle_s)
+            return
+        self.servo_counts[which] += 1
+        if warning:
+            self.servo_counts["scaled"] += 1
+            self.get_logger().warning(f"servo/{which}: {warning}", throttle_duration_sec=self.throttle_s)
+
+    def on_twist(self, msg: TwistStamped) -> None:
+        t = msg.twist
+        self._servo_input("twist", lambda now: self.servo.on_twist(
+            (t.linear.x, t.linear.y, t.linear.z), (t.angular.x, t.angular.y), msg.header.frame_id, now))
+
+    def on_pose(self, msg: PoseStamped) -> None:
+        p, q = msg.pose.position, msg.pose.orientation
+
+        def apply(now: float) -> str:
+            tilt = tilt_from_quaternion(q.x, q.y, q.z, q.w)
+            return self.servo.on_pose((p.x, p.y, p.z), tilt, msg.header.frame_id, now)
+
+        self._servo_input("pose", apply)
+
     def check_drivers(self) -> None:
         """More than one publisher of measured lengths (a second driver): the loop holds, DUPLICATE_DRIVER."""
-        problem = single_source_problem(publisher_nodes(self, names.LENGTH_MEASURED), names.LENGTH_MEASURED)
+        measured = self.resolve_topic_name(names.relative(names.LENGTH_MEASURED))
+        problem = single_source_problem(publisher_nodes(self, measured), measured)
         if problem != self.loop.duplicate_driver:
             self.loop.duplicate_driver = problem
             if problem:
@@ -321,12 +382,19 @@ class IkNode(Node):
         rate_warning = self.rate_monitor.tick(now_ns * 1e-9)
         if rate_warning:
             self.get_logger().warning(rate_warning)
+        servo = None
+        if self.servo.active and self.loop.command is not None:
+            servo = self.servo.step(now_ns * 1e-9, self.loop.settings.period_s,
+                                    tip_pose(self.loop.command, self.geometry))
+            self.loop.on_setpoint(Setpoint(servo.chi, servo.chi_rate, True, now_ns * 1e-9))
         try:
             r = self.loop.cycle(now_ns * 1e-9)
         except (ValueError, ArithmeticError) as exc:  # never let a cycle kill the node: hold
             self.get_logger().error(f"IK cycle failed, holding the last command: {exc}",
                                     throttle_duration_sec=self.throttle_s)
             r = self.loop.hold_after_error(now_ns * 1e-9, f"IK cycle failed: {exc}")
+        if servo is not None and servo.code is not None and r.code in _SERVO_CODES:
+            r.code, r.message = servo.code, servo.message
         sec, nsec = divmod(now_ns, 1_000_000_000)
         if r.command is not None:
             cmd = self._cmd
@@ -407,6 +475,8 @@ class IkNode(Node):
             "following_error_m": f"{self.following_error_m:.6f}",
             "following_warnings": self.following_warnings,
             "task": self.ik_config.task,
+            "servo_active": self.servo.active,
+            **{f"servo_{k}": v for k, v in self.servo_counts.items()},
             **{f"count_{IKStatusCode(k).name}": v for k, v in sorted(self.code_counts.items())},
         }
         status = diagnostic_status(f"{NODE_NAME}: resolved-rate IK", level, self.last_message or code.name,

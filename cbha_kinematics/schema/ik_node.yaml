@@ -227,3 +227,46 @@ ik_node:
       read_only: true
       validation:
         bounds<>: [0.01, 3600.0]
+  servo:
+    command_timeout_s:
+      type: double
+      default_value: 0.1
+      description: "a servo command older than this (receipt time) decelerates to a halt [s]"
+      validation:
+        bounds<>: [0.001, 10.0]
+    stop_ramp_s:
+      type: double
+      default_value: 0.1
+      description: "servo: stale or zero command, the velocity ramps to zero over this time [s]"
+      validation:
+        bounds<>: [0.0, 5.0]
+    max_speed_m_s:
+      type: double
+      default_value: 0.05
+      description: "servo: tip speed limit (faster twists are scaled down; pose approach speed) [m/s]"
+      validation:
+        bounds<>: [0.0001, 1.0]
+    max_tilt_rate_rad_s:
+      type: double
+      default_value: 0.5
+      description: "servo: tilt-rate limit of the pose task [rad/s]"
+      validation:
+        bounds<>: [0.0, 10.0]
+    pose_gain:
+      type: double
+      default_value: 4.0
+      description: "servo/pose: approach speed = min(max_speed, gain * distance) [1/s]"
+      validation:
+        bounds<>: [0.001, 100.0]
+    pose_tolerance_m:
+      type: double
+      default_value: 0.0005
+      description: "servo/pose: POSE_ACHIEVED within this distance [m]"
+      validation:
+        bounds<>: [1.0e-06, 0.05]
+    max_lead_m:
+      type: double
+      default_value: 0.005
+      description: "servo target at most this far ahead of FK(command): no wind-up at limits [m]"
+      validation:
+        bounds<>: [0.0001, 0.1]

@@ -48,3 +48,53 @@ trajectory_node:
     read_only: true
     validation:
       bounds<>: [0.05, 60.0]
+  feedback_period_s:
+    type: double
+    default_value: 0.05
+    description: "action feedback period (>= 10 Hz) [s]"
+    read_only: true
+    validation:
+      bounds<>: [0.001, 0.1]
+  goal:
+    max_approach_speed_m_s:
+      type: double
+      default_value: 0.02
+      description: "peak speed of the approach to a goal's first point [m/s]"
+      validation:
+        bounds<>: [0.0001, 1.0]
+    min_approach_s:
+      type: double
+      default_value: 0.5
+      description: "shortest approach [s]"
+      validation:
+        bounds<>: [0.0, 60.0]
+    approach_threshold_m:
+      type: double
+      default_value: 0.0005
+      description: "no approach when the setpoint is closer than this to the first point [m]"
+      validation:
+        bounds<>: [0.0, 0.1]
+    goal_tolerance_m:
+      type: double
+      default_value: 0.002
+      description: "default goal tolerance: the tip must end this close to the last point [m]"
+      validation:
+        bounds<>: [1.0e-05, 0.1]
+    goal_time_tolerance_s:
+      type: double
+      default_value: 1.0
+      description: "default time after the last point to reach the goal tolerance [s]"
+      validation:
+        bounds<>: [0.0, 60.0]
+    stop_time_s:
+      type: double
+      default_value: 0.3
+      description: "cancel / abort: the setpoint velocity ramps to zero over this time [s]"
+      validation:
+        bounds<>: [0.01, 5.0]
+    path_speed_m_s:
+      type: double
+      default_value: 0.02
+      description: "trajectory/path with all-zero stamps: waypoints spaced at this speed [m/s]"
+      validation:
+        bounds<>: [0.0001, 1.0]

@@ -10,6 +10,10 @@ int8 UNREACHABLE = 7          # the target lies outside the workspace: convergin
 int8 INVALID_INPUT = 8        # NaN/Inf, wrong-sized, implausible or badly stamped input rejected: holding
 int8 DUPLICATE_DRIVER = 9     # more than one publisher of measured lengths: holding the last command
 int8 TRACKER_LOST = 10        # feedback tracker: no tracker frame for the timeout: on the model + last bias
+# Servo streaming (servo/twist, servo/pose), in the spirit of MoveIt Servo's status:
+int8 DECELERATING = 11        # servo command stale (servo.command_timeout_s) or zero: velocity ramping to 0
+int8 HALTED = 12              # servo stopped: holding the last servo target
+int8 POSE_ACHIEVED = 13       # servo/pose target reached within servo.pose_tolerance_m: holding it
 
 std_msgs/Header header
 # Most severe condition of this cycle: one of the constants above.

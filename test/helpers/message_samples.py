@@ -11,7 +11,8 @@ import importlib
 import random
 from typing import Any
 
-CBHA_TYPES = ("TubeLengths", "TubePressures", "TipPose", "TrajectorySetpoint", "IKStatus")
+CBHA_TYPES = ("TubeLengths", "TubePressures", "TipPose", "TrajectorySetpoint", "IKStatus", "TipWaypoint",
+              "TrajectoryOutcome")
 
 
 def message_class(name: str) -> type:

@@ -1,0 +1,251 @@
+"""A whole suite (`cbha run --hold`) and a client node in the test process, for the command tests.
+
+``Suite`` starts `cbha run --hold --no-recorder` on a domain and waits for its 'ready' line. ``Client`` is one
+rclpy node spun in a thread: the FollowTipTrajectory action client, publishers for trajectory/path and the
+servo topics, and a record of every measured length set (with its FK tip), commanded length set, IK status,
+setpoint and path outcome, each with its arrival time.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cbha_kinematics import names
+from cbha_kinematics.geometry import ManipulatorGeometry
+from cbha_kinematics.kinematics import tip_pose
+from helpers.ros_env import REPO, child_env
+
+GEOMETRY = ManipulatorGeometry.default()
+
+
+class Suite:
+    """`cbha run --hold --no-recorder [extra]` as a child process; ``stop()`` SIGINTs it."""
+
+    def __init__(self, domain: int, log_dir: Path, *extra: str) -> None:
+        self.domain, self.log_dir = domain, log_dir
+        cmd = ["cbha", "run", "--hold", "--no-recorder", "--name", "suite", "--domain-id", str(domain),
+               "--log-dir", str(log_dir), *extra]
+        self.proc = subprocess.Popen(cmd, cwd=REPO, env=child_env(domain), stdout=subprocess.PIPE,
+                                     stderr=subprocess.STDOUT, text=True, start_new_session=True)
+        self.output: list[str] = []
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            line = self.proc.stdout.readline()
+            if not line:
+                break
+            self.output.append(line)
+            if line.strip() == "ready":
+                threading.Thread(target=self._drain, daemon=True).start()
+                return
+        self.stop()
+        raise AssertionError("suite not ready:\n" + "".join(self.output))
+
+    def _drain(self) -> None:
+        for line in self.proc.stdout:
+            self.output.append(line)
+
+    def log(self, node: str) -> str:
+        logs = list(self.log_dir.rglob(f"{node}.log"))
+        return logs[0].read_text(errors="replace") if logs else ""
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(60)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait()
+
+
+@dataclass
+class Stamped:
+    t: float  # arrival (time.monotonic)
+    stamp: float
+    value: Any
+
+
+class Client:
+    """The test's rclpy node (action client, publishers, recorders), spun in a thread."""
+
+    def __init__(self, domain: int) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PoseStamped, TwistStamped
+        from nav_msgs.msg import Path as PathMsg
+        from rclpy.action import ActionClient
+        from rclpy.executors import MultiThreadedExecutor
+
+        from cbha_kinematics.nodes.common import DIAGNOSTICS_QOS, STREAM_QOS
+        from cbha_msgs.action import FollowTipTrajectory
+        from cbha_msgs.msg import IKStatus, TrajectoryOutcome, TrajectorySetpoint, TubeLengths
+
+        self.rclpy, self.domain = rclpy, domain
+        self.Action = FollowTipTrajectory
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain)
+        self.node = n = rclpy.create_node("command_test_client", context=self.context)
+        self.lock = threading.Lock()
+        self.measured: list[Stamped] = []  # value: FK tip position (3,)
+        self.commands: list[Stamped] = []  # value: commanded lengths (6,)
+        self.status: list[Stamped] = []  # value: (code, message)
+        self.setpoints: list[Stamped] = []  # value: (position (3,), velocity (3,), trajectory_name)
+        self.outcomes: list[Any] = []
+        self.diagnostics: dict[str, Any] = {}
+        self.action = ActionClient(n, FollowTipTrajectory, names.FOLLOW_TIP_TRAJECTORY)
+        self.path_pub = n.create_publisher(PathMsg, names.PATH, STREAM_QOS)
+        self.twist_pub = n.create_publisher(TwistStamped, names.SERVO_TWIST, STREAM_QOS)
+        self.pose_pub = n.create_publisher(PoseStamped, names.SERVO_POSE, STREAM_QOS)
+        self._Path, self._Twist, self._Pose = PathMsg, TwistStamped, PoseStamped
+        n.create_subscription(TubeLengths, names.LENGTH_MEASURED, self._on_measured, STREAM_QOS)
+        n.create_subscription(TubeLengths, names.LENGTH_SETPOINT, self._on_command, STREAM_QOS)
+        n.create_subscription(IKStatus, names.IK_STATUS, self._on_status, STREAM_QOS)
+        n.create_subscription(TrajectorySetpoint, names.SETPOINT, self._on_setpoint, STREAM_QOS)
+        n.create_subscription(TrajectoryOutcome, names.PATH_OUTCOME, self.outcomes.append, STREAM_QOS)
+        n.create_subscription(DiagnosticArray, names.DIAGNOSTICS, self._on_diagnostics, DIAGNOSTICS_QOS)
+        self.executor = MultiThreadedExecutor(num_threads=2, context=self.context)
+        self.executor.add_node(n)
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+        assert self.action.wait_for_server(timeout_sec=30), "no follow_tip_trajectory action server"
+        assert self.wait(lambda: len(self.measured) > 10 and len(self.status) > 10, 30)
+
+    def _spin(self) -> None:
+        try:
+            while self.context.ok():
+                self.executor.spin_once(timeout_sec=0.05)
+        except Exception:  # shut down under the spin
+            pass
+
+    @staticmethod
+    def _stamp(msg: Any) -> float:
+        return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+    def _on_measured(self, msg: Any) -> None:
+        tip = tip_pose(np.asarray(msg.lengths, dtype=float), GEOMETRY)[2:]
+        with self.lock:
+            self.measured.append(Stamped(time.monotonic(), self._stamp(msg), tip))
+
+    def _on_command(self, msg: Any) -> None:
+        with self.lock:
+            self.commands.append(Stamped(time.monotonic(), self._stamp(msg), np.asarray(msg.lengths)))
+
+    def _on_status(self, msg: Any) -> None:
+        with self.lock:
+            self.status.append(Stamped(time.monotonic(), self._stamp(msg), (int(msg.code), msg.message)))
+
+    def _on_setpoint(self, msg: Any) -> None:
+        p, v = msg.position, msg.velocity
+        with self.lock:
+            self.setpoints.append(Stamped(time.monotonic(), self._stamp(msg),
+                                          (np.array([p.x, p.y, p.z]), np.array([v.x, v.y, v.z]),
+                                           msg.trajectory_name)))
+
+    def _on_diagnostics(self, msg: Any) -> None:
+        for status in msg.status:
+            self.diagnostics[status.name] = status
+
+    # -- helpers ---------------------------------------------------------------------------------
+    def wait(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            time.sleep(0.02)
+        return predicate()
+
+    def since(self, series: list[Stamped], t: float) -> list[Stamped]:
+        with self.lock:
+            return [s for s in series if s.t >= t]
+
+    def tip(self, window_s: float = 0.2) -> np.ndarray:
+        """Mean FK tip of the measurements of the last ``window_s``."""
+        recent = self.since(self.measured, time.monotonic() - window_s)
+        return np.mean([s.value for s in recent], axis=0)
+
+    def goal(self, waypoints: Sequence[tuple[float, Sequence[float]]] = (), trajectory_name: str = "",
+             **tolerances: float) -> Any:
+        g = self.Action.Goal(trajectory_name=trajectory_name, **tolerances)
+        from cbha_msgs.msg import TipWaypoint
+
+        for t, p in waypoints:
+            w = TipWaypoint()
+            w.position.x, w.position.y, w.position.z = (float(v) for v in p)
+            w.time_from_start.sec, w.time_from_start.nanosec = int(t // 1), round((t % 1) * 1e9)
+            g.waypoints.append(w)
+        return g
+
+    def send(self, goal: Any, feedback: list | None = None, timeout_s: float = 10.0) -> Any:
+        """Send a goal; the accepted goal handle."""
+        future = self.action.send_goal_async(goal, feedback_callback=(feedback.append if feedback is not None
+                                                                      else None))
+        assert self.wait(future.done, timeout_s), "goal not answered"
+        handle = future.result()
+        assert handle.accepted
+        return handle
+
+    def result(self, handle: Any, timeout_s: float) -> Any:
+        future = handle.get_result_async()
+        assert self.wait(future.done, timeout_s), f"no result within {timeout_s} s"
+        return future.result()
+
+    def publish_path(self, points: Sequence[Sequence[float]], frame_id: str = "cbha_base",
+                     stamps: Sequence[float] | None = None) -> None:
+        from geometry_msgs.msg import PoseStamped
+
+        msg = self._Path()
+        msg.header.frame_id = frame_id
+        for i, p in enumerate(points):
+            pose = PoseStamped()
+            pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = (float(v) for v in p)
+            pose.pose.orientation.w = 1.0
+            if stamps is not None:
+                whole = int(stamps[i] // 1)
+                pose.header.stamp.sec, pose.header.stamp.nanosec = whole, round((stamps[i] - whole) * 1e9)
+            msg.poses.append(pose)
+        self.path_pub.publish(msg)
+
+    def twist(self, linear: Sequence[float], frame_id: str = "cbha_base") -> None:
+        msg = self._Twist()
+        msg.header.frame_id = frame_id
+        msg.header.stamp = self.node.get_clock().now().to_msg()
+        msg.twist.linear.x, msg.twist.linear.y, msg.twist.linear.z = (float(v) for v in linear)
+        self.twist_pub.publish(msg)
+
+    def pose(self, position: Sequence[float], frame_id: str = "cbha_base") -> None:
+        msg = self._Pose()
+        msg.header.frame_id = frame_id
+        msg.header.stamp = self.node.get_clock().now().to_msg()
+        msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in position)
+        self.pose_pub.publish(msg)
+
+    def set_parameters(self, node: str, values: dict[str, Any]) -> list[tuple[bool, str]]:
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+
+        client = self.node.create_client(SetParameters, names.in_namespace(f"{node}/set_parameters"))
+        try:
+            assert client.wait_for_service(timeout_sec=10)
+            future = client.call_async(SetParameters.Request(
+                parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]))
+            assert self.wait(future.done, 10)
+            return [(r.successful, r.reason) for r in future.result().results]
+        finally:
+            self.node.destroy_client(client)
+
+    def close(self) -> None:
+        self.rclpy.try_shutdown(context=self.context)
+        self._thread.join(timeout=5)

@@ -1,0 +1,131 @@
+"""Servo streaming into ik_node (servo/twist, servo/pose) against the whole suite over real DDS.
+
+Truth: FK of the measured lengths computed here; distances from v·t; the speed limit of config/cbha.yaml.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+from helpers.suite import Client, Suite
+
+from cbha_kinematics import config
+from cbha_kinematics.goals import Outcome
+from cbha_kinematics.status import IKStatusCode as C
+
+pytestmark = pytest.mark.ros
+
+HOME = (0.0, 0.0, 0.205)
+SERVO = config.load_parameters("ik_node")
+
+
+@pytest.fixture(scope="module")
+def arm(module_ros_domains, tmp_path_factory):
+    suite = Suite(module_ros_domains(), tmp_path_factory.mktemp("suite"))
+    client = Client(suite.domain)
+    yield suite, client
+    client.close()
+    suite.stop()
+
+
+def go_home(client: Client) -> None:
+    goal = client.goal([(0.0, HOME), (0.5, HOME)])
+    assert client.result(client.send(goal), 30).result.error_code == Outcome.SUCCESSFUL
+    time.sleep(0.5)  # setpoints stale: streaming is allowed again
+
+
+def stream(client: Client, seconds: float, send, rate_hz: float = 50.0) -> None:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        send()
+        time.sleep(1.0 / rate_hz)
+
+
+def codes_since(client: Client, t: float) -> list[int]:
+    return [s.value[0] for s in client.since(client.status, t)]
+
+
+def test_a_20mm_s_twist_for_1s_moves_the_tip_20mm_then_halts(arm):
+    _, client = arm
+    go_home(client)
+    start = client.tip(0.3)
+    stream(client, 1.0, lambda: client.twist((0.02, 0.0, 0.0)))
+    t_stop = time.monotonic()
+    stream(client, 0.3, lambda: client.twist((0.0, 0.0, 0.0)))  # key released: zero twists
+    time.sleep(0.7)
+    end = client.tip(0.3)
+    moved = end - start
+    assert abs(moved[0] - 0.020) <= 0.002, f"moved {moved * 1e3} mm"
+    assert np.linalg.norm(moved[1:]) < 0.001
+    # halted: the tip no longer moves, and the IK status says so
+    recent = client.since(client.measured, time.monotonic() - 0.3)
+    speed = np.linalg.norm(recent[-1].value - recent[0].value) / (recent[-1].stamp - recent[0].stamp)
+    assert speed < 0.001
+    codes = codes_since(client, t_stop)
+    assert C.DECELERATING in codes and codes[-1] == C.HALTED
+
+
+def test_a_stale_twist_stops_the_tip_within_0_3s(arm):
+    _, client = arm
+    go_home(client)
+    stream(client, 0.6, lambda: client.twist((0.0, 0.02, 0.0)))
+    t_last = time.monotonic()  # no more twists: stale after servo.command_timeout_s
+    time.sleep(1.0)
+    after = [s for s in client.since(client.measured, t_last) if s.t >= t_last + 0.3]
+    speed = np.linalg.norm(after[-1].value - after[0].value) / (after[-1].stamp - after[0].stamp)
+    assert speed < 0.001, f"{speed * 1e3:.2f} mm/s 0.3 s after the last twist"
+
+
+def test_a_pose_target_is_reached_within_1mm(arm):
+    _, client = arm
+    go_home(client)
+    target = np.array([0.015, -0.01, 0.2])
+    t0 = time.monotonic()
+    stream(client, 2.5, lambda: client.pose(target))
+    assert np.linalg.norm(client.tip(0.3) - target) < 1.0e-3
+    assert C.POSE_ACHIEVED in codes_since(client, t0)
+
+
+def test_a_twist_above_the_speed_limit_is_scaled_and_warned(arm):
+    suite, client = arm
+    go_home(client)
+    limit = SERVO["servo.max_speed_m_s"]
+    t0 = time.monotonic()
+    stream(client, 0.5, lambda: client.twist((0.0, 0.0, -1.0)))  # 1 m/s down: far above the limit
+    stream(client, 0.2, lambda: client.twist((0.0, 0.0, 0.0)))
+    sps = [c.value for c in client.since(client.commands, t0)]
+    assert sps  # the IK kept commanding, bounded by the servo's speed limit
+    tips = client.since(client.measured, t0)
+    speeds = [np.linalg.norm(b.value - a.value) / (b.stamp - a.stamp)
+              for a, b in zip(tips[::20], tips[20::20], strict=False)]
+    assert max(speeds) < 1.3 * limit
+    assert "above servo.max_speed_m_s" in suite.log("ik_node")
+
+
+@pytest.mark.parametrize("linear, frame, why", [
+    ((math.nan, 0.0, 0.0), "cbha_base", "twist.linear.x is not finite"),
+    ((0.01, 0.0, 0.0), "map", "frame_id 'map' is unknown"),
+])
+def test_bad_twists_are_rejected_by_name_and_do_not_move_the_arm(arm, linear, frame, why):
+    suite, client = arm
+    go_home(client)
+    start = client.tip(0.3)
+    stream(client, 0.5, lambda: client.twist(linear, frame))
+    time.sleep(0.3)
+    assert np.linalg.norm(client.tip(0.3) - start) < 2e-4
+    assert f"rejected servo/twist: {why}" in suite.log("ik_node")
+
+
+def test_streaming_while_a_goal_runs_is_refused_and_counted(arm):
+    suite, client = arm
+    go_home(client)
+    handle = client.send(client.goal([(0.0, HOME), (2.0, (0.02, 0.0, 0.2))]))
+    time.sleep(0.5)
+    stream(client, 0.5, lambda: client.twist((0.0, 0.02, 0.0)))
+    assert client.result(handle, 30).result.error_code == Outcome.SUCCESSFUL  # the goal went on
+    assert "servo/twist refused: a trajectory or goal is running" in suite.log("ik_node")
+    assert client.wait(lambda: int(dict((kv.key, kv.value) for kv in client.diagnostics[
+        "ik_node: resolved-rate IK"].values).get("servo_refused", 0)) > 0, 3)
