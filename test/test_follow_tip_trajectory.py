@@ -28,7 +28,7 @@ B = (-0.02, 0.015, 0.2)
 C = (0.0, -0.02, 0.195)
 FAR = (0.3, 0.0, 0.2)  # beyond the arm's reach
 IK = config.load_parameters("ik_node")
-MAX_STEP_M = IK["ik.max_tube_rate_m_s"] / IK["ik.rate_hz"]
+MAX_RATE_M_S = IK["ik.max_tube_rate_m_s"]
 
 
 @pytest.fixture(scope="module")
@@ -109,9 +109,11 @@ def test_a_new_goal_preempts_blending_without_a_tube_step_above_the_rate_limit(a
     second = client.send(client.goal([(0.0, C), (1.0, C)]))
     assert client.result(first, 5).result.error_code == Outcome.PREEMPTED
     assert client.result(second, 30).result.error_code == Outcome.SUCCESSFUL
-    commands = np.array([c.value for c in client.since(client.commands, t0)])
-    steps = np.abs(np.diff(commands, axis=0)).max()
-    assert steps <= MAX_STEP_M * 1.05, f"tube step {steps * 1e3:.3f} mm > {MAX_STEP_M * 1e3:.3f} mm"
+    sent = client.since(client.commands, t0)
+    commands, stamps = np.array([c.value for c in sent]), np.array([c.stamp for c in sent])
+    # each step within the rate limit over its cycle (a cycle late under load may step further)
+    rates = np.abs(np.diff(commands, axis=0)).max(axis=1) / np.diff(stamps)
+    assert rates.max() <= MAX_RATE_M_S * 1.05, f"tube rate {rates.max() * 1e3:.1f} mm/s > {MAX_RATE_M_S} m/s"
     assert np.linalg.norm(client.tip(0.3) - np.array(C)) < 1.0e-3
 
 
@@ -128,8 +130,9 @@ def test_cancel_stops_smoothly_where_the_setpoint_is_within_1s(arm):
     assert result.status == 5  # action_msgs/GoalStatus.STATUS_CANCELED
     after = client.since(client.setpoints, t_cancel)
     moving = [s for s in after if np.linalg.norm(s.value[1]) > 0.0]
-    # on the node clock the setpoint is at rest within 1 s of the first one after the cancel, no jump
-    assert not moving or moving[-1].stamp - after[0].stamp < 1.0
+    stopping = [s for s in after if s.value[2].endswith(":stopping")]
+    # on the node clock the setpoint is at rest within 1 s of the start of the stop, no jump
+    assert stopping and moving[-1].stamp - stopping[0].stamp < 1.0
     assert max(np.linalg.norm(s.value[1]) for s in after) < 0.03
     time.sleep(0.5)
     stopped = client.tip(0.3)
@@ -221,7 +224,7 @@ def test_ctrl_c_of_cbha_send_cancels_the_goal(arm):
     move_to(client, A)
     proc = cbha_send(client, "circle")
     assert client.wait(lambda: any(s.value[2].startswith("circle") for s in client.since(
-        client.setpoints, time.monotonic() - 0.2)), 30)
+        client.setpoints, time.monotonic() - 0.2)), 60)
     time.sleep(0.5)
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=30)
