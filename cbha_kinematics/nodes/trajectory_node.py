@@ -102,12 +102,11 @@ PARAMETERS = node_parameters(NODE_NAME)
 
 @dataclass
 class ActiveGoal:
-    """The running goal: its core run; for an action goal, the handle and the future its execute awaits."""
+    """The running goal: its core run; for an action goal, its handle."""
 
     run: GoalRun
     kind: str  # 'action' | 'path'
     handle: ServerGoalHandle | None = None
-    done: Future | None = None
     next_feedback_s: float = -math.inf
 
 
@@ -139,6 +138,7 @@ class TrajectoryNode(Node):
         self.goal_settings = GoalSettings.from_parameters(subtree(self.values, "goal"))
         self.goal: ActiveGoal | None = None
         self._prepared: dict[int, PreparedGoal] = {}
+        self._action_results: dict[bytes, GoalResult] = {}  # finished action goals, until execute sends them
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="goal_check")
         self.measured_lengths: tuple[float, list[float]] | None = None  # (stamp, lengths)
         self.commanded_lengths: list[float] | None = None  # ik_node's newest command
@@ -156,7 +156,8 @@ class TrajectoryNode(Node):
         self.create_subscription(DiagnosticArray, names.DIAGNOSTICS, self._on_diagnostics, DIAGNOSTICS_QOS)
         self.action_server = ActionServer(
             self, FollowTipTrajectory, names.relative(names.FOLLOW_TIP_TRAJECTORY),
-            execute_callback=self._execute_goal, goal_callback=self._on_goal_request,
+            execute_callback=self._send_result, goal_callback=self._on_goal_request,
+            handle_accepted_callback=self._on_goal_accepted,
             cancel_callback=lambda _handle: CancelResponse.ACCEPT)
 
         self.trajectory: Trajectory | None = None
@@ -394,21 +395,36 @@ class TrajectoryNode(Node):
         self._prepared[id(goal)] = await self._prepare(lambda: self._goal_path(goal))
         return GoalResponse.ACCEPT
 
-    async def _execute_goal(self, handle: ServerGoalHandle) -> Any:
+    def _on_goal_accepted(self, handle: ServerGoalHandle) -> None:
+        """Start an accepted goal at once (the tick timer runs it), or end it with INVALID_GOAL.
+
+        The goal is not executed by a callback that awaits its end: rclpy's EventsExecutor (Jazzy, rclpy
+        7.1) re-runs a pending coroutine in a loop, so one awaiting a whole goal kept a core busy and
+        starved this node's setpoint timer (docs/commands.md, "Execution"). The execute callback runs once
+        the goal has its result (``_finish_action``) and only sends it.
+        """
         goal = handle.request
         prepared = self._prepared.pop(id(goal), PreparedGoal(None, "goal was not checked"))
-        result: GoalResult | None = None
         if prepared.path is not None:
             try:
-                active = self._begin(prepared.path, "action", goal.trajectory_name or "goal", handle,
-                                     goal.path_tolerance_m, goal.goal_tolerance_m, goal.goal_time_tolerance_s)
+                self._begin(prepared.path, "action", goal.trajectory_name or "goal", handle,
+                            goal.path_tolerance_m, goal.goal_tolerance_m, goal.goal_time_tolerance_s)
+                return
             except ValueError as exc:
                 prepared = PreparedGoal(None, f"invalid goal: {exc}")
-            else:
-                assert active.done is not None
-                result = await active.done
-        if result is None:
-            result = self._refused(prepared.error)
+        self._finish_action(handle, self._refused(prepared.error))
+
+    def _finish_action(self, handle: ServerGoalHandle, result: GoalResult) -> None:
+        """Hand an action goal's result to its execute callback (run by the executor right after)."""
+        self._action_results[bytes(handle.goal_id.uuid)] = result
+        handle.execute()
+
+    def _send_result(self, handle: ServerGoalHandle) -> Any:
+        """The execute callback: the goal's terminal state and Result from its finished run."""
+        result = self._action_results.pop(bytes(handle.goal_id.uuid), None)
+        if result is None:  # not reached: execute is only called by _finish_action
+            result = GoalResult(Outcome.INVALID_GOAL, "goal executed before it ran", math.nan, math.nan,
+                                math.nan, 0, 0.0)
         if result.outcome == Outcome.SUCCESSFUL:
             handle.succeed()
         elif result.outcome == Outcome.CANCELED and handle.is_cancel_requested:
@@ -468,7 +484,7 @@ class TrajectoryNode(Node):
                       goal_time_tolerance_s=goal_time_tolerance_s, label=label)
         self._end_goal(Outcome.PREEMPTED, f"preempted by a new {kind} ({label})")
         self.running = False  # a service-started trajectory too
-        active = ActiveGoal(run, kind, handle, Future(executor=self.executor) if handle is not None else None)
+        active = ActiveGoal(run, kind, handle)
         self.goal = active
         self.last_message, self.last_refused = f"{kind} {label}: running", False
         self.get_logger().info(f"{kind} {label}: {path.duration_s:g} s path, approach "
@@ -493,8 +509,8 @@ class TrajectoryNode(Node):
         ok = r.outcome == Outcome.SUCCESSFUL
         self._log_result(ok, text)
         self.last_message, self.last_refused = text, not ok
-        if active.done is not None:
-            active.done.set_result(r)
+        if active.handle is not None:
+            self._finish_action(active.handle, r)
         if active.kind == "path":
             self._publish_outcome(r)
 
