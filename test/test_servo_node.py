@@ -35,6 +35,9 @@ def go_home(client: Client) -> None:
     goal = client.goal([(0.0, HOME), (0.5, HOME)])
     assert client.result(client.send(goal), 30).result.error_code == Outcome.SUCCESSFUL
     time.sleep(0.5)  # setpoints stale: streaming is allowed again
+    # the goal ends within its goal tolerance: the IK holds its last command (exactly), the tip follows
+    assert client.wait(lambda: client.tip_speed(0.3, commanded=True) < 1e-6, 5)
+    time.sleep(0.3)  # the pneumatics' lag (~75 ms) and inner loop settle
 
 
 def stream(client: Client, seconds: float, send, rate_hz: float = 50.0) -> None:
@@ -60,10 +63,9 @@ def test_a_20mm_s_twist_for_1s_moves_the_tip_20mm_then_halts(arm):
     moved = end - start
     assert abs(moved[0] - 0.020) <= 0.002, f"moved {moved * 1e3} mm"
     assert np.linalg.norm(moved[1:]) < 0.001
-    # halted: the tip no longer moves, and the IK status says so
-    recent = client.since(client.measured, time.monotonic() - 0.3)
-    speed = np.linalg.norm(recent[-1].value - recent[0].value) / (recent[-1].stamp - recent[0].stamp)
-    assert speed < 0.001
+    # halted: the command holds still, the tip no longer moves, and the IK status says so
+    assert client.tip_speed(0.5, commanded=True) < 1e-6
+    assert client.tip_speed(0.6) < 0.001
     codes = codes_since(client, t_stop)
     assert C.DECELERATING in codes and codes[-1] == C.HALTED
 
@@ -72,10 +74,10 @@ def test_a_stale_twist_stops_the_tip_within_0_3s(arm):
     _, client = arm
     go_home(client)
     stream(client, 0.6, lambda: client.twist((0.0, 0.02, 0.0)))
-    t_last = time.monotonic()  # no more twists: stale after servo.command_timeout_s
-    time.sleep(1.0)
-    after = [s for s in client.since(client.measured, t_last) if s.t >= t_last + 0.3]
-    speed = np.linalg.norm(after[-1].value - after[0].value) / (after[-1].stamp - after[0].stamp)
+    time.sleep(1.0)  # no more twists: stale after servo.command_timeout_s
+    # the samples of 0.3-1.0 s after the last twist (the time to stop is measured by bench_commands)
+    assert client.tip_speed(0.7, commanded=True) < 1e-6
+    speed = client.tip_speed(0.7)
     assert speed < 0.001, f"{speed * 1e3:.2f} mm/s 0.3 s after the last twist"
 
 
@@ -112,9 +114,10 @@ def test_a_twist_above_the_speed_limit_is_scaled_and_warned(arm):
 def test_bad_twists_are_rejected_by_name_and_do_not_move_the_arm(arm, linear, frame, why):
     suite, client = arm
     go_home(client)
-    start = client.tip(0.3)
+    start, held = client.tip(0.3), client.commands[-1].value
     stream(client, 0.5, lambda: client.twist(linear, frame))
     time.sleep(0.3)
+    assert np.max(np.abs(client.commands[-1].value - held)) < 1e-9  # the IK held its command exactly
     assert np.linalg.norm(client.tip(0.3) - start) < 2e-4
     assert f"rejected servo/twist: {why}" in suite.log("ik_node")
 

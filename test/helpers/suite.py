@@ -8,6 +8,7 @@ setpoint and path outcome, each with its arrival time.
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
@@ -175,6 +176,23 @@ class Client:
         """Mean FK tip of the measurements of the last ``window_s``."""
         recent = self.since(self.measured, time.monotonic() - window_s)
         return np.mean([s.value for s in recent], axis=0)
+
+    def tip_speed(self, window_s: float = 0.3, commanded: bool = False) -> float:
+        """Tip speed [m/s]: slope of a least-squares line through the FK tips of the measured (or, with
+        ``commanded``, the commanded) lengths stamped within ``window_s`` before the newest one. A fit over
+        stamps, so bunched arrivals do not read as motion; the measured tip carries the sensors' noise
+        (~0.25 mm per sample after FK: a fit over 0.3 s is good to a few tenths of a mm/s), the commanded
+        one none. NaN with fewer than 5 samples in the window."""
+        with self.lock:
+            series = list(self.commands if commanded else self.measured)
+        if not series:
+            return math.nan
+        window = [s for s in series if s.stamp >= series[-1].stamp - window_s]
+        if len(window) < 5:
+            return math.nan
+        t = np.array([s.stamp for s in window])
+        tips = np.array([tip_pose(s.value, GEOMETRY)[2:] if commanded else s.value for s in window])
+        return float(np.linalg.norm(np.polyfit(t - t.mean(), tips, 1)[0]))
 
     def goal(self, waypoints: Sequence[tuple[float, Sequence[float]]] = (), trajectory_name: str = "",
              **tolerances: float) -> Any:
