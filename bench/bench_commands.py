@@ -8,7 +8,10 @@ measures, from this process (all times are receive times on this machine's clock
 - twist -> first IK command that uses it: a servo/twist published while the arm is halted, then the first
   tube_lengths/setpoint that differs from the held command (target <= 15 ms at ik.rate_hz 100);
 - stale-twist stop time: 20 mm/s twists for 1 s, then none: the time from the last twist until the tip
-  (FK of the measured lengths, 50 ms windows) stays below 1 mm/s (target <= 0.3 s);
+  (FK of the measured lengths, 50 ms windows) stays below 1 mm/s (target <= 0.3 s). Measured on a second
+  suite whose string sensors have no noise and no quantisation (the simulated tube lengths, i.e. the tip's
+  true motion): with the default 0.05 mm sensor noise the FK tip scatters by ~0.25 mm per sample, and a
+  speed over 50 ms then reads several mm/s on a tip at rest;
 - the paper's circle sent as a FollowTipTrajectory goal (trajectory_name circle): the node's result
   figures, FK(measured) vs desired over the path (targets: mean <= 1.0 mm, max <= 3 mm).
 
@@ -32,11 +35,16 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 
 
-def start_suite(domain: int, log_dir: str) -> subprocess.Popen:
+NOISE_FREE_SENSORS = ("--set", "driver_node:pneumatics.noise_std_m=0.0",
+                      "--set", "driver_node:pneumatics.quantization_m=0.0")
+
+
+def start_suite(domain: int, log_dir: str, *extra: str) -> subprocess.Popen:
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     proc = subprocess.Popen(["cbha", "run", "--hold", "--no-recorder", "--name", "bench", "--log-dir",
-                             log_dir, "--domain-id", str(domain)], cwd=REPO, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+                             log_dir, "--domain-id", str(domain), *extra], cwd=REPO, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)
     lines = []
     for line in proc.stdout:
         lines.append(line)
@@ -139,98 +147,117 @@ def pct(values, q) -> float:
     return float(np.percentile(values, q)) if len(values) else float("nan")
 
 
+def stop_suite(suite: subprocess.Popen) -> None:
+    suite.send_signal(signal.SIGINT)
+    try:
+        suite.wait(60)
+    except subprocess.TimeoutExpired:
+        os.killpg(suite.pid, signal.SIGKILL)
+
+
+def goal_latency(b: Bench, repeats: int) -> None:
+    """1. goal accepted -> first moving setpoint."""
+    p1, p2 = (0.02, -0.005, 0.205), (-0.02, 0.005, 0.205)
+    b.run_goal(b.goal([(0.0, p1), (1.0, p1)]))
+    latencies = []
+    for k in range(repeats):
+        target = p2 if k % 2 == 0 else p1
+        handle = b.wait(b.client.send_goal_async(b.goal([(0.0, target), (0.5, target)])))
+        accepted = time.monotonic()
+        result = b.wait(handle.get_result_async(), 60).result
+        with b.lock:
+            moving = [t for t, speed in b.setpoints if t >= accepted - 0.05 and speed > 0.0]
+        if moving and result.error_code == 0:
+            latencies.append(moving[0] - accepted)
+        time.sleep(0.3)
+    lat = np.array(latencies) * 1e3
+    print(f"goal accepted -> first moving setpoint: median {pct(lat, 50):.2f} ms, p90 {pct(lat, 90):.2f} ms, "
+          f"max {lat.max():.2f} ms over {lat.size} goals (target <= 20 ms)")
+
+
+def twist_latency(b: Bench, repeats: int) -> None:
+    """2. twist -> first IK command using it."""
+    time.sleep(0.5)
+    latencies = []
+    for k in range(repeats):
+        time.sleep(0.6)  # halted: the command is steady
+        with b.lock:
+            held = b.commands[-1][1]
+        t_send = time.monotonic()
+        b.twist(0.01 if k % 2 == 0 else -0.01)
+        deadline = t_send + 0.5
+        found = None
+        while time.monotonic() < deadline and found is None:
+            with b.lock:
+                found = next((t for t, c in b.commands if t > t_send and np.any(c != held)), None)
+            time.sleep(0.0005)
+        if found is not None:
+            latencies.append(found - t_send)
+    lat = np.array(latencies) * 1e3
+    print(f"twist -> first IK command using it: median {pct(lat, 50):.2f} ms, p90 {pct(lat, 90):.2f} ms, "
+          f"max {lat.max():.2f} ms over {lat.size} twists (target <= 15 ms, ik.rate_hz 100)")
+
+
+def stop_time(b: Bench) -> None:
+    """3. stale twist -> tip below 1 mm/s (noise-free sensors: module docstring)."""
+    stops = []
+    for k in range(5):
+        sign = 1.0 if k % 2 == 0 else -1.0
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:
+            b.twist(0.0, 0.02 * sign)
+            time.sleep(0.02)
+        last = b.node.get_clock().now().nanoseconds * 1e-9
+        time.sleep(1.5)
+        with b.lock:
+            tips = [(s, p) for s, p in b.tips if s >= last - 0.2]
+        stamps = np.array([s for s, _ in tips])
+        pos = np.array([p for _, p in tips])
+        window = 0.05
+        moving_until = last
+        for i in range(len(stamps)):
+            j = np.searchsorted(stamps, stamps[i] + window)
+            if j >= len(stamps):
+                break
+            speed = np.linalg.norm(pos[j] - pos[i]) / (stamps[j] - stamps[i])
+            if speed >= 0.001:
+                moving_until = stamps[j]
+        stops.append(moving_until - last)
+    print(f"stale twist -> tip below 1 mm/s: {', '.join(f'{s:.3f}' for s in stops)} s "
+          f"(max {max(stops):.3f} s; target <= 0.3 s; servo.command_timeout_s 0.1 + stop ramp 0.1; "
+          "noise-free sensors)")
+
+
+def circle_goal(b: Bench) -> None:
+    """4. the circle as an action goal."""
+    result = b.run_goal(b.goal([], "circle"))
+    print(f"circle via FollowTipTrajectory: {result.error_code} {result.error_string!r}; tip error mean "
+          f"{result.mean_error_m * 1e3:.3f} mm, max {result.max_error_m * 1e3:.3f} mm over {result.samples} "
+          f"measurements, {result.duration_s:.1f} s (target mean <= 1.0 mm, max <= 3 mm)")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=20)
+    ap.add_argument("--circles", type=int, default=3, help="circle goals (default 3)")
     ap.add_argument("--domain", type=int, default=97)
     a = ap.parse_args()
-    log_dir = tempfile.mkdtemp(prefix="bench_commands_")
-    suite = start_suite(a.domain, log_dir)
-    try:
-        b = Bench(a.domain)
-        p1, p2 = (0.02, -0.005, 0.205), (-0.02, 0.005, 0.205)
-        b.run_goal(b.goal([(0.0, p1), (1.0, p1)]))
-
-        # 1. goal accepted -> first moving setpoint
-        latencies = []
-        for k in range(a.repeats):
-            target = p2 if k % 2 == 0 else p1
-            accepted: list[float] = []
-            handle = b.wait(b.client.send_goal_async(b.goal([(0.0, target), (0.5, target)])))
-            accepted.append(time.monotonic())
-            result = b.wait(handle.get_result_async(), 60).result
-            with b.lock:
-                moving = [t for t, speed in b.setpoints if t >= accepted[0] - 0.05 and speed > 0.0]
-            if moving and result.error_code == 0:
-                latencies.append(moving[0] - accepted[0])
-            time.sleep(0.3)
-        lat = np.array(latencies) * 1e3
-        print(f"goal accepted -> first moving setpoint: median {pct(lat, 50):.2f} ms, "
-              f"p90 {pct(lat, 90):.2f} ms, "
-              f"max {lat.max():.2f} ms over {lat.size} goals (target <= 20 ms)")
-
-        # 2. twist -> first IK command using it
-        time.sleep(0.5)
-        latencies = []
-        for k in range(a.repeats):
-            time.sleep(0.6)  # halted: the command is steady
-            with b.lock:
-                held = b.commands[-1][1]
-            t_send = time.monotonic()
-            b.twist(0.01 if k % 2 == 0 else -0.01)
-            deadline = t_send + 0.5
-            found = None
-            while time.monotonic() < deadline and found is None:
-                with b.lock:
-                    found = next((t for t, c in b.commands if t > t_send and np.any(c != held)), None)
-                time.sleep(0.0005)
-            if found is not None:
-                latencies.append(found - t_send)
-        lat = np.array(latencies) * 1e3
-        print(f"twist -> first IK command using it: median {pct(lat, 50):.2f} ms, p90 {pct(lat, 90):.2f} ms, "
-              f"max {lat.max():.2f} ms over {lat.size} twists (target <= 15 ms, ik.rate_hz 100)")
-
-        # 3. stale-twist stop time
-        stops = []
-        for k in range(5):
-            sign = 1.0 if k % 2 == 0 else -1.0
-            end = time.monotonic() + 1.0
-            while time.monotonic() < end:
-                b.twist(0.0, 0.02 * sign)
-                time.sleep(0.02)
-            last = b.node.get_clock().now().nanoseconds * 1e-9
-            time.sleep(1.5)
-            with b.lock:
-                tips = [(s, p) for s, p in b.tips if s >= last - 0.2]
-            stamps = np.array([s for s, _ in tips])
-            pos = np.array([p for _, p in tips])
-            window = 0.05
-            moving_until = last
-            for i in range(len(stamps)):
-                j = np.searchsorted(stamps, stamps[i] + window)
-                if j >= len(stamps):
-                    break
-                speed = np.linalg.norm(pos[j] - pos[i]) / (stamps[j] - stamps[i])
-                if speed >= 0.001:
-                    moving_until = stamps[j]
-            stops.append(moving_until - last)
-        print(f"stale twist -> tip below 1 mm/s: {', '.join(f'{s:.3f}' for s in stops)} s "
-              f"(max {max(stops):.3f} s; target <= 0.3 s; servo.command_timeout_s 0.1 + stop ramp 0.1)")
-
-        # 4. the circle as an action goal
-        result = b.run_goal(b.goal([], "circle"))
-        print(f"circle via FollowTipTrajectory: {result.error_code} {result.error_string!r}; tip error mean "
-              f"{result.mean_error_m * 1e3:.3f} mm, max {result.max_error_m * 1e3:.3f} mm over "
-              f"{result.samples} "
-              f"measurements, {result.duration_s:.1f} s (target mean <= 1.0 mm, max <= 3 mm)")
-        print(f"load average {os.getloadavg()[0]:.2f} (2 cores)")
-        b.rclpy.try_shutdown(context=b.context)
-    finally:
-        suite.send_signal(signal.SIGINT)
+    for extra, parts in (((), "latencies, circle"), (NOISE_FREE_SENSORS, "stop time")):
+        suite = start_suite(a.domain, tempfile.mkdtemp(prefix="bench_commands_"), *extra)
         try:
-            suite.wait(60)
-        except subprocess.TimeoutExpired:
-            os.killpg(suite.pid, signal.SIGKILL)
+            b = Bench(a.domain)
+            if parts == "stop time":
+                b.run_goal(b.goal([(0.0, (0.0, 0.0, 0.205)), (0.5, (0.0, 0.0, 0.205))]))
+                stop_time(b)
+            else:
+                goal_latency(b, a.repeats)
+                twist_latency(b, a.repeats)
+                for _ in range(a.circles):
+                    circle_goal(b)
+            print(f"load average {os.getloadavg()[0]:.2f} (2 cores)")
+            b.rclpy.try_shutdown(context=b.context)
+        finally:
+            stop_suite(suite)
     return 0
 
 

@@ -229,3 +229,20 @@ def test_ctrl_c_of_cbha_send_cancels_the_goal(arm):
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=30)
     assert proc.returncode == 1 and "CANCELED" in out, out
+
+
+def test_cbha_run_hold_under_simulated_time_runs_the_clock_and_a_goal_succeeds(ros_domain, tmp_path):
+    """--hold --sim-time releases the held clock once every node is up; goals then run on simulated time."""
+    suite = Suite(ros_domain, tmp_path, "--sim-time")
+    client = None
+    try:
+        client = Client(ros_domain)
+        result = client.result(client.send(client.goal([(0.0, A), (1.0, B)]), timeout_s=60), 300).result
+        assert result.error_code == Outcome.SUCCESSFUL, result.error_string
+        assert result.mean_error_m < 1.0e-3 and result.duration_s >= 1.0
+        # lockstep: every measurement of the 1 s path (200 Hz sensors) reaches trajectory_node, none dropped
+        assert result.samples >= 195
+    finally:
+        if client is not None:
+            client.close()
+        suite.stop()

@@ -73,7 +73,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "two runs with /arm1 and /arm2 share a ROS_DOMAIN_ID without cross-talk")
     p.add_argument("--hold", action="store_true",
                    help="start the suite, run no trajectory, print 'ready' once every node is up, stay up "
-                        "until SIGINT/SIGTERM (then stop cleanly, exit 0)")
+                        "until SIGINT/SIGTERM (then stop cleanly, exit 0); with --sim-time the clock then "
+                        "runs on")
     p.add_argument("--only", default="", metavar="NODE,...",
                    help=f"start only these nodes (of {', '.join(names.NODES)}); the others are expected "
                         "elsewhere on the network: the up-checks wait for them over DDS")
@@ -604,8 +605,14 @@ class Run:
         return 0
 
     def hold(self) -> int:
-        """--hold: print 'ready', then keep every node up until SIGINT/SIGTERM (KeyboardInterrupt)."""
+        """--hold: print 'ready', then keep every node up until SIGINT/SIGTERM (KeyboardInterrupt). With
+        --sim-time and driver_node started here, the clock (held at its start so far) is released first:
+        simulated time runs on (capped by --realtime-factor), so goals, paths and servo commands move."""
         assert self.observer is not None
+        if self.args.sim_time and "driver_node" in self.local_nodes:
+            problem = self.observer.set_parameters("driver_node", {"sim.pause_at_s": -1.0})
+            if problem:
+                raise RunError(f"driver_node refused sim.pause_at_s: {problem}")
         self.say("ready")
         sys.stdout.flush()
         self.holding = True
