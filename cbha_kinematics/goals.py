@@ -120,16 +120,18 @@ def waypoint_trajectory(times_s: Sequence[float], positions_m: Sequence[Sequence
 
 
 def path_trajectory(frame_id: str, stamps_s: Sequence[float], positions_m: Sequence[Sequence[float]],
-                    speed_m_s: float, pose_frame_ids: Sequence[str] = ()) -> WaypointTrajectory:
-    """A nav_msgs/Path (poses in ``cbha_base``) -> a WaypointTrajectory.
+                    speed_m_s: float, pose_frame_ids: Sequence[str] = (),
+                    base_frame: str = names.BASE_FRAME) -> WaypointTrajectory:
+    """A nav_msgs/Path (poses in the arm's ``base_frame``, names.frame: ``cbha_base`` in the default
+    namespace, ``arm1/cbha_base`` in /arm1) -> a WaypointTrajectory.
 
     The pose stamps are times relative to the first; when they are all zero the waypoints are spaced by
     ``speed_m_s`` (segment time = distance / speed, at least MIN_SEGMENT_S). ValueError for another frame
-    (an empty frame_id is taken as cbha_base) or a pose in another frame than the path, NaN/Inf, or stamps
-    that do not increase.
+    (an empty frame_id is taken as the base frame) or a pose in another frame than the path, NaN/Inf, or
+    stamps that do not increase.
     """
-    if frame_id not in ("", names.BASE_FRAME):
-        raise ValueError(f"path frame_id {frame_id!r} is unknown: poses must be in {names.BASE_FRAME!r} "
+    if frame_id not in ("", base_frame):
+        raise ValueError(f"path frame_id {frame_id!r} is unknown: poses must be in {base_frame!r} "
                          "(no TF lookup here)")
     if len(positions_m) == 0:
         raise ValueError("path has no poses")

@@ -65,9 +65,9 @@ def _checked(label: str, values: Sequence[float], axes: str) -> np.ndarray:
     return arr
 
 
-def _check_frame(frame_id: str) -> None:
-    if frame_id not in ("", names.BASE_FRAME):
-        raise ValueError(f"frame_id {frame_id!r} is unknown: servo commands are in {names.BASE_FRAME!r}")
+def _check_frame(frame_id: str, base_frame: str) -> None:
+    if frame_id not in ("", base_frame):
+        raise ValueError(f"frame_id {frame_id!r} is unknown: servo commands are in {base_frame!r}")
 
 
 def tilt_from_quaternion(x: float, y: float, z: float, w: float) -> np.ndarray | None:
@@ -99,8 +99,11 @@ class ServoStep:
 class Servo:
     """The servo state: feed commands (``on_twist`` / ``on_pose``), call ``step`` every IK cycle."""
 
-    def __init__(self, settings: ServoSettings) -> None:
+    def __init__(self, settings: ServoSettings, base_frame: str = names.BASE_FRAME) -> None:
+        """``base_frame``: the arm's base frame (names.frame: prefixed outside the default namespace); the
+        commands' frame_id must be it or empty."""
         self.settings = settings
+        self.base_frame = base_frame
         self.target: np.ndarray | None = None  # χ_s, None = inactive
         self.rate = np.zeros(5)
         self._kind = ""
@@ -123,7 +126,7 @@ class Servo:
     def on_twist(self, linear: Sequence[float], angular_xy: Sequence[float], frame_id: str, rx_s: float
                  ) -> str:
         """A twist received at ``rx_s``: '' or a warning (scaled to the limit); ValueError: refused."""
-        _check_frame(frame_id)
+        _check_frame(frame_id, self.base_frame)
         v = _checked("twist.linear", linear, "x,y,z")
         w = _checked("twist.angular", angular_xy, "x,y")
         warning = ""
@@ -144,7 +147,7 @@ class Servo:
     def on_pose(self, position: Sequence[float], tilt: Sequence[float] | None, frame_id: str, rx_s: float
                 ) -> str:
         """A pose target received at ``rx_s`` (tilt None: keep the current tilt). ValueError: refused."""
-        _check_frame(frame_id)
+        _check_frame(frame_id, self.base_frame)
         p = _checked("pose.position", position, "x,y,z")
         q = np.zeros(2) if tilt is None else _checked("pose.tilt", tilt, "theta_x,theta_y")
         self._kind, self._goal, self._goal_has_tilt = "pose", np.concatenate([q, p]), tilt is not None

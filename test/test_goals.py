@@ -107,6 +107,11 @@ def test_path_with_zero_stamps_is_spaced_by_speed_and_foreign_frames_are_refused
     assert timed.duration_s == 3.0
     with pytest.raises(ValueError, match="frame_id 'map' is unknown"):
         path_trajectory("map", [0.0, 1.0], points[:2], 0.01)
+    # another arm's base frame (names.frame): /arm1's node takes arm1/cbha_base, not cbha_base
+    assert path_trajectory("arm1/cbha_base", [0.0, 1.0], points[:2], 0.01,
+                           base_frame="arm1/cbha_base").duration_s == 1.0
+    with pytest.raises(ValueError, match="'cbha_base' is unknown: poses must be in 'arm1/cbha_base'"):
+        path_trajectory("cbha_base", [0.0, 1.0], points[:2], 0.01, base_frame="arm1/cbha_base")
     with pytest.raises(ValueError, match=r"waypoint 2: time_from_start 0\.5 s is not after"):
         path_trajectory("cbha_base", [0.0, 1.0, 0.5], points, 0.01)
     with pytest.raises(ValueError, match=r"pose 1 position\.x is not finite"):

@@ -87,6 +87,13 @@ def test_bad_twists_are_refused_by_name_and_leave_the_servo_as_it_was(linear, fr
     assert np.all(step.chi_rate == 0.0) and step.code == C.HALTED  # never an unbounded command
 
 
+def test_a_namespaced_arm_takes_commands_in_its_own_base_frame_only():
+    servo = Servo(ServoSettings(), base_frame="arm1/cbha_base")
+    assert servo.on_twist((0.01, 0, 0), (0, 0), "arm1/cbha_base", 0.0) == ""
+    with pytest.raises(ValueError, match="'cbha_base' is unknown: servo commands are in 'arm1/cbha_base'"):
+        servo.on_pose((0.0, 0.0, 0.2), None, "cbha_base", 0.0)
+
+
 def test_a_pose_target_is_reached_at_no_more_than_the_speed_limit_then_achieved():
     cfg = ServoSettings(max_speed_m_s=0.02)
     servo = Servo(cfg)

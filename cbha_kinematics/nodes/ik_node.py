@@ -89,7 +89,8 @@ class IkNode(Node):
         self.geometry = declare_geometry(self)
         n = self.geometry.tube_count
         self.params = declare_parameters(self, PARAMETERS)
-        self.servo = Servo(ServoSettings.from_parameters(subtree(self.params, "servo")))
+        self.servo = Servo(ServoSettings.from_parameters(subtree(self.params, "servo")),
+                           names.frame(names.BASE_FRAME, self.get_namespace()))
         self.servo_counts = {"twist": 0, "pose": 0, "refused": 0, "rejected": 0, "scaled": 0}
         self._setpoint_rx_s = -math.inf
         self.throttle_s = float(self.params["log_throttle_s"])

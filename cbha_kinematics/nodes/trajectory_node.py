@@ -447,7 +447,8 @@ class TrajectoryNode(Node):
             poses = msg.poses
             return path_trajectory(msg.header.frame_id, [stamp_to_seconds(p.header.stamp) for p in poses],
                                    [(p.pose.position.x, p.pose.position.y, p.pose.position.z) for p in poses],
-                                   self.goal_settings.path_speed_m_s, [p.header.frame_id for p in poses])
+                                   self.goal_settings.path_speed_m_s, [p.header.frame_id for p in poses],
+                                   names.frame(names.BASE_FRAME, self.get_namespace()))
 
         prepared = await self._prepare(build)
         if prepared.path is not None:
