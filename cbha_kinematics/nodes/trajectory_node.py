@@ -421,10 +421,7 @@ class TrajectoryNode(Node):
 
     def _send_result(self, handle: ServerGoalHandle) -> Any:
         """The execute callback: the goal's terminal state and Result from its finished run."""
-        result = self._action_results.pop(bytes(handle.goal_id.uuid), None)
-        if result is None:  # not reached: execute is only called by _finish_action
-            result = GoalResult(Outcome.INVALID_GOAL, "goal executed before it ran", math.nan, math.nan,
-                                math.nan, 0, 0.0)
+        result = self._action_results.pop(bytes(handle.goal_id.uuid))  # only _finish_action executes
         if result.outcome == Outcome.SUCCESSFUL:
             handle.succeed()
         elif result.outcome == Outcome.CANCELED and handle.is_cancel_requested:
