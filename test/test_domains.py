@@ -78,3 +78,17 @@ def test_fixture_factory_gives_distinct_valid_ids(ros_domains, ros_domain):
         assert other.take() not in {ros_domain, *more}
     finally:
         other.release()
+
+
+def test_a_just_released_id_is_taken_last(tmp_path):
+    """Its old participants may still be in the DDS graph for their lease: another id is preferred, and
+    the released one is used only when nothing else is free."""
+    ids = range(40, 44)
+    first = DomainLease(tmp_path, ids)
+    recent = first.take()
+    first.release()
+    lease = DomainLease(tmp_path, ids)
+    others = [lease.take() for _ in range(3)]
+    assert recent not in others and sorted([*others, recent]) == list(ids)
+    assert lease.take() == recent  # nothing else free: still handed out, never refused
+    lease.release()

@@ -5,17 +5,25 @@ lives as long as the open file: :meth:`DomainLease.release` (fixture teardown) f
 kernel when the holding process dies, so a killed test run leaves no stale ids. Any number of pytest
 runs, worktrees and users on one machine therefore never share a domain. Fast DDS accepts ids 0..232;
 0 is left to people running the suite by hand (``cbha run`` defaults to it), so tests take 1..232.
+
+An id released less than ``COOLDOWN_S`` ago is taken only when no other is free: the participants of the
+test that held it (a SIGKILLed node, or a rig whose goodbye was lost) stay in the DDS graph until their
+lease ends (3 s, config/fastdds.xml), and the next test on that id would see them as a second driver or
+commander. The release time is the lock file's mtime.
 """
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import os
 import random
+import time
 from pathlib import Path
 
 DEFAULT_LOCK_DIR = Path(os.environ.get("CBHA_TEST_DOMAIN_LOCK_DIR", "/tmp/cbha-ros-domains"))
 TEST_DOMAIN_IDS = range(1, 233)  # Fast DDS: 0..232 valid with its default port mapping; 0 left free
+COOLDOWN_S = 10.0  # > the 3 s participant lease of config/fastdds.xml, with room for a loaded machine
 
 
 class DomainsExhaustedError(RuntimeError):
@@ -35,7 +43,10 @@ class DomainLease:
         self.lock_dir.mkdir(mode=0o1777, parents=True, exist_ok=True)
         candidates = list(self.ids)
         start = random.randrange(len(candidates))  # spread concurrent runs over the range
-        for domain in candidates[start:] + candidates[:start]:
+        ordered = candidates[start:] + candidates[:start]
+        now = time.time()
+        cooled = [d for d in ordered if now - self._released_at(d) >= COOLDOWN_S]
+        for domain in cooled + [d for d in ordered if d not in cooled]:
             if domain in self._held:
                 continue
             path = self.lock_dir / f"{domain}.lock"
@@ -57,8 +68,16 @@ class DomainLease:
     def held(self) -> list[int]:
         return list(self._held)
 
+    def _released_at(self, domain: int) -> float:
+        try:
+            return (self.lock_dir / f"{domain}.lock").stat().st_mtime
+        except OSError:
+            return 0.0
+
     def release(self) -> None:
-        """Give every id back (closing a descriptor drops its flock)."""
-        for fd in self._held.values():
+        """Give every id back (closing a descriptor drops its flock), stamping the release time."""
+        for domain, fd in self._held.items():
+            with contextlib.suppress(OSError):  # another user's lock file: no cooldown for it
+                os.utime(self.lock_dir / f"{domain}.lock")
             os.close(fd)
         self._held.clear()
