@@ -333,11 +333,20 @@ def test_ik_node_killed_mid_motion_restarts_from_the_measured_lengths(loop):
     steps = np.max(np.abs(np.diff([c.values for c in commands[:200]], axis=0)), axis=1)
     dt = np.diff([c.stamp for c in commands[:200]])
     assert np.all(steps <= max_rate * np.maximum(dt, 1e-3) * 1.5 + 1e-9)
-    time.sleep(2.0)  # tracking again
-    stamps, lengths = measured_since(rig, time.monotonic() - 1.0)
-    actual = batch_tip_pose(lengths, GEOMETRY)[:, 2:]
+    # The circle went on while no IK ran: the restarted one catches up at the tube-rate limit, then tracks
+    # again. Judged over 1 s windows until 20 s after its first status (catching up takes longer when the
+    # restart was slow on a loaded machine).
     t_wall0 = time.time() - (time.monotonic() - t0)
-    desired = np.array([circle(s - t_wall0)[0] for s in stamps])
-    assert np.linalg.norm(desired - actual, axis=1).mean() < 1.0e-3
+    deadline = t_restart + 20.0
+    errors = []
+    while True:
+        time.sleep(0.5)
+        stamps, lengths = measured_since(rig, time.monotonic() - 1.0)
+        actual = batch_tip_pose(lengths, GEOMETRY)[:, 2:]
+        desired = np.array([circle(s - t_wall0)[0] for s in stamps])
+        errors.append(float(np.linalg.norm(desired - actual, axis=1).mean()))
+        if errors[-1] < 1.0e-3 or time.monotonic() > deadline:
+            break
+    assert errors[-1] < 1.0e-3, f"not tracking again: mean error per 1 s window {np.round(errors, 5)} m"
     rig.setpoint_fn = None
     assert_all_alive(procs)
