@@ -1,9 +1,9 @@
 """view_node (`cbha view`): a Foxglove WebSocket server (foxglove-sdk) fed from the suite's topics.
 
-Subscribes (best effort, ``VISUALIZATION_QOS``) to the measured tube lengths, tube pressures, setpoint and IK
-status; a callback only keeps the newest message. At ``RATE_HZ`` of the wall clock (so it costs little next
-to the suite, and under simulated time a display rate whatever the clock does) it
-publishes the scene (``view_scene.scene_entities`` on ``kinematics.backbone_points`` / ``tube_points``) as
+Reads (best effort, depth 1, ``VISUALIZATION_QOS``) the measured tube lengths, tube pressures, setpoint and IK
+status, taking the newest of each at its tick. At ``RATE_HZ`` of the wall clock (so it costs little next to
+the suite, and under simulated time a display rate whatever the clock does) it publishes the scene
+(``view_scene.scene_entities`` on ``kinematics.backbone_points`` / ``tube_points``) as
 foxglove.SceneUpdate on ``/cbha/scene`` and the numbers as JSON channels: ``/cbha/view/tip_error``
 (IKStatus.position_error [m] and code) and ``/cbha/view/pressures`` [Pa]. docs/view.md."""
 
@@ -54,35 +54,33 @@ class ViewNode(Node):
         self._pressures: TubePressures | None = None
         self._desired: deque[tuple[float, float, float]] = deque(maxlen=TRAIL_POINTS)
         self._trail: deque[tuple[float, float, float]] = deque(maxlen=TRAIL_POINTS)
-        self._inputs: dict[str, Any] = {}  # newest message per input since the last tick
         self._server = foxglove.start_server(host=host, port=port, name="cbha")
         self._scene = SceneUpdateChannel(SCENE_TOPIC)
         self._tip_error = foxglove.Channel(TIP_ERROR_TOPIC)
         self._pressure_channel = foxglove.Channel(PRESSURES_TOPIC)
+        # The inputs are taken at the tick, not delivered to callbacks: they live on a node no executor
+        # spins (same context, so the same DDS participant), each a depth-1 best-effort reader, so Python
+        # wakes at 20 Hz instead of for each of the ~600 input messages per second (docs/view.md).
+        self._input_node = Node(f"{NODE_NAME}_inputs", namespace=self.get_namespace(), context=self.context,
+                                use_global_arguments=False, start_parameter_services=False)
         rel = names.relative
-        qos = VISUALIZATION_QOS
-        self.create_subscription(TubeLengths, rel(names.LENGTH_MEASURED), self._on_lengths, qos)
-        self.create_subscription(TubePressures, rel(names.PRESSURES), self._on_pressures, qos)
-        self.create_subscription(TrajectorySetpoint, rel(names.SETPOINT), self._on_setpoint, qos)
-        self.create_subscription(IKStatus, rel(names.IK_STATUS), self._on_status, qos)
+        self._input_subs = {
+            key: self._input_node.create_subscription(cls, rel(topic), lambda _msg: None, VISUALIZATION_QOS)
+            for key, cls, topic in (("lengths", TubeLengths, names.LENGTH_MEASURED),
+                                    ("pressures", TubePressures, names.PRESSURES),
+                                    ("setpoint", TrajectorySetpoint, names.SETPOINT),
+                                    ("status", IKStatus, names.IK_STATUS))}
         # Wall clock (steady): a display rate for people, also under use_sim_time (a held or fast /clock)
         self.create_timer(1.0 / RATE_HZ, self._publish, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"Foxglove WebSocket server on ws://{host}:{self._server.port}")
 
-    def _on_lengths(self, msg: TubeLengths) -> None:
-        self._inputs["lengths"] = msg
-
-    def _on_pressures(self, msg: TubePressures) -> None:
-        self._inputs["pressures"] = msg
-
-    def _on_setpoint(self, msg: TrajectorySetpoint) -> None:
-        self._inputs["setpoint"] = msg
-
-    def _on_status(self, msg: IKStatus) -> None:
-        self._inputs["status"] = msg
-
     def _take(self, key: str) -> Any:
-        return self._inputs.pop(key, None)
+        """The newest message of input ``key`` that arrived since the last tick, else None."""
+        sub = self._input_subs[key]
+        newest = None
+        while (taken := sub.handle.take_message(sub.msg_type, False)) is not None:
+            newest = taken[0]
+        return newest
 
     def _publish(self) -> None:
         """Every tick: the newest message of each input since the last tick (older ones were overwritten)."""
@@ -124,3 +122,4 @@ class ViewNode(Node):
 
     def close(self) -> None:
         self._server.stop()
+        self._input_node.destroy_node()
