@@ -1,8 +1,9 @@
 """CPU of `cbha view` next to a running suite (issue 9 target: <= 0.1 CPU-s/s); figures printed only.
 
-Starts ``cbha run --duration D`` (the paper's circle, all nodes at default rates) and ``cbha view`` on a free
-port, subscribes a Foxglove WebSocket client (subprotocol foxglove.sdk.v1, ``websockets``) to every channel
-the view advertises, waits ``--warmup`` s and samples the view process's utime + stime over ``--seconds``.
+Starts ``cbha run`` (the paper's circle, looping; all nodes at default rates; no recorder) and ``cbha view``
+on a free port, subscribes a Foxglove WebSocket client (subprotocol foxglove.sdk.v1, ``websockets``) to every
+channel the view advertises, waits until scenes arrive at >= 10 per second (the suite is up) and ``--warmup``
+s more, and samples the view process's utime + stime over ``--seconds``.
 Prints the view's CPU-s/s, the scene messages per second the client received, and the load average.
 
     python bench/bench_view.py [--seconds 10] [--warmup 4]       (BENCH=view make bench)
@@ -35,8 +36,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--warmup", type=float, default=4.0)
     a = ap.parse_args(argv)
     port = free_port()
-    run = subprocess.Popen(["cbha", "run", "--duration", str(a.warmup + a.seconds + 10)],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    # The looping circle, for longer than the bench needs (stopped at the end): every input at its rate.
+    run = subprocess.Popen(["cbha", "run", "--duration", "600", "--set", "trajectory_node:loop=true",
+                            "--no-recorder"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     view = subprocess.Popen([sys.executable, "-m", "cbha_kinematics.cli.main", "view", "--port", str(port)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     scene_times: list[float] = []
@@ -44,7 +46,8 @@ def main(argv: list[str] | None = None) -> int:
         deadline = time.monotonic() + 30
         while True:
             try:
-                ws = connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], open_timeout=2)
+                ws = connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], open_timeout=2,
+                             legacy=True)
                 break
             except OSError:
                 if time.monotonic() > deadline:
@@ -69,13 +72,20 @@ def main(argv: list[str] | None = None) -> int:
                 pass
 
         threading.Thread(target=consume, daemon=True).start()
+        deadline = time.monotonic() + 180  # the suite's start-up takes long on a loaded machine
+        while sum(1 for t in scene_times if t > time.monotonic() - 1.0) < 10:
+            if time.monotonic() > deadline:
+                raise SystemExit("no steady scene stream within 180 s (is the suite up?)")
+            time.sleep(0.5)
         time.sleep(a.warmup)
         t0, c0 = time.monotonic(), cpu_seconds(view.pid)
         time.sleep(a.seconds)
         t1, c1 = time.monotonic(), cpu_seconds(view.pid)
         scenes = sum(1 for t in scene_times if t0 <= t <= t1)
+        per_scene_ms = (c1 - c0) / max(scenes, 1) * 1e3
         print(f"cbha view: {(c1 - c0) / (t1 - t0):.3f} CPU-s/s (target <= 0.1) over {t1 - t0:.1f} s, "
-              f"client received {scenes / (t1 - t0):.1f} scene msgs/s; load average {os.getloadavg()[0]:.2f}")
+              f"client received {scenes / (t1 - t0):.1f} scene msgs/s ({per_scene_ms:.2f} ms CPU per scene, "
+              f"{per_scene_ms * 20e-3:.3f} CPU-s/s at the full 20 Hz); load average {os.getloadavg()[0]:.2f}")
         ws.close()
     finally:
         for p in (view, run):
