@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import signal
 import subprocess
 import sys
 import threading
@@ -19,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from helpers.ik_rig import NodeProcess
-from helpers.ros_env import REPO, child_env
+from helpers.ros_env import REPO, child_env, read_until
 
 pytestmark = pytest.mark.ros
 
@@ -280,3 +281,29 @@ def _start_trajectory(probe: ClockProbe, timeout_s: float = 30.0) -> bool:
                 return True
         time.sleep(0.2)
     return False
+
+
+def test_cbha_run_hold_under_sim_time_lets_the_clock_run(tmp_path, ros_domain):
+    """--hold --sim-time: the clock, held while the nodes come up, runs once 'ready' is printed (a user
+    commanding the arm by hand needs time to pass), paced by --realtime-factor."""
+    cmd = ["cbha", "run", "--hold", "--sim-time", "--realtime-factor", "1", "--no-recorder",
+           "--name", f"hold_{uuid.uuid4().hex[:6]}", "--log-dir", str(tmp_path / "logs")]
+    proc = subprocess.Popen(cmd, cwd=REPO, env=child_env(ros_domain), stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    probe = None
+    try:
+        read_until(proc, "ready", 120)
+        probe = ClockProbe(ros_domain)
+        deadline = time.monotonic() + 20.0
+        while probe.clock_ns == 0 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        first = probe.clock_ns
+        time.sleep(3.0)
+        advanced_s = (probe.clock_ns - first) * 1e-9
+        assert first > 0 and 0.3 < advanced_s <= 3.5, (first, advanced_s)  # running, at most real time
+    finally:
+        if probe is not None:
+            probe.close()
+        proc.send_signal(signal.SIGINT)
+        out = proc.communicate(timeout=90)[0]
+    assert proc.returncode == 0, out
