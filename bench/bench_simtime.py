@@ -56,6 +56,10 @@ def plant_step_s(steps: int = 2000) -> float:
     return (time.perf_counter() - start) / steps
 
 
+# the driver's ERROR line; its logger is namespaced ("cbha.driver_node")
+STALL_LINE = re.compile(r"\[ERROR\] \[(\d+\.\d+)\] \[(?:[\w/]+\.)?driver_node\]: lockstep stalled")
+
+
 def stall_detection_s(tmp: Path) -> float:
     """Seconds from SIGKILL of ik_node to driver_node's 'lockstep stalled' line (log timestamps)."""
     from helpers.ik_rig import NodeProcess
@@ -73,7 +77,7 @@ def stall_detection_s(tmp: Path) -> float:
         os.kill(ik.proc.pid, signal.SIGKILL)
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline:
-            m = re.search(r"\[ERROR\] \[(\d+\.\d+)\] \[driver_node\]: lockstep stalled", driver.log())
+            m = STALL_LINE.search(driver.log())
             if m:
                 return float(m.group(1)) - killed
             time.sleep(0.05)
