@@ -11,9 +11,12 @@ Starts ``cbha run --hold`` (all five nodes, recording on, config/cbha.yaml) with
   outside the expected tracking set called out (target: none);
 - node processes that exited or restarted during the soak (target: none).
 
-    python bench/bench_soak.py [--minutes 30] [--warmup-s 60] [--keep]
+    python bench/bench_soak.py [--minutes 30] [--warmup-s 60] [--keep] [--wall-clock]
 
-Wall-clock time (simulated time has not landed); the domain id is a machine-wide unique one (the tests'
+On simulated time by default (``cbha run --hold --sim-time --realtime-factor 1``: the lockstep paced to the
+wall clock, so a loaded machine slows the soak's simulated time down instead of starving a node into
+NO_FEEDBACK or STALE_SETPOINT); ``--wall-clock`` runs it on the wall clock. The minutes are wall minutes;
+the simulated time the window covered is printed. The domain id is a machine-wide unique one (the tests'
 lock-file allocator), so a soak never crosses another run on this machine.
 """
 
@@ -81,6 +84,10 @@ class Listener:
         self.ik_codes: collections.Counter[str] = collections.Counter()
         self.driver_codes: collections.Counter[str] = collections.Counter()
         self.counting = False
+        self.clock_ns = 0  # newest /clock (simulated time), 0 on the wall clock
+        from rosgraph_msgs.msg import Clock
+
+        self.node.create_subscription(Clock, "/clock", self._on_clock, 10)
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         self.topics = [t for t in names.TOPIC_TYPES if t != names.BACKBONE_MARKERS  # no header
                        and t not in names.OPTIONAL_TOPICS]
@@ -108,6 +115,9 @@ class Listener:
         except Exception:  # context shut down under us
             pass
 
+    def _on_clock(self, msg) -> None:
+        self.clock_ns = max(self.clock_ns, msg.clock.sec * 1_000_000_000 + msg.clock.nanosec)
+
     def _on_raw(self, topic: str, raw: bytes) -> None:
         if self.counting:
             with self.lock:
@@ -125,15 +135,20 @@ class Listener:
                 self._count(self.driver_codes, code)
 
     def start_trajectory(self, timeout_s: float = 30.0) -> str:
+        """Call the start service, again while it is refused (under sim time: until /clock reaches it)."""
         if not self.start_client.wait_for_service(timeout_sec=timeout_s):
             raise SystemExit("no trajectory start service")
-        future = self.start_client.call_async(self.trigger.Request())
         deadline = time.monotonic() + timeout_s
-        while not future.done() and time.monotonic() < deadline:
-            time.sleep(0.05)
-        if not future.done() or not future.result().success:
-            raise SystemExit(f"trajectory start refused: {future.result() if future.done() else 'no answer'}")
-        return future.result().message
+        while True:
+            future = self.start_client.call_async(self.trigger.Request())
+            while not future.done() and time.monotonic() < deadline:
+                time.sleep(0.05)
+            if future.done() and future.result().success:
+                return future.result().message
+            if time.monotonic() >= deadline:
+                raise SystemExit("trajectory start refused: "
+                                 f"{future.result() if future.done() else 'no answer'}")
+            time.sleep(0.5)
 
     def close(self) -> None:
         self.rclpy.try_shutdown(context=self.context)
@@ -154,7 +169,7 @@ def recorded(bag_dir: Path, topics: list[str]) -> collections.Counter[tuple[str,
     return out
 
 
-def soak(minutes: float, warmup_s: float, keep: bool) -> int:
+def soak(minutes: float, warmup_s: float, keep: bool, wall_clock: bool = False) -> int:
     cbha = shutil.which("cbha")
     if cbha is None:
         raise SystemExit("cbha not on PATH: `bash scripts/setup.sh && source ./env.sh`")
@@ -165,6 +180,8 @@ def soak(minutes: float, warmup_s: float, keep: bool) -> int:
     argv = [cbha, "run", "--hold", "--name", name, "--domain-id", str(domain),
             "--bags-dir", str(work / "bags"), "--log-dir", str(work / "log"),
             "--set", "trajectory_node:loop=true"]
+    if not wall_clock:
+        argv += ["--sim-time", "--realtime-factor", "1"]
     run = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO,
                            start_new_session=True)
     output: list[str] = []
@@ -193,7 +210,7 @@ def soak(minutes: float, warmup_s: float, keep: bool) -> int:
         time.sleep(warmup_s)
         rss_start = {n: rss_mb(p) for n, p in pids.items()}
         listener.counting = True
-        t_start = time.monotonic()
+        t_start, clock_start = time.monotonic(), listener.clock_ns
         end = t_start + minutes * 60.0 - warmup_s
         samples = []
         while time.monotonic() < end:
@@ -205,6 +222,8 @@ def soak(minutes: float, warmup_s: float, keep: bool) -> int:
         listener.counting = False
         time.sleep(1.0)  # the last messages reach the recorder
         window_s = time.monotonic() - t_start
+        simulated = (f"{(listener.clock_ns - clock_start) * 1e-9 / 60:.1f} min simulated time"
+                     if not wall_clock else "wall clock")
         restarted = {n for n, p in node_pids(run.pid).items() if pids.get(n) != p} | {
             n for n in NODES if n not in node_pids(run.pid)}
         run.send_signal(signal.SIGINT)
@@ -213,7 +232,8 @@ def soak(minutes: float, warmup_s: float, keep: bool) -> int:
         bag = recorded(work / "bags" / name, listener.topics)
 
         load = os.getloadavg()
-        print(f"soak window {window_s / 60:.1f} min after {warmup_s:g} s warm-up; load average {load[0]:.2f} "
+        print(f"soak window {window_s / 60:.1f} min ({simulated}) after {warmup_s:g} s warm-up; "
+              f"load average {load[0]:.2f} "
               f"on {os.cpu_count()} CPUs; cbha run exit {run.returncode}")
         print(f"{'node':<16} {'RSS start':>10} {'RSS end':>9} {'growth':>8}")
         worst = 0.0
@@ -264,10 +284,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--warmup-s", type=float, default=60.0,
                         help="time after the start before RSS is taken as the baseline [s] (default 60)")
     parser.add_argument("--keep", action="store_true", help="keep the bag and the node logs")
+    parser.add_argument("--wall-clock", action="store_true",
+                        help="run the suite on the wall clock (default: simulated time paced at factor 1)")
     args = parser.parse_args(argv)
     if args.minutes * 60.0 <= args.warmup_s:
         parser.error("--minutes must be longer than the warm-up")
-    return soak(args.minutes, args.warmup_s, args.keep)
+    return soak(args.minutes, args.warmup_s, args.keep, args.wall_clock)
 
 
 if __name__ == "__main__":
