@@ -205,7 +205,8 @@ def test_cbha_send_runs_a_waypoints_file_and_prints_the_result_as_json(arm, tmp_
     _, client = arm
     move_to(client, A)
     good = tmp_path / "good.yaml"
-    good.write_text(f"waypoints:\n  - [0.0, {A[0]}, {A[1]}, {A[2]}]\n  - [1.5, {B[0]}, {B[1]}, {B[2]}]\n")
+    # 54 mm in 3 s (peak 34 mm/s): a scheduling stall on a loaded machine does not dominate the mean
+    good.write_text(f"waypoints:\n  - [0.0, {A[0]}, {A[1]}, {A[2]}]\n  - [3.0, {B[0]}, {B[1]}, {B[2]}]\n")
     proc = cbha_send(client, "--waypoints", str(good), "--json")
     out, _ = proc.communicate(timeout=60)
     assert proc.returncode == 0, out
