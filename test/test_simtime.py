@@ -231,8 +231,11 @@ def test_stray_clock_values_backwards_and_far_ahead_are_rejected_and_commands_do
                                                                                          ros_domain):
     from cbha_kinematics import config
 
-    nodes = {exe: NodeProcess(exe, ros_domain, tmp_path, *SIM) for exe in ("driver_node", "ik_node",
-                                                                          "trajectory_node")}
+    # The clock paced to 0.2 real time: /clock is best effort, depth 1, and at full speed the master's next
+    # value (every few ms) overwrote a stray one before ik_node took it, so ik_node never saw it.
+    paced = {"driver_node": ("-p", "sim.realtime_factor:=0.2")}
+    nodes = {exe: NodeProcess(exe, ros_domain, tmp_path, *SIM, *paced.get(exe, ()))
+             for exe in ("driver_node", "ik_node", "trajectory_node")}
     probe = ClockProbe(ros_domain)
     try:
         assert probe.wait_commands(30.0), nodes["driver_node"].log()

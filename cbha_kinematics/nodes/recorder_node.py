@@ -209,7 +209,7 @@ class RecorderNode(Node):
         # which every arriving message notifies, so the executor woke ~500 times a second and rebuilt its
         # Python wait set each time, ~0.28 CPU-s/s at 1,000 messages/s (docs/performance.md).
         self._subs[topic] = self.create_subscription(
-            cls, topic, lambda data, t=topic: self._on_message(t, data, time.time_ns()),
+            cls, topic, lambda data, t=topic: self._record([(time.time_ns(), t, data)]),
             recorder_qos(reliable, latched), raw=True,
             event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False),
         )
@@ -226,23 +226,32 @@ class RecorderNode(Node):
         (log time 0 would depend on what arrived before the clock, so two identical runs would give
         different bags); ``final``: the recording ends, the held messages are written as they are.
         """
-        sim_now = self.get_clock().now().nanoseconds if self.sim_time else 0  # 0 before the first /clock
         batch = []
         for topic, sub in self._subs.items():
             while (taken := sub.handle.take_message(sub.msg_type, True)) is not None:
                 data, info = taken
-                if self._redelivered.get(topic) == data:
-                    del self._redelivered[topic]  # the same message again, from the re-subscription
-                    continue
-                self._last_payload[topic] = data
                 batch.append((info.get("received_timestamp") or time.time_ns(), topic, data))
         batch.sort(key=lambda item: item[0])
+        return self._record(batch, final)
+
+    def _record(self, batch: list[tuple[int, str, bytes]], final: bool = False) -> int:
+        """Write taken messages (receive time [ns], topic, payload) by drain's rules; the count taken. Also
+        what a subscription callback hands over, should an executor ever call one: the same rules."""
+        sim_now = self.get_clock().now().nanoseconds if self.sim_time else 0  # 0 before the first /clock
+        kept = []
+        for item in batch:
+            _, topic, data = item
+            if self._redelivered.get(topic) == data:
+                del self._redelivered[topic]  # the same message again, from the re-subscription
+                continue
+            self._last_payload[topic] = data
+            kept.append(item)
         if self.sim_time and sim_now == 0 and not final:
-            self._held.extend(batch)
+            self._held.extend(kept)
             return len(batch)
         if self._held:
-            batch, self._held = self._held + batch, []
-        for t_ns, topic, data in batch:
+            kept, self._held = self._held + kept, []
+        for t_ns, topic, data in kept:
             self._on_message(topic, data, sim_now if self.sim_time else t_ns)
         return len(batch)
 
