@@ -89,6 +89,7 @@ src_hash="$(echo "$packages" | sha256sum | cut -c1-16)$( (git ls-files -co --exc
   || find cbha_msgs interfaces package.xml setup.py setup.cfg resource config launch -type f) | sort | xargs sha256sum | sha256sum | cut -c1-16)"
 if [ ! -f install/setup.bash ] || [ "$(cat "$STAMPS/build" 2>/dev/null)" != "$src_hash" ]; then
   echo "setup: colcon build (cbha_msgs, cbha_kinematics)"
+  mkdir -p log  # the build log's folder (env.sh makes log/ros only when ROS_LOG_DIR is not set already)
   set +u
   # shellcheck disable=SC1091
   . "$ROOT/env.sh"
