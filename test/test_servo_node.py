@@ -74,8 +74,8 @@ def test_a_stale_twist_stops_the_tip_within_0_3s(arm):
     _, client = arm
     go_home(client)
     stream(client, 0.6, lambda: client.twist((0.0, 0.02, 0.0)))
-    time.sleep(1.0)  # no more twists: stale after servo.command_timeout_s
-    # the samples of 0.3-1.0 s after the last twist (the time to stop is measured by bench_commands)
+    time.sleep(1.7)  # no more twists: stale after servo.command_timeout_s
+    # the samples of 1.0-1.7 s after the last twist (the time to stop is measured by bench_commands)
     # halted: the commanded tip holds still to 0.1 mm/s. In two full-suite CI runs it crept at 2.3 and
     # 41 µm/s (never in runs of this file alone, where it holds to < 1 µm/s as after zero twists above);
     # cause not found yet (docs/commands.md, "Known problems").

@@ -250,10 +250,11 @@ def test_stray_clock_values_backwards_and_far_ahead_are_rejected_and_commands_do
         for name, proc in nodes.items():
             assert proc.alive(), f"{name} died:\n{proc.log()[-2000:]}"
         assert "stray /clock value" in nodes["driver_node"].log()
-        # ik_node saw both kinds (a busier follower may miss a stray value altogether: /clock is best
-        # effort, depth 1, so the master's next value can overwrite it before it is taken).
+        # ik_node rejected what it saw (a follower may miss any one stray value: /clock is best effort,
+        # depth 1, so the master's next value can overwrite it before it is taken; both kinds were each
+        # missed once in CI runs, so at least one rejection is required, not both).
         log = nodes["ik_node"].log()
-        assert "rejected: backwards by" in log and "rejected: ahead by" in log, log[-2000:]
+        assert "rejected: backwards by" in log or "rejected: ahead by" in log, log[-2000:]
         with probe.lock:
             commands = [c for c in probe.commands if c[0] > t0]
         stamps = np.array([s for s, _ in commands])
