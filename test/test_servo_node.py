@@ -121,6 +121,8 @@ def test_bad_twists_are_rejected_by_name_and_do_not_move_the_arm(arm, linear, fr
     stream(client, 0.5, lambda: client.twist(linear, frame))
     time.sleep(0.3)
     assert np.max(np.abs(client.commands[-1].value - held)) < 1e-9  # the IK held its command exactly
+    # measurements of the last 0.3 s (once in CI none had arrived in that window: the tip read NaN)
+    assert client.wait(lambda: len(client.since(client.measured, time.monotonic() - 0.3)) >= 5, 5)
     assert np.linalg.norm(client.tip(0.3) - start) < 2e-4
     assert f"rejected servo/twist: {why}" in suite.log("ik_node")
 
