@@ -12,10 +12,17 @@ the child processes (``helpers.ros_env.child_env(domain)``) and to in-process rc
 
 from __future__ import annotations
 
+import contextlib
+import os
+import signal
+import time
 from collections.abc import Callable, Iterator
 
 import pytest
 from helpers.domains import DomainLease
+from helpers.ros_env import leftover_children
+
+LEFTOVER_GRACE_S = 10.0  # a child stopped at teardown may take this long to finish exiting
 
 
 @pytest.fixture
@@ -39,3 +46,19 @@ def module_ros_domains() -> Iterator[Callable[[], int]]:
 @pytest.fixture
 def ros_domain(ros_domains: Callable[[], int]) -> int:
     return ros_domains()
+
+
+@pytest.fixture(scope="module", autouse=True)
+def no_leftover_children() -> Iterator[None]:
+    """After each module: no process a test started (``helpers.ros_env.child_env``) may still run. A leftover
+    suite on another domain takes CPU from every later test (on 2 cores that made command tests flaky);
+    the leftovers are killed and the module reported."""
+    yield
+    deadline = time.monotonic() + LEFTOVER_GRACE_S
+    while (left := leftover_children()) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    for pid, _ in left:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+    assert not left, "processes left running by this module (killed now):\n" + "\n".join(
+        f"  {pid}: {cmd}" for pid, cmd in left)

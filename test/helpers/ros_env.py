@@ -10,6 +10,9 @@ from collections.abc import Callable
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
+# Every child a test starts carries this mark (the pytest process's pid), so conftest can find the ones a
+# module left running, even after they were re-parented to init (``leftover_children``).
+TEST_RUN_MARK = "CBHA_TEST_RUN"
 
 
 def child_env(domain_id: int, **extra: str) -> dict[str, str]:
@@ -18,6 +21,7 @@ def child_env(domain_id: int, **extra: str) -> dict[str, str]:
     env["ROS_DOMAIN_ID"] = str(domain_id)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["PYTHONUNBUFFERED"] = "1"
+    env[TEST_RUN_MARK] = str(os.getpid())
     env["PYTHONPATH"] = os.pathsep.join([str(REPO / "test"), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
     env.update(extra)
     return env
@@ -69,6 +73,26 @@ def read_until(proc: subprocess.Popen, marker: str, timeout_s: float = 60.0) -> 
         if marker in line:
             return lines
     raise AssertionError(f"no {marker!r} within {timeout_s:g} s:\n{''.join(lines)}")
+
+
+def leftover_children(mark: str | None = None) -> list[tuple[int, str]]:
+    """(pid, command line) of every live process but this one whose environment carries ``mark``
+    (default: this pytest run's ``TEST_RUN_MARK``). Linux /proc; processes of other users are skipped."""
+    needle = f"{TEST_RUN_MARK}={mark or os.getpid()}".encode()
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            if needle not in (entry / "environ").read_bytes().split(b"\0"):
+                continue
+            if (entry / "stat").read_text().rsplit(")", 1)[1].split()[0] == "Z":  # a zombie: exited
+                continue
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace").strip()
+        except OSError:  # gone meanwhile, or not ours
+            continue
+        found.append((int(entry.name), cmdline))
+    return found
 
 
 PYTHON = sys.executable
