@@ -63,9 +63,9 @@ def test_an_interrupt_during_an_rclpy_call_is_raised_after_it_not_inside_it():
 
     import pytest
 
-    from cbha_kinematics.cli.run_command import _DeferredInterrupt
+    from cbha_kinematics.cli.process_group import DeferredInterrupt
 
-    interrupt = _DeferredInterrupt()
+    interrupt = DeferredInterrupt()
     previous = signal.signal(signal.SIGINT, interrupt.handler)
     try:
         reached_end_of_block = False

@@ -19,11 +19,13 @@ import json
 import math
 import os
 import select
+import signal
 import sys
 import time
 from typing import Any
 
 from cbha_kinematics import names
+from cbha_kinematics.cli.process_group import INTERRUPT
 
 EXIT_NO_SERVER = 3
 
@@ -146,11 +148,14 @@ def send(args: argparse.Namespace) -> int:
         executor.add_node(node)
 
         def spin_until(future: Any) -> None:
+            # Ctrl-C is raised between executor passes, never inside an rclpy call (DeferredInterrupt)
             while not future.done():
-                executor.spin_once(timeout_sec=0.05)
+                with INTERRUPT.deferred():
+                    executor.spin_once(timeout_sec=0.05)
 
         accepted = client.send_goal_async(goal, feedback_callback=on_feedback)
         handle = None
+        previous = signal.signal(signal.SIGINT, INTERRUPT.handler)
         try:
             spin_until(accepted)
             handle = accepted.result()
@@ -163,10 +168,16 @@ def send(args: argparse.Namespace) -> int:
             if handle is None:
                 return 130
             print("\ncbha send: canceling the goal ...", file=sys.stderr)
-            canceling = handle.cancel_goal_async()
-            spin_until(canceling)
-            result_future = handle.get_result_async()
-            spin_until(result_future)
+            try:
+                canceling = handle.cancel_goal_async()
+                spin_until(canceling)
+                result_future = handle.get_result_async()
+                spin_until(result_future)
+            except KeyboardInterrupt:
+                print("cbha send: interrupted again; not waiting for the cancel to complete", file=sys.stderr)
+                return 130
+        finally:
+            signal.signal(signal.SIGINT, previous)
         response = result_future.result()
         fields = result_fields(response.result, int(response.status))
         if args.json:

@@ -16,9 +16,10 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 PACKAGE = "cbha_kinematics"
 _PR_SET_PDEATHSIG = 1
@@ -28,6 +29,40 @@ def _die_with_parent() -> None:  # pragma: no cover - runs in the child between 
     """preexec_fn: ask the kernel to SIGTERM this child when its parent dies (Linux only)."""
     with contextlib.suppress(OSError):
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
+class DeferredInterrupt:
+    """SIGINT / SIGTERM as KeyboardInterrupt, but never raised inside an rclpy (pybind11) call.
+
+    A KeyboardInterrupt raised while pybind11 converts the arguments of `take_message` surfaces as
+    ``RuntimeError: Unable to convert call argument '0'`` and skips the clean stop. Inside
+    `deferred()` the handler only notes the signal; the interrupt is raised when the block ends.
+    """
+
+    def __init__(self) -> None:
+        self._depth = 0
+        self._pending = False
+
+    def handler(self, _signum: int, _frame: Any) -> None:
+        if self._depth:
+            self._pending = True
+            return
+        raise KeyboardInterrupt
+
+    @contextlib.contextmanager
+    def deferred(self) -> Iterator[None]:
+        self._depth += 1
+        try:
+            yield
+        finally:
+            self._depth -= 1
+        if self._pending and not self._depth:
+            self._pending = False
+            raise KeyboardInterrupt
+
+
+# One per process: a CLI process runs one command.
+INTERRUPT = DeferredInterrupt()
 
 
 def find_executable(name: str) -> str:

@@ -26,14 +26,13 @@ same way).
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import math
 import os
 import signal
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -42,6 +41,7 @@ import yaml
 
 from cbha_kinematics import config, names
 from cbha_kinematics.cli.process_group import (
+    INTERRUPT,
     ChildProcess,
     StopResult,
     child_environment,
@@ -242,15 +242,24 @@ class Observer:
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from rosgraph_msgs.msg import Clock
 
-        n.create_subscription(Clock, "/clock", self._on_clock,
-                              QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
         qos = SIM_STREAM_QOS if sim_time else STREAM_QOS  # sim time: a lockstep burst must not be dropped
-        n.create_subscription(TubeLengths, rel(names.LENGTH_MEASURED), self._on_measured, qos)
-        n.create_subscription(TipPose, rel(names.TIP_POSE), self._on_tip, qos)
-        n.create_subscription(IKStatus, rel(names.IK_STATUS), self._on_status, qos)
-        n.create_subscription(TrajectorySetpoint, rel(names.SETPOINT), self._on_setpoint, qos)
+        self._stream_subscriptions = [
+            n.create_subscription(Clock, "/clock", self._on_clock,
+                                  QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)),
+            n.create_subscription(TubeLengths, rel(names.LENGTH_MEASURED), self._on_measured, qos),
+            n.create_subscription(TipPose, rel(names.TIP_POSE), self._on_tip, qos),
+            n.create_subscription(IKStatus, rel(names.IK_STATUS), self._on_status, qos),
+            n.create_subscription(TrajectorySetpoint, rel(names.SETPOINT), self._on_setpoint, qos),
+        ]
         self.start_client = n.create_client(Trigger, rel(names.TRAJECTORY_START))
         self._trigger = Trigger
+
+    def stop_watching_streams(self) -> None:
+        """Drop the subscriptions to the suite's streams (``--hold`` once 'ready': nothing reads them then,
+        and taking ~600 messages/s in Python cost this process 0.22 CPU-s/s)."""
+        for subscription in self._stream_subscriptions:
+            self.node.destroy_subscription(subscription)
+        self._stream_subscriptions.clear()
 
     @staticmethod
     def _stamp(msg: Any) -> float:
@@ -289,8 +298,8 @@ class Observer:
             s.setpoints_xyz.append((self._stamp(msg), p.x, p.y, p.z, v.x, v.y, v.z))
 
     def _spin_once(self, timeout_s: float) -> None:
-        """One executor pass with Ctrl-C / SIGTERM deferred to its end (see `_DeferredInterrupt`)."""
-        with _INTERRUPT.deferred():
+        """One executor pass with Ctrl-C / SIGTERM deferred to its end (`DeferredInterrupt`)."""
+        with INTERRUPT.deferred():
             self.executor.spin_once(timeout_sec=timeout_s)
 
     def spin_for(self, seconds: float) -> None:
@@ -613,6 +622,7 @@ class Run:
             problem = self.observer.set_parameters("driver_node", {"sim.pause_at_s": -1.0})
             if problem:
                 raise RunError(f"driver_node refused sim.pause_at_s: {problem}")
+        self.observer.stop_watching_streams()
         self.say("ready")
         sys.stdout.flush()
         self.holding = True
@@ -802,39 +812,6 @@ class Run:
         return not failures
 
 
-class _DeferredInterrupt:
-    """SIGINT / SIGTERM as KeyboardInterrupt, but never raised inside an rclpy (pybind11) call.
-
-    A KeyboardInterrupt raised while pybind11 converts the arguments of `take_message` surfaces as
-    ``RuntimeError: Unable to convert call argument '0'`` and skips the clean stop. Inside
-    `deferred()` the handler only notes the signal; the interrupt is raised when the block ends.
-    """
-
-    def __init__(self) -> None:
-        self._depth = 0
-        self._pending = False
-
-    def handler(self, _signum: int, _frame: Any) -> None:
-        if self._depth:
-            self._pending = True
-            return
-        raise KeyboardInterrupt
-
-    @contextlib.contextmanager
-    def deferred(self) -> Iterator[None]:
-        self._depth += 1
-        try:
-            yield
-        finally:
-            self._depth -= 1
-        if self._pending and not self._depth:
-            self._pending = False
-            raise KeyboardInterrupt
-
-
-_INTERRUPT = _DeferredInterrupt()
-
-
 def _code_name(code: int) -> str:
     from cbha_kinematics.status import IKStatusCode
 
@@ -851,8 +828,8 @@ def indent(text: str, prefix: str = "    | ") -> str:
 def run(args: argparse.Namespace) -> int:
     """Entry of `cbha run` (see the module docstring)."""
     session = Run(args)
-    previous = signal.signal(signal.SIGTERM, _INTERRUPT.handler)
-    signal.signal(signal.SIGINT, _INTERRUPT.handler)
+    previous = signal.signal(signal.SIGTERM, INTERRUPT.handler)
+    signal.signal(signal.SIGINT, INTERRUPT.handler)
     code = 0
     interrupted = False
     try:

@@ -88,9 +88,8 @@ class Client:
         from geometry_msgs.msg import PoseStamped, TwistStamped
         from nav_msgs.msg import Path as PathMsg
         from rclpy.action import ActionClient
-        from rclpy.executors import MultiThreadedExecutor
 
-        from cbha_kinematics.nodes.common import DIAGNOSTICS_QOS, STREAM_QOS
+        from cbha_kinematics.nodes.common import DIAGNOSTICS_QOS, STREAM_QOS, make_fast_executor
         from cbha_msgs.action import FollowTipTrajectory
         from cbha_msgs.msg import IKStatus, TrajectoryOutcome, TrajectorySetpoint, TubeLengths
 
@@ -117,7 +116,7 @@ class Client:
         n.create_subscription(TrajectorySetpoint, names.SETPOINT, self._on_setpoint, STREAM_QOS)
         n.create_subscription(TrajectoryOutcome, names.PATH_OUTCOME, self.outcomes.append, STREAM_QOS)
         n.create_subscription(DiagnosticArray, names.DIAGNOSTICS, self._on_diagnostics, DIAGNOSTICS_QOS)
-        self.executor = MultiThreadedExecutor(num_threads=2, context=self.context)
+        self.executor = make_fast_executor(self.context)
         self.executor.add_node(n)
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
@@ -172,22 +171,35 @@ class Client:
         with self.lock:
             return [s for s in series if s.t >= t]
 
+    def fresh(self, series: list[Stamped], timeout_s: float = 5.0) -> list[Stamped]:
+        """A copy of ``series`` once a message has arrived after this call (AssertionError if none comes
+        within ``timeout_s``): windows then end at the present even when this process was not scheduled for
+        a while (this machine's scheduler leaves a waking process off the CPU for ~100 ms when the cores are
+        busy, and the reader's queue is then delivered late in one burst)."""
+        called = time.monotonic()
+        assert self.wait(lambda: bool(series) and series[-1].t >= called, timeout_s), \
+            f"no message arrived for {timeout_s:g} s"
+        with self.lock:
+            return list(series)
+
+    @staticmethod
+    def stamped_window(series: list[Stamped], window_s: float) -> list[Stamped]:
+        """The messages stamped within ``window_s`` before the newest one (by header stamp, not arrival)."""
+        return [s for s in series if s.stamp >= series[-1].stamp - window_s]
+
     def tip(self, window_s: float = 0.2) -> np.ndarray:
-        """Mean FK tip of the measurements of the last ``window_s``."""
-        recent = self.since(self.measured, time.monotonic() - window_s)
-        return np.mean([s.value for s in recent], axis=0)
+        """Mean FK tip of the measurements stamped within the last ``window_s`` (``fresh``: the window ends
+        at a measurement that arrived after this call)."""
+        return np.mean([s.value for s in self.stamped_window(self.fresh(self.measured), window_s)], axis=0)
 
     def tip_speed(self, window_s: float = 0.3, commanded: bool = False) -> float:
         """Tip speed [m/s]: slope of a least-squares line through the FK tips of the measured (or, with
         ``commanded``, the commanded) lengths stamped within ``window_s`` before the newest one. A fit over
         stamps, so bunched arrivals do not read as motion; the measured tip carries the sensors' noise
         (~0.25 mm per sample after FK: a fit over 0.3 s is good to a few tenths of a mm/s), the commanded
-        one none. NaN with fewer than 5 samples in the window."""
-        with self.lock:
-            series = list(self.commands if commanded else self.measured)
-        if not series:
-            return math.nan
-        window = [s for s in series if s.stamp >= series[-1].stamp - window_s]
+        one none. NaN with fewer than 5 samples in the window (``fresh``: it ends at a message that arrived
+        after this call)."""
+        window = self.stamped_window(self.fresh(self.commands if commanded else self.measured), window_s)
         if len(window) < 5:
             return math.nan
         t = np.array([s.stamp for s in window])
