@@ -103,12 +103,11 @@ class Rig:
     def __init__(self, domain: int, measured_rate_hz: float = 200.0, setpoint_rate_hz: float = 100.0,
                  fake_driver: bool = True) -> None:
         import rclpy
-        from rclpy.executors import SingleThreadedExecutor
 
         self.domain = domain
 
         from cbha_kinematics import names
-        from cbha_kinematics.nodes.common import STREAM_QOS
+        from cbha_kinematics.nodes.common import STREAM_QOS, make_fast_executor
         from cbha_msgs.msg import IKStatus, TrajectorySetpoint, TubeLengths
 
         self._rclpy = rclpy
@@ -142,7 +141,9 @@ class Rig:
         if fake_driver:
             n.create_timer(1.0 / measured_rate_hz, self._publish_measured)
         n.create_timer(1.0 / setpoint_rate_hz, self._publish_setpoint)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        # the C++ events executor: about a tenth of the CPU of the Python executors (fewer stalls of the
+        # nodes under test on 2 cores)
+        self.executor = make_fast_executor(self.context)
         self.executor.add_node(n)
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
