@@ -3,6 +3,7 @@
 ``ros_domain``            one machine-wide unique id for this test (released at teardown)
 ``ros_domains``           a factory: ``ros_domains()`` returns another unique id, as many as the test needs
 ``module_ros_domains``    the same factory for module-scoped fixtures (ids held until the module ends)
+``arm``                   a whole suite (`cbha run --hold`) and a command client, shared by a module's tests
 
 The ids are locked with ``fcntl.flock`` on files in /tmp/cbha-ros-domains/ (``helpers/domains.py``), so
 concurrent pytest runs on one machine (other worktrees, other users) never share a domain. Pass the id to
@@ -41,6 +42,19 @@ def module_ros_domains() -> Iterator[Callable[[], int]]:
         yield lease.take
     finally:
         lease.release()
+
+
+@pytest.fixture(scope="module")
+def arm(module_ros_domains: Callable[[], int], tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple]:
+    """One `cbha run --hold --no-recorder` suite and a command client (helpers/suite.py) per module: the
+    command tests' arm (FollowTipTrajectory, trajectory/path, servo)."""
+    from helpers.suite import Client, Suite
+
+    suite = Suite(module_ros_domains(), tmp_path_factory.mktemp("suite"))
+    client = Client(suite.domain)
+    yield suite, client
+    client.close()
+    suite.stop()
 
 
 @pytest.fixture

@@ -31,15 +31,6 @@ IK = config.load_parameters("ik_node")
 MAX_RATE_M_S = IK["ik.max_tube_rate_m_s"]
 
 
-@pytest.fixture(scope="module")
-def arm(module_ros_domains, tmp_path_factory):
-    suite = Suite(module_ros_domains(), tmp_path_factory.mktemp("suite"))
-    client = Client(suite.domain)
-    yield suite, client
-    client.close()
-    suite.stop()
-
-
 def move_to(client: Client, point, seconds: float = 1.0) -> None:
     result = client.result(client.send(client.goal([(0.0, point), (seconds, point)])), 30)
     assert result.result.error_code == Outcome.SUCCESSFUL, result.result.error_string

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers.ros_env import REPO, child_env
+from helpers.ros_env import REPO, child_env, read_until
 
 from cbha_kinematics.geometry import ManipulatorGeometry
 from cbha_kinematics.kinematics import batch_tip_pose
@@ -95,26 +95,13 @@ def test_two_namespaced_arms_on_one_domain_hold_their_own_points_and_record_only
         assert np.linalg.norm(tip - np.array(target)) < 1.5e-3, (ns, tip, outs[ns])
 
 
-def read_until(proc: subprocess.Popen, text: str, timeout_s: float) -> str:
-    seen = []
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        if not line:
-            break
-        seen.append(line)
-        if line.strip() == text:
-            return "".join(seen)
-    raise AssertionError(f"no line {text!r} within {timeout_s} s:\n{''.join(seen)}")
-
-
 def test_a_suite_split_over_two_runs_with_only_and_skip_comes_up_and_holds_until_sigint(tmp_path, ros_domain):
     domain = ros_domain
     main = cbha_run(tmp_path, domain, "main", "--hold", "--skip", "ik_node,recorder_node", "--no-recorder")
     other = cbha_run(tmp_path, domain, "other", "--hold", "--only", "ik_node", "--no-recorder")
     try:
-        out_main = read_until(main, "ready", 90)
-        out_other = read_until(other, "ready", 90)
+        out_main = "".join(read_until(main, "ready", 90, exact=True))
+        out_other = "".join(read_until(other, "ready", 90, exact=True))
         assert "expected elsewhere on the network: ik_node" in out_main
         assert "driver_node, fk_node, trajectory_node" in out_other  # expected elsewhere
         time.sleep(1.0)  # both stay up

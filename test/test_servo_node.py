@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-from helpers.suite import Client, Suite
+from helpers.suite import Client
 
 from cbha_kinematics import config
 from cbha_kinematics.goals import Outcome
@@ -20,15 +20,6 @@ pytestmark = pytest.mark.ros
 
 HOME = (0.0, 0.0, 0.205)
 SERVO = config.load_parameters("ik_node")
-
-
-@pytest.fixture(scope="module")
-def arm(module_ros_domains, tmp_path_factory):
-    suite = Suite(module_ros_domains(), tmp_path_factory.mktemp("suite"))
-    client = Client(suite.domain)
-    yield suite, client
-    client.close()
-    suite.stop()
 
 
 def go_home(client: Client) -> None:

@@ -60,9 +60,11 @@ def wait_until(
     return predicate()
 
 
-def read_until(proc: subprocess.Popen, marker: str, timeout_s: float = 60.0) -> list[str]:
-    """Lines of ``proc``'s text stdout up to and including the first holding ``marker``; AssertionError
-    (with what was read) if it does not come within ``timeout_s`` or stdout ends first."""
+def read_until(proc: subprocess.Popen, marker: str, timeout_s: float = 60.0, exact: bool = False
+               ) -> list[str]:
+    """Lines of ``proc``'s text stdout up to and including the first holding ``marker`` (``exact``: the
+    first that is ``marker``, surrounding white space aside); AssertionError (with what was read) if it
+    does not come within ``timeout_s`` or stdout ends first."""
     lines: list[str] = []
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -70,7 +72,7 @@ def read_until(proc: subprocess.Popen, marker: str, timeout_s: float = 60.0) -> 
         if not line:
             break
         lines.append(line)
-        if marker in line:
+        if (line.strip() == marker) if exact else (marker in line):
             return lines
     raise AssertionError(f"no {marker!r} within {timeout_s:g} s:\n{''.join(lines)}")
 
