@@ -7,8 +7,9 @@
 (d) the paper's circle against the rod with gravity, in lockstep simulated time (sim.plant_loop):
     open loop (feedback commanded) = the CC-only true tip error; feedback tracker (target mean <= 1 mm,
     max <= 3 mm);
-(e) calibration: a 60 s excitation run (open loop) -> calibration.fit -> the held-out circle open loop
-    with the fitted geometry vs without (target: <= 1/5 of the uncalibrated true error).
+(e) calibration: a 60 s excitation run (open loop) -> calibration.fit (geometry and response delay) -> the
+    held-out circle open loop with the overlay (fitted geometry, the IK leading by the fitted plant_delay_s)
+    vs without (target: <= 1/5 of the uncalibrated true error); also the fitted geometry without the lead.
 
     python bench/bench_physics.py [--quick]      (--quick: 6 s circle, 30 s excitation, 50 configurations)
 """
@@ -30,6 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from cbha_kinematics.calibration import fit, pair_samples
 from cbha_kinematics.geometry import ManipulatorGeometry
+from cbha_kinematics.ik_loop import LoopSettings
 from cbha_kinematics.kinematics import tip_transform
 from cbha_kinematics.pneumatics import PneumaticDriver, PneumaticsConfig
 from cbha_kinematics.rod_plant import RodPlant, RodPlantConfig, rod_section
@@ -41,6 +43,7 @@ SECOND_START = """
 import time; t = time.perf_counter()
 import numpy as np
 from cbha_kinematics.geometry import ManipulatorGeometry
+from cbha_kinematics.ik_loop import LoopSettings
 from cbha_kinematics.rod_plant import RodPlant, RodPlantConfig
 g = ManipulatorGeometry.default()
 p = RodPlant(RodPlantConfig(tube_stiffness_n_per_m=9353.0), g, g.home_lengths()); p.advance(0.01)
@@ -128,18 +131,27 @@ def main() -> int:
     # (e) calibration
     excitation = make_trajectory("excitation", duration_s=excitation_s)
     rec = run_loop(excitation, controller=g, plant_geometry=g, plant=plant, feedback="commanded", hold_s=1.0)
-    result = fit(pair_samples(rec.t_s, rec.readings, rec.frame_stamps_s, rec.frame_positions), g)
+    result = fit(pair_samples(rec.t_s, rec.readings, rec.frame_stamps_s, rec.frame_positions,
+                              command_stamps_s=rec.t_s, commands=rec.commands), g)
     p = result.parameters
     print(f"(e) calibration on {result.samples} tracker frames of a {excitation_s:g} s excitation run: tip "
           f"RMS {result.before_rms_m * MM:.3f} -> {result.after_rms_m * MM:.3f} mm; radius "
           f"{[round(r * MM, 3) for r in p['tube_circle_radius_m']]} mm, offsets "
           f"{[round(v * MM, 2) for v in p['tube_length_offset_m']]} mm, pitch "
-          f"{p['mount_pitch_rad']:.4f} rad, shift {[round(v * MM, 2) for v in p['mount_offset_m']]} mm")
+          f"{p['mount_pitch_rad']:.4f} rad, shift {[round(v * MM, 2) for v in p['mount_offset_m']]} mm; "
+          f"delay of the tip behind the readings {result.response_delay_s * MM:.1f} ms, of the readings "
+          f"behind the commands {result.actuation_delay_s * MM:.1f} ms: plant_delay_s "
+          f"{result.plant_delay_s * MM:.1f} ms")
+    lead = LoopSettings(plant_delay_s=result.plant_delay_s)
     calibrated = run_loop(circle, controller=result.geometry, plant_geometry=g, plant=plant,
-                          feedback="commanded", hold_s=1.5).true_error()
+                          feedback="commanded", hold_s=1.5, settings=lead).true_error()
     ratio = calibrated.mean() / rows["commanded"].mean()
     print(f"    held-out circle, open loop: uncalibrated {stats(rows['commanded'])}; with the overlay "
           f"{stats(calibrated)}: {ratio:.3f} of the uncalibrated mean (target <= 0.2)")
+    no_lead = run_loop(circle, controller=result.geometry, plant_geometry=g, plant=plant,
+                       feedback="commanded", hold_s=1.5).true_error()
+    print(f"    the same geometry without the lead (plant_delay_s 0): {stats(no_lead)}: "
+          f"{no_lead.mean() / rows['commanded'].mean():.3f} of the uncalibrated mean")
     return 0
 
 

@@ -145,6 +145,17 @@ class ManipulatorGeometry:
         """True when some tube_length_offset_m is not 0 (a calibration overlay is loaded)."""
         return any(cast(Floats, self.tube_length_offset_m))
 
+    @property
+    def model_lower(self) -> np.ndarray:
+        """The lower limits of the readings as model lengths (lower + offset) [m] (tube_count,): what the IK
+        keeps its model-length commands above, so that the readings they mean stay inside the limits."""
+        return self.model_lengths(self.lower)
+
+    @property
+    def model_upper(self) -> np.ndarray:
+        """The upper limits of the readings as model lengths (upper + offset) [m] (tube_count,)."""
+        return self.model_lengths(self.upper)
+
     def model_lengths(self, readings: np.ndarray) -> np.ndarray:
         """String-sensor readings [m] (..., tube_count) -> the model's tube lengths: reading + offset."""
         return readings + np.asarray(self.tube_length_offset_m) if self.has_length_offsets else readings

@@ -477,7 +477,7 @@ class ResolvedRateIK:
         n = geometry.tube_count
         self._n = n
         m = cfg.limit_margin_m
-        lo, hi = geometry.lower.tolist(), geometry.upper.tolist()
+        lo, hi = geometry.model_lower.tolist(), geometry.model_upper.tolist()  # the readings' limits
         if any(h - low <= 2.0 * m for low, h in zip(lo, hi, strict=True)):
             raise ValueError(f"ik.limit_margin_m = {m} leaves no room inside the tube limits")
         self._lo = tuple(x + m for x in lo)
@@ -489,7 +489,7 @@ class ResolvedRateIK:
             inv_weights=tuple(1.0 / x for x in cfg.weights_for(n)),
             gain=cfg.limit_avoidance_gain if cfg.joint_limit_avoidance else 0.0,
             centring_gain=cfg.nullspace_gain if self._position_task else 0.0,
-            home=tuple(geometry.home_lengths().tolist()),
+            home=tuple(geometry.model_lengths(geometry.home_lengths()).tolist()),  # mid-range readings
             zeros=(0.0,) * n,
         )
         self._prev_grad: list[float] | None = None
@@ -683,8 +683,8 @@ def solve_point_ik(
     if not (tol > 0.0 and math.isfinite(tol)):
         raise ValueError(f"tolerance_m must be a finite number > 0, got {tolerance_m!r}")
     m = float(margin_m)
-    lo = [x + m for x in geometry.lower.tolist()]
-    hi = [x - m for x in geometry.upper.tolist()]
+    lo = [x + m for x in geometry.model_lower.tolist()]
+    hi = [x - m for x in geometry.model_upper.tolist()]
     if any(h <= low for low, h in zip(lo, hi, strict=True)):
         raise ValueError(f"margin_m = {margin_m} leaves no room inside the tube limits")
     if initial_lengths is None:

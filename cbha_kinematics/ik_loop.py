@@ -11,7 +11,11 @@ command by one resolved-rate step (eq. 7, ``ik.ResolvedRateIK``); everything aro
 - more than one driver publishing measurements (``duplicate_driver``, set by the node): hold,
   DUPLICATE_DRIVER;
 - setpoint extrapolation: x_d(t) = x_d + ẋ_d·(t − stamp) for |t − stamp| ≤ ``max_extrapolation_s``,
-  plus an optional task-space lead ``lead_time_s``;
+  plus an optional task-space lead ``lead_time_s``, plus (every feedback but ``tracker``, which has its own
+  ``tracker_plant_delay_s``) the plant's response delay ``plant_delay_s`` (the tip's delay behind a command,
+  fitted by ``cbha calibrate``; 0 = none assumed, the default) less one cycle period: in steady tracking the
+  resolved-rate step with its feedforward puts FK(l_cmd) one period ahead of x_d (e = −ẋ_d·dt for any gain),
+  so the target leads by max(0, plant_delay_s − 1/rate_hz);
 - task-space feedback x of eq. 7 (``feedback``):
   ``commanded``: x = FK(l_cmd), the paper's integration l += l̇·dt (the plant's own inner loop, with its
   lead, makes the measured lengths follow l_cmd); ``measured``: x = FK(l_measured), J at l_measured, l_cmd
@@ -67,6 +71,7 @@ class LoopSettings:
     tracker_filter_tau_s: float = _LOOP_DEFAULTS["tracker_filter_tau_s"]
     tracker_bias_limit_m: float = _LOOP_DEFAULTS["tracker_bias_limit_m"]
     tracker_plant_delay_s: float = _LOOP_DEFAULTS["tracker_plant_delay_s"]
+    plant_delay_s: float = _LOOP_DEFAULTS["plant_delay_s"]
     max_dt_factor: float = 5.0
 
     def validated(self) -> LoopSettings:
@@ -81,7 +86,8 @@ class LoopSettings:
             if getattr(self, name) <= 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         for name in ("stop_ramp_s", "max_extrapolation_s", "correction_gain", "correction_limit_m",
-                     "tracker_filter_tau_s", "tracker_bias_limit_m", "tracker_plant_delay_s"):
+                     "tracker_filter_tau_s", "tracker_bias_limit_m", "tracker_plant_delay_s",
+                     "plant_delay_s"):
             if getattr(self, name) < 0.0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.max_dt_factor < 1.0:
@@ -195,7 +201,7 @@ class IKLoop:
         if self._invalid_input == "measurement":
             self.invalid_reason, self._invalid_input = "", ""
         if self.command is None:
-            self.command = np.clip(self.measured, self.geometry.lower, self.geometry.upper)
+            self.command = np.clip(self.measured, self.geometry.model_lower, self.geometry.model_upper)
             self.initialised_from_measurement = True
 
     def on_tracked(self, position: Any, stamp_s: float, received_s: float) -> None:
@@ -284,6 +290,8 @@ class IKLoop:
         tau = min(max(age, -s.max_extrapolation_s), s.max_extrapolation_s) + s.lead_time_s
         if s.feedback == "tracker":
             tau += s.tracker_plant_delay_s  # the tip follows the command that much later
+        else:  # the command of a cycle already aims one period ahead (the step's feedforward): lead the rest
+            tau += max(0.0, s.plant_delay_s - s.period_s)
         x_d = sp.chi + sp.chi_rate * tau
         if not sp.has_tilt:
             # No desired tilt: the position task ignores it; the pose task keeps the current tilt.
@@ -303,7 +311,7 @@ class IKLoop:
         if s.feedback == "measured":
             step = self.ik.step(self.measured, x_d, sp.chi_rate, dt)
             rates = np.asarray(step.rates, dtype=float)
-            command = np.clip(self.command + rates * dt, self.geometry.lower, self.geometry.upper)
+            command = np.clip(self.command + rates * dt, self.geometry.model_lower, self.geometry.model_upper)
         else:
             step = self.ik.step(self.command, x_d, sp.chi_rate, dt)
             rates = np.asarray(step.rates, dtype=float)
@@ -350,7 +358,8 @@ class IKLoop:
         scale = 0.0 if ramp <= 0.0 else max(0.0, 1.0 - (now_s - self._ramp_start_s) / ramp)
         self.rates = self._ramp_rates * scale
         if scale > 0.0:
-            self.command = np.clip(self.command + self.rates * dt, self.geometry.lower, self.geometry.upper)
+            g = self.geometry
+            self.command = np.clip(self.command + self.rates * dt, g.model_lower, g.model_upper)
         return self._result(code, message, period, age)
 
     def _stop_now(self) -> None:

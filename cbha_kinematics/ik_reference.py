@@ -58,7 +58,7 @@ def reference_step(
     err[:2] = np.where(np.isnan(err[:2]), 0.0, err[:2])
     v = np.asarray(xdot_desired, dtype=float)[first:] + np.asarray(cfg.gains)[first:] * err[first:]
     # limit weights
-    lower, upper = geometry.lower, geometry.upper
+    lower, upper = geometry.model_lower, geometry.model_upper  # the readings' limits as model lengths
     winv = 1.0 / np.asarray(cfg.weights_for(n))
     gradient = previous_gradient
     if cfg.joint_limit_avoidance:
@@ -68,7 +68,7 @@ def reference_step(
         winv = np.where(grows, winv / (1.0 + cfg.limit_avoidance_gain * gradient), winv)
     # centring motion and what is left of the task velocity
     kn = cfg.nullspace_gain if cfg.task == "position" else 0.0
-    l0 = kn * (geometry.home_lengths() - l)
+    l0 = kn * (geometry.model_lengths(geometry.home_lengths()) - l)
     r = v - J @ l0
     # damping + damped solve
     rates, lam2, ev = _damped_rates(J, winv, l0, r, cfg)

@@ -103,6 +103,7 @@
     tracker_filter_tau_s: 0.05    # tracker only: low-pass of the model bias (tracked tip - FK(l_cmd)) [s]
     tracker_bias_limit_m: 0.02    # tracker only: bound of that bias [m]
     tracker_plant_delay_s: 0.02   # tracker only: the tip's response delay (rod lag ~ damping/omega1^2) [s]
+    plant_delay_s: 0.0            # not tracker: the tip's delay behind a command; IK leads by it [s]
     following_error_warn_m: 0.005 # warn when a measured length is this far from the command [m]
     realtime_priority: 50         # SCHED_FIFO priority of the cycle thread (0 = normal; refused -> warning)
     diagnostics_period_s: 1.0     # /diagnostics period [s]

@@ -36,6 +36,27 @@ def test_calibrate_writes_an_overlay_for_the_model_nodes(tmp_path, capsys) -> No
     assert "&id" not in overlay.read_text()
     params = config.load_parameters("ik_node", str(overlay))
     assert config.subtree(params, "geometry")["tube_length_offset_m"] == pytest.approx([0.0] * 6, abs=1e-5)
+    # the synthetic commands are the measured lengths themselves and the tracker follows without delay
+    assert report["response_delay_s"] == pytest.approx(0.0, abs=5e-4)
+    assert report["actuation_delay_s"] == pytest.approx(0.0, abs=5e-4)
+    assert params["plant_delay_s"] == pytest.approx(report["plant_delay_s"], abs=1e-6)
+
+
+def test_a_tracker_that_follows_the_lengths_late_is_fitted_with_its_delay(tmp_path, capsys) -> None:
+    g = ManipulatorGeometry()
+    write_bag(tmp_path / "a", synthetic_run(8.0, tip_delay_s=0.03), custom_data=geometry_data(g))
+    write_bag(tmp_path / "b", synthetic_run(4.0, tip_delay_s=0.03), custom_data=geometry_data(g))
+    overlay = tmp_path / "overlay.yaml"
+    assert main(["calibrate", str(tmp_path / "a"), "-o", str(overlay), "--held-out", str(tmp_path / "b"),
+                 "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["response_delay_s"] == pytest.approx(0.03, abs=1e-3)
+    assert report["plant_delay_s"] == pytest.approx(0.03, abs=1e-3)
+    assert report["parameters"]["tube_circle_radius_m"] == pytest.approx([0.0309, 0.0309], rel=2e-3)
+    held = report["held_out"][0]
+    assert held["after_mean_m"] < held["before_mean_m"] / 5  # the held-out model error, delay-paired
+    assert config.load_parameters("ik_node", str(overlay))["plant_delay_s"] == pytest.approx(0.03, abs=1e-3)
+    assert "plant_delay_s" not in config.load_parameters("fk_node", str(overlay))
 
 
 def test_bags_without_tracker_data_or_of_another_geometry_are_clear_errors(tmp_path, capsys) -> None:

@@ -81,6 +81,20 @@ def test_setpoints_are_extrapolated_by_their_age_up_to_the_limit():
         assert x_d[2:] == pytest.approx(np.array([0.05, 0.0, 0.2]) + v * used_age, abs=1e-12)
 
 
+@pytest.mark.parametrize("feedback", ["commanded", "measured", "hybrid", "tracker"])
+def test_the_target_leads_by_the_plant_delay_and_the_tracker_mode_by_its_own(feedback):
+    ik = StubIK()
+    loop = make(LoopSettings(rate_hz=100.0, feedback=feedback, lead_time_s=0.01, plant_delay_s=0.03,
+                             tracker_plant_delay_s=0.02), ik)
+    loop.on_measurement(L0, 1.0, 1.0)
+    v = np.array([0.02, -0.01, 0.005])
+    loop.on_setpoint(setpoint((0.05, 0.0, 0.2), v, stamp=1.0))
+    loop.cycle(1.0)
+    # lead_time_s + the mode's delay (less the cycle period the command already leads by, but tracker)
+    lead = 0.01 + (0.02 if feedback == "tracker" else 0.03 - 0.01)
+    assert ik.calls[-1][1][2:] == pytest.approx(np.array([0.05, 0.0, 0.2]) + v * lead, abs=1e-12)
+
+
 def test_a_stale_setpoint_ramps_the_rates_to_zero_then_holds_and_a_fresh_one_resumes():
     s = LoopSettings(rate_hz=100.0, setpoint_timeout_s=0.2, stop_ramp_s=0.1)
     loop = make(s)
@@ -163,7 +177,8 @@ def test_hybrid_correction_is_bounded():
 
 
 @pytest.mark.parametrize("change", [{"rate_hz": 0.0}, {"setpoint_timeout_s": -1.0}, {"feedback": "psychic"},
-                                    {"stop_ramp_s": math.nan}, {"max_dt_factor": 0.5}])
+                                    {"stop_ramp_s": math.nan}, {"max_dt_factor": 0.5},
+                                    {"plant_delay_s": -0.01}])
 def test_invalid_settings_are_rejected(change):
     with pytest.raises(ValueError):
         LoopSettings(**change).validated()
@@ -194,3 +209,43 @@ def test_pose_task_without_a_desired_tilt_keeps_the_current_tilt():
     loop.on_setpoint(setpoint((0.05, 0.0, 0.2), stamp=0.0))
     loop.cycle(0.01)
     assert np.all(plain.calls[-1][1][:2] == 0.0)
+
+
+def test_with_calibrated_length_offsets_the_commands_keep_the_readings_inside_the_limits():
+    """An overlay's offsets shift what a model length means as a reading: the limits are the readings', so the
+    IK keeps model lengths in [lower + offset, upper + offset] (a command past them, clipped by the driver,
+    would leave the IK believing in a shape the arm cannot take)."""
+    offsets = (0.004, -0.004, 0.003, -0.003, 0.002, -0.002)
+    g = G.replace(tube_length_offset_m=offsets)
+    np.testing.assert_allclose(g.model_lower, G.lower + offsets)
+    np.testing.assert_allclose(g.model_upper, G.upper + offsets)
+    loop = IKLoop(g, ResolvedRateIK(g, IKConfig()), LoopSettings(rate_hz=100.0))
+    readings = g.home_lengths()
+    lowest, highest = np.full(6, np.inf), np.full(6, -np.inf)
+    for k, target in enumerate([(0.12, 0.0, 0.15), (-0.12, 0.05, 0.15), (0.0, -0.12, 0.14), (0.0, 0.0, 0.3)]):
+        loop.on_setpoint(setpoint(target, stamp=k * 2.0))
+        for i in range(200):  # unreachable targets: the IK runs into the limits
+            t = k * 2.0 + i * 0.01
+            loop.on_measurement(readings, t, t)
+            r = loop.cycle(t)
+            readings = g.sensor_lengths(r.command)
+            lowest, highest = np.minimum(lowest, readings), np.maximum(highest, readings)
+    assert np.all(lowest >= G.lower - 1e-9) and np.all(highest <= G.upper + 1e-9)
+    assert np.any(lowest < G.lower + 0.001)  # the lower limits were reached
+
+
+def test_the_command_leads_its_target_by_one_period_in_steady_tracking():
+    """Why plant_delay_s is led by less one period: on a ramp the real step puts FK(l_cmd) at x_d(t + dt)."""
+    loop = IKLoop(G, ResolvedRateIK(G, IKConfig()), LoopSettings(rate_hz=100.0))
+    loop.on_measurement(L0, 0.0, 0.0)
+    start = tip_pose(L0, G)[2:]
+    v = np.array([0.02, 0.01, 0.0])
+    for k in range(300):
+        t = k * 0.01
+        loop.on_measurement(L0, t, t)
+        loop.on_setpoint(setpoint(start + v * t, v, stamp=t))
+        r = loop.cycle(t)
+    x = tip_pose(r.command, G)[2:]
+    step = np.linalg.norm(v) * 0.01  # 0.22 mm
+    assert np.linalg.norm(x - (start + v * (t + 0.01))) < 0.05 * step  # x_d(t + dt) (curvature: µm)
+    assert np.linalg.norm(x - (start + v * t)) == pytest.approx(step, rel=0.05)

@@ -194,8 +194,10 @@ def synthetic_run(
     lag_s: float = 0.0,
     offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
     start_ns: int = START_NS,
+    tip_delay_s: float = 0.0,
 ) -> Iterator[tuple[str, str, int, bytes]]:
-    """(topic, type, log_time_ns, CDR) in log-time order; log time = stamp + 1 ms."""
+    """(topic, type, log_time_ns, CDR) in log-time order; log time = stamp + 1 ms. ``tip_delay_s``: the
+    tracked tip follows the tube lengths that late (a plant's response delay; frames keep their stamps)."""
     from cbha_kinematics.geometry import ManipulatorGeometry
     from cbha_kinematics.kinematics import backbone_points, batch_tip_pose
 
@@ -224,7 +226,7 @@ def synthetic_run(
     ):
         if topic in by_topic:
             ts = (np.asarray(by_topic[topic]) - start_ns) * 1e-9
-            shift = lag_s if topic == names.SETPOINT else 0.0
+            shift = lag_s if topic == names.SETPOINT else -tip_delay_s if topic == names.TIP_TRACKED else 0.0
             lengths[topic] = bending_lengths(ts + shift, g)
             poses[topic] = batch_tip_pose(lengths[topic], g)
     index = dict.fromkeys(rates, 0)

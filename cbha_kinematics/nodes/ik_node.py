@@ -156,7 +156,7 @@ class IkNode(Node):
             f"ik_node: {names.SETPOINT} + {names.LENGTH_MEASURED} -> {names.LENGTH_SETPOINT}, "
             f"{names.IK_STATUS} at {ik_config.rate_hz:g} Hz; task {ik_config.task}, "
             f"W {list(ik_config.joint_weights)}, K {list(ik_config.gains)}, feedback {settings.feedback}, "
-            f"lead {settings.lead_time_s:g} s"
+            f"lead {settings.lead_time_s:g} s, plant delay {settings.plant_delay_s:g} s"
         )
 
     # --- parameters -------------------------------------------------------------------------------
@@ -419,8 +419,8 @@ class IkNode(Node):
         elif self.last_code is None or r.code != self.last_code:
             # Holding: no step this cycle; keep the last step's numbers, flags from the held command.
             if r.command is not None:
-                st.at_lower_limit = (r.command <= self.geometry.lower).tolist()
-                st.at_upper_limit = (r.command >= self.geometry.upper).tolist()
+                st.at_lower_limit = (r.command <= self.geometry.model_lower).tolist()
+                st.at_upper_limit = (r.command >= self.geometry.model_upper).tolist()
             else:
                 st.at_lower_limit = st.at_upper_limit = self._no_flags
             st.rate_scale = 1.0

@@ -79,6 +79,15 @@ ik_node:
       their stamp; the IK leads by it) [s]
     validation:
       bounds<>: [0.0, 0.5]
+  plant_delay_s:
+    type: double
+    default_value: 0.0
+    description: >-
+      the tip's response delay to a command: in every feedback mode but 'tracker' (which uses
+      tracker_plant_delay_s) the IK leads its target by it less one cycle period (its command already aims
+      one period ahead); cbha calibrate fits it and writes it into its overlay; 0 = no delay assumed [s]
+    validation:
+      bounds<>: [0.0, 0.5]
   realtime_priority:
     type: int
     default_value: 0

@@ -30,7 +30,8 @@ IK_PERIOD_STEPS = 10
 
 @dataclass
 class LoopRecord:
-    """What happened, sampled every IK cycle (SI): times, desired and true tip, readings, codes; frames.
+    """What happened, sampled every IK cycle (SI): times, desired and true tip, readings, the driver's
+    setpoints (``commands``: sensor lengths), codes; frames.
 
     Times are trajectory time (0 = the trajectory's start, after the hold), tracker frames by their stamp.
     """
@@ -40,6 +41,7 @@ class LoopRecord:
     true_tip: np.ndarray
     readings: np.ndarray
     codes: list[IKStatusCode]
+    commands: np.ndarray
     frame_stamps_s: np.ndarray
     frame_positions: np.ndarray
     rod_wall_s: float = 0.0
@@ -85,7 +87,8 @@ def run_loop(trajectory: Trajectory, *, controller: ManipulatorGeometry, plant_g
     next_frame = frame_period
     total = trajectory.duration_s if duration_s is None else duration_s
     steps = round((total + hold_s) / PLANT_STEP_S)
-    rec: dict[str, list] = {k: [] for k in ("t", "desired", "tip", "readings", "codes", "fs", "fp")}
+    keys = ("t", "desired", "tip", "readings", "commands", "codes", "fs", "fp")
+    rec: dict[str, list] = {k: [] for k in keys}
     rod_wall = 0.0
     for k in range(steps + 1):
         t = k * PLANT_STEP_S
@@ -106,6 +109,7 @@ def run_loop(trajectory: Trajectory, *, controller: ManipulatorGeometry, plant_g
             rec["desired"].append(sample.position)
             rec["tip"].append(tip)
             rec["readings"].append(driver.measured.copy())
+            rec["commands"].append(driver.setpoint.copy())
             rec["codes"].append(result.code)
         while next_frame <= t + 1e-12:
             frame = tip_tracker.measure(next_frame)
@@ -123,5 +127,6 @@ def run_loop(trajectory: Trajectory, *, controller: ManipulatorGeometry, plant_g
         position, rotation = plant.tip_pose_base()
         tip_tracker.record(t + PLANT_STEP_S, position, rotation)
     return LoopRecord(np.array(rec["t"]), np.array(rec["desired"]), np.array(rec["tip"]),
-                      np.array(rec["readings"]), rec["codes"], np.array(rec["fs"]),
+                      np.array(rec["readings"]), rec["codes"], np.array(rec["commands"]),
+                      np.array(rec["fs"]),
                       np.array(rec["fp"]).reshape(-1, 3), rod_wall)
