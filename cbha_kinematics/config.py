@@ -110,14 +110,16 @@ def subtree(params: Mapping[str, Any], prefix: str) -> dict[str, Any]:
 
 def sim_time_parameters(node_name: str, paths: Sequence[str | os.PathLike[str]],
                         overrides: Mapping[str, Mapping[str, Any]] | None = None,
-                        realtime_factor: float = 0.0, pause_at_s: float = -1.0) -> dict[str, Any]:
+                        realtime_factor: float = 0.0, pause_at_s: float = -1.0,
+                        await_commands: bool = False) -> dict[str, Any]:
     """Parameters of ``node_name`` for a simulated-time run (docs/simtime.md; `cbha run --sim-time`, the
     launch file's ``use_sim_time:=true``).
 
     use_sim_time for every node; the lockstep periods from the nodes' own rates in the params files
     ``paths`` (+ per-node ``overrides``); the clock master's real-time factor (0 = as fast as possible) and
-    pause (< 0: never); no SCHED_FIFO (a lockstep run computes flat out: real-time priority would only
-    starve the recorder).
+    pause (< 0: never); ``await_commands``: ik_node is started with the master, so the first tick's command
+    is owed from the start (``sim.await_commands``); no SCHED_FIFO (a lockstep run computes flat out:
+    real-time priority would only starve the recorder).
     """
     extra = overrides or {}
 
@@ -133,7 +135,8 @@ def sim_time_parameters(node_name: str, paths: Sequence[str | os.PathLike[str]],
         out[priority] = 0
     if node_name == "driver_node":
         out.update({"sim.pause_at_s": float(pause_at_s), "sim.realtime_factor": float(realtime_factor),
-                    "sim.command_period_s": 1.0 / rate_hz("ik_node", "ik.rate_hz", 100.0)})
+                    "sim.command_period_s": 1.0 / rate_hz("ik_node", "ik.rate_hz", 100.0),
+                    "sim.await_commands": bool(await_commands)})
     elif node_name == "ik_node":
         out.update({"lockstep.setpoint_period_s": 1.0 / rate_hz("trajectory_node", "rate_hz", 100.0),
                     "lockstep.measurement_period_s":

@@ -10,7 +10,11 @@ Three small pieces, used by the nodes' thin rclpy glue:
   (wall) is a stall: reported, never skipped (an optional input, such as fk_node's poses, is then no
   longer waited for until its next message). Until a required stream has started (no message yet),
   nothing can be waited for: the clock then runs at most at real time (``FREE_RUN_FACTOR``), so nodes
-  that are still starting see time pass at a natural pace.
+  that are still starting see time pass at a natural pace. With ``await_required`` (the publishers are
+  announced: ``cbha run`` starts ik_node) the start tick's message is owed instead: the clock does not
+  leave its start without it, so the first command has the same stamp in every run.
+- ``held_tick_missing``: which streams of a held clock have not yet delivered their message of the held
+  tick (``cbha run`` stops the nodes, or starts the next phase, only once the tick is complete).
 - ``ClockFilter``: what a node accepts from ``/clock``: forward steps up to ``max_forward_jump_ns``; a
   step backwards or a larger jump (a stray publisher) is rejected, unless several values in a row
   continue the new time (a new clock source such as a fresh replay: re-based).
@@ -104,6 +108,20 @@ class StampedStream:
         self.newest_ns = None
         self.ended = False
 
+    def new_publisher(self, inputs_sent: bool) -> bool:
+        """A publisher not seen before (a restarted node, or the first one to show up); True when the stream
+        starts afresh (``reset``).
+
+        ``inputs_sent``: the consumer has already sent the data a publisher needs for its message (the
+        current tick's measurements). A new publisher cannot have received those (volatile streams): the
+        stream starts afresh with its first message, else the clock would wait for a message that cannot
+        come. Before they are sent nothing was missed: an owed message (``expect``) stays owed.
+        """
+        if not inputs_sent:
+            return False
+        self.reset()
+        return True
+
 
 @dataclass(frozen=True)
 class Stall:
@@ -127,7 +145,12 @@ class LockstepClock:
     """The clock master's tick schedule (module docstring). ``now_ns`` is the current simulated time."""
 
     def __init__(self, tick_ns: int, inputs: list[StampedStream], *, realtime_factor: float = 0.0,
-                 stall_timeout_s: float = 1.0, start_ns: int = 0, pause_at_ns: int | None = None) -> None:
+                 stall_timeout_s: float = 1.0, start_ns: int = 0, pause_at_ns: int | None = None,
+                 await_required: bool = False) -> None:
+        """``await_required``: the required inputs' publishers are announced (``cbha run`` starts them), so
+        their message of the start tick is owed from the start (``StampedStream.expect``) instead of the
+        clock free-running until their first message: whenever the publisher joins, its first message
+        is the one stamped ``start_ns``."""
         if tick_ns <= 0:
             raise ValueError(f"lockstep tick must be > 0 ns, got {tick_ns}")
         if not math.isfinite(realtime_factor) or realtime_factor < 0.0:
@@ -144,6 +167,11 @@ class LockstepClock:
         self._pace_origin: tuple[float, int, float] | None = None  # (wall s, sim ns, factor) of the pacing
         self._wait_since: float | None = None  # wall time the current input wait began
         self.stall: Stall | None = None  # the stall being reported, None when not stalled
+        self.await_required = bool(await_required)
+        if self.await_required:
+            for stream in inputs:
+                if stream.required:
+                    stream.expect(self.now_ns)
 
     def paused(self) -> bool:
         return self.pause_at_ns is not None and self.now_ns >= self.pause_at_ns
@@ -224,6 +252,13 @@ class LockstepClock:
         self.now_ns += self.tick_ns
         self.ticks += 1
         return self.now_ns, ended
+
+
+def held_tick_missing(newest_ns: dict[str, int | None], held_ns: int) -> list[str]:
+    """Streams (name -> newest stamp, None or 0 before the first message) that have started but not yet
+    delivered their message of the held tick ``held_ns``. A stream that never started owes nothing."""
+    return [name for name, stamp in newest_ns.items()
+            if stamp and stamp < held_ns - STAMP_TOLERANCE_NS]
 
 
 class ClockFilter:

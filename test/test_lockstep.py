@@ -11,6 +11,7 @@ from cbha_kinematics.lockstep import (
     ClockFilter,
     LockstepClock,
     StampedStream,
+    held_tick_missing,
     seconds_to_ns,
 )
 
@@ -161,6 +162,66 @@ def test_an_optional_stream_that_stays_away_is_reported_and_then_no_longer_await
     clock.advance(11.5)
     poses.accept(S + 5 * MS)  # its next message revives it: awaited again from then on
     assert not poses.ended and poses.due_ns == S + 10 * MS
+
+
+def test_awaited_commands_are_owed_from_the_start_tick_whenever_the_commander_joins() -> None:
+    """await_required (cbha run starts ik_node): the clock does not leave its start (1 s) without the command
+    stamped 1 s, however long the commander takes to come up; a command stamped later (an IK that joined on
+    a later tick) does not count; once it has come, the clock runs flat out (no real-time cap)."""
+    cmd = commands()
+    clock = LockstepClock(5 * MS, [cmd], start_ns=S, await_required=True, stall_timeout_s=1.0)
+    assert cmd.due_ns == S and clock.missing() is cmd
+    assert clock.poll(10.0) == ("input", 0.0)  # not ('pace', 0.005): no free run at real time
+    assert clock.poll(10.5) == ("input", 0.5)
+    assert "ahead of the clock" in cmd.accept(S + 10 * MS, now_ns=clock.now_ns)
+    assert clock.missing() is cmd and clock.now_ns == S
+    assert cmd.accept(S, now_ns=clock.now_ns) == ""
+    assert clock.poll(10.6) == ("tick", 0.0)
+    history = []
+    for _ in range(4):
+        action, _ = clock.poll(10.6)
+        if action == "input":
+            history.append(("wait", (clock.now_ns - S) // MS))
+            cmd.accept(clock.now_ns, now_ns=clock.now_ns)
+        assert clock.poll(10.6)[0] == "tick"
+        clock.advance(10.6)
+        history.append(("tick", (clock.now_ns - S) // MS))
+    # from the start on, every even tick waits for its command: 1.000 s (above), 1.010 s, 1.020 s
+    assert history == [("tick", 5), ("tick", 10), ("wait", 10), ("tick", 15), ("tick", 20)]
+
+
+def test_awaited_commander_that_never_comes_is_a_stall_at_the_start() -> None:
+    cmd = commands()
+    clock = LockstepClock(5 * MS, [cmd], start_ns=S, await_required=True, stall_timeout_s=1.0)
+    assert clock.poll(20.0)[0] == "input"
+    stall = clock.check_stall(21.5)
+    assert stall is not None and stall.required and stall.due_ns == S and stall.now_ns == S
+    assert "no message on /cbha/tube_lengths/setpoint stamped 1.000 s" in stall.describe("none")
+    # without await_required the same clock free-runs at real time until the first command
+    free = LockstepClock(5 * MS, [commands()], start_ns=S)
+    assert free.poll(20.0) == pytest.approx(("pace", 0.005))
+
+
+def test_a_new_publisher_keeps_an_owed_command_until_the_tick_inputs_went_out() -> None:
+    """The commander shows up in the graph after the owed command was set (it was started, the release came
+    first): its tick's measurements are not out yet, so it can still send that command: still owed. A
+    publisher appearing after they went out (a restarted ik_node) cannot: the stream starts afresh."""
+    s = commands()
+    s.expect(S)
+    assert s.new_publisher(inputs_sent=False) is False
+    assert s.due_ns == S and s.missing_at(S) and not s.missing_at(S - 5 * MS)
+    assert s.accept(S, now_ns=S) == "" and s.due_ns == S + 10 * MS
+    assert s.new_publisher(inputs_sent=True) is True
+    assert s.newest_ns is None and not s.missing_at(100 * S)
+
+
+def test_held_tick_missing_names_the_started_streams_short_of_the_held_tick() -> None:
+    held = 17 * S + 600 * MS
+    newest = {"command": held - 10 * MS, "status": held, "pose": held - 5 * MS, "setpoint": 0,
+              "never": None}
+    assert held_tick_missing(newest, held) == ["command", "pose"]
+    newest.update(command=held - 500, pose=held + 5 * MS)  # within the 1 µs stamp tolerance; past it
+    assert held_tick_missing(newest, held) == []
 
 
 def test_lockstep_clock_rejects_bad_settings() -> None:

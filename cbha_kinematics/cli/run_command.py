@@ -9,9 +9,11 @@ SIGINT (the recorder last, so nothing is lost), escalating to SIGTERM / SIGKILL 
 ``--validate`` validate the bag (``bag.validate.validate_bag``) and print its table.
 
 ``--sim-time`` (docs/simtime.md): every node gets ``use_sim_time: true``; driver_node is the clock master
-and publishes /clock in lockstep, held at its start (1 s) until every node is up. Each phase is started
-while the clock holds and then run to a simulated time (``sim.pause_at_s``), so the phases begin at the
-same simulated instants in every run: same seed and parameters -> the same commands, message for message.
+and publishes /clock in lockstep, held at its start (1 s) until every node is up, and owes ik_node's
+command of that first tick (``sim.await_commands``). Each phase is started while the clock holds and then
+run to a simulated time (``sim.pause_at_s``); it ends once the held tick's command, IK status and pose have
+arrived, so the phases begin and end at the same simulated instants in every run: same seed and
+parameters -> the same commands, message for message.
 ``--realtime-factor X`` caps the clock at X simulated seconds per wall second (default 0: as fast as the
 nodes keep up).
 
@@ -50,7 +52,7 @@ from cbha_kinematics.cli.process_group import (
     stop_in_stages,
     write_overrides_file,
 )
-from cbha_kinematics.lockstep import NO_CLOCK_YET
+from cbha_kinematics.lockstep import NO_CLOCK_YET, held_tick_missing
 
 SIM_WARMUP_S = 0.1  # --sim-time: simulated time run before the approach (measurements, tip pose, IK up)
 
@@ -236,7 +238,11 @@ class Observer:
         self.tip_position: tuple[float, float, float] | None = None
         self.recording_errors = False
         self.clock_ns = 0
+        # Newest header stamps of the tick's chain (--sim-time: a held tick is complete once each stream
+        # that runs has delivered its message of that tick).
         self.tip_stamp_ns = 0
+        self.command_stamp_ns = 0
+        self.status_stamp_ns = 0
         n = self.node
         rel = names.relative  # this node lives in the arm's namespace
         from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -249,6 +255,7 @@ class Observer:
             n.create_subscription(TubeLengths, rel(names.LENGTH_MEASURED), self._on_measured, qos),
             n.create_subscription(TipPose, rel(names.TIP_POSE), self._on_tip, qos),
             n.create_subscription(IKStatus, rel(names.IK_STATUS), self._on_status, qos),
+            n.create_subscription(TubeLengths, rel(names.LENGTH_SETPOINT), self._on_command, qos),
             n.create_subscription(TrajectorySetpoint, rel(names.SETPOINT), self._on_setpoint, qos),
         ]
         self.start_client = n.create_client(Trigger, rel(names.TRAJECTORY_START))
@@ -279,7 +286,22 @@ class Observer:
             p = msg.position
             self.seen.tip_xyz.append((self._stamp(msg), p.x, p.y, p.z))
 
+    @staticmethod
+    def _stamp_ns(msg: Any) -> int:
+        return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+    def held_tick_missing(self, held_ns: int) -> list[str]:
+        """Topics of the tick's chain (ik_node's command and status, fk_node's pose) that have run but not
+        yet delivered their message of the held tick ``held_ns``."""
+        return held_tick_missing({names.LENGTH_SETPOINT: self.command_stamp_ns,
+                                  names.IK_STATUS: self.status_stamp_ns,
+                                  names.TIP_POSE: self.tip_stamp_ns}, held_ns)
+
+    def _on_command(self, msg: Any) -> None:
+        self.command_stamp_ns = max(self.command_stamp_ns, self._stamp_ns(msg))
+
     def _on_status(self, msg: Any) -> None:
+        self.status_stamp_ns = max(self.status_stamp_ns, self._stamp_ns(msg))
         self.seen.ik_status += 1
         self.seen.last_ik_code, self.seen.last_ik_message = int(msg.code), msg.message
         if self.recording_errors:
@@ -457,9 +479,11 @@ class Run:
 
     def sim_overrides(self, name: str) -> dict[str, object]:
         """--sim-time: ``config.sim_time_parameters`` with the clock held at its start (the phases resume
-        it)."""
+        it) and ik_node's first command owed from the start (ik_node is always expected: here or
+        elsewhere)."""
         return config.sim_time_parameters(name, self.files, self.overrides,
-                                          float(self.args.realtime_factor), pause_at_s=0.0)
+                                          float(self.args.realtime_factor), pause_at_s=0.0,
+                                          await_commands=names.IK_NODE in self.expected_nodes)
 
     def start(self, nodes: tuple[str, ...], log_name: str | None = None) -> None:
         """Start those of ``nodes`` that run here (--only / --skip); ``log_name``: another log file name."""
@@ -701,11 +725,18 @@ class Run:
                 self.say(f"      t = {obs.seen.trajectory_time:5.1f} / {duration:.1f} s (sim "
                          f"{last_ns / ns:.2f} s, wall {now - wall0:.1f} s), live tip error mean "
                          f"{mean_mm:.2f} mm, max {max_mm:.2f} mm, ik: {_code_name(obs.seen.last_ik_code)}")
-        # fk_node is not in the lockstep: wait (bounded) until it has turned every measurement into a pose.
+        # The held tick is complete once its chain has delivered: ik_node's command and status of the tick
+        # (the master does not wait for them while it holds) and fk_node's pose (outside the lockstep).
+        # Only then the next phase starts or the nodes are stopped, so every run records the same messages.
         deadline = time.monotonic() + a.startup_timeout
-        while obs.tip_stamp_ns < target_ns and time.monotonic() < deadline:
+        while obs.held_tick_missing(target_ns) and time.monotonic() < deadline:
             obs.spin_for(0.05)
-        obs.spin_for(0.2)  # the held tick's last messages
+            self.check_alive()
+        missing = obs.held_tick_missing(target_ns)
+        if missing:
+            self.say(f"      warning: no {', '.join(missing)} stamped {target_ns / ns:.3f} s (the held tick) "
+                     f"within {a.startup_timeout:g} s: this run's bag may differ from another's at that tick")
+        obs.spin_for(0.2)  # the held tick's last messages reach the recorder
         return time.monotonic() - wall0
 
     def wait_trajectory(self, started: float, name: str, trajectory: Any, duration: float | None = None,

@@ -23,7 +23,10 @@ lockstep (``lockstep.LockstepClock``): the plant steps by exactly one tick (``_s
 tick's measurements and ``/clock`` are published, and the next tick waits until the length setpoint due
 for this tick (matched by header stamp, period ``sim.command_period_s``) has arrived. A wait longer than
 ``sim.stall_timeout_s`` (wall) is a stall: an ERROR log line and diagnostic naming the late topic and
-its publishers; time holds until it arrives (or a new publisher replaces a dead one).
+its publishers; time holds until it arrives (or a new publisher replaces a dead one). With
+``sim.await_commands`` (``cbha run --sim-time``) the command of the first tick is owed from the start:
+the first tick's measurements go out once a command publisher subscribed to them is in the graph, and the
+clock leaves its start only with the command stamped at it.
 With ``use_sim_time: true`` and ``sim.publish_clock: false`` it follows an external /clock instead.
 Faults (fault.*) can be changed at run time; the change is validated and logged.
 
@@ -402,10 +405,13 @@ class DriverNode(LifecycleNode):
                               realtime_factor=float(self.get_parameter("sim.realtime_factor").value),
                               stall_timeout_s=float(self.get_parameter("sim.stall_timeout_s").value),
                               start_ns=seconds_to_ns(SIM_START_S),
-                              pause_at_ns=seconds_to_ns(pause_at) if pause_at >= 0.0 else None)
+                              pause_at_ns=seconds_to_ns(pause_at) if pause_at >= 0.0 else None,
+                              await_required=bool(self.get_parameter("sim.await_commands").value))
+        first = (f"the command stamped {SIM_START_S:g} s owed from the start" if clock.await_required else
+                 "at most real time until the first command")
         self.get_logger().info(
             f"clock master: /clock in lockstep, tick {tick_s * 1e3:g} ms, waiting for "
-            f"{names.LENGTH_SETPOINT} every {commands.period_ns * 1e-6:g} ms, realtime factor "
+            f"{names.LENGTH_SETPOINT} every {commands.period_ns * 1e-6:g} ms ({first}), realtime factor "
             f"{clock.realtime_factor:g} (0 = as fast as possible), pause at {pause_at:g} s")
         return clock
 
@@ -472,7 +478,7 @@ class DriverNode(LifecycleNode):
         clock = self.lockstep
         if clock is None or self.driver is None:
             return
-        if self._sensors_due and not clock.paused():
+        if self._sensors_due and not clock.paused() and self._commander_ready():
             self._publish_tick(clock.now_ns)
         for _ in range(MAX_TICKS_PER_PUMP):
             action, wait_s = clock.poll(time.monotonic())
@@ -539,20 +545,41 @@ class DriverNode(LifecycleNode):
         self._publish_clock(self.lockstep.now_ns)
 
     def _update_input_publishers(self) -> None:
-        """A new publisher of a lockstep input (a restarted ik_node or fk_node): its stream starts again
-        with its first message (until commands come, the clock runs at most at real time: the IK needs
-        measurements to begin)."""
+        """A new publisher of a lockstep input (a restarted ik_node or fk_node): once the current tick's
+        measurements are out, its stream starts again with its first message (until commands come, the
+        clock runs at most at real time: the IK needs measurements to begin); before they are out (the
+        first tick, held back until the commander is known) an owed command stays owed
+        (``StampedStream.new_publisher``)."""
         clock = self.lockstep
         assert clock is not None
         for stream in clock.inputs:
             gids = {bytes(i.endpoint_gid) for i in self.get_publishers_info_by_topic(stream.topic)}
             if gids - self._input_publishers.get(stream.topic, set()):
-                stream.reset()
-                self.get_logger().info(
-                    f"{stream.topic} published by {topic_publishers(self, stream.topic)}: from its first "
-                    "message on, each tick waits for its message due at or before it"
-                    + ("" if not stream.slack_ns else f" minus {stream.slack_ns * 1e-9:g} s"))
+                publishers = topic_publishers(self, stream.topic)
+                if stream.new_publisher(inputs_sent=not self._sensors_due) or stream.due_ns is None:
+                    self.get_logger().info(
+                        f"{stream.topic} published by {publishers}: from its first message on, each tick "
+                        "waits for its message due at or before it"
+                        + ("" if not stream.slack_ns else f" minus {stream.slack_ns * 1e-9:g} s"))
+                else:
+                    self.get_logger().info(
+                        f"{stream.topic} published by {publishers}: its message stamped "
+                        f"{stream.due_ns * 1e-9:.3f} s is owed, then one every "
+                        f"{stream.period_ns * 1e-6:g} ms")
             self._input_publishers[stream.topic] = gids
+
+    def _commander_ready(self) -> bool:
+        """May the first tick's measurements go out? Always, unless sim.await_commands: then only once a
+        length-setpoint publisher is in the graph and its node subscribes to the measurements (it cannot
+        miss them: the clock would wait for a command that never comes)."""
+        clock = self.lockstep
+        if clock is None or not clock.await_required:
+            return True
+        commanders = {(i.node_namespace, i.node_name)
+                      for i in self.get_publishers_info_by_topic(clock.inputs[0].topic)}
+        readers = {(i.node_namespace, i.node_name)
+                   for i in self.get_subscriptions_info_by_topic(self.pub_lengths.topic_name)}
+        return bool(commanders) and commanders <= readers
 
     def _on_watch(self) -> None:
         """Steady-clock watchdog: stall report, a replaced command publisher, /clock republish when idle."""

@@ -299,6 +299,14 @@ driver_node:
       read_only: true
       validation:
         bounds<>: [0.01, 3600.0]
+    await_commands:
+      type: bool
+      default_value: false
+      description: >-
+        true: a length-setpoint publisher is announced (cbha run starts ik_node): the first tick's
+        measurements go out only once one (subscribed to them) is in the graph, and the clock leaves its start
+        only with the command stamped at it; false: until the first command the clock runs at most at real time
+      read_only: true
     follower_slack_s:
       type: double
       default_value: 0.1
