@@ -194,6 +194,12 @@ class RecorderNode(Node):
         return names.in_namespace(topic)
 
     def _subscribe(self, topic: str, reliable: bool, latched: bool = False) -> None:
+        # The new settings first: the drain below may write the topic's first message, whose
+        # _update_offers would otherwise subscribe again from inside this call. That nested subscription was
+        # then dropped from _subs without being destroyed, so the executor served it, and a latched
+        # /tf_static was delivered by both and recorded twice (once in 6 runs of recorder + driver + fk_node).
+        self._reliable[topic] = reliable
+        self._latched[topic] = latched
         old = self._subs.get(topic)
         if old is not None:
             self.drain()  # what the old subscription holds is taken before it goes
@@ -213,8 +219,6 @@ class RecorderNode(Node):
             recorder_qos(reliable, latched), raw=True,
             event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False),
         )
-        self._reliable[topic] = reliable
-        self._latched[topic] = latched
 
     def drain(self, final: bool = False) -> int:
         """Take every message queued in the recording subscriptions and write them in receive order; the
