@@ -45,12 +45,15 @@ def module_ros_domains() -> Iterator[Callable[[], int]]:
 
 
 @pytest.fixture(scope="module")
-def arm(module_ros_domains: Callable[[], int], tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple]:
+def arm(module_ros_domains: Callable[[], int], tmp_path_factory: pytest.TempPathFactory,
+        request: pytest.FixtureRequest) -> Iterator[tuple]:
     """One `cbha run --hold --no-recorder` suite and a command client (helpers/suite.py) per module: the
-    command tests' arm (FollowTipTrajectory, trajectory/path, servo)."""
+    command tests' arm (FollowTipTrajectory, trajectory/path, servo). A module's ``ARM_SUITE_ARGS`` (a
+    tuple of `cbha run` arguments, e.g. ``("--set", "ik_node:name=value")``) go to its suite."""
     from helpers.suite import Client, Suite
 
-    suite = Suite(module_ros_domains(), tmp_path_factory.mktemp("suite"))
+    suite = Suite(module_ros_domains(), tmp_path_factory.mktemp("suite"),
+                  *getattr(request.module, "ARM_SUITE_ARGS", ()))
     client = Client(suite.domain)
     yield suite, client
     client.close()

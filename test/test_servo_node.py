@@ -20,6 +20,12 @@ pytestmark = pytest.mark.ros
 
 HOME = (0.0, 0.0, 0.205)
 SERVO = config.load_parameters("ik_node")
+# This process streams the twists; on the busy 2-core machine it can miss the CPU for ~100 ms
+# (docs/testing.md), and a gap longer than the default 0.1 s timeout stops the servo (correctly). These tests
+# are about what a stream does, not about the timeout, so their suite waits 0.3 s; the stop time with the
+# default timeout is bench_commands' figure.
+COMMAND_TIMEOUT_S = 0.3
+ARM_SUITE_ARGS = ("--set", f"ik_node:servo.command_timeout_s={COMMAND_TIMEOUT_S}")
 
 
 def go_home(client: Client) -> None:
@@ -61,18 +67,18 @@ def test_a_20mm_s_twist_for_1s_moves_the_tip_20mm_then_halts(arm):
     assert C.DECELERATING in codes and codes[-1] == C.HALTED
 
 
-def test_a_stale_twist_stops_the_tip_within_0_3s(arm):
+def test_a_stale_twist_stops_the_tip_and_it_stays_halted(arm):
     _, client = arm
     go_home(client)
     stream(client, 0.6, lambda: client.twist((0.0, 0.02, 0.0)))
-    time.sleep(1.7)  # no more twists: stale after servo.command_timeout_s
+    time.sleep(1.7)  # no more twists: stale after servo.command_timeout_s (COMMAND_TIMEOUT_S here)
     # the samples of 1.0-1.7 s after the last twist (the time to stop is measured by bench_commands)
     # halted: the commanded tip holds still to 0.1 mm/s. In two full-suite CI runs it crept at 2.3 and
     # 41 µm/s (never in runs of this file alone, where it holds to < 1 µm/s as after zero twists above);
     # cause not found yet (docs/commands.md, "Known problems").
     assert client.tip_speed(0.7, commanded=True) < 1e-4
     speed = client.tip_speed(0.7)
-    assert speed < 0.001, f"{speed * 1e3:.2f} mm/s 0.3 s after the last twist"
+    assert speed < 0.001, f"{speed * 1e3:.2f} mm/s 1.0-1.7 s after the last twist"
 
 
 def test_a_pose_target_is_reached_within_1mm(arm):
