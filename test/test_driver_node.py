@@ -33,6 +33,7 @@ from sensor_msgs.msg import JointState
 
 from cbha_kinematics import names
 from cbha_kinematics.cli.process_group import find_executable
+from cbha_kinematics.nodes.driver_node import REJECT_LOG_THROTTLE_S
 from cbha_kinematics.pneumatics import DriverStatus
 from cbha_msgs.msg import TubeLengths, TubePressures
 
@@ -67,6 +68,7 @@ class DriverClient:
         self.pressures: list[TubePressures] = []
         self.diagnostics: list[DiagnosticArray] = []
         self.logs: list[str] = []
+        self.last_rejection_s = -math.inf  # monotonic time after which the last rejection's log line was due
         self.node.create_subscription(TubeLengths, names.LENGTH_MEASURED, self.lengths.append, qos)
         self.node.create_subscription(JointState, names.JOINT_STATES, self.joints.append, qos)
         self.node.create_subscription(TubePressures, names.PRESSURES, self.pressures.append, qos)
@@ -109,13 +111,42 @@ class DriverClient:
     def latest_mean(self, count: int = 40) -> np.ndarray:
         return np.mean([m.lengths for m in self.lengths[-count:]], axis=0)
 
-    def summary(self) -> dict[str, str]:
-        """Key/values of the newest driver summary diagnostic status."""
+    def summary(self, predicate: Callable[[dict[str, str]], bool] = lambda s: True) -> dict[str, str]:
+        """Key/values of the newest driver summary diagnostic status (satisfying ``predicate``), with
+        '_level' and '_stamp_ns' (its header stamp, the driver's clock when it was published)."""
         for array in reversed(self.diagnostics):
             for status in array.status:
                 if status.name == "driver_node: pneumatics":
-                    return {kv.key: kv.value for kv in status.values} | {"_level": str(level_of(status))}
+                    stamp_ns = array.header.stamp.sec * 1_000_000_000 + array.header.stamp.nanosec
+                    summary = {kv.key: kv.value for kv in status.values} | {
+                        "_level": str(level_of(status)), "_stamp_ns": str(stamp_ns)}
+                    if predicate(summary):
+                        return summary
         return {}
+
+    def wait_summary(self, predicate: Callable[[dict[str, str]], bool], timeout_s: float = 4.0
+                     ) -> dict[str, str]:
+        """The newest summary satisfying ``predicate`` once one has arrived ({} after ``timeout_s``)."""
+        self.spin_until(lambda: bool(self.summary(predicate)), timeout_s)
+        return self.summary(predicate)
+
+    def rejections_so_far(self, since_ns: int) -> int:
+        """The driver's count of rejected setpoints in a summary it published after ``since_ns`` (this
+        process's clock = the driver's on one machine): one not sent before an earlier rejection."""
+        summary = self.wait_summary(lambda s: int(s["_stamp_ns"]) >= since_ns)
+        assert summary, f"no driver summary published after {since_ns} ns"
+        return int(summary["invalid_setpoints"])
+
+    def quiet_stream(self, lengths: list[float], seconds: float) -> None:
+        """Valid setpoints for ``seconds``, and at least until the driver's log throttle of a rejection kind
+        (REJECT_LOG_THROTTLE_S) has passed since the last rejection: the next one of any kind is logged.
+        None of them may be rejected (a driver starved for over driver.max_setpoint_age_s rejects them as
+        old, and the line of a next old-stamp rejection then falls in that kind's throttle)."""
+        wait_s = REJECT_LOG_THROTTLE_S + 0.1 - (time.monotonic() - self.last_rejection_s)
+        first = len(self.logs)
+        self.stream(lambda t: lengths, max(seconds, wait_s))
+        rejected = [line for line in self.logs[first:] if "invalid length setpoint rejected" in line]
+        assert not rejected, f"valid setpoints rejected (driver starved?): {rejected}"
 
     def tube_status(self, name: str) -> str:
         for array in reversed(self.diagnostics):
@@ -258,17 +289,61 @@ def test_implausible_lengths_and_out_of_bounds_stamps_are_rejected_not_clamped(d
 
 def assert_rejected_and_held(driver: DriverClient, bad: list[float], reason: str, offset_s: float = 0.0
                              ) -> None:
-    driver.stream(lambda t: [0.105] * 6, 0.8)
+    """One rejected setpoint: its log line, and the first driver summary that counts it (a summary sent
+    before the driver took it can still arrive after this publish, with the previous reason: judged by the
+    count, not by the newest summary) says INVALID_INPUT with this reason."""
+    start_ns = driver.node.get_clock().now().nanoseconds
+    driver.quiet_stream([0.105] * 6, 0.8)
+    before = driver.rejections_so_far(start_ns)
     driver.logs.clear()
     driver.diagnostics.clear()
     driver.publish(bad, offset_s)
-    assert driver.wait_log(reason), driver.logs
+    logged = driver.wait_log(reason)
+    driver.last_rejection_s = time.monotonic()
+    assert logged, (driver.logs, driver.log_text()[-3000:])
     assert any("invalid length setpoint rejected (INVALID_INPUT)" in line for line in driver.logs)
-    assert driver.wait_code(DriverStatus.INVALID_INPUT)
-    assert driver.summary()["last_invalid_reason"].endswith(reason)
+    counted = driver.wait_summary(lambda s: int(s["invalid_setpoints"]) > before)
+    assert counted, f"no summary counting the rejection (before: {before}): {driver.summary()}"
+    assert counted["invalid_setpoints"] == str(before + 1)
+    assert counted["code"] == str(int(DriverStatus.INVALID_INPUT))
+    assert counted["last_invalid_reason"].endswith(reason), counted["last_invalid_reason"]
     driver.spin(0.3)
     np.testing.assert_allclose(driver.latest_mean(), 0.105, atol=0.05e-3)  # held the last valid setpoint
     assert driver.proc.poll() is None
+
+
+@pytest.mark.ros
+def test_each_new_kind_of_rejection_is_logged_at_once_and_only_repeats_of_a_kind_are_throttled(driver):
+    """A full-suite run lost the line of a setpoint stamped 1e6 s ahead, 0.8 s after a rejected length: the
+    line was throttled (1 s) at one call site for every kind of problem. Rejections of five kinds back to
+    back: each is logged; a repeat of the first kind right after is counted but not logged."""
+    kinds = [([0.1, 0.1, math.nan, 0.1, 0.1, 0.1], 0.0, "non-finite value at index 2 (nan)"),
+             ([0.1] * 6, 1e6, "ahead of this node's clock (limit 0.1 s): clock skew or a bad stamp"),
+             ([0.1] * 6, -5.0, "s old (limit 1 s)"),
+             ([0.1] * 5, 0.0, "expected 6 values, got 5"),
+             ([0.1, 1.0, *[0.1] * 4], 0.0, "l12 = 1000.000 mm is outside the plausible range")]
+    repeat = ([0.1, 0.1, 0.1, 0.1, math.nan, 0.1], "non-finite value at index 4 (nan)")
+    start_ns = driver.node.get_clock().now().nanoseconds
+    driver.quiet_stream([0.105] * 6, 0.8)
+    before = driver.rejections_so_far(start_ns)
+    driver.logs.clear()
+    log_start = len(driver.log_text())
+    for bad, offset_s, _ in kinds:
+        driver.publish(bad, offset_s)
+    driver.publish(repeat[0])  # within ms of the first: inside its kind's throttle period
+    counted = driver.wait_summary(lambda s: int(s["invalid_setpoints"]) >= before + len(kinds) + 1)
+    driver.last_rejection_s = time.monotonic()
+    assert counted, driver.summary()
+    assert counted["invalid_setpoints"] == str(before + len(kinds) + 1)
+    assert counted["last_invalid_reason"].endswith(repeat[1]), counted["last_invalid_reason"]
+    for _, _, reason in kinds:
+        assert driver.wait_log(reason, 2.0), (reason, driver.logs, driver.log_text()[-3000:])
+    # The driver writes its log line before it publishes the summary counting that setpoint (one thread).
+    node_log = driver.log_text()[log_start:]
+    assert sum("invalid length setpoint rejected" in line for line in node_log.splitlines()) == len(kinds)
+    assert repeat[1] not in node_log and not any(repeat[1] in line for line in driver.logs)
+    driver.spin(0.3)
+    np.testing.assert_allclose(driver.latest_mean(), 0.105, atol=0.05e-3)  # held the last valid setpoint
 
 
 @pytest.mark.ros

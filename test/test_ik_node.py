@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import yaml
 from helpers.ik_rig import NodeProcess, Rig
-from helpers.ros_env import REPO
+from helpers.ros_env import REPO, wait_until
 
 from cbha_kinematics.geometry import ManipulatorGeometry
 from cbha_kinematics.kinematics import tip_pose
@@ -302,6 +302,38 @@ def test_far_future_stamps_and_implausible_lengths_are_rejected_and_silence_neve
         setattr(rig, field, 0.0 if field == "measured_stamp_offset_s" else None)
         wait_code(rig, proc, C.OK, 3.0, time.monotonic())
     assert "ahead of this node's clock" in proc.log()
+    assert_alive(proc)
+
+
+def test_a_new_kind_of_rejected_input_is_logged_at_once_and_only_repeats_of_a_kind_are_throttled(ros):
+    """A rejection of a new kind (a stamp problem after a value problem, of a setpoint or a measurement) is
+    news: its line comes at once, inside log_throttle_s (30 s here) of the previous rejection's line at the
+    same place in ik_node (rclpy's per-call-site throttle held it back for the whole period). The rig streams
+    every bad input at 100 / 200 Hz: each kind is logged once."""
+    rig, start_ik = ros
+    proc = start_bent(rig, start_ik, "-p", "ik_node:log_throttle_s:=30.0")
+    rig.static_setpoint(TARGET)
+    wait_code(rig, proc, C.OK, 5.0)
+    setpoint = "rejected /cbha/setpoint: setpoint "
+    measured = "rejected /cbha/tube_lengths/measured: measured lengths"
+    steps = [({"setpoint_nan": True}, f"{setpoint}position.y is not finite (nan)"),
+             ({"setpoint_nan": False, "setpoint_stamp_offset_s": 1e6}, f"{setpoint}header.stamp is "),
+             ({"setpoint_stamp_offset_s": 0.0, "measured_override": [math.nan, *L_BENT[1:]]},
+              f"{measured}: l11 (index 0) is not finite (nan)"),
+             ({"measured_override": None, "measured_stamp_offset_s": 1e6}, f"{measured} header.stamp is "),
+             ({"measured_stamp_offset_s": 0.0, "measured_override": [1.0, *L_BENT[1:]]},
+              f"{measured}: l11 = 1000.000 mm is outside the plausible range")]
+    for change, line in steps:
+        for field, value in change.items():
+            setattr(rig, field, value)
+        logged = wait_until(lambda line=line: line in proc.log(), 5.0)
+        assert logged, f"{line!r} not logged within 5 s:\n{proc.log()[-3000:]}"
+        time.sleep(0.5)  # 50-100 more of the same kind: not logged
+    rig.measured_override = None
+    # (a 'status INVALID_INPUT: <reason>' line quotes a reason too: only the rejection lines counted)
+    rejections = [text for text in proc.log().splitlines() if ": status " not in text]
+    for _, line in steps:
+        assert sum(line in text for text in rejections) == 1, [text for text in rejections if line in text]
     assert_alive(proc)
 
 

@@ -10,6 +10,7 @@ import math
 import os
 import signal
 import sys
+import time
 from array import array
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager
@@ -262,6 +263,48 @@ class RateMonitor:
                 f"over the last {elapsed:.1f} s (the cycle or the CPU is too slow for this rate)")
 
 
+# --- log throttling ----------------------------------------------------------------------------
+class KindThrottle:
+    """Log throttling per kind of problem, not per call site.
+
+    rclpy's ``throttle_duration_sec`` throttles a call site: where one site logs several kinds of problem
+    (a bad stamp, a bad value), the first of a new kind within the period after another kind is swallowed,
+    and the user never learns that the problem changed. ``allow(kind)`` is True for the first line of
+    ``kind`` and for one after at least ``period_s`` (steady clock) since the last logged line of that same
+    kind; only repeats of one kind are suppressed. The caller logs without ``throttle_duration_sec`` (one
+    call site per severity: rclpy refuses a severity change at one call site).
+    """
+
+    def __init__(self, period_s: float, clock: Callable[[], float] = time.monotonic) -> None:
+        self.period_s = float(period_s)
+        self._clock = clock
+        self._last_s: dict[Any, float] = {}
+
+    def allow(self, kind: Any) -> bool:
+        """Whether a line of ``kind`` (any hashable) is logged now; a True counts as logged."""
+        now = self._clock()
+        last = self._last_s.get(kind)
+        if last is not None and now - last < self.period_s:
+            return False
+        self._last_s[kind] = now
+        return True
+
+
+def stamp_problem_kind(stamp_s: float, now_s: float) -> str:
+    """'future_stamp' or 'old_stamp' (a zero stamp included): the throttle kind of a ``stamp_problem``."""
+    return "future_stamp" if stamp_s > now_s else "old_stamp"
+
+
+def lengths_problem_kind(values: Any, count: int) -> str:
+    """The throttle kind of rejected tube lengths: 'wrong_size', 'non_finite' or 'invalid' (<= 0 m or
+    outside the plausible range); the same names as fk_node's rejection counters."""
+    if len(values) != count:
+        return "wrong_size"
+    if not all(math.isfinite(v) for v in values):
+        return "non_finite"
+    return "invalid"
+
+
 # --- diagnostics -------------------------------------------------------------------------------
 def diagnostic_status(name: str, level: Any, message: str, values: Mapping[str, Any]) -> DiagnosticStatus:
     """One /diagnostics status of the arm; every value as its ``str()`` (hardware_id: diagnostic_array)."""
@@ -353,7 +396,8 @@ def guard_clock(node: Node, on_rejected: Callable[[int], None] | None = None) ->
     """With use_sim_time: pass every /clock value through ``lockstep.ClockFilter`` before the node's clock
     takes it (rclpy's TimeSource applies any value: a stray publisher could move time back or far ahead).
 
-    A rejected value is logged (throttled, naming the /clock publishers) and handed to ``on_rejected``;
+    A rejected value is logged (throttled per kind: a re-base, a step back, a jump ahead; naming the /clock
+    publishers) and handed to ``on_rejected``;
     the node's time, timers and stamps keep following the accepted clock. Returns the filter (None in
     wall-clock mode).
     """
@@ -365,15 +409,15 @@ def guard_clock(node: Node, on_rejected: Callable[[int], None] | None = None) ->
     apply = subscription.callback
     clock_filter = ClockFilter(seconds_to_ns(MAX_CLOCK_JUMP_S), CLOCK_REBASE_AFTER)
     logger = node.get_logger()
+    throttle = KindThrottle(1.0)  # a re-base right after the rejections that led to it is logged too
 
     def on_clock(msg: Any) -> None:
         t_ns = stamp_to_nanoseconds(msg.clock)
         accepted, why = clock_filter.offer(t_ns)
         if accepted:
             apply(msg)
-        if why:
-            logger.warning(f"{why} (/clock publishers: {topic_publishers(node, '/clock')})",
-                           throttle_duration_sec=1.0)
+        if why and throttle.allow((accepted, "backwards" in why)):
+            logger.warning(f"{why} (/clock publishers: {topic_publishers(node, '/clock')})")
         if not accepted and on_rejected is not None:
             on_rejected(t_ns)
 

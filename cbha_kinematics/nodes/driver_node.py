@@ -64,6 +64,7 @@ from cbha_kinematics.nodes.common import (
     CLOCK_QOS,
     DIAGNOSTICS_QOS,
     SOURCE_CHECK_PERIOD_S,
+    KindThrottle,
     accept_parameter_changes,
     apply_realtime_priority,
     clock_subscription,
@@ -72,12 +73,14 @@ from cbha_kinematics.nodes.common import (
     diagnostic_array,
     diagnostic_status,
     guard_clock,
+    lengths_problem_kind,
     node_parameters,
     publisher_nodes,
     reject_change,
     run_node,
     sim_time_enabled,
     single_source_problem,
+    stamp_problem_kind,
     stamp_to_nanoseconds,
     stamp_to_seconds,
     stream_qos,
@@ -91,6 +94,7 @@ from cbha_msgs.msg import TipPose, TubeLengths, TubePressures
 
 NODE_NAME = names.DRIVER_NODE
 INVALID_INPUT_HOLD_S = 2.0  # diagnostics report INVALID_INPUT this long after a rejected setpoint
+REJECT_LOG_THROTTLE_S = 1.0  # repeats of one kind of rejected setpoint are logged at most this often
 
 # Simulated time (docs/simtime.md; the sim.* parameters act only with use_sim_time: true).
 CLOCK_TOPIC = "/clock"
@@ -153,6 +157,7 @@ class DriverNode(LifecycleNode):
         self._last_invalid_s = -math.inf
         self._last_invalid_reason = ""
         self._invalid_count = 0
+        self._reject_throttle = KindThrottle(REJECT_LOG_THROTTLE_S)
         self._max_future_stamp_s = float(self.params["driver.max_future_stamp_s"])
         self._max_setpoint_age_s = float(self.params["driver.max_setpoint_age_s"])
         self._allowed_commanders = [n for n in self.params["driver.allowed_commanders"] if n]
@@ -672,21 +677,18 @@ class DriverNode(LifecycleNode):
         stamp = stamp_to_seconds(msg.header.stamp)
         if self.lockstep is not None:
             self._count_command(stamp_to_nanoseconds(msg.header.stamp))
+        now = self.get_clock().now().nanoseconds * 1e-9
+        problem = stamp_problem(stamp, now, self._max_setpoint_age_s, self._max_future_stamp_s)
+        if problem:
+            self._reject_setpoint(stamp_problem_kind(stamp, now), f"length setpoint {problem}")
+            return
         try:
-            problem = stamp_problem(stamp, self.get_clock().now().nanoseconds * 1e-9,
-                                    self._max_setpoint_age_s, self._max_future_stamp_s)
-            if problem:
-                raise ValueError(f"length setpoint {problem}")
             # Beyond the limits + margin: rejected; inside the margin: clamped and reported below.
             lengths = finite_array(msg.lengths, self.geometry.tube_count, "length setpoint")
             validate_plausible_lengths(lengths, self.geometry, name="length setpoint")
             result = self.driver.set_setpoint(lengths, stamp_s=stamp)
         except ValueError as exc:
-            self._invalid_count += 1
-            self._last_invalid_s = self.driver.time_s
-            self._last_invalid_reason = str(exc)
-            self.get_logger().error(f"invalid length setpoint rejected (INVALID_INPUT), holding the last "
-                                    f"valid one: {exc}", throttle_duration_sec=1.0)
+            self._reject_setpoint(lengths_problem_kind(msg.lengths, self.geometry.tube_count), str(exc))
             return
         if result.clamped:
             c = self.driver.config
@@ -695,6 +697,18 @@ class DriverNode(LifecycleNode):
             self.get_logger().warning(f"length setpoint outside [{c.length_min_m}, {c.length_max_m}] m "
                                       f"clamped (SETPOINT_CLAMPED): {', '.join(bad)}",
                                       throttle_duration_sec=1.0)
+
+    def _reject_setpoint(self, kind: str, reason: str) -> None:
+        """Count and report a rejected length setpoint (INVALID_INPUT); the log line is throttled per
+        ``kind`` (common.KindThrottle): the first of each kind at once, repeats of it at most once per
+        REJECT_LOG_THROTTLE_S."""
+        assert self.driver is not None
+        self._invalid_count += 1
+        self._last_invalid_s = self.driver.time_s
+        self._last_invalid_reason = reason
+        if self._reject_throttle.allow(kind):
+            self.get_logger().error(f"invalid length setpoint rejected (INVALID_INPUT), holding the last "
+                                    f"valid one: {reason}")
 
     def _on_tip_pose(self, msg: TipPose) -> None:
         """Lockstep (clock master): fk_node's pose for a tick; the clock may be waiting for it."""

@@ -47,6 +47,7 @@ from cbha_kinematics.lockstep import StampedStream, seconds_to_ns
 from cbha_kinematics.nodes.common import (
     DIAGNOSTICS_QOS,
     SOURCE_CHECK_PERIOD_S,
+    KindThrottle,
     RateMonitor,
     accept_parameter_changes,
     apply_realtime_priority,
@@ -55,12 +56,14 @@ from cbha_kinematics.nodes.common import (
     diagnostic_array,
     diagnostic_status,
     guard_clock,
+    lengths_problem_kind,
     node_parameters,
     publisher_nodes,
     reject_change,
     run_node,
     sim_time_enabled,
     single_source_problem,
+    stamp_problem_kind,
     stamp_to_nanoseconds,
     stamp_to_seconds,
     stream_qos,
@@ -94,6 +97,7 @@ class IkNode(Node):
         self.servo_counts = {"twist": 0, "pose": 0, "refused": 0, "rejected": 0, "scaled": 0}
         self._setpoint_rx_s = -math.inf
         self.throttle_s = float(self.params["log_throttle_s"])
+        self.log_throttle = KindThrottle(self.throttle_s)  # per kind of line, not per call site
         self.max_future_stamp_s = float(self.params["max_future_stamp_s"])
         self.max_measurement_age_s = float(self.params["max_measurement_age_s"])
         ik_config = self._ik_config(self.params)
@@ -202,23 +206,24 @@ class IkNode(Node):
 
     def on_setpoint(self, msg: TrajectorySetpoint) -> None:
         p, v = msg.position, msg.velocity
+        stamp, now = stamp_to_seconds(msg.header.stamp), self._now_s()
+        # Too old is judged every cycle (STALE_SETPOINT); too far ahead would never grow old.
+        problem = stamp_problem(stamp, now, math.inf, self.max_future_stamp_s)
+        if problem:
+            self._reject("setpoint", stamp_problem_kind(stamp, now),
+                         f"rejected {names.SETPOINT}: setpoint {problem}")
+            return
         try:
-            stamp = stamp_to_seconds(msg.header.stamp)
-            # Too old is judged every cycle (STALE_SETPOINT); too far ahead would never grow old.
-            problem = stamp_problem(stamp, self._now_s(), math.inf, self.max_future_stamp_s)
-            if problem:
-                raise ValueError(f"setpoint {problem}")
             sp = parse_setpoint((p.x, p.y, p.z), (v.x, v.y, v.z), msg.has_tilt, (msg.theta_x, msg.theta_y),
                                 (msg.theta_x_rate, msg.theta_y_rate), stamp)
         except ValueError as exc:
-            text = self._reject("setpoint", f"rejected {names.SETPOINT}: {exc}")
-            self.get_logger().warning(text, throttle_duration_sec=self.throttle_s)
+            self._reject("setpoint", "non_finite", f"rejected {names.SETPOINT}: {exc}")
             return
         self._setpoint_rx_s = self._now_s()
         if self.servo.active:
             self.servo.reset()
-            self.get_logger().info("servo streaming preempted by setpoints (a goal or trajectory)",
-                                   throttle_duration_sec=self.throttle_s)
+            if self.log_throttle.allow("servo_preempted"):
+                self.get_logger().info("servo streaming preempted by setpoints (a goal or trajectory)")
         self.loop.on_setpoint(sp)
         self._arrived(names.SETPOINT, msg.header.stamp)
 
@@ -227,10 +232,10 @@ class IkNode(Node):
         """One source at a time: refused (counted, warned) while trajectory setpoints are fresh."""
         if now_s - self._setpoint_rx_s <= self.loop.settings.setpoint_timeout_s:
             self.servo_counts["refused"] += 1
-            self.get_logger().warning(f"servo/{which} refused: a trajectory or goal is running (setpoints "
-                                      f"arriving; {self.servo_counts['refused']} refused so far); cancel it "
-                                      "first",
-                                      throttle_duration_sec=self.throttle_s)
+            if self.log_throttle.allow(("servo_refused", which)):
+                self.get_logger().warning(f"servo/{which} refused: a trajectory or goal is running "
+                                          f"(setpoints arriving; {self.servo_counts['refused']} refused so "
+                                          "far); cancel it first")
             return False
         return True
 
@@ -242,12 +247,14 @@ class IkNode(Node):
             warning = apply(now)
         except ValueError as exc:
             self.servo_counts["rejected"] += 1
-            self.get_logger().warning(f"rejected servo/{which}: {exc}", throttle_duration_sec=self.throttle_s)
+            if self.log_throttle.allow(("servo_rejected", which)):
+                self.get_logger().warning(f"rejected servo/{which}: {exc}")
             return
         self.servo_counts[which] += 1
         if warning:
             self.servo_counts["scaled"] += 1
-            self.get_logger().warning(f"servo/{which}: {warning}", throttle_duration_sec=self.throttle_s)
+            if self.log_throttle.allow(("servo_scaled", which)):
+                self.get_logger().warning(f"servo/{which}: {warning}")
 
     def on_twist(self, msg: TwistStamped) -> None:
         t = msg.twist
@@ -278,14 +285,16 @@ class IkNode(Node):
         if self.measured_sub.get_publisher_count() > 1 and not self.loop.duplicate_driver:
             self.check_drivers()
         now, stamp = self._now_s(), stamp_to_seconds(msg.header.stamp)
+        problem = stamp_problem(stamp, now, self.max_measurement_age_s, self.max_future_stamp_s)
+        if problem:
+            self._reject("measurement", stamp_problem_kind(stamp, now),
+                         f"rejected {names.LENGTH_MEASURED}: measured lengths {problem}")
+            return
         try:
-            problem = stamp_problem(stamp, now, self.max_measurement_age_s, self.max_future_stamp_s)
-            if problem:
-                raise ValueError(f"measured lengths {problem}")
             self.loop.on_measurement(msg.lengths, stamp, now)
         except ValueError as exc:
-            text = self._reject("measurement", f"rejected {names.LENGTH_MEASURED}: {exc}")
-            self.get_logger().warning(text, throttle_duration_sec=self.throttle_s)
+            self._reject("measurement", lengths_problem_kind(msg.lengths, self.geometry.tube_count),
+                         f"rejected {names.LENGTH_MEASURED}: {exc}")
             return
         cmd = self.loop.command
         if cmd is not None and self.loop.measured is not None:
@@ -293,9 +302,10 @@ class IkNode(Node):
             self.following_error_m = deviation
             if deviation > self.following_warn_m:
                 self.following_warnings += 1
-                self.get_logger().warning(
-                    f"driver not following: a measured tube length is {deviation * 1e3:.1f} mm from the "
-                    "command (supply loss or a driver fault?)", throttle_duration_sec=self.throttle_s)
+                if self.log_throttle.allow("not_following"):
+                    self.get_logger().warning(
+                        f"driver not following: a measured tube length is {deviation * 1e3:.1f} mm from the "
+                        "command (supply loss or a driver fault?)")
         if self.loop.initialised_from_measurement:
             self.loop.initialised_from_measurement = False
             cmd = self.loop.command
@@ -349,15 +359,16 @@ class IkNode(Node):
         try:
             self.loop.on_tracked((p.x, p.y, p.z), stamp_to_seconds(msg.header.stamp), self._now_s())
         except ValueError as exc:
-            self.get_logger().warning(f"rejected {names.TIP_TRACKED}: {exc}",
-                                      throttle_duration_sec=self.throttle_s)
+            if self.log_throttle.allow("tracked_rejected"):
+                self.get_logger().warning(f"rejected {names.TIP_TRACKED}: {exc}")
 
-    def _reject(self, which: str, text: str) -> str:
-        """Count a rejected input and tell the loop; return the log line (the caller logs it, throttled:
-        rclpy throttles per call site, so setpoints and measurements are throttled apart)."""
+    def _reject(self, which: str, kind: str, text: str) -> None:
+        """Count a rejected input ('setpoint' / 'measurement'), tell the loop and log ``text``, throttled per
+        (input, ``kind``): the first line of a new kind (a stamp after a value problem) comes at once."""
         self.rejected[which] += 1
         self.loop.on_invalid(which, text)
-        return text
+        if self.log_throttle.allow((which, kind)):
+            self.get_logger().warning(text)
 
     # --- the cycle (hot path) ---------------------------------------------------------------------
     def on_timer(self) -> None:
@@ -391,8 +402,8 @@ class IkNode(Node):
         try:
             r = self.loop.cycle(now_ns * 1e-9)
         except (ValueError, ArithmeticError) as exc:  # never let a cycle kill the node: hold
-            self.get_logger().error(f"IK cycle failed, holding the last command: {exc}",
-                                    throttle_duration_sec=self.throttle_s)
+            if self.log_throttle.allow("cycle_failed"):
+                self.get_logger().error(f"IK cycle failed, holding the last command: {exc}")
             r = self.loop.hold_after_error(now_ns * 1e-9, f"IK cycle failed: {exc}")
         if servo is not None and servo.code is not None and r.code in _SERVO_CODES:
             r.code, r.message = servo.code, servo.message
@@ -441,17 +452,20 @@ class IkNode(Node):
             self._on_transition(r.code, r.message)
 
     def _on_transition(self, code: IKStatusCode, message: str) -> None:
-        """One log line per status change (throttled: at most one info and one warning per log_throttle_s)."""
+        """One log line per status change (throttled per code: a status flapping between codes logs each
+        code at most once per log_throttle_s; a change to a code not logged lately is logged at once)."""
         previous = self.last_code
         self.last_code, self.last_message = code, message
         if previous is None and code == IKStatusCode.NO_FEEDBACK:
             return
+        if not self.log_throttle.allow(("status", code)):
+            return
         text = f"status {code.name}: {message}"
         # One call site per severity: rclpy refuses a severity change at one call site.
         if code in _LEVEL:
-            self.get_logger().info(text, throttle_duration_sec=self.throttle_s)
+            self.get_logger().info(text)
         else:
-            self.get_logger().warning(text, throttle_duration_sec=self.throttle_s)
+            self.get_logger().warning(text)
 
     # --- diagnostics ------------------------------------------------------------------------------
     def publish_diagnostics(self) -> None:
