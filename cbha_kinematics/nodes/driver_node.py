@@ -168,6 +168,7 @@ class DriverNode(LifecycleNode):
         self.sim_master = sim_time_enabled(self) and bool(self.params["sim.publish_clock"])
         self.lockstep: LockstepClock | None = None
         self._sensors_due = False  # master: the current tick's measurements are not out yet
+        self._commander_was_ready = False  # master, sim.await_commands: the first tick's commander seen
         self._published_clock: list[int] = []  # the newest /clock values sent (their echoes are not strays)
         self._input_publishers: dict[str, set[bytes]] = {}  # lockstep input topic -> publisher gids
         self._wall_start = time.monotonic()
@@ -224,11 +225,13 @@ class DriverNode(LifecycleNode):
             self._tip_sub = self.create_subscription(TipPose, names.relative(names.TIP_POSE),
                                                      self._on_tip_pose, qos)
             self.lockstep = self._build_lockstep(1.0 / sensor_hz)
+            self._commander_was_ready = False
             # The master's own timers run on the steady clock: simulated time moves only through it.
             steady = self._steady
             self._io_timers = [self.create_timer(CLOCK_REPUBLISH_S, self._on_watch, clock=steady),
-                            self.create_timer(1.0 / diagnostics_hz, self._on_diagnostics, clock=steady),
-                            self.create_timer(SOURCE_CHECK_PERIOD_S, self._check_commanders, clock=steady)]
+                               self.create_timer(1.0 / diagnostics_hz, self._on_diagnostics, clock=steady),
+                               self.create_timer(SOURCE_CHECK_PERIOD_S, self._check_commanders,
+                                                 clock=steady)]
             self._publish_clock(self.lockstep.now_ns)
         else:
             self._io_timers = [self.create_timer(1.0 / sensor_hz, self._on_tick),
@@ -576,15 +579,18 @@ class DriverNode(LifecycleNode):
     def _commander_ready(self) -> bool:
         """May the first tick's measurements go out? Always, unless sim.await_commands: then only once a
         length-setpoint publisher is in the graph and its node subscribes to the measurements (it cannot
-        miss them: the clock would wait for a command that never comes)."""
+        miss them: the clock would wait for a command that never comes). Latched: once true it stays true
+        (two graph queries per tick cost ~1 ms of a 5 ms tick; a later commander is handled by
+        ``_update_input_publishers``)."""
         clock = self.lockstep
-        if clock is None or not clock.await_required:
+        if clock is None or not clock.await_required or self._commander_was_ready:
             return True
         commanders = {(i.node_namespace, i.node_name)
                       for i in self.get_publishers_info_by_topic(clock.inputs[0].topic)}
         readers = {(i.node_namespace, i.node_name)
                    for i in self.get_subscriptions_info_by_topic(self.pub_lengths.topic_name)}
-        return bool(commanders) and commanders <= readers
+        self._commander_was_ready = bool(commanders) and commanders <= readers
+        return self._commander_was_ready
 
     def _on_watch(self) -> None:
         """Steady-clock watchdog: stall report, a replaced command publisher, /clock republish when idle."""
