@@ -205,6 +205,7 @@ class DriverClient:
 
     def close(self) -> int:
         try:
+            self.node.destroy_node()  # out of the graph now, not when the process ends
             rclpy.try_shutdown(context=self.context)
         finally:
             code = stop(self.proc)

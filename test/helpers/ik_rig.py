@@ -94,6 +94,15 @@ class NodeProcess:
             self.proc.wait(10)
 
 
+def close_node(rclpy: Any, context: Any, executor: Any, node: Any, thread: threading.Thread) -> None:
+    """Stop a test node spun by ``thread`` (a loop while ``context.ok()``) and take it out of the graph:
+    context shut down (the loop ends), thread joined, executor shut down, node destroyed."""
+    rclpy.try_shutdown(context=context)
+    thread.join(timeout=5)
+    executor.shutdown(timeout_sec=1.0)
+    node.destroy_node()
+
+
 class Rig:
     """Fake driver + setpoint source + recorder in the test process (domain from the constructor).
 
@@ -284,5 +293,7 @@ class Rig:
         return [(r.successful, r.reason) for r in result.results]
 
     def close(self) -> None:
-        self._rclpy.try_shutdown(context=self.context)
-        self._thread.join(timeout=5)
+        """Leave the DDS graph now: without destroying the node and the executor its participant stayed
+        in the graph of this process after the context shut down (a later test reusing the domain id saw
+        a second measured-lengths publisher: DUPLICATE_DRIVER)."""
+        close_node(self._rclpy, self.context, self.executor, self.node, self._thread)

@@ -24,6 +24,7 @@ import numpy as np
 from cbha_kinematics import names
 from cbha_kinematics.geometry import ManipulatorGeometry
 from cbha_kinematics.kinematics import tip_pose
+from helpers.ik_rig import close_node
 from helpers.ros_env import REPO, child_env
 
 GEOMETRY = ManipulatorGeometry.default()
@@ -277,5 +278,5 @@ class Client:
             self.node.destroy_client(client)
 
     def close(self) -> None:
-        self.rclpy.try_shutdown(context=self.context)
-        self._thread.join(timeout=5)
+        """Out of the DDS graph at once (``helpers.ik_rig.close_node``)."""
+        close_node(self.rclpy, self.context, self.executor, self.node, self._thread)
