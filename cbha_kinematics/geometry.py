@@ -69,6 +69,8 @@ class ManipulatorGeometry:
     tube_length_offset_m: tuple[float, ...] | float = 0.0
     _lower: np.ndarray = field(init=False, repr=False, compare=False)
     _upper: np.ndarray = field(init=False, repr=False, compare=False)
+    _model_lower: np.ndarray = field(init=False, repr=False, compare=False)
+    _model_upper: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         n = self.segment_count
@@ -104,6 +106,12 @@ class ManipulatorGeometry:
         upper.flags.writeable = False
         object.__setattr__(self, "_lower", lower)
         object.__setattr__(self, "_upper", upper)
+        # The limits as model lengths, once (the IK clips to them every cycle).
+        model_lower, model_upper = np.array(self.model_lengths(lower)), np.array(self.model_lengths(upper))
+        model_lower.flags.writeable = False
+        model_upper.flags.writeable = False
+        object.__setattr__(self, "_model_lower", model_lower)
+        object.__setattr__(self, "_model_upper", model_upper)
 
     # -- derived ----------------------------------------------------------------------------------------
     @property
@@ -148,13 +156,14 @@ class ManipulatorGeometry:
     @property
     def model_lower(self) -> np.ndarray:
         """The lower limits of the readings as model lengths (lower + offset) [m] (tube_count,): what the IK
-        keeps its model-length commands above, so that the readings they mean stay inside the limits."""
-        return self.model_lengths(self.lower)
+        keeps its model-length commands above, so that the readings they mean stay inside the limits;
+        read-only."""
+        return self._model_lower
 
     @property
     def model_upper(self) -> np.ndarray:
-        """The upper limits of the readings as model lengths (upper + offset) [m] (tube_count,)."""
-        return self.model_lengths(self.upper)
+        """The upper limits of the readings as model lengths (upper + offset) [m] (tube_count,), read-only."""
+        return self._model_upper
 
     def model_lengths(self, readings: np.ndarray) -> np.ndarray:
         """String-sensor readings [m] (..., tube_count) -> the model's tube lengths: reading + offset."""
