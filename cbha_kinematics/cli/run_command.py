@@ -255,9 +255,11 @@ class Observer:
             n.create_subscription(TubeLengths, rel(names.LENGTH_MEASURED), self._on_measured, qos),
             n.create_subscription(TipPose, rel(names.TIP_POSE), self._on_tip, qos),
             n.create_subscription(IKStatus, rel(names.IK_STATUS), self._on_status, qos),
-            n.create_subscription(TubeLengths, rel(names.LENGTH_SETPOINT), self._on_command, qos),
             n.create_subscription(TrajectorySetpoint, rel(names.SETPOINT), self._on_setpoint, qos),
         ]
+        if sim_time:  # ik_node's commands: only the held-tick check of a simulated-time phase reads them
+            self._stream_subscriptions.append(
+                n.create_subscription(TubeLengths, rel(names.LENGTH_SETPOINT), self._on_command, qos))
         self.start_client = n.create_client(Trigger, rel(names.TRAJECTORY_START))
         self._trigger = Trigger
 
@@ -272,6 +274,10 @@ class Observer:
     def _stamp(msg: Any) -> float:
         return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
 
+    @staticmethod
+    def _stamp_ns(msg: Any) -> int:
+        return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
     def _on_clock(self, msg: Any) -> None:
         self.clock_ns = max(self.clock_ns, msg.clock.sec * 1_000_000_000 + msg.clock.nanosec)
 
@@ -280,15 +286,11 @@ class Observer:
 
     def _on_tip(self, msg: Any) -> None:
         self.seen.tip_pose += 1
-        self.tip_stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        self.tip_stamp_ns = self._stamp_ns(msg)
         self.tip_position = (msg.position.x, msg.position.y, msg.position.z)
         if self.recording_errors:
             p = msg.position
             self.seen.tip_xyz.append((self._stamp(msg), p.x, p.y, p.z))
-
-    @staticmethod
-    def _stamp_ns(msg: Any) -> int:
-        return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
     def held_tick_missing(self, held_ns: int) -> list[str]:
         """Topics of the tick's chain (ik_node's command and status, fk_node's pose) that have run but not
