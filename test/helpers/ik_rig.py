@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from cbha_kinematics.names import in_namespace
-from helpers.ros_env import REPO, spawn, stop
+from helpers.ros_env import REPO, close_node, spawn, stop
 
 SetpointFn = Callable[[float], tuple[Sequence[float], Sequence[float]] | None]
 
@@ -92,15 +92,6 @@ class NodeProcess:
         if self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait(10)
-
-
-def close_node(rclpy: Any, context: Any, executor: Any, node: Any, thread: threading.Thread) -> None:
-    """Stop a test node spun by ``thread`` (a loop while ``context.ok()``) and take it out of the graph:
-    context shut down (the loop ends), thread joined, executor shut down, node destroyed."""
-    rclpy.try_shutdown(context=context)
-    thread.join(timeout=5)
-    executor.shutdown(timeout_sec=1.0)
-    node.destroy_node()
 
 
 class Rig:

@@ -5,9 +5,11 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 REPO = Path(__file__).resolve().parents[2]
 # Every child a test starts carries this mark (the pytest process's pid), so conftest can find the ones a
@@ -75,6 +77,15 @@ def read_until(proc: subprocess.Popen, marker: str, timeout_s: float = 60.0, exa
         if (line.strip() == marker) if exact else (marker in line):
             return lines
     raise AssertionError(f"no {marker!r} within {timeout_s:g} s:\n{''.join(lines)}")
+
+
+def close_node(rclpy: Any, context: Any, executor: Any, node: Any, thread: threading.Thread) -> None:
+    """Stop a test node spun by ``thread`` (a loop while ``context.ok()``) and take it out of the graph:
+    context shut down (the loop ends), thread joined, executor shut down, node destroyed."""
+    rclpy.try_shutdown(context=context)
+    thread.join(timeout=5)
+    executor.shutdown(timeout_sec=1.0)
+    node.destroy_node()
 
 
 def leftover_children(mark: str | None = None) -> list[tuple[int, str]]:

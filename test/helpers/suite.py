@@ -24,8 +24,7 @@ import numpy as np
 from cbha_kinematics import names
 from cbha_kinematics.geometry import ManipulatorGeometry
 from cbha_kinematics.kinematics import tip_pose
-from helpers.ik_rig import close_node
-from helpers.ros_env import REPO, child_env
+from helpers.ros_env import REPO, child_env, close_node
 
 GEOMETRY = ManipulatorGeometry.default()
 
@@ -278,5 +277,5 @@ class Client:
             self.node.destroy_client(client)
 
     def close(self) -> None:
-        """Out of the DDS graph at once (``helpers.ik_rig.close_node``)."""
+        """Out of the DDS graph at once (``helpers.ros_env.close_node``)."""
         close_node(self.rclpy, self.context, self.executor, self.node, self._thread)
