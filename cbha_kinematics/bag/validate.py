@@ -263,6 +263,13 @@ def _limit_hits(values: np.ndarray, g: ManipulatorGeometry) -> dict[str, list[in
     }
 
 
+def _mean(values: np.ndarray) -> float:
+    """Mean with an exactly rounded sum (math.fsum): the same values give the same last bit whatever the
+    array's memory layout (numpy's SIMD pairwise sum may not: two bit-identical sim-time bags once
+    validated to mean errors one ulp apart)."""
+    return math.fsum(values.tolist()) / len(values)
+
+
 def validate_run(
     run: RunData, geometry: ManipulatorGeometry, geometry_source: str = "given", trajectory: str | None = None
 ) -> ValidationReport:
@@ -319,10 +326,10 @@ def validate_run(
     err = np.linalg.norm(diff, axis=1)
     per_axis = {
         axis: AxisStats(
-            float(np.abs(diff[:, k]).mean()),
+            _mean(np.abs(diff[:, k])),
             float(np.abs(diff[:, k]).max()),
-            float(np.sqrt(np.mean(diff[:, k] ** 2))),
-            float(diff[:, k].mean()),
+            math.sqrt(_mean(diff[:, k] ** 2)),
+            _mean(diff[:, k]),
         )
         for k, axis in enumerate("xyz")
     }
@@ -380,9 +387,9 @@ def validate_run(
         geometry_source=geometry_source,
         samples=len(t),
         interval_s=(float(t[0]), float(t[-1])),
-        mean_error_m=float(err.mean()),
+        mean_error_m=_mean(err),
         max_error_m=float(err.max()),
-        rms_error_m=float(np.sqrt(np.mean(err * err))),
+        rms_error_m=math.sqrt(_mean(err * err)),
         median_error_m=float(np.median(err)),
         p95_error_m=float(np.percentile(err, 95)),
         per_axis=per_axis,
