@@ -1,14 +1,18 @@
 """Writing rosbag2 bags (metadata v8, MCAP storage) that Jazzy's ``ros2 bag`` and Foxglove read.
 
-``BagWriter`` writes the MCAP file with the mcap library's public ``Writer`` and takes message definitions
-and RIHS01 hashes from the rosbags typestore (incl. cbha_msgs); it adds what a recorder needs:
+``BagWriter`` writes the MCAP file with ``bag/mcap_file.ChunkedMcapWriter`` (the mcap library's public
+record classes; the same bytes as the mcap ``Writer``, but its memory does not grow with the number of
+chunks) and takes message definitions and RIHS01 hashes from the rosbags typestore (incl. cbha_msgs); it
+adds what a recorder needs:
 
 * one channel per (topic, type), added lazily, with the publishers' offered QoS profiles (YAML string,
   as rosbag2 v8 stores them) and ``topic_type_hash`` in the channel metadata, as Jazzy's rosbag2 writes;
 * chunked storage with CRC-32s (zstd chunk compression or none, never per message);
 * bounded loss on SIGKILL: a chunk is closed when it holds ``chunk_size_bytes`` or is older than
   ``max_chunk_age_s``, and the file is flushed to the OS after every chunk. A killed recorder loses at
-  most the open chunk; ``cbha bag repair`` rebuilds summary, indexes and metadata.yaml;
+  most the open chunk; ``cbha bag repair`` rebuilds summary, indexes and metadata.yaml. The summary's
+  chunk indexes wait in an anonymous temporary file in the bag directory, so a long recording's memory
+  stays flat (the mcap ``Writer`` held ~1 kB per chunk: +3.5 MB in 30 minutes of 0.5 s chunks);
 * metadata.yaml (v8, ``bag/metadata.py``) and the MCAP 'rosbag2' metadata record on close; custom_data
   (e.g. the run's geometry parameters) in both, and as a side-car file written at open
   (``cbha_custom_data.yaml``) so a repaired bag still has it.
@@ -28,10 +32,10 @@ from pathlib import Path
 from types import TracebackType
 
 import yaml
-from mcap.writer import CompressionType, Writer
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability
 from rosbags.interfaces import QosTime as RbQosTime
 
+from cbha_kinematics.bag.mcap_file import ChunkedMcapWriter
 from cbha_kinematics.bag.metadata import (
     CUSTOM_DATA_FILE,
     METADATA_VERSION,
@@ -164,7 +168,7 @@ class BagWriter:
         self.custom_data = {str(k): str(v) for k, v in (custom_data or {}).items()}
         self.mcap_path = self.path / f"{self.path.name}.mcap"
         self._file: BufferedWriter | None = None
-        self._mcap: Writer | None = None
+        self._mcap: ChunkedMcapWriter | None = None
         self._schemas: dict[str, int] = {}  # msgtype -> schema id
         self._topics: dict[tuple[str, str], BagTopic] = {}
         self.counts: dict[str, int] = {}
@@ -177,11 +181,11 @@ class BagWriter:
     def open(self) -> BagWriter:
         self.path.mkdir(parents=True)
         self._file = self.mcap_path.open("xb")
-        self._mcap = Writer(
+        self._mcap = ChunkedMcapWriter(
             self._file,
             chunk_size=self.chunk_size_bytes,
-            compression=CompressionType.ZSTD if self.compression == "zstd" else CompressionType.NONE,
-            enable_crcs=True,
+            compression="zstd" if self.compression == "zstd" else "",
+            index_dir=self.path,
         )
         self._mcap.start(profile="ros2", library=f"cbha BagWriter (mcap {version('mcap')})")
         if self.custom_data:
@@ -258,8 +262,7 @@ class BagWriter:
         writer = self._mcap
         if writer is None:
             raise RuntimeError(f"bag {self.path} is not open")
-        # mcap only len()s and writes the payload, so a memoryview goes through uncopied; its hint says bytes
-        writer.add_message(conn.id, t_ns, data, t_ns)  # type: ignore[arg-type]
+        writer.add_message(conn.id, t_ns, data, t_ns)  # copied once, into the open chunk
         self._channel_counts[conn.id] += 1
         self.counts[conn.topic] += 1
         if t_ns < self._start_ns:
