@@ -7,15 +7,18 @@ measures, from this process (all times are receive times on this machine's clock
   TrajectorySetpoint of the new goal with a non-zero velocity (target <= 20 ms);
 - twist -> first IK command that uses it: a servo/twist published while the arm is halted, then the first
   tube_lengths/setpoint that differs from the held command (target <= 15 ms at ik.rate_hz 100);
-- stale-twist stop time: 20 mm/s twists for 1 s, then none: the time from the last twist until the tip
-  (FK of the measured lengths, 50 ms windows) stays below 1 mm/s (target <= 0.3 s). Measured on a second
+- stale-twist stop time: 20 mm/s twists for 1 s, then none: the time from the last twist (its header stamp)
+  until the tip (FK of the measured lengths, 50 ms windows) stays below 1 mm/s (target <= 0.3 s), split
+  into: timeout detected (ik/status DECELERATING), ramp end (HALTED), the command stopped (FK of
+  tube_lengths/setpoint by header stamp, same windows) and the tip stopped. Measured on a second
   suite whose string sensors have no noise and no quantisation (the simulated tube lengths, i.e. the tip's
   true motion): with the default 0.05 mm sensor noise the FK tip scatters by ~0.25 mm per sample, and a
   speed over 50 ms then reads several mm/s on a tip at rest;
 - the paper's circle sent as a FollowTipTrajectory goal (trajectory_name circle): the node's result
   figures, FK(measured) vs desired over the path (targets: mean <= 1.0 mm, max <= 3 mm).
 
-    python bench/bench_commands.py [--repeats 20] [--domain 97]
+    python bench/bench_commands.py [--repeats 20] [--circles 3] [--stops 5] [--parts latency,circle,stop]
+                                   [--set NODE:NAME=VALUE ...] [--domain 97]
 """
 
 from __future__ import annotations
@@ -66,7 +69,7 @@ class Bench:
         from cbha_kinematics.kinematics import tip_pose
         from cbha_kinematics.nodes.common import STREAM_QOS
         from cbha_msgs.action import FollowTipTrajectory
-        from cbha_msgs.msg import TipWaypoint, TrajectorySetpoint, TubeLengths
+        from cbha_msgs.msg import IKStatus, TipWaypoint, TrajectorySetpoint, TubeLengths
 
         self.rclpy, self.Action, self.Waypoint = rclpy, FollowTipTrajectory, TipWaypoint
         self.context = rclpy.Context()
@@ -77,6 +80,9 @@ class Bench:
         self.setpoints: list[tuple[float, float]] = []  # (rx, speed)
         self.commands: list[tuple[float, np.ndarray]] = []
         self.tips: list[tuple[float, np.ndarray]] = []  # (stamp, FK tip)
+        self.command_tips: list[tuple[float, np.ndarray]] = []  # (stamp, FK of the commanded lengths)
+        self.codes: list[tuple[float, int]] = []  # (stamp, IK status code)
+        self.last_twist_s = 0.0  # header stamp of the newest twist sent
 
         def on_setpoint(m):
             with self.lock:
@@ -84,8 +90,15 @@ class Bench:
                                                                               m.velocity.z]))))
 
         def on_command(m):
+            lengths = np.asarray(m.lengths)
             with self.lock:
-                self.commands.append((time.monotonic(), np.asarray(m.lengths)))
+                self.commands.append((time.monotonic(), lengths))
+                self.command_tips.append((m.header.stamp.sec + m.header.stamp.nanosec * 1e-9,
+                                          tip_pose(lengths, geometry)[2:]))
+
+        def on_status(m):
+            with self.lock:
+                self.codes.append((m.header.stamp.sec + m.header.stamp.nanosec * 1e-9, int(m.code)))
 
         def on_measured(m):
             with self.lock:
@@ -96,6 +109,8 @@ class Bench:
         n.create_subscription(TrajectorySetpoint, names.SETPOINT, on_setpoint, STREAM_QOS)
         n.create_subscription(TubeLengths, names.LENGTH_SETPOINT, on_command, STREAM_QOS)
         n.create_subscription(TubeLengths, names.LENGTH_MEASURED, on_measured, STREAM_QOS)
+        n.create_subscription(IKStatus, names.IK_STATUS, on_status, STREAM_QOS)
+        self.IKStatus = IKStatus
         self.twist_pub = n.create_publisher(TwistStamped, names.SERVO_TWIST, STREAM_QOS)
         self.Twist = TwistStamped
         self.client = ActionClient(n, FollowTipTrajectory, names.FOLLOW_TIP_TRAJECTORY)
@@ -138,9 +153,11 @@ class Bench:
     def twist(self, vx: float, vy: float = 0.0) -> None:
         m = self.Twist()
         m.header.frame_id = "cbha_base"
-        m.header.stamp = self.node.get_clock().now().to_msg()
+        now = self.node.get_clock().now()
+        m.header.stamp = now.to_msg()
         m.twist.linear.x, m.twist.linear.y = vx, vy
         self.twist_pub.publish(m)
+        self.last_twist_s = now.nanoseconds * 1e-9
 
 
 def pct(values, q) -> float:
@@ -198,34 +215,50 @@ def twist_latency(b: Bench, repeats: int) -> None:
           f"max {lat.max():.2f} ms over {lat.size} twists (target <= 15 ms, ik.rate_hz 100)")
 
 
-def stop_time(b: Bench) -> None:
-    """3. stale twist -> tip below 1 mm/s (noise-free sensors: module docstring)."""
-    stops = []
-    for k in range(5):
+def stopped_after(samples: list[tuple[float, np.ndarray]], since: float, window: float = 0.05,
+                  speed_limit: float = 0.001) -> float:
+    """The end of the last ``window`` over which the positions (stamp, p) moved at >= ``speed_limit``
+    [m/s], after ``since`` (``since`` if none)."""
+    samples = sorted(x for x in samples if x[0] >= since - 0.2)
+    stamps = np.array([s for s, _ in samples])
+    pos = np.array([p for _, p in samples])
+    moving_until = since
+    for i in range(len(stamps)):
+        j = np.searchsorted(stamps, stamps[i] + window)
+        if j >= len(stamps):
+            break
+        speed = np.linalg.norm(pos[j] - pos[i]) / (stamps[j] - stamps[i])
+        if speed >= speed_limit:
+            moving_until = stamps[j]
+    return moving_until
+
+
+def stop_time(b: Bench, stops: int) -> None:
+    """3. stale twist -> tip below 1 mm/s (noise-free sensors: module docstring), with its split."""
+    decelerating, halted = int(b.IKStatus.DECELERATING), int(b.IKStatus.HALTED)
+    rows = []
+    for k in range(stops):
         sign = 1.0 if k % 2 == 0 else -1.0
         end = time.monotonic() + 1.0
         while time.monotonic() < end:
             b.twist(0.0, 0.02 * sign)
             time.sleep(0.02)
-        last = b.node.get_clock().now().nanoseconds * 1e-9
+        last = b.last_twist_s
         time.sleep(1.5)
         with b.lock:
-            tips = [(s, p) for s, p in b.tips if s >= last - 0.2]
-        stamps = np.array([s for s, _ in tips])
-        pos = np.array([p for _, p in tips])
-        window = 0.05
-        moving_until = last
-        for i in range(len(stamps)):
-            j = np.searchsorted(stamps, stamps[i] + window)
-            if j >= len(stamps):
-                break
-            speed = np.linalg.norm(pos[j] - pos[i]) / (stamps[j] - stamps[i])
-            if speed >= 0.001:
-                moving_until = stamps[j]
-        stops.append(moving_until - last)
-    print(f"stale twist -> tip below 1 mm/s: {', '.join(f'{s:.3f}' for s in stops)} s "
-          f"(max {max(stops):.3f} s; target <= 0.3 s; servo.command_timeout_s 0.1 + stop ramp 0.1; "
-          "noise-free sensors)")
+            tips, commands, codes = list(b.tips), list(b.command_tips), list(b.codes)
+        after = [(s, c) for s, c in codes if s > last]
+        detected = next((s for s, c in after if c == decelerating), float("nan"))
+        ramp_end = next((s for s, c in after if c == halted), float("nan"))
+        rows.append((detected - last, ramp_end - last, stopped_after(commands, last) - last,
+                     stopped_after(tips, last) - last))
+    arr = np.array(rows)
+    for name, col in zip(("timeout detected (DECELERATING)", "ramp end (HALTED)", "command below 1 mm/s",
+                          "tip below 1 mm/s"), arr.T, strict=True):
+        print(f"  last twist -> {name}: {', '.join(f'{x:.3f}' for x in col)} s (median {np.median(col):.3f})")
+    tips = arr[:, 3]
+    print(f"stale twist -> tip below 1 mm/s: {', '.join(f'{s:.3f}' for s in tips)} s "
+          f"(max {tips.max():.3f} s; target <= 0.3 s; from the last twist's stamp; noise-free sensors)")
 
 
 def circle_goal(b: Bench) -> None:
@@ -240,18 +273,33 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--circles", type=int, default=3, help="circle goals (default 3)")
+    ap.add_argument("--stops", type=int, default=5, help="stale-twist stops (default 5)")
+    ap.add_argument("--parts", default="latency,circle,stop",
+                    help="comma-separated subset of latency, circle, stop (default all)")
+    ap.add_argument("--set", action="append", default=[], metavar="NODE:NAME=VALUE",
+                    help="a parameter override for both suites (cbha run --set)")
     ap.add_argument("--domain", type=int, default=97)
     a = ap.parse_args()
-    for extra, parts in (((), "latencies, circle"), (NOISE_FREE_SENSORS, "stop time")):
-        suite = start_suite(a.domain, tempfile.mkdtemp(prefix="bench_commands_"), *extra)
+    parts = set(a.parts.split(","))
+    if parts - {"latency", "circle", "stop"}:
+        ap.error(f"--parts: unknown {sorted(parts - {'latency', 'circle', 'stop'})}")
+    overrides = tuple(x for value in a.set for x in ("--set", value))
+    runs = []
+    if parts & {"latency", "circle"}:
+        runs.append(((), parts & {"latency", "circle"}))
+    if "stop" in parts:
+        runs.append((NOISE_FREE_SENSORS, {"stop"}))
+    for extra, run_parts in runs:
+        suite = start_suite(a.domain, tempfile.mkdtemp(prefix="bench_commands_"), *extra, *overrides)
         try:
             b = Bench(a.domain)
-            if parts == "stop time":
+            if "stop" in run_parts:
                 b.run_goal(b.goal([(0.0, (0.0, 0.0, 0.205)), (0.5, (0.0, 0.0, 0.205))]))
-                stop_time(b)
-            else:
+                stop_time(b, a.stops)
+            if "latency" in run_parts:
                 goal_latency(b, a.repeats)
                 twist_latency(b, a.repeats)
+            if "circle" in run_parts:
                 for _ in range(a.circles):
                     circle_goal(b)
             print(f"load average {os.getloadavg()[0]:.2f} (2 cores)")
