@@ -3,8 +3,8 @@
 Three layers, each importing only the ones before it (test/test_layers.py holds this):
 
 - the core (this package's modules, ``bag`` and ``sim``; no rclpy): geometry, kinematics, ik,
-  ik_reference, ik_loop, trajectories, workspace, pneumatics, rod_plant, tracker, calibration, truth,
-  paper_reference, stamps, lockstep, status, config, names, parameters (the
+  ik_reference, ik_loop, trajectories, workspace, pneumatics, pneumatics_reference, rod_plant, tracker,
+  calibration, truth, paper_reference, stamps, lockstep, status, config, names, parameters (the
   parameter schema, schema/*.yaml), bag, sim (simulations on the core: IK
   tracking, the pneumatics demo);
 - the ROS layer ``nodes`` (one module per node, shared glue in ``nodes/common.py``);
@@ -30,6 +30,7 @@ __all__ = [
     "paper_reference",
     "parameters",
     "pneumatics",
+    "pneumatics_reference",
     "rod_plant",
     "servo",
     "sim",

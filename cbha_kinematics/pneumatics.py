@@ -291,14 +291,32 @@ class StringSensors:
         self.reading = np.zeros(config.tube_count)
         self._stuck_tube = -1
         self._block = np.zeros((0, config.tube_count))  # noise drawn 1000 substeps at a time (speed)
+        self._rows: list[list[float]] | None = None  # _block as float rows (noise_rows), made on first use
         self._next = 0
 
     def _noise(self, n: int) -> np.ndarray:
         if self._next >= len(self._block):
             self._block = self.rng.normal(0.0, self.noise_std, (1000, n))
+            self._rows = None
             self._next = 0
         self._next += 1
         return self._block[self._next - 1]
+
+    def noise_rows(self, count: int, n: int) -> list[list[float]]:
+        """The noise of the next ``count`` readings as float rows: the same draws, in the same order, as
+        ``count`` calls of ``read`` take (PneumaticDriver's float substeps)."""
+        rows: list[list[float]] = []
+        while len(rows) < count:
+            if self._next >= len(self._block):
+                self._block = self.rng.normal(0.0, self.noise_std, (1000, n))
+                self._rows = None
+                self._next = 0
+            if self._rows is None:
+                self._rows = self._block.tolist()
+            take = min(count - len(rows), len(self._block) - self._next)
+            rows.extend(self._rows[self._next:self._next + take])
+            self._next += take
+        return rows
 
     def read(self, true_lengths: np.ndarray, stuck_tube: int) -> np.ndarray:
         raw = true_lengths + self._noise(len(true_lengths)) if self.noise_std > 0 else true_lengths.copy()
@@ -511,79 +529,254 @@ class PneumaticDriver:
         self._carry_s += min(max(elapsed_s, 0.0), c.max_elapsed_s)
         steps = int(self._carry_s / c.substep_s + 1e-9)
         self._carry_s -= steps * c.substep_s
-        for _ in range(steps):
-            self._substep()
+        if steps:
+            self._run_substeps(steps)
         return steps
 
-    def _reference(self) -> tuple[np.ndarray, np.ndarray]:
-        """Reference length now (setpoint extrapolated along its rate) and the rate used for the lead."""
-        c = self.config
-        if self.setpoint_time_s is None or self.stale():
-            return self.setpoint.copy(), np.zeros(c.tube_count)
-        ahead = min(self.setpoint_age_s(), self._interval_s)
-        reference = _clip(self.setpoint + self.rate * ahead, c.length_min_m, c.length_max_m)
-        return reference, self.rate.copy()
+    def _run_substeps(self, steps: int) -> None:
+        """``steps`` substeps of the inner loop, the plant and the sensors, in plain floats, tube by tube.
 
-    def _substep(self) -> None:
+        The equations are those of ``pneumatics_reference.ReferenceDriver._substep`` (numpy over the tubes,
+        one substep at a time: the readable spec; test_pneumatics holds the two equal over random runs).
+        The tubes are coupled only through scalars: the model time (the setpoint's age), the supply
+        pressures and the sensors' noise draws. Those are computed for all ``steps`` substeps first; then
+        each tube runs the ``steps`` substeps with its state in local variables, and the arrays are written
+        back at the end. A substep of six tubes costs ~10 µs so (the numpy version ~50 µs, mostly the call
+        overhead of ~40 operations on 6-vectors). Clipping is written ``lo if x < lo else x``, which is
+        np.maximum's rule (NaN stays NaN), so the operations and their order are the reference's.
+        """
         c = self.config
+        n = c.tube_count
         dt = c.substep_s
-        previous_rate = self.rate.copy()
-        self.rate += self._alpha_rate * (self._rate_raw - self.rate)
-        self.accel += self._alpha_rate * ((self.rate - previous_rate) / dt - self.accel)
-        measured = self.measured
-        if self.mode == "track":
-            reference, rate = self._reference()
-            self.reference = reference
-            # The rate estimate lags the true rate by its filter plus half a setpoint interval (finite
-            # difference of held samples): add that lag x T1 to the acceleration term.
-            lead1, lead2 = self._lead1, self._lead2
-            if lead2 > 0.0:
-                lead2 += lead1 * (c.rate_filter_tau_s + 0.5 * self._setpoint_dt)
-            lead = reference + lead1 * rate + lead2 * self.accel * (rate != 0.0)
-            feedforward = self.static.pressure_for_length(lead)  # clips the lead target to [l_min, l_max]
-            error = self.nominal.length - measured  # both at the previous substep's end
-            self.nominal.step(feedforward, _NO_FAULTS)
-            # A stuck sensor's tube runs on feedforward alone (its feedback would wind the loop up).
-            error = np.where(self.sensor_stuck, 0.0, error)
-            upper = min(c.supply_pressure_pa, self.bank.supply)
-            unsaturated = feedforward + c.kp_pa_per_m * error + self.integrator
-            command = _clip(unsaturated, 0.0, upper)
-            high = unsaturated >= upper
-            low = unsaturated <= 0.0
-            # Reported saturation: the loop asks for > 1 kPa beyond a bound (holding l_max = 2 bar is not).
-            margin = SATURATION_MARGIN_PA
-            self.saturated = (unsaturated > upper + margin) | (unsaturated < -margin)
-            # Anti-windup (conditional integration): no integration that pushes further into a limit.
-            integrate = ~((high & (error > 0.0)) | (low & (error < 0.0)))
-            increment = np.where(integrate, c.ki_pa_per_m_s * error * dt, 0.0)
-            self.integrator = _clip(self.integrator + increment, -c.full_pressure_pa, c.full_pressure_pa)
-            self.commanded = command
-        elif self.mode == "vent":
-            self.commanded = np.zeros(c.tube_count)
-            self.saturated[:] = False
-        else:  # hold: the regulators keep the last commands
-            self.saturated[:] = False
-        self.bank.step(self.commanded, self.faults)
-        self.time_s += dt
-        self.measured = self.sensors.read(self.bank.length, self.faults.stuck_sensor_tube)
-        self._history[self._history_index] = self.measured
-        self._history_index = (self._history_index + 1) % len(self._history)
-        self._substeps += 1
-        if self._substeps % DETECT_EVERY == 0:
-            self._detect()
+        bank, nominal, sensors, faults = self.bank, self.nominal, self.sensors, self.faults
+        track, vent = self.mode == "track", self.mode == "vent"
+        l_min, l_max = c.length_min_m, c.length_max_m
+        static = self.static
+        k_stiff, slope, v_min = static.stiffness, static.slope, static.v_min
+        k_lmin = k_stiff * static.l_min  # rest_length: b = k·l_min + p·s, c = p·(V_min − s·l_min)
+        c_coef = static.v_min - static.slope * static.l_min
+        k4, k2 = 4.0 * k_stiff, 2.0 * k_stiff
+        alpha_rate = self._alpha_rate
+        alpha, alpha_mech, max_step = bank._alpha, bank._alpha_mech, bank._max_step_pa
+        kp, ki, full = c.kp_pa_per_m, c.ki_pa_per_m_s, c.full_pressure_pa
+        margin = SATURATION_MARGIN_PA
+        lead1, lead2 = self._lead1, self._lead2
+        if lead2 > 0.0:
+            lead2 += lead1 * (c.rate_filter_tau_s + 0.5 * self._setpoint_dt)
+        noisy, quantum = sensors.noise_std > 0, sensors.quantum
+        leak_factor = math.exp(-faults.leak_rate_per_s * c.substep_s)
+        nominal_leak_factor = math.exp(-_NO_FAULTS.leak_rate_per_s * c.substep_s)
+        alpha_leak, detect_dt, stuck_after = self._alpha_leak, DETECT_EVERY * c.substep_s, c.stuck_detect_s
+        noise_positive = c.noise_std_m > 0.0
 
-    def _detect(self) -> None:
-        """Leak and stuck-sensor detection, every DETECT_EVERY substeps (their time scales are ~0.5 s)."""
-        c = self.config
-        deficit = self.bank.sealed_pressure - self.bank.pressure
-        self._deficit += self._alpha_leak * (deficit - self._deficit)
-        unchanged = self.measured == self._detect_reading
-        self._detect_reading = self.measured
-        moved = np.abs(self.bank.pressure - self._pressure_at_change) > 1.0e4
-        self._pressure_at_change = np.where(unchanged, self._pressure_at_change, self.bank.pressure)
-        self._unchanged_s = np.where(unchanged, self._unchanged_s + DETECT_EVERY * c.substep_s, 0.0)
-        frozen = self._unchanged_s >= c.stuck_detect_s
-        self.sensor_stuck = frozen & ((c.noise_std_m > 0.0) | moved) | (self.sensor_stuck & unchanged)
+        # Per substep: the extrapolation time of the setpoint (None: none, or stale), the supply pressures
+        # (plant, and the nominal plant of the reference model), the noise draws, detector turns.
+        aheads: list[float | None] = []
+        uppers: list[float] = []  # regulator command limit: min(supply setting, plant supply before its step)
+        supplies: list[float] = []  # plant supply after its step
+        nominal_supplies: list[float] = []
+        t = self.time_s
+        setpoint_time, timeout, interval = self.setpoint_time_s, c.setpoint_timeout_s, self._interval_s
+        supply, nominal_supply = bank.supply, nominal.supply
+        alpha_supply = bank._alpha_supply
+        goal = 0.0 if faults.supply_loss else c.supply_pressure_pa
+        nominal_goal = 0.0 if _NO_FAULTS.supply_loss else c.supply_pressure_pa
+        for _ in range(steps):
+            age = math.inf if setpoint_time is None else t - setpoint_time
+            fresh = setpoint_time is not None and not age > timeout
+            aheads.append(min(age, interval) if fresh else None)
+            if track:
+                uppers.append(min(c.supply_pressure_pa, supply))
+                nominal_supply += alpha_supply * (nominal_goal - nominal_supply)
+                nominal_supplies.append(nominal_supply)
+            supply += alpha_supply * (goal - supply)
+            supplies.append(supply)
+            t += dt
+        noise = sensors.noise_rows(steps, n) if noisy else []
+        detect = [(self._substeps + k + 1) % DETECT_EVERY == 0 for k in range(steps)]
+        delay_steps = (bank._delay.maxlen or 1) - 1
+
+        def delay_lines(tubes: TubeBank) -> list[list[float]]:
+            """The delay line per tube: the last delay_steps commands, oldest first."""
+            if not delay_steps:
+                return [[] for _ in range(n)]
+            return np.array(list(tubes._delay)[-delay_steps:]).T.tolist()
+
+        rate, accel, rate_raw = self.rate.tolist(), self.accel.tolist(), self._rate_raw.tolist()
+        measured, setpoint = self.measured.tolist(), self.setpoint.tolist()
+        reference = self.reference.tolist()
+        integrator, commanded = self.integrator.tolist(), np.asarray(self.commanded, dtype=float).tolist()
+        saturated, stuck_flags = self.saturated.tolist(), self.sensor_stuck.tolist()
+        deficits, unchanged_times = self._deficit.tolist(), self._unchanged_s.tolist()
+        pressures_at_change = self._pressure_at_change.tolist()
+        detect_readings = self._detect_reading.tolist()
+        b_p, b_l, b_s, b_t = (bank.pressure.tolist(), bank.length.tolist(), bank.sealed_pressure.tolist(),
+                              bank.regulator_target.tolist())
+        b_delay = delay_lines(bank)
+        if track:
+            n_p, n_l, n_s, n_t = (nominal.pressure.tolist(), nominal.length.tolist(),
+                                  nominal.sealed_pressure.tolist(), nominal.regulator_target.tolist())
+            n_delay = delay_lines(nominal)
+        readings = sensors.reading.tolist()
+        stuck_tube = faults.stuck_sensor_tube
+        was_stuck_tube = sensors._stuck_tube
+        history: list[list[float]] = []  # per tube, the reading of every substep
+
+        for i in range(n):
+            r, a, r_raw, m, sp = rate[i], accel[i], rate_raw[i], measured[i], setpoint[i]
+            ref, integ, cmd = reference[i], integrator[i], commanded[i]
+            sat, stuck = saturated[i], stuck_flags[i]
+            deficit, unchanged_s = deficits[i], unchanged_times[i]
+            p_change, det_reading = pressures_at_change[i], detect_readings[i]
+            bp, bl, bs, bt, bdl = b_p[i], b_l[i], b_s[i], b_t[i], b_delay[i]
+            if track:
+                np_, nl, ns, nt, ndl = n_p[i], n_l[i], n_s[i], n_t[i], n_delay[i]
+            leaks = faults.leak_tube == i
+            nominal_leaks = _NO_FAULTS.leak_tube == i
+            frozen_sensor = stuck_tube == i
+            reading = readings[i]
+            trace: list[float] = []
+            for k in range(steps):
+                previous = r
+                r = r + alpha_rate * (r_raw - r)
+                a = a + alpha_rate * ((r - previous) / dt - a)
+                if track:
+                    # Reference: the setpoint extrapolated along its rate (not when stale or none yet).
+                    ahead = aheads[k]
+                    if ahead is None:
+                        ref, r_used = sp, 0.0
+                    else:
+                        x = sp + r * ahead
+                        x = l_min if x < l_min else x
+                        ref = l_max if x > l_max else x
+                        r_used = r
+                    lead = ref + lead1 * r_used + lead2 * a * (r_used != 0.0)
+                    # Feedforward: the inverse static model at the lead target (clipped to the range).
+                    x = l_min if lead < l_min else lead
+                    x = l_max if x > l_max else x
+                    ff = k_stiff * x * (x - l_min) / (v_min + slope * (x - l_min))
+                    e = nl - m  # both at the previous substep's end
+                    # The nominal plant (TubeBank.step with no faults) driven by the feedforward.
+                    ns_k = nominal_supplies[k]
+                    ndl.append(ff)
+                    delayed = ndl.pop(0)
+                    x = 0.0 if delayed < 0.0 else delayed
+                    nt = ns_k if x > ns_k else x
+                    change = alpha * (nt - np_)
+                    change = -max_step if change < -max_step else change
+                    change = max_step if change > max_step else change
+                    np_ = np_ + change
+                    change = alpha * (nt - ns)
+                    change = -max_step if change < -max_step else change
+                    change = max_step if change > max_step else change
+                    x = ns + change
+                    x = 0.0 if x < 0.0 else x
+                    ns = ns_k if x > ns_k else x
+                    if nominal_leaks:
+                        np_ *= nominal_leak_factor
+                    np_ = 0.0 if np_ < 0.0 else np_
+                    np_ = ns_k if np_ > ns_k else np_
+                    p = 0.0 if np_ < 0.0 else np_
+                    b = k_lmin + p * slope
+                    d = b * b + k4 * (p * c_coef)
+                    nl = nl + alpha_mech * ((b + (math.sqrt(d) if d >= 0.0 else math.nan)) / k2 - nl)
+                    # PI on the reference model's length minus the measured one, anti-windup.
+                    if stuck:
+                        e = 0.0
+                    upper = uppers[k]
+                    u = ff + kp * e + integ
+                    x = 0.0 if u < 0.0 else u
+                    cmd = upper if x > upper else x
+                    sat = u > upper + margin or u < -margin
+                    winding_up = (u >= upper and e > 0.0) or (u <= 0.0 and e < 0.0)  # conditional integration
+                    x = integ + (0.0 if winding_up else ki * e * dt)
+                    x = -full if x < -full else x
+                    integ = full if x > full else x
+                elif vent:
+                    cmd, sat = 0.0, False
+                else:  # hold: the regulators keep the last commands
+                    sat = False
+                # The plant (TubeBank.step): delay, regulator lag and slew, leak, static model, tube lag.
+                s_k = supplies[k]
+                bdl.append(cmd)
+                delayed = bdl.pop(0)
+                x = 0.0 if delayed < 0.0 else delayed
+                bt = s_k if x > s_k else x
+                change = alpha * (bt - bp)
+                change = -max_step if change < -max_step else change
+                change = max_step if change > max_step else change
+                bp = bp + change
+                change = alpha * (bt - bs)
+                change = -max_step if change < -max_step else change
+                change = max_step if change > max_step else change
+                x = bs + change
+                x = 0.0 if x < 0.0 else x
+                bs = s_k if x > s_k else x
+                if leaks:
+                    bp *= leak_factor
+                bp = 0.0 if bp < 0.0 else bp
+                bp = s_k if bp > s_k else bp
+                p = 0.0 if bp < 0.0 else bp
+                b = k_lmin + p * slope
+                d = b * b + k4 * (p * c_coef)
+                bl = bl + alpha_mech * ((b + (math.sqrt(d) if d >= 0.0 else math.nan)) / k2 - bl)
+                # String sensor (StringSensors.read): noise, quantisation, a stuck one repeats itself.
+                x = bl + noise[k][i] if noisy else bl
+                if quantum > 0.0:
+                    x = round(x / quantum) * quantum
+                if frozen_sensor and (k > 0 or was_stuck_tube == i):
+                    x = reading
+                reading = m = x
+                trace.append(m)
+                if detect[k]:  # ReferenceDriver._detect for this tube
+                    deficit = deficit + alpha_leak * ((bs - bp) - deficit)
+                    unchanged = m == det_reading
+                    det_reading = m
+                    moved = abs(bp - p_change) > 1.0e4
+                    p_change = p_change if unchanged else bp
+                    unchanged_s = unchanged_s + detect_dt if unchanged else 0.0
+                    frozen = unchanged_s >= stuck_after
+                    stuck = (frozen and (noise_positive or moved)) or (stuck and unchanged)
+            rate[i], accel[i], measured[i], reference[i] = r, a, m, ref
+            integrator[i], commanded[i], saturated[i], stuck_flags[i] = integ, cmd, sat, stuck
+            deficits[i], unchanged_times[i], pressures_at_change[i], detect_readings[i] = (
+                deficit, unchanged_s, p_change, det_reading)
+            b_p[i], b_l[i], b_s[i], b_t[i] = bp, bl, bs, bt
+            if track:
+                n_p[i], n_l[i], n_s[i], n_t[i] = np_, nl, ns, nt
+            readings[i] = reading
+            history.append(trace)
+
+        # Write back (new arrays, as the numpy version assigns new arrays each substep).
+        self.rate, self.accel = np.array(rate), np.array(accel)
+        self.measured = np.array(measured)
+        self.integrator, self.commanded = np.array(integrator), np.array(commanded)
+        self.saturated, self.sensor_stuck = np.array(saturated, dtype=bool), np.array(stuck_flags, dtype=bool)
+        if track:
+            self.reference = np.array(reference)
+        self._deficit, self._unchanged_s = np.array(deficits), np.array(unchanged_times)
+        self._pressure_at_change = np.array(pressures_at_change)
+        self._detect_reading = np.array(detect_readings)
+
+        def write_bank(tubes: TubeBank, p: list[float], length: list[float], sealed: list[float],
+                       target: list[float], delays: list[list[float]], supply_now: float) -> None:
+            tubes.pressure, tubes.length = np.array(p), np.array(length)
+            tubes.sealed_pressure, tubes.regulator_target = np.array(sealed), np.array(target)
+            tubes.supply = supply_now
+            tubes._delay = deque((np.array(row) for row in zip(*delays, strict=True)), maxlen=delay_steps + 1)
+
+        write_bank(bank, b_p, b_l, b_s, b_t, b_delay, supplies[-1])
+        if track:
+            write_bank(nominal, n_p, n_l, n_s, n_t, n_delay, nominal_supplies[-1])
+        sensors.reading = np.array(readings)
+        sensors._stuck_tube = stuck_tube
+        window = len(self._history)
+        rows = list(zip(*history, strict=True))
+        for k in range(max(0, steps - window), steps):
+            self._history[(self._history_index + k) % window] = rows[k]
+        self._history_index = (self._history_index + steps) % window
+        self._substeps += steps
+        self.time_s = t
 
     def measured_rate(self) -> np.ndarray:
         """Slope of a least-squares line through the last velocity_window_s of readings [m/s] (lags by

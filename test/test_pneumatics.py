@@ -324,6 +324,71 @@ def test_advance_clamps_long_gaps_and_carries_partial_substeps():
     assert driver.advance(-1.0) == 0
 
 
+# --- the float fast path against the numpy reference ---------------------------------------------
+_STATE = ("time_s", "measured", "rate", "accel", "integrator", "commanded", "reference", "saturated",
+          "sensor_stuck", "_deficit", "_unchanged_s", "_pressure_at_change", "_detect_reading", "_history",
+          "_history_index", "_substeps")
+_BANK_STATE = ("pressure", "length", "sealed_pressure", "regulator_target", "supply")
+
+
+def _assert_same_state(fast: PneumaticDriver, reference: PneumaticDriver) -> None:
+    """Every state variable of the driver and both plants equal (to 1e-12 relative; today bit-identical:
+    the same IEEE operations in the same order), and the same outputs (code, measured rate)."""
+    pairs = [(name, getattr(fast, name), getattr(reference, name)) for name in _STATE]
+    for bank in ("bank", "nominal"):
+        a, b = getattr(fast, bank), getattr(reference, bank)
+        pairs += [(f"{bank}.{name}", getattr(a, name), getattr(b, name)) for name in _BANK_STATE]
+    for name, x, y in pairs:
+        np.testing.assert_allclose(np.asarray(x, dtype=float), np.asarray(y, dtype=float), rtol=1e-12,
+                                   atol=1e-15, err_msg=name)
+    np.testing.assert_allclose(fast.measured_rate(), reference.measured_rate(), rtol=1e-12, atol=1e-15)
+    assert fast.code() == reference.code()
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_float_substeps_equal_the_numpy_reference(seed):
+    """PneumaticDriver's substeps in plain floats (the fast path) follow pneumatics_reference.ReferenceDriver
+    (numpy, one substep at a time) over random runs: setpoints inside and outside the range, every mode,
+    faults switched on and off (leak, stuck sensor, supply loss), elapsed times from 0 to beyond
+    max_elapsed_s; with and without sensor noise, with and without transport delay and auto lead."""
+    from cbha_kinematics.pneumatics_reference import ReferenceDriver
+
+    rng = np.random.default_rng(seed)
+    config = PneumaticsConfig()
+    if seed % 3 == 1:
+        config = replace(config, noise_std_m=0.0, stuck_detect_s=0.05)
+    if seed % 4 == 2:
+        config = replace(config, lead_time_s=0.03, transport_delay_s=0.0)
+    if seed == 7:
+        config = replace(config, quantization_m=0.0, kp_pa_per_m=4e7)  # saturating loop
+    initial = rng.uniform(L_MIN, L_MAX, 6)
+    fast, reference = PneumaticDriver(config, initial), ReferenceDriver(config, initial)
+    codes = set()
+    for _ in range(400):
+        u = rng.random()
+        if u < 0.3:
+            setpoint = np.clip(0.1075 + 0.02 * rng.standard_normal(6), 0.08, 0.135)
+            stamp = float(rng.uniform(0.0, 100.0))
+            fast.set_setpoint(setpoint, stamp)
+            reference.set_setpoint(setpoint, stamp)
+        elif u < 0.32:
+            mode = ("track", "hold", "vent")[int(rng.integers(3))]
+            fast.set_mode(mode)
+            reference.set_mode(mode)
+        elif u < 0.34:
+            faults = Faults(leak_tube=int(rng.integers(-1, 6)), leak_rate_per_s=float(rng.uniform(0.0, 5.0)),
+                            stuck_sensor_tube=int(rng.integers(-1, 6)), supply_loss=bool(rng.random() < 0.3))
+            fast.set_faults(faults)
+            reference.set_faults(faults)
+        elapsed = 0.005
+        if rng.random() < 0.2:
+            elapsed = float(rng.choice([0.0, 0.0004, 0.0051, 0.013, 0.3]))
+        assert fast.advance(elapsed) == reference.advance(elapsed)
+        _assert_same_state(fast, reference)
+        codes.add(fast.code())
+    assert len(codes) >= 3  # the run went through several conditions, not one steady state
+
+
 def test_config_rejects_inconsistent_values_by_name():
     with pytest.raises(ValueError, match="regulator_tau_s"):
         PneumaticsConfig(regulator_tau_s=-0.05).validated()
