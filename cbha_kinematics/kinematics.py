@@ -101,9 +101,13 @@ def _tilt_gain(ax: float, ay: float, az: float) -> float:
 
 def tilt_from_z_axis(a: Any) -> np.ndarray:
     """Tilt vector (θx, θy) of a unit z axis a (the χ angles of eq. 4 as defined in this module)."""
-    ax, ay, az = (float(v) for v in a)
+    return np.array(tilt_of_z_axis(*(float(v) for v in a)))
+
+
+def tilt_of_z_axis(ax: float, ay: float, az: float) -> tuple[float, float]:
+    """``tilt_from_z_axis`` in Python floats: (θx, θy) of the unit z axis (ax, ay, az)."""
     g = _tilt_gain(ax, ay, az)
-    return np.array([g * ax, g * ay])
+    return g * ax, g * ay
 
 
 def z_axis_from_tilt(tilt: Any) -> np.ndarray:
@@ -561,6 +565,28 @@ def segment_transforms(lengths: Any, geometry: ManipulatorGeometry, *, check_lim
     return out
 
 
+def chain_frames(lengths: Sequence[float], geometry: ManipulatorGeometry
+                 ) -> tuple[list[tuple[tuple[float, ...], tuple[float, ...]]], tuple[float, ...], Vec3]:
+    """``segment_transforms`` and ``tip_transform`` in Python floats, for validated lengths (no checks).
+
+    Returns ([(R_k, p_k) per segment], R_tip, p_tip): R a row-major 9-tuple, p a 3-tuple; segment k in the
+    frame of the end of segment k − 1 (eq. 2), the tip in the world frame (eq. 3, the base transform
+    included): the same numbers as the (4, 4) arrays (test_kinematics holds them equal), without numpy's
+    per-call cost (fk_node, once per measurement).
+    """
+    cg = _compiled(geometry)
+    Q = cg.mount if cg.mount is not None else _EYE
+    P: Vec3 = (float(cg.offset[0]), float(cg.offset[1]), float(cg.offset[2]))
+    segments = []
+    for k in range(cg.n):
+        u, v, s = _eq1(lengths[3 * k], lengths[3 * k + 1], lengths[3 * k + 2], cg.c1[k], cg.c2[k])
+        R, p = _segment_rp(u, v, s, cg.torsion_free)
+        segments.append((R, p))
+        P = _add(P, _mv(Q, *p))
+        Q = _mm(Q, R)
+    return segments, Q, P
+
+
 def tip_transform(lengths: Any, geometry: ManipulatorGeometry, *, check_limits: bool = False) -> np.ndarray:
     """Eq. 3: H_2h^w (4, 4), the tip frame in the world frame (base transform included)."""
     H = geometry.base_transform
@@ -634,7 +660,19 @@ def tube_points(
     arc's torsion-free frame (``_arc_frames``), from the segment's base plate to its end plate. Its arc
     length is then l_kj = s − r·(θx cos φ_j + θy sin φ_j), eq. 1 (the polyline approaches it from below).
     """
+    return _tube_points(geometry, *_arc_frames(lengths, geometry, points_per_segment))
+
+
+def backbone_and_tube_points(
+    lengths: Any, geometry: ManipulatorGeometry, points_per_segment: int = 16
+) -> tuple[np.ndarray, np.ndarray]:
+    """(``backbone_points``, ``tube_points``) from one ``_arc_frames`` (fk_node's markers need both)."""
     rot, pos = _arc_frames(lengths, geometry, points_per_segment)
+    return pos, _tube_points(geometry, rot, pos)
+
+
+def _tube_points(geometry: ManipulatorGeometry, rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    """Tube centre lines from the backbone frames of ``_arc_frames`` (``tube_points``)."""
     out = np.empty((geometry.tube_count, pos.shape[1], 3))
     for k, r in enumerate(_radii(geometry)):
         for j, phi in enumerate(TUBE_ANGLES_RAD):

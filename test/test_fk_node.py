@@ -409,3 +409,27 @@ def test_built_tfmessage_has_jazzys_type_hash():
     jazzy = get_typestore(Stores.ROS2_JAZZY).hash_rihs01("tf2_msgs/msg/TFMessage")
     assert hashes["tf2_msgs/msg/TFMessage"] == jazzy
     assert jazzy == "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087"
+
+
+@pytest.mark.parametrize("frame_id", ["", "a", "cbha_base", "abcdefg", "ünïcode_frame"])
+@pytest.mark.parametrize("count", [0, 1, 6, 7])
+def test_raw_tube_lengths_decode_as_rclpy_deserialises_them(frame_id, count):
+    """fk_node's raw subscription decodes TubeLengths itself (common.decode_tube_lengths): the fields equal
+    those of rclpy's own serialisation round trip, for every padding of the frame name and the array; any
+    truncated buffer or other encoding is refused (fk_node then uses rclpy's decoder)."""
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from cbha_kinematics.nodes.common import decode_tube_lengths
+
+    rng = random.Random(count * 31 + len(frame_id))
+    msg = TubeLengths(lengths=[rng.uniform(-1.0, 1.0) for _ in range(count)])
+    msg.header.stamp.sec, msg.header.stamp.nanosec = -5 if count == 1 else 1_798_000_000, 999_999_999
+    msg.header.frame_id = frame_id
+    raw = serialize_message(msg)
+    truth = deserialize_message(raw, TubeLengths)
+    assert decode_tube_lengths(raw) == (truth.header.stamp.sec, truth.header.stamp.nanosec,
+                                        truth.header.frame_id, tuple(truth.lengths))
+    for cut in range(len(raw) - 1, 0, -1):
+        if count and cut <= len(raw) - 8 * count:  # the doubles are cut off
+            assert decode_tube_lengths(raw[:cut]) is None
+    assert decode_tube_lengths(b"\x00\x00" + raw[2:]) is None  # big-endian CDR: not this decoder's

@@ -290,6 +290,33 @@ def test_fast_two_segment_path_equals_general_chain(geometry):
         np.testing.assert_allclose(chain_position.rows, general.rows[2:], atol=0)
 
 
+@pytest.mark.parametrize("variant", ["default", "mount", "printed", "three"])
+def test_float_chain_frames_equal_the_4x4_transforms(variant):
+    """chain_frames (fk_node's per-input path, Python floats) gives segment_transforms' and tip_transform's
+    numbers, and tilt_of_z_axis gives tip_pose's tilt, for every torsion model, a mount and 3 segments."""
+    g = {"default": G, "mount": G.replace(mount_pitch_rad=0.8378, mount_offset_m=(0.1, 0.2, 0.3)),
+         "printed": G.replace(torsion_free=False),
+         "three": ManipulatorGeometry(segment_count=3, tube_circle_radius_m=0.03)}[variant]  # fmt: skip
+    rng = np.random.default_rng(11)
+    for lengths in [*rng.uniform(0.09, 0.125, (30, g.tube_count)), g.home_lengths()]:
+        segments, R, p = kin.chain_frames(lengths.tolist(), g)
+        for (R_k, p_k), H_k in zip(segments, kin.segment_transforms(lengths, g), strict=True):
+            np.testing.assert_allclose(np.reshape(R_k, (3, 3)), H_k[:3, :3], atol=1e-15)
+            np.testing.assert_allclose(p_k, H_k[:3, 3], atol=1e-16)
+        H = kin.tip_transform(lengths, g)
+        np.testing.assert_allclose(np.reshape(R, (3, 3)), H[:3, :3], atol=1e-14)
+        np.testing.assert_allclose(p, H[:3, 3], atol=1e-15)
+        np.testing.assert_allclose(kin.tilt_of_z_axis(R[2], R[5], R[8]), kin.tip_pose(lengths, g)[:2],
+                                   atol=1e-14)
+
+
+def test_backbone_and_tube_points_are_the_two_functions():
+    lengths = np.array([0.1, 0.11, 0.12, 0.095, 0.124, 0.105])
+    backbone, tubes = kin.backbone_and_tube_points(lengths, G, 9)
+    np.testing.assert_array_equal(backbone, kin.backbone_points(lengths, G, 9))
+    np.testing.assert_array_equal(tubes, kin.tube_points(lengths, G, 9))
+
+
 # ---------------------------------------------------------------------------------------------- batch
 @pytest.mark.parametrize("variant", ["default", "mount", "printed", "one"])
 def test_batch_fk_equals_per_sample_fk(variant):

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import os
 import signal
+import struct
 import sys
 import time
 from array import array
@@ -356,6 +357,39 @@ def stamp_to_nanoseconds(stamp: TimeMsg) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
+_CDR_HEADER = struct.Struct("<iII")  # stamp.sec, stamp.nanosec, frame_id's length (with its NUL)
+_CDR_U32 = struct.Struct("<I")
+
+
+def decode_tube_lengths(raw: bytes) -> tuple[int, int, str, tuple[float, ...]] | None:
+    """(stamp.sec, stamp.nanosec, header.frame_id, lengths) of a serialised cbha_msgs/TubeLengths as a raw
+    subscription delivers it (little-endian CDR, Fast DDS's encoding), without building rclpy's message
+    object (~55 µs per message under load, docs/performance.md). None for any other encoding or a
+    truncated buffer: then ``rclpy.serialization.deserialize_message`` decodes it.
+
+    Layout (XCDR1, alignment counted from the end of the 4-byte encapsulation header): int32 sec, uint32
+    nanosec, string (uint32 length with the NUL, bytes), padding to 4, uint32 count, padding to 8, doubles.
+    """
+    if len(raw) < 20 or raw[0] != 0 or raw[1] != 1:
+        return None
+    sec, nanosec, size = _CDR_HEADER.unpack_from(raw, 4)
+    end = 16 + size
+    o = 4 + ((end - 4 + 3) & ~3)
+    if size == 0 or o + 4 > len(raw):
+        return None
+    try:
+        frame_id = raw[16:end - 1].decode()
+    except UnicodeDecodeError:
+        return None
+    (count,) = _CDR_U32.unpack_from(raw, o)
+    o += 4
+    if count:
+        o = 4 + ((o - 4 + 7) & ~7)
+    if o + 8 * count > len(raw):
+        return None
+    return sec, nanosec, frame_id, struct.unpack_from(f"<{count}d", raw, o)
+
+
 # --- simulated time (docs/simtime.md) ----------------------------------------------------------
 MAX_CLOCK_JUMP_S = 1.0  # a /clock step forward larger than this (or any step back) is rejected ...
 CLOCK_REBASE_AFTER = 3  # ... unless this many values in a row continue the new time: re-based
@@ -513,6 +547,12 @@ def rotation_to_quaternion(rotation: Any) -> tuple[float, float, float, float]:
     plain floats: ~10x faster than scipy's Rotation for one matrix, for per-message conversions.
     """
     (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = np.asarray(rotation, dtype=float)[:3, :3].tolist()
+    return quaternion_of_rows(m00, m01, m02, m10, m11, m12, m20, m21, m22)
+
+
+def quaternion_of_rows(m00: float, m01: float, m02: float, m10: float, m11: float, m12: float, m20: float,
+                       m21: float, m22: float) -> tuple[float, float, float, float]:
+    """``rotation_to_quaternion`` of the rotation matrix given row by row in Python floats (x, y, z, w)."""
     trace = m00 + m11 + m22
     if trace > 0.0:
         s = 2.0 * math.sqrt(trace + 1.0)

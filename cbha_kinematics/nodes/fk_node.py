@@ -15,19 +15,23 @@ publisher matches both reliable subscribers (the recorder, RViz's default) and b
 from __future__ import annotations
 
 import itertools
+import math
 import time
+from collections.abc import Sequence
 
 import numpy as np
+from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Point, PoseStamped, TransformStamped
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from std_msgs.msg import ColorRGBA
 from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import Marker, MarkerArray
 
 from cbha_kinematics import names
 from cbha_kinematics.geometry import finite_array, plausible_limits, validate_plausible_lengths
-from cbha_kinematics.kinematics import backbone_points, segment_transforms, tilt_from_z_axis, tube_points
+from cbha_kinematics.kinematics import backbone_and_tube_points, chain_frames, tilt_of_z_axis
 from cbha_kinematics.nodes.common import (
     DIAGNOSTICS_QOS,
     SOURCE_CHECK_PERIOD_S,
@@ -37,15 +41,16 @@ from cbha_kinematics.nodes.common import (
     apply_realtime_priority,
     declare_geometry,
     declare_parameters,
+    decode_tube_lengths,
     diagnostic_array,
     diagnostic_status,
     guard_clock,
     node_parameters,
     publisher_nodes,
+    quaternion_of_rows,
     rotation_to_quaternion,
     run_node,
     single_source_problem,
-    stamp_to_seconds,
     stream_qos,
 )
 from cbha_kinematics.stamps import stamp_problem
@@ -88,8 +93,8 @@ class FkNode(Node):
         # (lower, upper) per tube of the plausibility rule, for the check of a good input in plain floats;
         # any input outside them takes the validating path that names the reason.
         lower, upper = plausible_limits(self.geometry)
-        self._base_transform = self.geometry.base_transform  # (4, 4); the geometry is read-only
         self._plausible = tuple(zip(lower.tolist(), upper.tolist(), strict=True)) if lower.min() > 0 else ()
+        self._offsets = self.geometry.tube_length_offset_m if self.geometry.has_length_offsets else None
 
         qos = stream_qos(self)  # deep queues under sim time
         self.pose_pub = self.create_publisher(TipPose, names.relative(names.TIP_POSE), qos)
@@ -98,8 +103,9 @@ class FkNode(Node):
         self.marker_pub = self.create_publisher(MarkerArray,
                                                 names.relative(names.BACKBONE_MARKERS), qos)
         self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, DIAGNOSTICS_QOS)
+        # Raw: the CDR bytes are decoded here (common.decode_tube_lengths) instead of into rclpy's message.
         self.create_subscription(TubeLengths,
-                                 names.relative(names.LENGTH_MEASURED), self.on_lengths, qos)
+                                 names.relative(names.LENGTH_MEASURED), self.on_lengths, qos, raw=True)
 
         ns = self.get_namespace()
         self.base_frame = names.frame(names.BASE_FRAME, ns)
@@ -126,7 +132,8 @@ class FkNode(Node):
         self._rejected_at_last_diag = 0
         self.compute_time_max_s = 0.0
         self._compute_time_sum_s = 0.0
-        self._latest: tuple[np.ndarray, TubeLengths] | None = None
+        # The newest valid input for the markers: (lengths, stamp.sec, stamp.nanosec, header.frame_id).
+        self._latest: tuple[Sequence[float], int, int, str] | None = None
         self._latest_drawn = True
         self._markers: MarkerArray | None = None  # build_markers' reused array
 
@@ -145,40 +152,47 @@ class FkNode(Node):
         )
 
     # --- hot path ---------------------------------------------------------------------------------
-    def on_lengths(self, msg: TubeLengths) -> None:
-        """One measurement -> one TipPose and one PoseStamped with the same header stamp (or a rejection)."""
+    def on_lengths(self, raw: bytes) -> None:
+        """One measurement (serialised) -> one TipPose, one PoseStamped and the segments' /tf, all with its
+        header stamp (or a rejection). The per-input path is in Python floats (docs/performance.md)."""
         start = time.perf_counter()
         self.received += 1
-        lengths = self._checked(msg)
+        decoded = decode_tube_lengths(raw)
+        if decoded is None:  # not plain little-endian CDR: rclpy decodes it
+            msg = deserialize_message(raw, TubeLengths)
+            header = msg.header
+            decoded = (header.stamp.sec, header.stamp.nanosec, header.frame_id, tuple(msg.lengths))
+        sec, nanosec, frame_in, values = decoded
+        lengths = self._checked(values, sec + nanosec * 1e-9)  # stamp_to_seconds
         if lengths is None:
             return
+        model = lengths
+        if self._offsets is not None:  # geometry.model_lengths: reading + offset
+            model = [v + o for v, o in zip(lengths, self._offsets, strict=True)]
         try:
-            segments = segment_transforms(self.geometry.model_lengths(lengths), self.geometry)
-            transform = self._base_transform
-            for segment in segments:  # eq. 3, the tip in the world frame (= kinematics.tip_transform)
-                transform = transform @ segment
-            # chi of eq. 4 from the same frame (tilt of its z axis, position): one FK chain per message.
-            tilt = tilt_from_z_axis(transform[:3, 2])
-            if not (np.all(np.isfinite(transform)) and np.all(np.isfinite(tilt))):
+            # Eqs. 2-3 (= kinematics.segment_transforms, tip_transform), chi of eq. 4 from the tip's z axis.
+            segments, R, position = chain_frames(model, self.geometry)
+            axis = (R[2], R[5], R[8])
+            tilt = tilt_of_z_axis(*axis)
+            if not all(map(math.isfinite, (*R, *position, *tilt))):
                 raise FloatingPointError("forward kinematics returned a non-finite pose")
-        except (ValueError, FloatingPointError, ArithmeticError, np.linalg.LinAlgError) as exc:
+        except (ValueError, ArithmeticError) as exc:
             text = self._reject("fk_error", f"FK failed for lengths {np.round(lengths, 6).tolist()}: {exc}")
             self.get_logger().error(text, throttle_duration_sec=self.throttle_s)
             return
-        frame = self.frame_id or msg.header.frame_id or self.base_frame
+        frame = self.frame_id or frame_in or self.base_frame
 
         tip = self._tip
-        tip.header.stamp = msg.header.stamp
+        stamp = tip.header.stamp
+        stamp.sec, stamp.nanosec = sec, nanosec
         tip.header.frame_id = frame
-        tip.theta_x = float(tilt[0])
-        tip.theta_y = float(tilt[1])
-        position = transform[:3, 3].tolist()
+        tip.theta_x, tip.theta_y = tilt
         tip.position.x, tip.position.y, tip.position.z = position
-        tip.z_axis.x, tip.z_axis.y, tip.z_axis.z = transform[:3, 2].tolist()
+        tip.z_axis.x, tip.z_axis.y, tip.z_axis.z = axis
         self.pose_pub.publish(tip)  # first: the 5-DOF pose is the latency-critical output
 
         try:
-            quaternion = rotation_to_quaternion(transform)  # x, y, z, w
+            quaternion = quaternion_of_rows(*R)  # x, y, z, w
         except ArithmeticError as exc:
             text = self._reject("fk_error", f"tip rotation is not a rotation matrix: {exc}")
             self.get_logger().error(text, throttle_duration_sec=self.throttle_s)
@@ -190,13 +204,15 @@ class FkNode(Node):
         o.x, o.y, o.z, o.w = quaternion
         self.pose_stamped_pub.publish(stamped)
         if self.tf_pub is not None:
-            for msg_k, segment in zip(self._tf.transforms, segments, strict=True):
-                msg_k.header.stamp = msg.header.stamp
-                self._set_transform(msg_k, segment)
+            for msg_k, (R_k, p_k) in zip(self._tf.transforms, segments, strict=True):
+                msg_k.header.stamp = stamp
+                t, q = msg_k.transform.translation, msg_k.transform.rotation
+                t.x, t.y, t.z = p_k
+                q.x, q.y, q.z, q.w = quaternion_of_rows(*R_k)
             self.tf_pub.publish(self._tf)
 
         self.published += 1
-        self._latest = (lengths, msg)
+        self._latest = (lengths, sec, nanosec, frame_in)
         self._latest_drawn = False
         elapsed = time.perf_counter() - start
         self._compute_time_sum_s += elapsed
@@ -216,23 +232,24 @@ class FkNode(Node):
         self._set_transform(msg, H)
         return msg
 
-    def _checked(self, msg: TubeLengths) -> np.ndarray | None:
-        """The lengths as an array, or None after counting and logging (throttled) why they are rejected.
+    def _checked(self, values: Sequence[float], stamp_s: float) -> Sequence[float] | None:
+        """The lengths, or None after counting and logging (throttled) why they are rejected.
 
         A plausible input is recognised in plain floats (the per-input CPU, docs/performance.md); any other
         goes through the core's checks, which name the reason. Each reason logs from its own call site, so
         rclpy throttles each reason on its own.
         """
-        values = msg.lengths
         plausible = self._plausible
+        lengths: Sequence[float]
         if len(values) == len(plausible) and all(
                 lo <= v <= hi for v, (lo, hi) in zip(values, plausible, strict=True)):
-            lengths = np.array(values, dtype=float)  # count, finite, > 0, in range: as the path below
+            lengths = values  # count, finite, > 0, in range: as the path below
         else:
-            lengths = self._validated(msg)
-            if lengths is None:
+            checked = self._validated(values)
+            if checked is None:
                 return None
-        stamp_s, now_s = stamp_to_seconds(msg.header.stamp), self.get_clock().now().nanoseconds * 1e-9
+            lengths = checked.tolist()
+        now_s = self.get_clock().now().nanoseconds * 1e-9
         problem = stamp_problem(stamp_s, now_s, self.max_stamp_age_s, self.max_future_stamp_s)
         if problem and stamp_s > now_s:
             self.get_logger().warning(self._reject("future_stamp", problem),
@@ -244,17 +261,17 @@ class FkNode(Node):
             return None
         return lengths
 
-    def _validated(self, msg: TubeLengths) -> np.ndarray | None:
+    def _validated(self, values: Sequence[float]) -> np.ndarray | None:
         """The lengths by the core's checks (count, finite, plausible), or None after counting and logging
         (throttled) why they are rejected."""
         log = self.get_logger()
-        if len(msg.lengths) != self.tube_count:
-            detail = f"expected {self.tube_count} tube lengths, got {len(msg.lengths)}"
+        if len(values) != self.tube_count:
+            detail = f"expected {self.tube_count} tube lengths, got {len(values)}"
             text = self._reject("wrong_size", detail)
             log.warning(text, throttle_duration_sec=self.throttle_s)
             return None
         try:
-            lengths = finite_array(msg.lengths, self.tube_count, "measured tube lengths")
+            lengths = finite_array(values, self.tube_count, "measured tube lengths")
         except ValueError as exc:
             log.warning(self._reject("non_finite", str(exc)), throttle_duration_sec=self.throttle_s)
             return None
@@ -277,16 +294,16 @@ class FkNode(Node):
         """Backbone arcs and tube lines (a LINE_STRIP each) and end plates (SPHERE_LIST), newest input."""
         if self._latest is None or self._latest_drawn:
             return
-        lengths, source = self._latest
+        lengths, sec, nanosec, frame_in = self._latest
         self._latest_drawn = True
         try:
-            markers = self.build_markers(lengths, source)
+            markers = self.build_markers(lengths, TimeMsg(sec=sec, nanosec=nanosec), frame_in)
         except (ValueError, FloatingPointError, ArithmeticError, np.linalg.LinAlgError) as exc:
             self.get_logger().error(f"backbone markers failed: {exc}", throttle_duration_sec=self.throttle_s)
             return
         self.marker_pub.publish(markers)
 
-    def build_markers(self, lengths: np.ndarray, source: TubeLengths) -> MarkerArray:
+    def build_markers(self, lengths: Sequence[float], stamp: TimeMsg, frame_id: str) -> MarkerArray:
         """MarkerArray for RViz/Foxglove from the core's backbone and tube points (metres, frame of the pose).
 
         ns ``backbone``: LINE_STRIP per segment (id = segment); ns ``tubes``: LINE_STRIP per tube (id = tube
@@ -294,15 +311,13 @@ class FkNode(Node):
         The array, its markers and their Point objects are made once and updated in place (publish
         serialises at once): a new Point per marker point was half of the markers' CPU.
         """
-        backbone = np.asarray(backbone_points(lengths, self.geometry, self.points_per_segment), dtype=float)
-        tubes = np.asarray(tube_points(lengths, self.geometry, self.points_per_segment), dtype=float)
+        backbone, tubes = backbone_and_tube_points(lengths, self.geometry, self.points_per_segment)
         if self._markers is None:
             self._markers = self._new_markers(len(backbone), len(tubes), backbone.shape[1])
-        header = source.header
-        frame = self.frame_id or header.frame_id or self.base_frame
+        frame = self.frame_id or frame_id or self.base_frame
         curves = [*backbone.tolist(), *tubes.tolist(), backbone[:, -1, :].tolist()]
         for m, curve in zip(self._markers.markers, curves, strict=True):
-            m.header.stamp = header.stamp
+            m.header.stamp = stamp
             m.header.frame_id = frame
             for point, (x, y, z) in zip(m.points, curve, strict=True):
                 point.x, point.y, point.z = x, y, z
