@@ -419,7 +419,7 @@ def test_raw_tube_lengths_decode_as_rclpy_deserialises_them(frame_id, count):
     truncated buffer or other encoding is refused (fk_node then uses rclpy's decoder)."""
     from rclpy.serialization import deserialize_message, serialize_message
 
-    from cbha_kinematics.nodes.common import decode_tube_lengths
+    from cbha_kinematics.nodes.common import decode_tube_lengths, tube_lengths_from_raw
 
     rng = random.Random(count * 31 + len(frame_id))
     msg = TubeLengths(lengths=[rng.uniform(-1.0, 1.0) for _ in range(count)])
@@ -429,6 +429,10 @@ def test_raw_tube_lengths_decode_as_rclpy_deserialises_them(frame_id, count):
     truth = deserialize_message(raw, TubeLengths)
     assert decode_tube_lengths(raw) == (truth.header.stamp.sec, truth.header.stamp.nanosec,
                                         truth.header.frame_id, tuple(truth.lengths))
+    view = tube_lengths_from_raw(raw)  # what ik_node's and trajectory_node's raw subscriptions read
+    stamp = truth.header.stamp
+    assert (view.header.stamp.sec, view.header.stamp.nanosec) == (stamp.sec, stamp.nanosec)
+    assert view.header.frame_id == truth.header.frame_id and view.lengths == tuple(truth.lengths)
     for cut in range(len(raw) - 1, 0, -1):
         if count and cut <= len(raw) - 8 * count:  # the doubles are cut off
             assert decode_tube_lengths(raw[:cut]) is None

@@ -15,7 +15,7 @@ import time
 from array import array
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Any, NoReturn
 
 import numpy as np
@@ -36,6 +36,7 @@ from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 
 from cbha_kinematics import names
 from cbha_kinematics.geometry import ManipulatorGeometry
@@ -388,6 +389,42 @@ def decode_tube_lengths(raw: bytes) -> tuple[int, int, str, tuple[float, ...]] |
     if o + 8 * count > len(raw):
         return None
     return sec, nanosec, frame_id, struct.unpack_from(f"<{count}d", raw, o)
+
+
+@dataclass(slots=True)
+class RawStamp:
+    """builtin_interfaces/Time's fields (what ``stamp_to_seconds`` and ``stamp_to_nanoseconds`` read)."""
+
+    sec: int
+    nanosec: int
+
+
+@dataclass(slots=True)
+class RawHeader:
+    stamp: RawStamp
+    frame_id: str
+
+
+@dataclass(slots=True)
+class RawTubeLengths:
+    """The fields of a cbha_msgs/TubeLengths taken by a raw subscription (``tube_lengths_from_raw``)."""
+
+    header: RawHeader
+    lengths: tuple[float, ...]
+
+
+def tube_lengths_from_raw(raw: bytes) -> RawTubeLengths:
+    """A raw subscription's TubeLengths as the fields a callback reads (header.stamp.sec/.nanosec,
+    header.frame_id, lengths): ``decode_tube_lengths``, or rclpy's decoder for any other encoding."""
+    decoded = decode_tube_lengths(raw)
+    if decoded is None:
+        from cbha_msgs.msg import TubeLengths
+
+        msg = deserialize_message(raw, TubeLengths)
+        header = msg.header
+        decoded = (header.stamp.sec, header.stamp.nanosec, header.frame_id, tuple(msg.lengths))
+    sec, nanosec, frame_id, lengths = decoded
+    return RawTubeLengths(RawHeader(RawStamp(sec, nanosec), frame_id), lengths)
 
 
 # --- simulated time (docs/simtime.md) ----------------------------------------------------------

@@ -68,6 +68,7 @@ from cbha_kinematics.nodes.common import (
     stamp_to_seconds,
     stream_qos,
     topic_publishers,
+    tube_lengths_from_raw,
 )
 from cbha_kinematics.servo import Servo, ServoSettings, tilt_from_quaternion
 from cbha_kinematics.stamps import stamp_problem
@@ -112,7 +113,7 @@ class IkNode(Node):
         self.setpoint_sub = self.create_subscription(TrajectorySetpoint,
                                                      names.relative(names.SETPOINT), self.on_setpoint, qos)
         self.measured_sub = self.create_subscription(TubeLengths, names.relative(names.LENGTH_MEASURED),
-                                                     self.on_measured, qos)
+                                                     self.on_measured, qos, raw=True)  # 200 Hz: decoded here
         self.create_subscription(PoseStamped, names.relative(names.TIP_TRACKED), self.on_tracked, qos)
         self.create_subscription(TwistStamped, names.relative(names.SERVO_TWIST), self.on_twist, qos)
         self.create_subscription(PoseStamped, names.relative(names.SERVO_POSE), self.on_pose, qos)
@@ -281,7 +282,8 @@ class IkNode(Node):
             else:
                 self.get_logger().info("one driver again: tracking")
 
-    def on_measured(self, msg: TubeLengths) -> None:
+    def on_measured(self, raw: bytes) -> None:
+        msg = tube_lengths_from_raw(raw)  # the fields, without building rclpy's message (~55 us less)
         if self.measured_sub.get_publisher_count() > 1 and not self.loop.duplicate_driver:
             self.check_drivers()
         now, stamp = self._now_s(), stamp_to_seconds(msg.header.stamp)

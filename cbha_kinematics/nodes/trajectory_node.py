@@ -79,6 +79,7 @@ from cbha_kinematics.nodes.common import (
     sim_time_enabled,
     stamp_to_seconds,
     stream_qos,
+    tube_lengths_from_raw,
 )
 from cbha_kinematics.trajectories import (
     TRAJECTORIES,
@@ -148,10 +149,11 @@ class TrajectoryNode(Node):
         self.outcome_pub = self.create_publisher(TrajectoryOutcome, names.relative(names.PATH_OUTCOME),
                                                  qos)
         self.create_subscription(Path, names.relative(names.PATH), self._on_path, qos)
+        # Raw: 300 messages/s decoded here (common.tube_lengths_from_raw), no rclpy message built.
         self.create_subscription(TubeLengths, names.relative(names.LENGTH_MEASURED), self._on_measured,
-                                 qos)
+                                 qos, raw=True)
         self.create_subscription(TubeLengths, names.relative(names.LENGTH_SETPOINT), self._on_command,
-                                 qos)
+                                 qos, raw=True)
         self.create_subscription(IKStatus, names.relative(names.IK_STATUS), self._on_ik_status, qos)
         self.create_subscription(DiagnosticArray, names.DIAGNOSTICS, self._on_diagnostics, DIAGNOSTICS_QOS)
         self.action_server = ActionServer(
@@ -557,7 +559,8 @@ class TrajectoryNode(Node):
         return fb
 
     # --- inputs of the goals ----------------------------------------------------------------------
-    def _on_measured(self, msg: TubeLengths) -> None:
+    def _on_measured(self, raw: bytes) -> None:
+        msg = tube_lengths_from_raw(raw)
         stamp = stamp_to_seconds(msg.header.stamp)
         self.measured_lengths = (stamp, msg.lengths)
         if self.goal is None or len(msg.lengths) != self.geometry.tube_count:
@@ -566,8 +569,8 @@ class TrajectoryNode(Node):
         if np.all(np.isfinite(lengths)):
             self.goal.run.on_tip(stamp, tip_pose(lengths, self.geometry)[2:])
 
-    def _on_command(self, msg: TubeLengths) -> None:
-        self.commanded_lengths = msg.lengths
+    def _on_command(self, raw: bytes) -> None:
+        self.commanded_lengths = list(tube_lengths_from_raw(raw).lengths)
 
     def _on_ik_status(self, msg: IKStatus) -> None:
         self.ik_code = int(msg.code)
