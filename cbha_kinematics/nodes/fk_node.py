@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import struct
 import time
 from collections.abc import Sequence
 
@@ -24,7 +25,7 @@ from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Point, PoseStamped, TransformStamped
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import ColorRGBA
 from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import Marker, MarkerArray
@@ -67,6 +68,15 @@ PLATE_DIAMETER_M = 0.02
 SEGMENT_COLORS = (ColorRGBA(r=0.1, g=0.5, b=1.0, a=1.0), ColorRGBA(r=1.0, g=0.5, b=0.1, a=1.0))
 TUBE_COLORS = (ColorRGBA(r=0.55, g=0.75, b=1.0, a=0.8), ColorRGBA(r=1.0, g=0.75, b=0.55, a=0.8))  # segment
 PLATE_COLOR = ColorRGBA(r=0.2, g=0.8, b=0.2, a=1.0)
+
+# build_markers: a marker's stamp (sec, nanosec) in CDR, and the sentinels that find its fields in the bytes.
+_STAMP = struct.Struct("<iI")
+_SENTINEL_SEC, _SENTINEL_NSEC = 0x5EC0_0000, 0x3B9A_0000
+
+
+def _sentinel_point(index: int) -> tuple[float, float, float]:
+    return -1.0e300 - index, 7.0e299 + index, -3.3e299 - index
+
 
 # Reasons an input is rejected (diagnostics counter keys).
 REJECT_REASONS = ("wrong_size", "non_finite", "invalid", "old_stamp", "future_stamp", "fk_error")
@@ -135,7 +145,10 @@ class FkNode(Node):
         # The newest valid input for the markers: (lengths, stamp.sec, stamp.nanosec, header.frame_id).
         self._latest: tuple[Sequence[float], int, int, str] | None = None
         self._latest_drawn = True
-        self._markers: MarkerArray | None = None  # build_markers' reused array
+        # build_markers' serialised MarkerArray, the (points, stamp) byte offsets per marker, its frame name.
+        self._marker_bytes: bytearray | None = None
+        self._marker_offsets: list[tuple[int, int]] = []
+        self._marker_frame = ""
 
         guard_clock(self)
         rate = float(p["marker_rate_hz"])
@@ -303,25 +316,47 @@ class FkNode(Node):
             return
         self.marker_pub.publish(markers)
 
-    def build_markers(self, lengths: Sequence[float], stamp: TimeMsg, frame_id: str) -> MarkerArray:
-        """MarkerArray for RViz/Foxglove from the core's backbone and tube points (metres, frame of the pose).
+    def build_markers(self, lengths: Sequence[float], stamp: TimeMsg, frame_id: str) -> bytes:
+        """The MarkerArray for RViz/Foxglove, serialised, from the core's backbone and tube points (metres,
+        frame of the pose).
 
         ns ``backbone``: LINE_STRIP per segment (id = segment); ns ``tubes``: LINE_STRIP per tube (id = tube
         index 3k + j, colour of segment k); ns ``end_plates``: SPHERE_LIST of the segment end plates.
-        The array, its markers and their Point objects are made once and updated in place (publish
-        serialises at once): a new Point per marker point was half of the markers' CPU.
+        The array is serialised once per frame name (``_marker_template``) and each tick writes the points
+        and stamps into those bytes (publish takes serialised bytes): converting 150 Point objects in
+        rclpy's publish was half of a marker tick's CPU, setting them the other half (docs/performance.md).
         """
         backbone, tubes = backbone_and_tube_points(lengths, self.geometry, self.points_per_segment)
-        if self._markers is None:
-            self._markers = self._new_markers(len(backbone), len(tubes), backbone.shape[1])
         frame = self.frame_id or frame_id or self.base_frame
-        curves = [*backbone.tolist(), *tubes.tolist(), backbone[:, -1, :].tolist()]
-        for m, curve in zip(self._markers.markers, curves, strict=True):
-            m.header.stamp = stamp
+        if self._marker_bytes is None or self._marker_frame != frame:
+            self._marker_template(frame, backbone.shape[0], tubes.shape[0], backbone.shape[1])
+        assert self._marker_bytes is not None
+        data = self._marker_bytes
+        curves = [*backbone, *tubes, backbone[:, -1, :]]
+        for (points_at, stamp_at), curve in zip(self._marker_offsets, curves, strict=True):
+            raw = np.ascontiguousarray(curve, dtype="<f8").tobytes()
+            data[points_at:points_at + len(raw)] = raw
+            _STAMP.pack_into(data, stamp_at, stamp.sec, stamp.nanosec)
+        return bytes(data)
+
+    def _marker_template(self, frame: str, segments: int, tubes: int, points: int) -> None:
+        """Serialise the markers once (styles, frame, zeroed points) and find where each marker's points
+        and stamp are in the bytes: each is given a distinct sentinel value first, then zeroed."""
+        array = self._new_markers(segments, tubes, points)
+        for i, m in enumerate(array.markers):
             m.header.frame_id = frame
-            for point, (x, y, z) in zip(m.points, curve, strict=True):
-                point.x, point.y, point.z = x, y, z
-        return self._markers
+            m.header.stamp.sec, m.header.stamp.nanosec = _SENTINEL_SEC + i, _SENTINEL_NSEC + i
+            m.points[0].x, m.points[0].y, m.points[0].z = _sentinel_point(i)
+        data = bytearray(serialize_message(array))
+        offsets = []
+        for i in range(len(array.markers)):
+            points_at = data.find(struct.pack("<3d", *_sentinel_point(i)))
+            stamp_at = data.find(_STAMP.pack(_SENTINEL_SEC + i, _SENTINEL_NSEC + i))
+            if points_at < 0 or stamp_at < 0:
+                raise ValueError("backbone markers: serialised MarkerArray layout not recognised")
+            data[points_at:points_at + 24] = bytes(24)
+            offsets.append((points_at, stamp_at))
+        self._marker_bytes, self._marker_offsets, self._marker_frame = data, offsets, frame
 
     @staticmethod
     def _new_markers(segments: int, tubes: int, points: int) -> MarkerArray:
