@@ -26,6 +26,7 @@ exact; wall times are seconds of a monotonic clock passed in by the caller.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 NS_PER_S = 1_000_000_000
@@ -305,3 +306,44 @@ class ClockFilter:
         self.rejected += 1
         return False, (f"/clock value {t_ns * 1e-9:.6f} s rejected: {kind} of the clock "
                        f"{self.now_ns * 1e-9:.6f} s (a stray /clock publisher?)")
+
+
+class ClockTimer:
+    """A periodic callback on simulated time, driven by the node's accepted /clock values (``guard_clock``)
+    instead of an rclpy timer; the same interface as the rclpy ``Timer`` the nodes use (``cancel``,
+    ``reset``, ``timer_period_ns``, ``is_canceled``).
+
+    Under use_sim_time the lockstep's cycles (ik_node's IK cycle, trajectory_node's setpoint tick) must fire
+    at every clock value they are due at. rclpy's events executor sometimes left a ROS-time timer due exactly
+    at a held /clock value unfired (a stalled lockstep), which kept every sim-time node on the
+    SingleThreadedExecutor, at twice its CPU per message (docs/simtime.md "Speed"). A ClockTimer fires from
+    the /clock callback itself, after the node's clock has taken the value: when ``t >= due``, once, with the
+    next due time the first period boundary after ``t`` (missed periods are skipped, as rclpy's timers do).
+    """
+
+    def __init__(self, period_s: float, callback: Callable[[], None], now_ns: int = 0) -> None:
+        self.timer_period_ns = seconds_to_ns(period_s)
+        if self.timer_period_ns <= 0:
+            raise ValueError(f"ClockTimer period must be > 0 s, got {period_s}")
+        self.callback = callback
+        self._now_ns = now_ns
+        self._due_ns: int | None = now_ns + self.timer_period_ns
+
+    def is_canceled(self) -> bool:
+        return self._due_ns is None
+
+    def cancel(self) -> None:
+        self._due_ns = None
+
+    def reset(self) -> None:
+        """Start (again): the next call one period after the current clock value."""
+        self._due_ns = self._now_ns + self.timer_period_ns
+
+    def on_clock(self, t_ns: int) -> None:
+        """An accepted /clock value (the node clock already shows it): fire if due."""
+        self._now_ns = t_ns
+        due = self._due_ns
+        if due is None or t_ns < due:
+            return
+        self._due_ns = due + ((t_ns - due) // self.timer_period_ns + 1) * self.timer_period_ns
+        self.callback()

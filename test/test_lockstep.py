@@ -5,6 +5,7 @@ Truth: hand-derived tick sequences (200 Hz ticks, a 100 Hz command stream), wall
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from cbha_kinematics.lockstep import (
@@ -272,3 +273,62 @@ def test_clock_filter_interleaved_stray_values_never_rebase() -> None:
 def test_seconds_to_ns_rounds() -> None:
     assert seconds_to_ns(0.01) == 10 * MS
     assert seconds_to_ns(1.0 / 200.0) == 5 * MS
+
+
+def _firings(timer_period_s: float, clock_ns: list[int], start_ns: int = 0) -> list[int]:
+    from cbha_kinematics.lockstep import ClockTimer
+
+    fired: list[int] = []
+    now = [start_ns]
+    timer = ClockTimer(timer_period_s, lambda: fired.append(now[0]), start_ns)
+    for t in clock_ns:
+        now[0] = t
+        timer.on_clock(t)
+    return fired
+
+
+def test_clock_timer_fires_at_the_first_clock_value_at_or_after_each_due_time() -> None:
+    """Against a brute-force definition: a call at clock value t_i iff some due time d = start + k*P (k >= 1)
+    lies in (t_{i-1}, t_i], i.e. missed periods are skipped, never called twice for one clock value."""
+    rng = np.random.default_rng(3)
+    period_ns = 10_000_000
+    for _ in range(50):
+        steps = rng.choice([1_000_000, 5_000_000, 10_000_000, 25_000_000], size=200)
+        clock = (1_000_000_000 + np.cumsum(steps)).tolist()
+        start = 1_000_000_000
+        fired = _firings(period_ns * 1e-9, clock, start)
+        expected, prev = [], start
+        for t in clock:
+            # a due time start + k*P (k >= 1) in (prev, t]: the last one at or before t is start + k_t*P
+            k_t = (t - start) // period_ns
+            if k_t >= 1 and start + k_t * period_ns > prev:
+                expected.append(t)
+            prev = t
+        assert fired == expected
+        assert len(fired) <= (clock[-1] - start) // period_ns  # at most one call per period boundary
+
+
+def test_clock_timer_on_a_5_ms_tick_fires_every_second_tick_and_holds_with_the_clock() -> None:
+    ticks = [1_000_000_000 + 5_000_000 * k for k in range(9)]
+    held = [*ticks[:3], ticks[2], ticks[2], *ticks[3:]]  # the clock holds at 1.010 s: one call there
+    assert _firings(0.01, held, 1_000_000_000) == [1_010_000_000, 1_020_000_000, 1_030_000_000,
+                                                    1_040_000_000]
+
+
+def test_clock_timer_cancel_and_reset_as_rclpy_timers() -> None:
+    from cbha_kinematics.lockstep import ClockTimer
+
+    calls: list[int] = []
+    timer = ClockTimer(0.01, lambda: calls.append(1), 0)
+    timer.cancel()
+    assert timer.is_canceled()
+    timer.on_clock(50_000_000)
+    assert calls == []
+    timer.reset()  # one period after the current clock value (50 ms): due at 60 ms
+    assert not timer.is_canceled()
+    timer.on_clock(59_000_000)
+    assert calls == []
+    timer.on_clock(60_000_000)
+    assert calls == [1]
+    with pytest.raises(ValueError, match="period"):
+        ClockTimer(0.0, lambda: None)

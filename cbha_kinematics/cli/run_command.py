@@ -221,18 +221,19 @@ class Observer:
         os.environ["ROS_DOMAIN_ID"] = str(domain_id)
         self.namespace = namespace
         import rclpy
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
         from std_srvs.srv import Trigger
 
-        from cbha_kinematics.nodes.common import SIM_STREAM_QOS, STREAM_QOS
+        from cbha_kinematics.nodes.common import SIM_STREAM_QOS, STREAM_QOS, make_fast_executor
         from cbha_msgs.msg import IKStatus, TipPose, TrajectorySetpoint, TubeLengths
 
         self._rclpy = rclpy
         self.context = rclpy.Context()
         rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node("cbha_run", namespace=namespace, context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        # rclpy's C++ events executor, as the nodes: the observer takes ~900 messages per simulated second
+        # under --sim-time, and the SingleThreadedExecutor made it the busiest process of the run.
+        self.executor = make_fast_executor(self.context)
         self.executor.add_node(self.node)
         self.seen = Observed()
         self.tip_position: tuple[float, float, float] | None = None

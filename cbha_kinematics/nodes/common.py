@@ -40,7 +40,7 @@ from rclpy.serialization import deserialize_message
 
 from cbha_kinematics import names
 from cbha_kinematics.geometry import ManipulatorGeometry
-from cbha_kinematics.lockstep import ClockFilter, seconds_to_ns
+from cbha_kinematics.lockstep import ClockFilter, ClockTimer, seconds_to_ns
 from cbha_kinematics.parameters import ParameterSpec, node_schema, shared_schema
 
 # --- QoS ---------------------------------------------------------------------------------------
@@ -463,13 +463,34 @@ def clock_subscription(node: Node) -> Any:
     return subscription
 
 
+def create_cycle_timer(node: Node, period_s: float, callback: Callable[[], None]) -> Any:
+    """The timer of a periodic cycle: an rclpy timer on the node clock, or under use_sim_time a
+    ``ClockTimer`` fed by ``guard_clock`` (which the node must have called first)."""
+    listeners = getattr(node, "_cbha_clock_listeners", None)
+    if listeners is None:
+        return node.create_timer(period_s, callback)
+    timer = ClockTimer(period_s, callback, node.get_clock().now().nanoseconds)
+    listeners.append(timer.on_clock)
+    return timer
+
+
+def destroy_cycle_timer(node: Node, timer: Any) -> None:
+    """Stop and remove a timer made by ``create_cycle_timer``."""
+    timer.cancel()
+    if isinstance(timer, ClockTimer):
+        node._cbha_clock_listeners.remove(timer.on_clock)  # type: ignore[attr-defined]
+    else:
+        node.destroy_timer(timer)
+
+
 def guard_clock(node: Node, on_rejected: Callable[[int], None] | None = None) -> ClockFilter | None:
     """With use_sim_time: pass every /clock value through ``lockstep.ClockFilter`` before the node's clock
     takes it (rclpy's TimeSource applies any value: a stray publisher could move time back or far ahead).
 
     A rejected value is logged (throttled per kind: a re-base, a step back, a jump ahead; naming the /clock
     publishers) and handed to ``on_rejected``;
-    the node's time, timers and stamps keep following the accepted clock. Returns the filter (None in
+    the node's time, timers and stamps keep following the accepted clock. An accepted value, once the node
+    clock has it, drives the node's ``ClockTimer``s (``create_cycle_timer``). Returns the filter (None in
     wall-clock mode).
     """
     if not sim_time_enabled(node):
@@ -482,11 +503,16 @@ def guard_clock(node: Node, on_rejected: Callable[[int], None] | None = None) ->
     logger = node.get_logger()
     throttle = KindThrottle(1.0)  # a re-base right after the rejections that led to it is logged too
 
+    listeners: list[Callable[[int], None]] = []
+    node._cbha_clock_listeners = listeners  # type: ignore[attr-defined]  # create_cycle_timer's ClockTimers
+
     def on_clock(msg: Any) -> None:
         t_ns = stamp_to_nanoseconds(msg.clock)
         accepted, why = clock_filter.offer(t_ns)
         if accepted:
             apply(msg)
+            for listener in listeners:
+                listener(t_ns)
         if why and throttle.allow((accepted, "backwards" in why)):
             logger.warning(f"{why} (/clock publishers: {topic_publishers(node, '/clock')})")
         if not accepted and on_rejected is not None:
@@ -503,9 +529,9 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> No
     SIGTERM is a clean shutdown as SIGINT, so `cbha run`, launch and systemd can stop nodes without losing
     what they were writing. A node whose parameters are invalid logs why and exits with code 2. Every node
     spins rclpy's C++ events executor (make_fast_executor): the SingleThreadedExecutor rebuilt its wait set
-    in Python on every wake-up, most of each node's CPU (docs/performance.md); under use_sim_time the
-    SingleThreadedExecutor (docs/simtime.md). It is driven by spin_once with a short timeout, so the stop
-    flag is seen within 0.2 s.
+    in Python on every wake-up, most of each node's CPU (docs/performance.md); under use_sim_time too, where
+    the lockstep's cycles run on ``ClockTimer``s (docs/simtime.md "Speed"). It is driven by spin_once with a
+    short timeout, so the stop flag is seen within 0.2 s.
 
     Once the node is closed and destroyed and rclpy is shut down, the process ends with os._exit: the
     interpreter's own teardown of leftover rclpy/Fast DDS objects segfaulted now and then (exit -11 on
@@ -522,10 +548,7 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> No
                    signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         try:
             node = make_node()
-            # Under simulated time: the SingleThreadedExecutor. The events executor sometimes leaves a
-            # ROS-time timer due exactly at a held /clock value unfired (seen as stalls of the lockstep).
-            executor = (rclpy.executors.SingleThreadedExecutor() if sim_time_enabled(node)
-                        else make_fast_executor())
+            executor = make_fast_executor()
             executor.add_node(node)
             while not stop[0] and rclpy.ok():
                 executor.spin_once(timeout_sec=0.2)

@@ -51,8 +51,10 @@ from cbha_kinematics.nodes.common import (
     RateMonitor,
     accept_parameter_changes,
     apply_realtime_priority,
+    create_cycle_timer,
     declare_geometry,
     declare_parameters,
+    destroy_cycle_timer,
     diagnostic_array,
     diagnostic_status,
     guard_clock,
@@ -153,7 +155,7 @@ class IkNode(Node):
                     self.params["lockstep.measurement_period_s"]), required=True, wait_for_first=True),
             }
             self.create_timer(0.05, self._check_pending, clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self.timer = self.create_timer(settings.period_s, self.on_timer)
+        self.timer = create_cycle_timer(self, settings.period_s, self.on_timer)
         self.rate_monitor = RateMonitor("ik.rate_hz", settings.rate_hz)
         self.create_timer(float(self.params["diagnostics_period_s"]), self.publish_diagnostics)
         self.create_timer(SOURCE_CHECK_PERIOD_S, self.check_drivers)
@@ -194,9 +196,8 @@ class IkNode(Node):
         self.ik_config = ik_config
         self.params = values
         if settings.rate_hz != old_rate:
-            self.timer.cancel()
-            self.destroy_timer(self.timer)
-            self.timer = self.create_timer(settings.period_s, self.on_timer)
+            destroy_cycle_timer(self, self.timer)
+            self.timer = create_cycle_timer(self, settings.period_s, self.on_timer)
             self.rate_monitor.reset(settings.rate_hz)
         self.get_logger().info("parameters changed: " + ", ".join(f"{p.name}={p.value}" for p in parameters))
         return SetParametersResult(successful=True)

@@ -68,6 +68,7 @@ from cbha_kinematics.lockstep import NO_CLOCK_YET
 from cbha_kinematics.nodes.common import (
     DIAGNOSTICS_QOS,
     accept_parameter_changes,
+    create_cycle_timer,
     declare_geometry,
     declare_parameters,
     diagnostic_array,
@@ -174,11 +175,11 @@ class TrajectoryNode(Node):
         self._msg = TrajectorySetpoint()
         self._last_sample: TrajectorySample | None = None
 
-        # The tick timer runs only while a trajectory runs (no idle wake-ups).
-        self.tick_timer = self.create_timer(1.0 / float(self.values["rate_hz"]), self._on_tick)
-        self.tick_timer.cancel()
         self.sim_time = sim_time_enabled(self)
         guard_clock(self)
+        # The tick timer runs only while a trajectory runs (no idle wake-ups).
+        self.tick_timer = create_cycle_timer(self, 1.0 / float(self.values["rate_hz"]), self._on_tick)
+        self.tick_timer.cancel()
         self.create_timer(float(self.values["diagnostics_period_s"]), self.publish_diagnostics)
         if self.values["autostart"]:
             ok, message = self.start()
