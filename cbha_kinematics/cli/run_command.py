@@ -253,7 +253,6 @@ class Observer:
         self._stream_subscriptions = [
             n.create_subscription(Clock, "/clock", self._on_clock,
                                   QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)),
-            n.create_subscription(TubeLengths, rel(names.LENGTH_MEASURED), self._on_measured, qos),
             n.create_subscription(TipPose, rel(names.TIP_POSE), self._on_tip, qos),
             n.create_subscription(IKStatus, rel(names.IK_STATUS), self._on_status, qos),
             n.create_subscription(TrajectorySetpoint, rel(names.SETPOINT), self._on_setpoint, qos),
@@ -261,6 +260,9 @@ class Observer:
         if sim_time:  # ik_node's commands: only the held-tick check of a simulated-time phase reads them
             self._stream_subscriptions.append(
                 n.create_subscription(TubeLengths, rel(names.LENGTH_SETPOINT), self._on_command, qos))
+        else:  # the measurements: only the wall-clock up-check of driver_node counts them (sim time: /clock)
+            self._stream_subscriptions.append(
+                n.create_subscription(TubeLengths, rel(names.LENGTH_MEASURED), self._on_measured, qos))
         self.start_client = n.create_client(Trigger, rel(names.TRAJECTORY_START))
         self._trigger = Trigger
 
