@@ -169,6 +169,28 @@ def recorded(bag_dir: Path, topics: list[str]) -> collections.Counter[tuple[str,
     return out
 
 
+def missing_runs(stamps: list[tuple[str, int, int]], missing: collections.Counter[tuple[str, int, int]],
+                 first_ns: int) -> str:
+    """Where the missing messages of one topic are, among the ones received in stamp order: how many runs
+    of consecutive missing messages, the longest, and the stamps [s after the window's first] of the three
+    longest (a queue overflowing loses runs; scattered single losses, or losses only at the window's
+    edges, point elsewhere)."""
+    runs: list[tuple[int, int]] = []  # (length, stamp of the run's first message)
+    length = 0
+    start = 0
+    for key in [*stamps, ("", 2**62, 0)]:
+        if key in missing:
+            if length == 0:
+                start = key[1] * 1_000_000_000 + key[2]
+            length += 1
+        elif length:
+            runs.append((length, start))
+            length = 0
+    longest = sorted(runs, reverse=True)[:3]
+    return (f"{len(runs)} runs, longest {longest[0][0]}; at "
+            + ", ".join(f"{(t - first_ns) * 1e-9:.1f} s ({n})" for n, t in longest))
+
+
 def soak(minutes: float, warmup_s: float, keep: bool, wall_clock: bool = False) -> int:
     cbha = shutil.which("cbha")
     if cbha is None:
@@ -245,11 +267,14 @@ def soak(minutes: float, warmup_s: float, keep: bool, wall_clock: bool = False) 
               f"{'met' if worst <= TARGET_RSS_GROWTH_MB else 'NOT met'})")
         print("recorded = published (messages this process received in the window, by topic and stamp):")
         lost_total = 0
+        first_ns = min((sec * 1_000_000_000 + ns for _, sec, ns in received), default=0)
         for topic in listener.topics:
             seen = collections.Counter({k: v for k, v in received.items() if k[0] == topic})
-            lost = sum((seen - bag).values())
+            missing = seen - bag
+            lost = sum(missing.values())
             lost_total += lost
-            print(f"  {topic:<34} received {sum(seen.values()):>8}, missing from the bag {lost}")
+            print(f"  {topic:<34} received {sum(seen.values()):>8}, missing from the bag {lost}"
+                  + (f": {missing_runs(sorted(seen), missing, first_ns)}" if lost else ""))
         print(f"  {'all':<34} missing {lost_total} (target 0: {'met' if lost_total == 0 else 'NOT met'})")
         unexpected_ik = {k: v for k, v in listener.ik_codes.items() if k not in EXPECTED_IK}
         unexpected_driver = {k: v for k, v in listener.driver_codes.items() if k not in EXPECTED_DRIVER}
