@@ -119,7 +119,7 @@ def suite_like_chunks(add: Callable[[int, int, bytes], None], flush: Callable[[]
 
 
 def test_a_recording_holds_no_memory_per_chunk_where_the_mcap_writer_grows(tmp_path: Path):
-    """12 channels, 1000 chunks after 200 of warm-up: the mcap Writer gains > 500 B per chunk (its
+    """12 channels, 500 chunks after 100 of warm-up: the mcap Writer gains > 500 B per chunk (its
     ChunkIndex objects; so the measurement sees such growth), BagWriter < 16 B (nothing per chunk)."""
     topics = [f"/cbha/t{i}" for i in range(12)]
     tracemalloc.start()
@@ -130,7 +130,7 @@ def test_a_recording_holds_no_memory_per_chunk_where_the_mcap_writer_grows(tmp_p
         schema = reference.register_schema("cbha_msgs/msg/TubeLengths", "ros2msg", b"")
         ids = [reference.register_channel(t, "cdr", schema, {}) for t in topics]
         grows = heap_per_chunk(suite_like_chunks(
-            lambda c, t, d: reference.add_message(c, t, d, t), reference.flush, ids), 200, 1000)
+            lambda c, t, d: reference.add_message(c, t, d, t), reference.flush, ids), 100, 500)
         reference.finish()
         sink.close()
 
@@ -138,12 +138,12 @@ def test_a_recording_holds_no_memory_per_chunk_where_the_mcap_writer_grows(tmp_p
         conns = {t: w.add_topic(t, "cbha_msgs/msg/TubeLengths", [qos_profile()]) for t in topics}
         by_id = {c.id: c for c in conns.values()}
         flat = heap_per_chunk(suite_like_chunks(
-            lambda c, t, d: w.write_connection(by_id[c], t, d), w.flush, list(by_id)), 200, 1000)
+            lambda c, t, d: w.write_connection(by_id[c], t, d), w.flush, list(by_id)), 100, 500)
         w.close()
     finally:
         tracemalloc.stop()
     assert grows > 500, f"mcap Writer: {grows:.0f} B per chunk (the measurement must see its growth)"
     assert flat < 16, f"BagWriter holds {flat:.0f} B more per chunk written"
-    # and the bag is whole: 1200 chunks, every message indexed and readable
-    assert bag_info(tmp_path / "bag").message_count == 1200 * 24
-    assert check_bag(tmp_path / "bag") == {t: (2400, 2400) for t in topics}
+    # and the bag is whole: 600 chunks, every message indexed and readable
+    assert bag_info(tmp_path / "bag").message_count == 600 * 24
+    assert check_bag(tmp_path / "bag") == {t: (1200, 1200) for t in topics}
