@@ -12,7 +12,7 @@ no DDS, no machine load: the figures are the controller's and the plant's alone.
   |FK(measured) - desired|, and the rms second difference of the tube commands (a period-2 chatter of the
   commands shows there; FK(commanded) does not see it when it lies in the null space).
 
-    python bench/bench_servo_stop.py [--rate-filter-tau 0.02] [--stop-ramp 0.1]
+    python bench/bench_servo_stop.py [--rate-filter-tau 0.02] [--stop-ramp 0.1] [--limit-direction-test]
 """
 
 from __future__ import annotations
@@ -126,12 +126,15 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rate-filter-tau", type=float, default=None, help="pneumatics.rate_filter_tau_s [s]")
     ap.add_argument("--stop-ramp", type=float, default=None, help="servo.stop_ramp_s [s]")
+    ap.add_argument("--limit-direction-test", action="store_true",
+                    help="ik.limit_direction_test true (Chan & Dubey's test: the tube commands chatter)")
     a = ap.parse_args()
     over = {} if a.rate_filter_tau is None else {"rate_filter_tau_s": a.rate_filter_tau}
-    ik = IKConfig()
+    ik = IKConfig(limit_direction_test=a.limit_direction_test)
     quiet = PneumaticsConfig(noise_std_m=0.0, quantization_m=0.0, **over)
     servo = ServoSettings(**({} if a.stop_ramp is None else {"stop_ramp_s": a.stop_ramp}))
-    print(f"rate_filter_tau_s {quiet.rate_filter_tau_s:g} s, stop_ramp_s {servo.stop_ramp_s:g} s")
+    print(f"rate_filter_tau_s {quiet.rate_filter_tau_s:g} s, stop_ramp_s {servo.stop_ramp_s:g} s, "
+          f"limit_direction_test {ik.limit_direction_test}")
     for name, velocity in (("+y", (0.0, 0.02, 0.0)), ("+x", (0.02, 0.0, 0.0)), ("+z", (0.0, 0.0, 0.02))):
         split = stop(quiet, ik, servo, velocity)
         print(f"stop after a stale 20 mm/s {name} twist: "

@@ -59,6 +59,7 @@ class IKConfig:
     max_tube_rate_m_s: float = _IK_DEFAULTS["max_tube_rate_m_s"]
     limit_margin_m: float = _IK_DEFAULTS["limit_margin_m"]
     joint_limit_avoidance: bool = _IK_DEFAULTS["joint_limit_avoidance"]
+    limit_direction_test: bool = _IK_DEFAULTS["limit_direction_test"]
     limit_avoidance_gain: float = _IK_DEFAULTS["limit_avoidance_gain"]
     nullspace_gain: float = _IK_DEFAULTS["nullspace_gain"]
     unreachable_error_m: float = _IK_DEFAULTS["unreachable_error_m"]
@@ -90,6 +91,7 @@ class IKConfig:
                 raise ValueError(f"ik.{name} must be a finite number >= 0, got {getattr(self, name)!r}")
             object.__setattr__(self, name, v)
         object.__setattr__(self, "joint_limit_avoidance", bool(self.joint_limit_avoidance))
+        object.__setattr__(self, "limit_direction_test", bool(self.limit_direction_test))
 
     @classmethod
     def from_parameters(cls, params: Mapping[str, Any]) -> IKConfig:
@@ -262,11 +264,16 @@ def limit_weights(
     factors), the null-space centring motion l̇0, and the terms A, r that stages 3-4 solve with:
 
         x_i = (l_i − l_min,i)/(l_max,i − l_min,i),   H = Σ 1/(4x(1 − x)),   |∂H/∂x_i| = |2x − 1|/(4x²(1 − x)²)
-        W⁻¹_ii = 1/(w_i·(1 + g·|∂H/∂x_i|))   while |∂H/∂x_i| grows (moving toward a limit), else 1/w_i
+        W⁻¹_ii = 1/(w_i·(1 + g·|∂H/∂x_i|))   on every step (``limit_direction_test`` false, the default), or
+                                             with the test only while |∂H/∂x_i| grows (moving toward a
+                                             limit), else 1/w_i
         l̇0 = k_ns·(l_home − l),   r = v − J·l̇0,   A = J W⁻¹ Jᵀ
 
     (x clipped to [1e-6, 1 − 1e-6]; without a previous gradient every factor applies; g = 0 without limit
-    avoidance). A of 3 task rows is accumulated in this pass (6 floats), else formed by ``weighted_gram``.
+    avoidance). The direction test switched the factors on and off on alternate cycles on the circle (the
+    step it weights moves away, the next one, unweighted, back): a period-2 chatter of the tube commands in
+    the null space, rms second difference 0.21 mm per cycle, 0.002 mm without it (bench/bench_servo_stop.py).
+    A of 3 task rows is accumulated in this pass (6 floats), else formed by ``weighted_gram``.
     Returns (W⁻¹ diagonal, |∂H/∂x| for the next call, l̇0, r, A).
     """
     gain, kn = limits.gain, limits.centring_gain
@@ -518,8 +525,8 @@ class ResolvedRateIK:
         rows = pj.rows
         err, v = task_velocity(pj, xd, vd, cfg.gains)
         winv, grads, l0, r, A = limit_weights(rows, v, l, self._limits, self._prev_grad)
-        if cfg.joint_limit_avoidance:
-            self._prev_grad = grads
+        if cfg.joint_limit_avoidance and cfg.limit_direction_test:
+            self._prev_grad = grads  # else it stays None: every factor applies (limit_weights)
         lam2, lmax, lmin, det = damping(A, cfg.singular_value_threshold, cfg.damping_max)
         rates = damped_solve(A, lam2, rows, winv, l0, r)
         scale, new, clamped = rate_scaling(l, rates, dt, cfg.max_tube_rate_m_s, self._lo, self._hi)

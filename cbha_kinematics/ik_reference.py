@@ -5,7 +5,7 @@ equal to it over many random states, both tasks, with damping, rate limiting and
 used at run time (it is ~10x slower).
 
     e   = x_d − χ,   v = ẋ_d + K e                        task velocity (task rows of χ only)
-    W⁻¹ = diag(1/(w (1 + g |∂H/∂x|)))                     Chan & Dubey, while |∂H/∂x| grows
+    W⁻¹ = diag(1/(w (1 + g |∂H/∂x|)))                     Chan & Dubey (direction test: while |∂H/∂x| grows)
     l̇0  = k_ns (l_home − l),   r = v − J l̇0                centring motion (position task)
     A   = J W⁻¹ Jᵀ,   λ² = (1 − λ_min(A)/ε²) λ_max²        damping, when λ_min(A) < ε²
     l̇   = l̇0 + W⁻¹ Jᵀ (A + λ² I)⁻¹ r                       damped weighted least norm (eq. 7)
@@ -64,7 +64,9 @@ def reference_step(
     if cfg.joint_limit_avoidance:
         x = np.clip((l - lower) / (upper - lower), 1e-6, 0.999999)
         gradient = np.abs((2.0 * x - 1.0) / (4.0 * x**2 * (1.0 - x) ** 2))
-        grows = np.ones(n, bool) if previous_gradient is None else gradient >= previous_gradient
+        grows = np.ones(n, bool)
+        if cfg.limit_direction_test and previous_gradient is not None:
+            grows = gradient >= previous_gradient
         winv = np.where(grows, winv / (1.0 + cfg.limit_avoidance_gain * gradient), winv)
     # centring motion and what is left of the task velocity
     kn = cfg.nullspace_gain if cfg.task == "position" else 0.0

@@ -129,6 +129,7 @@
       max_tube_rate_m_s: 0.1          # per-step tube-rate limit: the whole step is scaled [m/s]
       limit_margin_m: 0.0005          # commands stay in [min + margin, max - margin] [m]
       joint_limit_avoidance: true     # Chan & Dubey (1995) weighted least norm
+      limit_direction_test: false     # true: factor only while |dH/dx| grows (chatters, docs/kinematics.md)
       limit_avoidance_gain: 1.0       # w_i = 1 + gain * |dH/dx_i| (x = normalised length)
       nullspace_gain: 1.0             # position task: centring motion k * (home - l) in the null space [1/s]
       unreachable_error_m: 0.002      # tubes on a limit and error above this -> UNREACHABLE

@@ -297,6 +297,8 @@ REFERENCE_CASES = {
     "position_damped": IKConfig(singular_value_threshold=0.5, damping_max=0.2),
     "pose_damped": IKConfig(task="pose", singular_value_threshold=0.5, damping_max=0.2),
     "paper_weights": IKConfig.preset("paper_gains"),
+    "position_direction_test": IKConfig(limit_direction_test=True),
+    "pose_direction_test": IKConfig(task="pose", limit_direction_test=True),
 }
 
 
@@ -339,3 +341,31 @@ def test_fast_step_equals_the_numpy_reference(case):
             lengths = fast.lengths
     # the runs reached the active set (tube on a limit) and more than the plain case
     assert {IKStatusCode.TUBE_LIMIT, IKStatusCode.UNREACHABLE} & seen and len(seen) >= 2, seen
+
+
+def circle_commands(config: IKConfig) -> np.ndarray:
+    """The IK's tube commands over the paper circle at 100 Hz, integrating its own command (feedback
+    'commanded', as ik_node) from the point IK of the start."""
+    g = ManipulatorGeometry.default()
+    ik = ResolvedRateIK(g, config)
+    trajectory = make_trajectory("circle")
+    lengths = solve_point_ik(trajectory.sample(0.0).position, g).lengths
+    commands = []
+    for k in range(round(trajectory.duration_s / 0.01)):
+        s = trajectory.sample(k * 0.01)
+        lengths = ik.step(lengths, np.r_[0.0, 0.0, s.position], np.r_[0.0, 0.0, s.velocity], 0.01).lengths
+        commands.append(lengths)
+    return np.array(commands)
+
+
+def test_the_limit_weights_do_not_make_the_tube_commands_chatter_on_the_circle():
+    """A smooth path gives smooth tube commands: the second difference per 10 ms cycle of a tube moving at
+    ~10 mm/s along the 12 s circle is ~1 µm. Chan & Dubey's direction test (the factor only while |∂H/∂x|
+    grows) switches the factors on alternate cycles: a period-2 chatter in the null space (FK of the command
+    still follows the circle), which the driver then follows imperfectly (docs/commands.md)."""
+    def chatter(config: IKConfig) -> float:
+        c = circle_commands(config)
+        return float(np.sqrt(np.mean((c[2:] - 2.0 * c[1:-1] + c[:-2]) ** 2)))
+
+    assert chatter(IKConfig()) < 1e-5  # measured 0.002 mm
+    assert chatter(IKConfig(limit_direction_test=True)) > 1e-4  # measured 0.21 mm: the test sees the chatter

@@ -185,6 +185,10 @@ ik_node:
       type: bool
       default_value: true
       description: "Chan-Dubey weighted least norm: W grows as a tube approaches a limit"
+    limit_direction_test:
+      type: bool
+      default_value: false
+      description: "Chan-Dubey's direction test: the limit factor only while |dH/dl| grows (switches every cycle on the circle: period-2 tube chatter); false = on every step"
     limit_avoidance_gain:
       type: double
       default_value: 1.0
