@@ -30,7 +30,6 @@ l = l_min + (l_max − l_min)·p/p_full.
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
 from enum import IntEnum
@@ -251,9 +250,10 @@ class TubeBank:
         # The chamber pressures the same regulators would give sealed chambers (no leak): the leak
         # detector's reference, so the regulator's own lag during fast moves is not taken for a leak.
         self.sealed_pressure = self.pressure.copy()
+        # Transport delay: per tube, the commands of the last delay_steps substeps, oldest first (float
+        # lists: PneumaticDriver's float substeps use them as they are).
         delay_steps = round(config.transport_delay_s / config.substep_s)
-        self._delay: deque[np.ndarray] = deque([self.pressure.copy() for _ in range(delay_steps)],
-                                               maxlen=delay_steps + 1)
+        self._delay_lines: list[list[float]] = [[p] * delay_steps for p in self.pressure.tolist()]
         self._alpha = _lag_alpha(config.substep_s, config.regulator_tau_s)
         self._alpha_mech = _lag_alpha(config.substep_s, config.mechanical_tau_s)
         self._alpha_supply = _lag_alpha(config.substep_s, config.supply_tau_s)
@@ -264,8 +264,10 @@ class TubeBank:
         c = self.config
         supply_goal = 0.0 if faults.supply_loss else c.supply_pressure_pa
         self.supply += self._alpha_supply * (supply_goal - self.supply)
-        self._delay.append(np.asarray(commanded_pa, dtype=float).copy())
-        delayed = self._delay[0]
+        commands = np.asarray(commanded_pa, dtype=float).tolist()
+        for line, command in zip(self._delay_lines, commands, strict=True):
+            line.append(command)
+        delayed = np.array([line.pop(0) for line in self._delay_lines])  # the command of delay_steps ago
         self.regulator_target = _clip(delayed, 0.0, self.supply)
         change = _clip(self._alpha * (self.regulator_target - self.pressure), -self._max_step_pa,
                          self._max_step_pa)
@@ -594,14 +596,6 @@ class PneumaticDriver:
             t += dt
         noise = sensors.noise_rows(steps, n) if noisy else []
         detect = [(self._substeps + k + 1) % DETECT_EVERY == 0 for k in range(steps)]
-        delay_steps = (bank._delay.maxlen or 1) - 1
-
-        def delay_lines(tubes: TubeBank) -> list[list[float]]:
-            """The delay line per tube: the last delay_steps commands, oldest first."""
-            if not delay_steps:
-                return [[] for _ in range(n)]
-            return np.array(list(tubes._delay)[-delay_steps:]).T.tolist()
-
         rate, accel, rate_raw = self.rate.tolist(), self.accel.tolist(), self._rate_raw.tolist()
         measured, setpoint = self.measured.tolist(), self.setpoint.tolist()
         reference = self.reference.tolist()
@@ -612,11 +606,11 @@ class PneumaticDriver:
         detect_readings = self._detect_reading.tolist()
         b_p, b_l, b_s, b_t = (bank.pressure.tolist(), bank.length.tolist(), bank.sealed_pressure.tolist(),
                               bank.regulator_target.tolist())
-        b_delay = delay_lines(bank)
+        b_delay = bank._delay_lines  # updated in place
         if track:
             n_p, n_l, n_s, n_t = (nominal.pressure.tolist(), nominal.length.tolist(),
                                   nominal.sealed_pressure.tolist(), nominal.regulator_target.tolist())
-            n_delay = delay_lines(nominal)
+            n_delay = nominal._delay_lines
         readings = sensors.reading.tolist()
         stuck_tube = faults.stuck_sensor_tube
         was_stuck_tube = sensors._stuck_tube
@@ -759,15 +753,14 @@ class PneumaticDriver:
         self._detect_reading = np.array(detect_readings)
 
         def write_bank(tubes: TubeBank, p: list[float], length: list[float], sealed: list[float],
-                       target: list[float], delays: list[list[float]], supply_now: float) -> None:
+                       target: list[float], supply_now: float) -> None:
             tubes.pressure, tubes.length = np.array(p), np.array(length)
             tubes.sealed_pressure, tubes.regulator_target = np.array(sealed), np.array(target)
             tubes.supply = supply_now
-            tubes._delay = deque((np.array(row) for row in zip(*delays, strict=True)), maxlen=delay_steps + 1)
 
-        write_bank(bank, b_p, b_l, b_s, b_t, b_delay, supplies[-1])
+        write_bank(bank, b_p, b_l, b_s, b_t, supplies[-1])
         if track:
-            write_bank(nominal, n_p, n_l, n_s, n_t, n_delay, nominal_supplies[-1])
+            write_bank(nominal, n_p, n_l, n_s, n_t, nominal_supplies[-1])
         sensors.reading = np.array(readings)
         sensors._stuck_tube = stuck_tube
         window = len(self._history)

@@ -85,6 +85,7 @@ from cbha_kinematics.nodes.common import (
     stamp_to_seconds,
     stream_qos,
     topic_publishers,
+    tube_lengths_from_raw,
 )
 from cbha_kinematics.pneumatics import DriverStatus, Faults, PneumaticDriver, PneumaticsConfig, with_limits
 from cbha_kinematics.rod_plant import RodDivergedError, RodPlant, RodPlantConfig
@@ -215,9 +216,9 @@ class DriverNode(LifecycleNode):
         for msg in self._msgs:
             msg.header.frame_id = names.frame(names.BASE_FRAME, self.get_namespace())
         self._msgs[1].name = self.names
-        self._sub = self.create_subscription(TubeLengths,
+        self._sub = self.create_subscription(TubeLengths,  # raw: decoded by common.tube_lengths_from_raw
                                              names.relative(names.LENGTH_SETPOINT), self._on_setpoint,
-                                             qos)
+                                             qos, raw=True)
         self._last_tick = self._now_s()
         sensor_hz = self.get_parameter("driver.sensor_rate_hz").value
         diagnostics_hz = self.get_parameter("driver.diagnostics_rate_hz").value
@@ -672,7 +673,8 @@ class DriverNode(LifecycleNode):
             q.x, q.y, q.z, q.w = (float(v) for v in frame.quaternion)
             self.pub_tracked.publish(msg)
 
-    def _on_setpoint(self, msg: TubeLengths) -> None:
+    def _on_setpoint(self, raw: bytes) -> None:
+        msg = tube_lengths_from_raw(raw)
         if self.driver is None or not self.active:
             self.get_logger().info("length setpoint ignored: driver not active", throttle_duration_sec=5.0)
             return
