@@ -413,9 +413,9 @@ class RawTubeLengths:
     lengths: tuple[float, ...]
 
 
-def tube_lengths_from_raw(raw: bytes) -> RawTubeLengths:
-    """A raw subscription's TubeLengths as the fields a callback reads (header.stamp.sec/.nanosec,
-    header.frame_id, lengths): ``decode_tube_lengths``, or rclpy's decoder for any other encoding."""
+def tube_lengths_fields(raw: bytes) -> tuple[int, int, str, tuple[float, ...]]:
+    """A raw subscription's TubeLengths as (stamp sec, stamp nanosec, frame_id, lengths):
+    ``decode_tube_lengths``, or rclpy's decoder for any other encoding."""
     decoded = decode_tube_lengths(raw)
     if decoded is None:
         from cbha_msgs.msg import TubeLengths
@@ -423,7 +423,13 @@ def tube_lengths_from_raw(raw: bytes) -> RawTubeLengths:
         msg = deserialize_message(raw, TubeLengths)
         header = msg.header
         decoded = (header.stamp.sec, header.stamp.nanosec, header.frame_id, tuple(msg.lengths))
-    sec, nanosec, frame_id, lengths = decoded
+    return decoded
+
+
+def tube_lengths_from_raw(raw: bytes) -> RawTubeLengths:
+    """A raw subscription's TubeLengths as the fields a callback reads (header.stamp.sec/.nanosec,
+    header.frame_id, lengths), from ``tube_lengths_fields``."""
+    sec, nanosec, frame_id, lengths = tube_lengths_fields(raw)
     return RawTubeLengths(RawHeader(RawStamp(sec, nanosec), frame_id), lengths)
 
 

@@ -25,7 +25,7 @@ from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Point, PoseStamped, TransformStamped
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message, serialize_message
+from rclpy.serialization import serialize_message
 from std_msgs.msg import ColorRGBA
 from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import Marker, MarkerArray
@@ -42,7 +42,6 @@ from cbha_kinematics.nodes.common import (
     apply_realtime_priority,
     declare_geometry,
     declare_parameters,
-    decode_tube_lengths,
     diagnostic_array,
     diagnostic_status,
     guard_clock,
@@ -53,6 +52,7 @@ from cbha_kinematics.nodes.common import (
     run_node,
     single_source_problem,
     stream_qos,
+    tube_lengths_fields,
 )
 from cbha_kinematics.stamps import stamp_problem
 from cbha_msgs.msg import TipPose, TubeLengths
@@ -113,7 +113,7 @@ class FkNode(Node):
         self.marker_pub = self.create_publisher(MarkerArray,
                                                 names.relative(names.BACKBONE_MARKERS), qos)
         self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, DIAGNOSTICS_QOS)
-        # Raw: the CDR bytes are decoded here (common.decode_tube_lengths) instead of into rclpy's message.
+        # Raw: the CDR bytes are decoded here (common.tube_lengths_fields) instead of into rclpy's message.
         self.create_subscription(TubeLengths,
                                  names.relative(names.LENGTH_MEASURED), self.on_lengths, qos, raw=True)
 
@@ -170,12 +170,7 @@ class FkNode(Node):
         header stamp (or a rejection). The per-input path is in Python floats (docs/performance.md)."""
         start = time.perf_counter()
         self.received += 1
-        decoded = decode_tube_lengths(raw)
-        if decoded is None:  # not plain little-endian CDR: rclpy decodes it
-            msg = deserialize_message(raw, TubeLengths)
-            header = msg.header
-            decoded = (header.stamp.sec, header.stamp.nanosec, header.frame_id, tuple(msg.lengths))
-        sec, nanosec, frame_in, values = decoded
+        sec, nanosec, frame_in, values = tube_lengths_fields(raw)
         lengths = self._checked(values, sec + nanosec * 1e-9)  # stamp_to_seconds
         if lengths is None:
             return
