@@ -7,7 +7,6 @@ decoded messages; ``load_run`` extracts the arrays offline validation needs from
 from __future__ import annotations
 
 import json
-import struct
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
@@ -29,6 +28,7 @@ from cbha_kinematics.bag.errors import (
     NotABagError,
 )
 from cbha_kinematics.bag.typestore import jazzy_typestore
+from cbha_kinematics.cdr import tube_lengths_cdr_layout
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 # Smallest complete MCAP: magic, Header record (9 + 8 bytes for two empty strings), Footer (9 + 20), magic.
@@ -344,8 +344,6 @@ _EXTRACT = {
 }
 
 
-_HEAD = struct.Struct("<iII")  # header.stamp.sec, .nanosec, frame_id length
-_U32 = struct.Struct("<I")
 
 
 def decode_tube_lengths(raw: bytes | memoryview) -> tuple[int, np.ndarray] | None:
@@ -354,19 +352,10 @@ def decode_tube_lengths(raw: bytes | memoryview) -> tuple[int, np.ndarray] | Non
     The two most frequent validation topics are TubeLengths; this is ~10x faster than a generic decode.
     Returns None for anything but plain little-endian CDR (then the generic decoder is used).
     """
-    if len(raw) < 20 or raw[0] != 0 or raw[1] != 1:
+    layout = tube_lengths_cdr_layout(raw)
+    if layout is None:
         return None
-    sec, nsec, slen = _HEAD.unpack_from(raw, 4)
-    o = 16 + slen  # past frame_id (its bytes include the NUL)
-    o = 4 + ((o - 4 + 3) & ~3)  # CDR aligns relative to the end of the 4-byte encapsulation header
-    if o + 4 > len(raw):
-        return None
-    (n,) = _U32.unpack_from(raw, o)
-    o += 4
-    if n:
-        o = 4 + ((o - 4 + 7) & ~7)
-    if o + 8 * n > len(raw):
-        return None
+    sec, nsec, _frame_end, n, o = layout
     return sec * 1_000_000_000 + nsec, np.frombuffer(raw, dtype="<f8", count=n, offset=o)
 
 

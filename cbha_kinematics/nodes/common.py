@@ -39,6 +39,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.serialization import deserialize_message
 
 from cbha_kinematics import names
+from cbha_kinematics.cdr import tube_lengths_cdr_layout
 from cbha_kinematics.geometry import ManipulatorGeometry
 from cbha_kinematics.lockstep import ClockFilter, ClockTimer, seconds_to_ns
 from cbha_kinematics.parameters import ParameterSpec, node_schema, shared_schema
@@ -358,35 +359,24 @@ def stamp_to_nanoseconds(stamp: TimeMsg) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
-_CDR_HEADER = struct.Struct("<iII")  # stamp.sec, stamp.nanosec, frame_id's length (with its NUL)
-_CDR_U32 = struct.Struct("<I")
 
 
 def decode_tube_lengths(raw: bytes) -> tuple[int, int, str, tuple[float, ...]] | None:
     """(stamp.sec, stamp.nanosec, header.frame_id, lengths) of a serialised cbha_msgs/TubeLengths as a raw
     subscription delivers it (little-endian CDR, Fast DDS's encoding), without building rclpy's message
-    object (~55 µs per message under load, docs/performance.md). None for any other encoding or a
-    truncated buffer: then ``rclpy.serialization.deserialize_message`` decodes it.
-
-    Layout (XCDR1, alignment counted from the end of the 4-byte encapsulation header): int32 sec, uint32
-    nanosec, string (uint32 length with the NUL, bytes), padding to 4, uint32 count, padding to 8, doubles.
+    object (~55 µs per message under load, docs/performance.md). None for any other encoding, a truncated
+    buffer or a frame_id that is not a CDR string of UTF-8: then ``rclpy.serialization.deserialize_message``
+    decodes it. Where the fields are: ``cdr.tube_lengths_cdr_layout`` (the bag reader's too).
     """
-    if len(raw) < 20 or raw[0] != 0 or raw[1] != 1:
+    layout = tube_lengths_cdr_layout(raw)
+    if layout is None:
         return None
-    sec, nanosec, size = _CDR_HEADER.unpack_from(raw, 4)
-    end = 16 + size
-    o = 4 + ((end - 4 + 3) & ~3)
-    if size == 0 or o + 4 > len(raw):
+    sec, nanosec, frame_end, count, o = layout
+    if frame_end == 16:  # a CDR string's length counts its NUL: 0 is not a string
         return None
     try:
-        frame_id = raw[16:end - 1].decode()
+        frame_id = raw[16:frame_end - 1].decode()
     except UnicodeDecodeError:
-        return None
-    (count,) = _CDR_U32.unpack_from(raw, o)
-    o += 4
-    if count:
-        o = 4 + ((o - 4 + 7) & ~7)
-    if o + 8 * count > len(raw):
         return None
     return sec, nanosec, frame_id, struct.unpack_from(f"<{count}d", raw, o)
 
