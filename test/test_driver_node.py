@@ -33,6 +33,7 @@ from sensor_msgs.msg import JointState
 
 from cbha_kinematics import names
 from cbha_kinematics.cli.process_group import find_executable
+from cbha_kinematics.nodes.common import SERVICE_RESEND_AFTER_S, call_service
 from cbha_kinematics.nodes.driver_node import REJECT_LOG_THROTTLE_S
 from cbha_kinematics.pneumatics import DriverStatus
 from cbha_msgs.msg import TubeLengths, TubePressures
@@ -40,6 +41,12 @@ from cbha_msgs.msg import TubeLengths, TubePressures
 L_MIN, L_MAX, MID = 0.090, 0.125, 0.1075
 NOISE_BOUND_M = 0.3e-3  # 6 sigma of the default 0.05 mm string-sensor noise
 NAMES = ["tube_1_1", "tube_1_2", "tube_1_3", "tube_2_1", "tube_2_2", "tube_2_3"]
+TRANSITION_GOAL_STATE = {  # the lifecycle design's primary state after each transition succeeds
+    Transition.TRANSITION_CONFIGURE: State.PRIMARY_STATE_INACTIVE,
+    Transition.TRANSITION_ACTIVATE: State.PRIMARY_STATE_ACTIVE,
+    Transition.TRANSITION_DEACTIVATE: State.PRIMARY_STATE_INACTIVE,
+    Transition.TRANSITION_CLEANUP: State.PRIMARY_STATE_UNCONFIGURED,
+}
 
 
 def level_of(status) -> int:
@@ -168,9 +175,7 @@ class DriverClient:
         else:
             pv = ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=value)
         request = SetParameters.Request(parameters=[Parameter(name=name, value=pv)])
-        future = self.set_params.call_async(request)
-        assert self.spin_until(future.done, 10.0)
-        result = future.result().results[0]
+        result = self.call(self.set_params, request).results[0]
         return result.successful, result.reason
 
     def set_parameters(self, values: dict[str, Any]) -> list[tuple[bool, str]]:
@@ -178,27 +183,41 @@ class DriverClient:
         assert self.set_params.wait_for_service(timeout_sec=10.0)
         request = SetParameters.Request(parameters=[RclpyParameter(k, value=v).to_parameter_msg()
                                                     for k, v in values.items()])
-        future = self.set_params.call_async(request)
-        assert self.spin_until(future.done, 10.0)
-        return [(r.successful, r.reason) for r in future.result().results]
+        return [(r.successful, r.reason) for r in self.call(self.set_params, request).results]
 
     def get_parameters(self, names_: list[str]) -> dict[str, Any]:
         assert self.get_params.wait_for_service(timeout_sec=10.0)
-        future = self.get_params.call_async(GetParameters.Request(names=names_))
-        assert self.spin_until(future.done, 10.0)
-        return {n: parameter_value_to_python(v) for n, v in zip(names_, future.result().values, strict=True)}
+        values = self.call(self.get_params, GetParameters.Request(names=names_)).values
+        return {n: parameter_value_to_python(v) for n, v in zip(names_, values, strict=True)}
 
-    def transition(self, transition_id: int) -> bool:
+    def call(self, client: Any, request: Any, timeout_s: float = 10.0) -> Any:
+        """The response to an idempotent request (resent while unanswered: ``common.call_service``)."""
+        response = call_service(client, request, self.spin_until, timeout_s)
+        assert response is not None, f"no answer from {client.srv_name} within {timeout_s} s"
+        return response
+
+    def transition(self, transition_id: int, timeout_s: float = 10.0) -> bool:
+        """ChangeState: whether it succeeded. Not resent blindly (a second configure fails): when an
+        attempt goes unanswered, the driver's state tells whether it was served (its answer lost)."""
         assert self.change_state.wait_for_service(timeout_sec=10.0)
-        future = self.change_state.call_async(ChangeState.Request(transition=Transition(id=transition_id)))
-        assert self.spin_until(future.done, 10.0)
-        return future.result().success
+        goal = TRANSITION_GOAL_STATE[transition_id]
+        before = self.state()
+        request = ChangeState.Request(transition=Transition(id=transition_id))
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            future = self.change_state.call_async(request)
+            if self.spin_until(future.done, SERVICE_RESEND_AFTER_S):
+                return future.result().success
+            self.change_state.remove_pending_request(future)
+            now = self.state()
+            if now == goal:
+                return True
+            assert now == before, f"transition {transition_id}: state {before} -> {now}, not {goal}"
+        raise AssertionError(f"transition {transition_id}: no answer within {timeout_s} s")
 
     def state(self) -> int:
         assert self.get_state.wait_for_service(timeout_sec=10.0)
-        future = self.get_state.call_async(GetState.Request())
-        assert self.spin_until(future.done, 10.0)
-        return future.result().current_state.id
+        return self.call(self.get_state, GetState.Request()).current_state.id
 
     def log_text(self) -> str:
         return self.log_path.read_text(errors="replace") if self.log_path.exists() else ""

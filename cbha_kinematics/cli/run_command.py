@@ -337,12 +337,12 @@ class Observer:
                 return
             self._spin_once(min(remaining, 0.05))
 
-    def _spin_until_done(self, future: Any, timeout_s: float) -> bool:
-        """Spin until a service call's future is done or ``timeout_s`` passes; whether it is done."""
+    def _spin_until(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
+        """Spin until ``predicate()`` or ``timeout_s`` passes; whether it holds."""
         deadline = time.monotonic() + timeout_s
-        while not future.done() and time.monotonic() < deadline:
-            self._spin_once(0.05)
-        return future.done()
+        while not predicate() and time.monotonic() < deadline:
+            self._spin_once(min(0.05, max(0.0, deadline - time.monotonic())))
+        return predicate()
 
     def node_has(self, node: str, subscribed: tuple[str, ...] = (), published: tuple[str, ...] = ()) -> bool:
         """``node`` is in the graph with these subscriptions and publishers (up-checks that need no data)."""
@@ -370,6 +370,8 @@ class Observer:
         from rcl_interfaces.srv import SetParameters
         from rclpy.parameter import Parameter
 
+        from cbha_kinematics.nodes.common import call_service
+
         service = f"{self.namespace.rstrip('/')}/{node}/set_parameters"
         client = self.node.create_client(SetParameters, service)
         try:
@@ -377,10 +379,10 @@ class Observer:
                 return f"{service} not available"
             request = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
                                                         for k, v in values.items()])
-            future = client.call_async(request)
-            if not self._spin_until_done(future, timeout_s):
-                return f"no answer from {service}"
-            return "; ".join(r.reason or "refused" for r in future.result().results if not r.successful)
+            response = call_service(client, request, self._spin_until, timeout_s)  # the same values again
+            if response is None:
+                return f"no answer from {service} within {timeout_s:g} s"
+            return "; ".join(r.reason or "refused" for r in response.results if not r.successful)
         finally:
             self.node.destroy_client(client)
 
@@ -391,7 +393,7 @@ class Observer:
 
     def call_start(self, timeout_s: float = 15.0) -> tuple[bool, str]:
         future = self.start_client.call_async(self._trigger.Request())
-        if not self._spin_until_done(future, timeout_s):
+        if not self._spin_until(future.done, timeout_s):
             return False, f"no answer from {names.TRAJECTORY_START} within {timeout_s:g} s"
         result = future.result()
         return bool(result.success), str(result.message)

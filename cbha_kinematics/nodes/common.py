@@ -585,6 +585,32 @@ def stop_on_signals() -> Iterator[list[bool]]:
             signal.signal(s, handler)
 
 
+SERVICE_RESEND_AFTER_S = 2.0  # an unanswered idempotent service request is sent again after this
+
+
+def call_service(client: Any, request: Any, wait: Callable[[Callable[[], bool], float], Any],
+                 timeout_s: float, resend_after_s: float = SERVICE_RESEND_AFTER_S) -> Any | None:
+    """The response to an idempotent ``request`` (a get, or a set of the same values), or None when none
+    came within ``timeout_s``; unanswered, the request is sent again every ``resend_after_s``.
+
+    ``wait(predicate, seconds)`` waits (spinning the client's node if the caller spins by hand) until
+    ``predicate()`` or the time is up. Why resend: ``wait_for_service`` sees the server's endpoints, but the
+    server's response writer may not yet have matched this client's response reader; the middleware then
+    does not deliver that response, and the call is never answered. Under load on CI, a lifecycle
+    ``get_state`` right after start-up went unanswered for 10 s. Not for requests that must not be served
+    twice (a transition, a start): their callers check the outcome before sending again.
+    """
+    deadline = time.monotonic() + timeout_s
+    while True:
+        future = client.call_async(request)
+        wait(future.done, max(0.0, min(deadline, time.monotonic() + resend_after_s) - time.monotonic()))
+        if future.done():
+            return future.result()
+        client.remove_pending_request(future)  # a late answer to it is dropped, not matched to the next
+        if time.monotonic() >= deadline:
+            return None
+
+
 def make_fast_executor(context: Any = None) -> rclpy.executors.Executor:
     """rclpy's C++ EventsExecutor (rclpy.experimental, in Jazzy's rclpy 7.1.x) when available, else
     a SingleThreadedExecutor. The events executor dispatches callbacks from C++ (no per-wake-up wait set

@@ -20,7 +20,8 @@ from typing import Any
 import numpy as np
 
 from cbha_kinematics.names import in_namespace
-from helpers.ros_env import REPO, close_node, spawn, stop
+from cbha_kinematics.nodes.common import call_service
+from helpers.ros_env import REPO, close_node, spawn, stop, wait_until
 
 SetpointFn = Callable[[float], tuple[Sequence[float], Sequence[float]] | None]
 
@@ -254,13 +255,10 @@ class Rig:
         try:
             if not client.wait_for_service(timeout_sec=timeout_s):
                 raise AssertionError(f"service {name} not available after {timeout_s} s")
-            future = client.call_async(request)
-            deadline = time.monotonic() + timeout_s
-            while not future.done() and time.monotonic() < deadline:
-                time.sleep(0.01)
-            if not future.done():
+            response = call_service(client, request, wait_until, timeout_s)  # idempotent: get / set params
+            if response is None:
                 raise AssertionError(f"no answer from {name} within {timeout_s} s")
-            return future.result()
+            return response
         finally:
             self.node.destroy_client(client)
 

@@ -24,6 +24,7 @@ import numpy as np
 from cbha_kinematics import names
 from cbha_kinematics.geometry import ManipulatorGeometry
 from cbha_kinematics.kinematics import tip_pose
+from cbha_kinematics.nodes.common import call_service
 from helpers.ros_env import REPO, child_env, close_node
 
 GEOMETRY = ManipulatorGeometry.default()
@@ -269,10 +270,11 @@ class Client:
         client = self.node.create_client(SetParameters, names.in_namespace(f"{node}/set_parameters"))
         try:
             assert client.wait_for_service(timeout_sec=10)
-            future = client.call_async(SetParameters.Request(
-                parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]))
-            assert self.wait(future.done, 10)
-            return [(r.successful, r.reason) for r in future.result().results]
+            request = SetParameters.Request(
+                parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
+            response = call_service(client, request, self.wait, 10.0)  # the same values: idempotent
+            assert response is not None, f"no answer from {client.srv_name} within 10 s"
+            return [(r.successful, r.reason) for r in response.results]
         finally:
             self.node.destroy_client(client)
 
