@@ -16,15 +16,15 @@ import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from helpers.ros_env import REPO, spawn, stop, wait_until
+from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
-from rclpy.parameter_client import AsyncParameterClient
 from std_srvs.srv import Trigger
 
 from cbha_kinematics import names
 from cbha_kinematics.cli.process_group import find_executable
 from cbha_kinematics.config import load_parameters, subtree
 from cbha_kinematics.geometry import ManipulatorGeometry
-from cbha_kinematics.nodes.common import DIAGNOSTICS_QOS, STREAM_QOS, stamp_to_nanoseconds
+from cbha_kinematics.nodes.common import DIAGNOSTICS_QOS, STREAM_QOS, call_service, stamp_to_nanoseconds
 from cbha_kinematics.trajectories import check_reachable, load_waypoints, trajectory_from_parameters
 from cbha_msgs.msg import TrajectorySetpoint
 
@@ -55,7 +55,7 @@ class Probe:
         self.node.create_subscription(TrajectorySetpoint, names.SETPOINT, self.setpoints.append, STREAM_QOS)
         self.node.create_subscription(DiagnosticArray, names.DIAGNOSTICS, self._on_diag, DIAGNOSTICS_QOS)
         self.clients = {name: self.node.create_client(Trigger, name) for name in (START, STOP, SELECT)}
-        self.params = AsyncParameterClient(self.node, "/cbha/trajectory_node")
+        self.params = self.node.create_client(SetParameters, "/cbha/trajectory_node/set_parameters")
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
         for status in msg.status:
@@ -84,9 +84,13 @@ class Probe:
         return self._complete(client.call_async(Trigger.Request()), service)
 
     def set(self, **values: object) -> list:
-        assert self.wait(lambda: self.params.services_are_ready(), 30.0)
-        params = [Parameter(k.replace("__", "."), value=v) for k, v in values.items()]
-        return self._complete(self.params.set_parameters(params), "set_parameters").results
+        """SetParameters (``a__b=v`` sets ``a.b``): the same values again if an answer is lost."""
+        assert self.wait(self.params.service_is_ready, 30.0)
+        params = [Parameter(k.replace("__", "."), value=v).to_parameter_msg() for k, v in values.items()]
+        request = SetParameters.Request(parameters=params)
+        response = call_service(self.params, request, self.wait, 30.0)
+        assert response is not None, "set_parameters: no answer"
+        return response.results
 
     def close(self) -> None:
         self.node.destroy_node()

@@ -44,7 +44,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="time after the end to get within the goal tolerance [s] (0 = the node's default)")
     add_common(p)
     p.add_argument("--json", action="store_true", help="print the result fields as JSON (no progress bar)")
-    p.add_argument("--timeout", type=float, default=10.0, help="wait this long for the action server [s]")
+    p.add_argument("--timeout", type=float, default=10.0,
+                   help="wait this long for the action server, and then for its answer to the goal [s]")
     p.set_defaults(func=send)
 
     j = subparsers.add_parser("jog", help="keyboard tele-operation of the tip over servo/twist",
@@ -147,17 +148,24 @@ def send(args: argparse.Namespace) -> int:
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
 
-        def spin_until(future: Any) -> None:
+        def spin_until(future: Any, timeout_s: float = math.inf) -> bool:
             # Ctrl-C is raised between executor passes, never inside an rclpy call (DeferredInterrupt)
-            while not future.done():
+            deadline = time.monotonic() + timeout_s
+            while not future.done() and time.monotonic() < deadline:
                 with INTERRUPT.deferred():
                     executor.spin_once(timeout_sec=0.05)
+            return future.done()
 
         accepted = client.send_goal_async(goal, feedback_callback=on_feedback)
         handle = None
         previous = signal.signal(signal.SIGINT, INTERRUPT.handler)
         try:
-            spin_until(accepted)
+            if not spin_until(accepted, args.timeout):
+                # The acceptance answer can be lost right after discovery (docs/reliability.md): the goal
+                # may be running; sending it again preempts it.
+                print(f"cbha send: no answer to the goal from {server} within {args.timeout:g} s",
+                      file=sys.stderr)
+                return 1
             handle = accepted.result()
             if not handle.accepted:
                 print(f"cbha send: goal rejected by {server}", file=sys.stderr)

@@ -205,6 +205,10 @@ class Observed:
     trajectory_name: str = ""
     first_setpoint_monotonic: float | None = None
     last_setpoint_monotonic: float | None = None
+    # Starts seen on the stream: a first setpoint, or one whose trajectory_time went back (not reset by
+    # reset_trajectory_progress; a held end repeats its time, a running trajectory's time grows).
+    starts_seen: int = 0
+    stream_trajectory_time: float | None = None
     setpoints_xyz: list[tuple[float, float, float, float, float, float, float]] = field(default_factory=list)
     tip_xyz: list[tuple[float, float, float, float]] = field(default_factory=list)
     ik_codes: dict[int, int] = field(default_factory=dict)
@@ -320,6 +324,9 @@ class Observer:
             s.first_setpoint_monotonic = now
         s.last_setpoint_monotonic = now
         s.trajectory_time, s.trajectory_name = float(msg.trajectory_time), msg.trajectory_name
+        if s.stream_trajectory_time is None or s.trajectory_time < s.stream_trajectory_time:
+            s.starts_seen += 1
+        s.stream_trajectory_time = s.trajectory_time
         if self.recording_errors:
             p, v = msg.position, msg.velocity
             s.setpoints_xyz.append((self._stamp(msg), p.x, p.y, p.z, v.x, v.y, v.z))
@@ -392,11 +399,25 @@ class Observer:
         s.trajectory_time, s.trajectory_name = -1.0, ""
 
     def call_start(self, timeout_s: float = 15.0) -> tuple[bool, str]:
-        future = self.start_client.call_async(self._trigger.Request())
-        if not self._spin_until(future.done, timeout_s):
-            return False, f"no answer from {names.TRAJECTORY_START} within {timeout_s:g} s"
-        result = future.result()
-        return bool(result.success), str(result.message)
+        """/cbha/trajectory/start. A start is not sent twice blindly (it would restart the trajectory):
+        when an attempt goes unanswered for SERVICE_RESEND_AFTER_S, a start seen on the setpoint stream
+        since the call shows it was served and its answer lost (see ``common.call_service``); otherwise
+        it is sent again."""
+        from cbha_kinematics.nodes.common import SERVICE_RESEND_AFTER_S
+
+        deadline = time.monotonic() + timeout_s
+        starts_before = self.seen.starts_seen
+        while True:
+            future = self.start_client.call_async(self._trigger.Request())
+            answered = self._spin_until(future.done, min(SERVICE_RESEND_AFTER_S, deadline - time.monotonic()))
+            if answered:
+                result = future.result()
+                return bool(result.success), str(result.message)
+            self.start_client.remove_pending_request(future)
+            if self.seen.starts_seen > starts_before:
+                return True, f"started {self.seen.trajectory_name!r} (seen on the setpoints; answer lost)"
+            if time.monotonic() >= deadline:
+                return False, f"no answer from {names.TRAJECTORY_START} within {timeout_s:g} s"
 
     def live_error_mm(self) -> tuple[float, float, int]:
         """Mean / max |desired(t) - tip(t)| [mm] over the tip poses seen during the trajectory."""
