@@ -786,6 +786,11 @@ class Run:
                 if seen.trajectory_time >= duration - 1e-3:
                     return now - started
                 if seen.last_setpoint_monotonic is not None and now - seen.last_setpoint_monotonic > 3.0:
+                    if seen.trajectory_time < duration - 0.05:  # not the last tick of a finished run
+                        # Said, not hidden: the bag and the figures then cover a part of the trajectory.
+                        self.say(f"      warning: no setpoint seen for 3 s at t = {seen.trajectory_time:.2f} "
+                                 f"of {duration:g} s ({name}); taken as ended")
+                        self.summary.setdefault("setpoints_stopped_at_s", []).append(seen.trajectory_time)
                     return now - started
             elif now - started > 5.0:
                 raise RunError("trajectory_node accepted the start but published no setpoint within 5 s")

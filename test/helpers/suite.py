@@ -80,6 +80,9 @@ class Stamped:
     value: Any
 
 
+GOAL_RESEND_AFTER_S = 5.0  # an unanswered goal is sent again after this (Client.send)
+
+
 class Client:
     """The test's rclpy node (action client, publishers, recorders), spun in a thread."""
 
@@ -220,10 +223,17 @@ class Client:
         return g
 
     def send(self, goal: Any, feedback: list | None = None, timeout_s: float = 10.0) -> Any:
-        """Send a goal; the accepted goal handle."""
-        future = self.action.send_goal_async(goal, feedback_callback=(feedback.append if feedback is not None
-                                                                      else None))
-        assert self.wait(future.done, timeout_s), "goal not answered"
+        """Send a goal; the accepted goal handle. Unanswered for GOAL_RESEND_AFTER_S (an answer lost right
+        after discovery, docs/reliability.md; a goal's check can take a second or two on a loaded machine),
+        it is sent again: had the first been accepted after all, the second preempts it, and the test
+        follows the second."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            future = self.action.send_goal_async(
+                goal, feedback_callback=feedback.append if feedback is not None else None)
+            if self.wait(future.done, max(0.0, min(GOAL_RESEND_AFTER_S, deadline - time.monotonic()))):
+                break
+            assert time.monotonic() < deadline, f"goal not answered within {timeout_s:g} s"
         handle = future.result()
         assert handle.accepted
         return handle
