@@ -100,7 +100,72 @@ def topic_rates(bag_dir: Path, start_ns: int, end_ns: int) -> dict[str, float]:
     return {topic: n / seconds for topic, n in sorted(counts.items())}
 
 
-def measure(seconds: float, warmup: float, threads: bool, keep: bool, extra: list[str]) -> int:
+class GraphProbe:
+    """A node of this process in the run's domain that reads the DDS graph (no subscriptions of its own)."""
+
+    def __init__(self) -> None:
+        import rclpy
+
+        self.rclpy = rclpy
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node("bench_graph_probe", context=self.context)
+
+    def endpoints(self, topic: str) -> tuple[list[str], list[str]]:
+        """(publisher node names, subscriber node names) of ``topic``, this probe excluded."""
+        pubs = [i.node_name for i in self.node.get_publishers_info_by_topic(topic)]
+        subs = [i.node_name for i in self.node.get_subscriptions_info_by_topic(topic)]
+        return pubs, [n for n in subs if n != self.node.get_name()]
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        self.rclpy.shutdown(context=self.context)
+
+
+class StaticGraph:
+    """The endpoints read by a GraphProbe while the run was up (the run ends before the rates are known)."""
+
+    def __init__(self, endpoints: dict[str, tuple[list[str], list[str]]]) -> None:
+        self._endpoints = endpoints
+
+    def endpoints(self, topic: str) -> tuple[list[str], list[str]]:
+        return self._endpoints.get(topic, ([], []))
+
+
+def names_recorded() -> list[str]:
+    """The topics a `cbha run` records (the suite's namespace is the default one)."""
+    sys.path.insert(0, str(REPO))
+    from cbha_kinematics.names import RECORDED_TYPES
+
+    return list(RECORDED_TYPES)
+
+
+def print_deliveries(probe: GraphProbe | StaticGraph, rates: dict[str, float]) -> None:
+    """Per topic its readers; per node the messages published, the deliveries they make and the messages
+    received, per second (a topic's rate from the bag times its readers in the graph)."""
+    published: collections.Counter[str] = collections.Counter()
+    delivered: collections.Counter[str] = collections.Counter()
+    received: collections.Counter[str] = collections.Counter()
+    print("deliveries (topic rate x readers in the DDS graph):")
+    total = 0.0
+    for topic, rate in rates.items():
+        pubs, subs = probe.endpoints(topic)
+        total += rate * len(subs)
+        print(f"  {topic:<34} {rate:>7.1f} Hz x {len(subs)} = {rate * len(subs):>7.1f}/s  "
+              f"({', '.join(pubs)} -> {', '.join(subs)})")
+        for p in set(pubs):
+            published[p] += rate / len(pubs)
+            delivered[p] += rate * len(subs) / len(pubs)
+        for n in subs:
+            received[n] += rate
+    print(f"  {'total':<34} {total:>24.1f}/s")
+    print(f"{'node':<16} {'published/s':>12} {'delivered/s':>12} {'received/s':>11}")
+    for n in (*NODES, "cbha_run"):
+        print(f"{n:<16} {published[n]:>12.1f} {delivered[n]:>12.1f} {received[n]:>11.1f}")
+
+
+def measure(seconds: float, warmup: float, threads: bool, keep: bool, extra: list[str],
+            graph: bool = False) -> int:
     work = Path(tempfile.mkdtemp(prefix="bench_suite_cpu_"))
     name = "suite_cpu"
     cbha = shutil.which("cbha")
@@ -126,7 +191,11 @@ def measure(seconds: float, warmup: float, threads: bool, keep: bool, extra: lis
     reader = threading.Thread(target=read_output, daemon=True)
     reader.start()
     code = 1
+    probe = None
     try:
+        # While the suite starts (rclpy's import and discovery take seconds; they must not shift the window,
+        # which ends 1 s before the trajectory): it subscribes to nothing and publishes nothing.
+        probe = GraphProbe() if graph else None
         if not started.wait(120.0):
             raise SystemExit("cbha run did not start the trajectory:\n" + "".join(output))
         time.sleep(warmup)
@@ -145,6 +214,7 @@ def measure(seconds: float, warmup: float, threads: bool, keep: bool, extra: lis
         after_run = cpu_seconds(run.pid)
         elapsed, t1_ns = time.monotonic() - t0, time.time_ns()
         load_after = os.getloadavg()
+        endpoints = {t: probe.endpoints(t) for t in names_recorded()} if probe else {}
         run.wait(duration + 60.0)
         reader.join(5.0)
         if run.returncode != 0:
@@ -177,6 +247,8 @@ def measure(seconds: float, warmup: float, threads: bool, keep: bool, extra: lis
         print("achieved topic rates in the window (recorded bag, log time):")
         for topic, rate in rates.items():
             print(f"  {topic:<34} {rate:>7.1f} Hz")
+        if probe is not None:
+            print_deliveries(StaticGraph(endpoints), rates)
         if threads:
             print("busiest threads (CPU-s/s):")
             for n in NODES:
@@ -186,6 +258,8 @@ def measure(seconds: float, warmup: float, threads: bool, keep: bool, extra: lis
                 print(f"  {n:<16} " + ", ".join(f"{t} {v:.3f}" for v, t in top))
         code = 0
     finally:
+        if probe is not None:
+            probe.close()
         if run.poll() is None:
             os.killpg(run.pid, signal.SIGINT)
             try:
@@ -205,6 +279,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--warmup", type=float, default=2.0, help="wait after the trajectory starts [s]")
     parser.add_argument("--repeat", type=int, default=1, help="number of runs (each prints its figures)")
     parser.add_argument("--threads", action="store_true", help="also print the busiest threads per node")
+    parser.add_argument("--graph", action="store_true",
+                        help="also print the readers per topic and each node's deliveries per second")
     parser.add_argument("--keep", action="store_true", help="keep the bag and the node logs")
     parser.add_argument("--set", action="append", default=[], metavar="NODE:NAME=VALUE",
                         help="parameter override passed to cbha run (repeatable)")
@@ -214,7 +290,7 @@ def main(argv: list[str] | None = None) -> int:
     for i in range(args.repeat):
         if i:
             print()
-        code |= measure(args.seconds, args.warmup, args.threads, args.keep, extra)
+        code |= measure(args.seconds, args.warmup, args.threads, args.keep, extra, args.graph)
     return code
 
 

@@ -261,14 +261,24 @@ class Observer:
             n.create_subscription(IKStatus, rel(names.IK_STATUS), self._on_status, qos),
             n.create_subscription(TrajectorySetpoint, rel(names.SETPOINT), self._on_setpoint, qos),
         ]
+        self._measured_subscription: Any = None
         if sim_time:  # ik_node's commands: only the held-tick check of a simulated-time phase reads them
             self._stream_subscriptions.append(
                 n.create_subscription(TubeLengths, rel(names.LENGTH_SETPOINT), self._on_command, qos))
         else:  # the measurements: only the wall-clock up-check of driver_node counts them (sim time: /clock)
-            self._stream_subscriptions.append(
-                n.create_subscription(TubeLengths, rel(names.LENGTH_MEASURED), self._on_measured, qos))
+            self._measured_subscription = n.create_subscription(
+                TubeLengths, rel(names.LENGTH_MEASURED), self._on_measured, qos)
+            self._stream_subscriptions.append(self._measured_subscription)
         self.start_client = n.create_client(Trigger, rel(names.TRAJECTORY_START))
         self._trigger = Trigger
+
+    def stop_counting_measurements(self) -> None:
+        """Drop the measured-lengths subscription once driver_node is up: nothing else reads it, and it was
+        the fifth reader of the 200 Hz stream for the whole run (docs/performance.md)."""
+        subscription, self._measured_subscription = self._measured_subscription, None
+        if subscription is not None and subscription in self._stream_subscriptions:
+            self._stream_subscriptions.remove(subscription)
+            self.node.destroy_subscription(subscription)
 
     def stop_watching_streams(self) -> None:
         """Drop the subscriptions to the suite's streams (``--hold`` once 'ready': nothing reads them then,
@@ -624,6 +634,7 @@ class Run:
                                                 (names.LENGTH_SETPOINT,)),
             })
         took = self.wait_up(checks, a.startup_timeout)
+        obs.stop_counting_measurements()
         obs.spin_for(0.5)  # let every late subscription match before the trajectory starts
         self.up = True
         self.say(f"[2/5] driver_node, fk_node, ik_node, trajectory_node up ({took:.1f} s); ik status: "

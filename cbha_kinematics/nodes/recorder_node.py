@@ -47,6 +47,7 @@ from tf2_msgs.msg import TFMessage
 
 from cbha_kinematics import config, names
 from cbha_kinematics.bag.writer import BagWriter
+from cbha_kinematics.cdr import tf_child_frame_ids
 from cbha_kinematics.geometry import ManipulatorGeometry
 from cbha_kinematics.names import RECORDED_TYPES
 from cbha_kinematics.nodes.common import (
@@ -310,15 +311,20 @@ class RecorderNode(Node):
 
     def _own_transforms(self, data: bytes) -> bool:
         """/tf and /tf_static are global: keep a TFMessage only if a child frame is this arm's (its
-        namespace's frame prefix, names.frame_prefix, and no deeper one); undecodable data is kept."""
-        try:
-            msg = deserialize_message(data, TFMessage)
-        except Exception:  # record what cannot be judged
-            return True
+        namespace's frame prefix, names.frame_prefix, and no deeper one); undecodable data is kept.
+
+        The child frames are read from the CDR bytes (``cdr.tf_child_frame_ids``, ~4 µs; any other encoding
+        goes to rclpy's decoder): rclpy's message of every 200 Hz /tf cost ~76 µs (docs/performance.md)."""
+        children = tf_child_frame_ids(data)
+        if children is None:
+            try:
+                msg = deserialize_message(data, TFMessage)
+            except Exception:  # record what cannot be judged
+                return True
+            children = [t.child_frame_id for t in msg.transforms]
         prefix = self._frame_prefix
-        return not msg.transforms or any(
-            t.child_frame_id.startswith(prefix) and "/" not in t.child_frame_id[len(prefix):]
-            for t in msg.transforms)
+        return not children or any(
+            c.startswith(prefix) and "/" not in c[len(prefix):] for c in children)
 
     def _check_type_hash(self, topic: str, recorded: str) -> None:
         """Warn when a publisher's advertised RIHS01 differs from the definition embedded in the bag

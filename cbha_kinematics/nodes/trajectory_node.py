@@ -36,6 +36,7 @@ DRIVER_FAULT. After a goal the node stops publishing: ik_node holds the last poi
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
@@ -48,6 +49,8 @@ from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.action.server import ServerGoalHandle
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import HistoryPolicy, QoSProfile
+from rclpy.subscription import Subscription
 from rclpy.task import Future
 from rclpy.time import Time
 from std_srvs.srv import Trigger
@@ -150,12 +153,22 @@ class TrajectoryNode(Node):
         self.outcome_pub = self.create_publisher(TrajectoryOutcome, names.relative(names.PATH_OUTCOME),
                                                  qos)
         self.create_subscription(Path, names.relative(names.PATH), self._on_path, qos)
-        # Raw: 300 messages/s decoded here (common.tube_lengths_from_raw), no rclpy message built.
-        self.create_subscription(TubeLengths, names.relative(names.LENGTH_MEASURED), self._on_measured,
-                                 qos, raw=True)
-        self.create_subscription(TubeLengths, names.relative(names.LENGTH_SETPOINT), self._on_command,
-                                 qos, raw=True)
-        self.create_subscription(IKStatus, names.relative(names.IK_STATUS), self._on_ik_status, qos)
+        # Taken, not dispatched: the measured lengths (200 Hz), ik_node's commands and IK status (100 Hz
+        # each) are read only by a goal's ticks and at a goal's start (the newest), so ``_take_inputs``
+        # runs their callbacks there for everything queued, in arrival order per topic; the executor does
+        # not wake for the 400 messages/s (``subscriptions``; docs/performance.md). The measurements keep
+        # the stream's queue (every one between two goal ticks reaches the goal); of the commands and the
+        # status only the newest is read, so their queue is one deep. Raw lengths: decoded here
+        # (common.tube_lengths_from_raw), no rclpy message built.
+        newest = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=qos.reliability,
+                            durability=qos.durability)
+        self._taken_subscriptions = (
+            self.create_subscription(TubeLengths, names.relative(names.LENGTH_MEASURED), self._on_measured,
+                                     qos, raw=True),
+            self.create_subscription(TubeLengths, names.relative(names.LENGTH_SETPOINT), self._on_command,
+                                     newest, raw=True),
+            self.create_subscription(IKStatus, names.relative(names.IK_STATUS), self._on_ik_status, newest),
+        )
         self.create_subscription(DiagnosticArray, names.DIAGNOSTICS, self._on_diagnostics, DIAGNOSTICS_QOS)
         self.action_server = ActionServer(
             self, FollowTipTrajectory, names.relative(names.FOLLOW_TIP_TRAJECTORY),
@@ -193,6 +206,19 @@ class TrajectoryNode(Node):
             f"select; action {self.resolve_topic_name(names.relative(names.FOLLOW_TIP_TRAJECTORY))}; "
             f"paths on {self.resolve_topic_name(names.relative(names.PATH))}"
         )
+
+    @property
+    def subscriptions(self) -> Iterator[Subscription]:
+        """The subscriptions the executor serves: all but those ``_take_inputs`` takes."""
+        taken = getattr(self, "_taken_subscriptions", ())
+        return (s for s in super().subscriptions if s not in taken)
+
+    def _take_inputs(self) -> None:
+        """Run the input callbacks (``_on_measured``, ``_on_command``, ``_on_ik_status``) for every message
+        queued in their subscriptions, oldest first: before a goal tick and before a goal starts."""
+        for sub in self._taken_subscriptions:
+            while (taken := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
+                sub.callback(taken[0])
 
     # --- parameters -------------------------------------------------------------------------------
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
@@ -466,6 +492,7 @@ class TrajectoryNode(Node):
             return self.goal.run.sample(now_s)
         if self.running and self._last_sample is not None:
             return self._last_sample
+        self._take_inputs()
         lengths = self.commanded_lengths
         if lengths is None and self.measured_lengths is not None:
             lengths = self.measured_lengths[1]
@@ -523,6 +550,7 @@ class TrajectoryNode(Node):
 
     def _goal_tick(self) -> None:
         """One setpoint of the running goal (and its feedback); cancel, driver faults and the end."""
+        self._take_inputs()  # the measurements since the last tick reach the goal (on_tip), oldest first
         active = self.goal
         assert active is not None
         run = active.run
