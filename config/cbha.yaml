@@ -68,7 +68,7 @@
       kp_pa_per_m: 1.1e+7          # loop gain kp * dl/dp ~ 2 (dl/dp ~ 35 mm / 2 bar)
       ki_pa_per_m_s: 5.5e+7        # integral time 0.2 s
       lead_time_s: -1.0            # < 0: auto = regulator_tau + mechanical_tau + transport_delay (75 ms)
-      rate_filter_tau_s: 0.02
+      rate_filter_tau_s: 0.005
       velocity_window_s: 0.05      # line fit over the last 50 ms of readings -> JointState.velocity
       max_setpoint_rate_m_s: 0.2
       max_extrapolation_s: 0.05

@@ -49,6 +49,11 @@ TRANSITION_GOAL_STATE = {  # the lifecycle design's primary state after each tra
 }
 
 
+def stamp_ns(msg: Any) -> int:
+    """A message's header stamp [ns]."""
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
 def level_of(status) -> int:
     """DiagnosticStatus.level (a ROS byte: bytes in rclpy) as an int."""
     level = status.level
@@ -75,6 +80,7 @@ class DriverClient:
         self.pressures: list[TubePressures] = []
         self.diagnostics: list[DiagnosticArray] = []
         self.logs: list[str] = []
+        self.log_records: list[tuple[int, str]] = []  # (stamp [ns], text) of every /rosout line
         self.last_rejection_s = -math.inf  # monotonic time after which the last rejection's log line was due
         self.node.create_subscription(TubeLengths, names.LENGTH_MEASURED, self.lengths.append, qos)
         self.node.create_subscription(JointState, names.JOINT_STATES, self.joints.append, qos)
@@ -82,12 +88,16 @@ class DriverClient:
         self.node.create_subscription(DiagnosticArray, names.DIAGNOSTICS, self.diagnostics.append, qos)
         rosout_qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self.node.create_subscription(Log, "/rosout", lambda m: self.logs.append(m.msg), rosout_qos)
+        self.node.create_subscription(Log, "/rosout", self._on_log, rosout_qos)
         self.setpoint_pub = self.node.create_publisher(TubeLengths, names.LENGTH_SETPOINT, qos)
         self.set_params = self.node.create_client(SetParameters, "/cbha/driver_node/set_parameters")
         self.get_params = self.node.create_client(GetParameters, "/cbha/driver_node/get_parameters")
         self.change_state = self.node.create_client(ChangeState, "/cbha/driver_node/change_state")
         self.get_state = self.node.create_client(GetState, "/cbha/driver_node/get_state")
+
+    def _on_log(self, msg: Log) -> None:
+        self.logs.append(msg.msg)
+        self.log_records.append((msg.stamp.sec * 1_000_000_000 + msg.stamp.nanosec, msg.msg))
 
     def spin(self, seconds: float) -> None:
         end = time.monotonic() + seconds
@@ -115,8 +125,26 @@ class DriverClient:
                 next_t += 1.0 / rate_hz
             self.executor.spin_once(timeout_sec=0.002)
 
+    def readings_since(self, since_ns: int, count: int, timeout_s: float = 10.0) -> list[TubeLengths]:
+        """The first ``count`` measured-length messages stamped at or after ``since_ns`` (the driver's clock,
+        this process's on one machine), spinning until they have arrived."""
+        def fresh() -> list[TubeLengths]:
+            newest_first = itertools.takewhile(lambda m: stamp_ns(m) >= since_ns, reversed(self.lengths))
+            return list(newest_first)[::-1]
+
+        self.spin_until(lambda: len(fresh()) >= count, timeout_s)
+        got = fresh()
+        assert len(got) >= count, f"{len(got)} of {count} readings in {timeout_s} s"
+        return got[:count]
+
     def latest_mean(self, count: int = 40) -> np.ndarray:
-        return np.mean([m.lengths for m in self.lengths[-count:]], axis=0)
+        """Mean of the first ``count`` measured lengths stamped at or after this call: the tubes now.
+
+        Not the ``count`` newest received: at machine load 8-18 the driver (nice 19 like the tests) delivered
+        ~30-45 readings/s, not its 500, so those spanned 1-2 s and reached back into the previous move, and
+        the newest one received could be 0.3-0.8 s old (measured 2026-12-23)."""
+        since = self.node.get_clock().now().nanoseconds
+        return np.mean([m.lengths for m in self.readings_since(since, count)], axis=0)
 
     def summary(self, predicate: Callable[[dict[str, str]], bool] = lambda s: True) -> dict[str, str]:
         """Key/values of the newest driver summary diagnostic status (satisfying ``predicate``), with
@@ -165,8 +193,13 @@ class DriverClient:
     def wait_code(self, code: DriverStatus, timeout_s: float = 4.0) -> bool:
         return self.spin_until(lambda: self.summary().get("code") == str(int(code)), timeout_s)
 
-    def wait_log(self, fragment: str, timeout_s: float = 4.0) -> bool:
-        return self.spin_until(lambda: any(fragment in line for line in self.logs), timeout_s)
+    def wait_log(self, fragment: str, timeout_s: float = 4.0, since_ns: int | None = None) -> bool:
+        """A /rosout line containing ``fragment`` in ``logs`` (since it was last cleared), or, with
+        ``since_ns``, among every line stamped at or after it."""
+        if since_ns is None:
+            return self.spin_until(lambda: any(fragment in line for line in self.logs), timeout_s)
+        return self.spin_until(lambda: any(fragment in line for stamp, line in self.log_records
+                                           if stamp >= since_ns), timeout_s)
 
     def set_parameter(self, name: str, value: bool | int) -> tuple[bool, str]:
         assert self.set_params.wait_for_service(timeout_sec=10.0)
@@ -278,9 +311,14 @@ def test_measured_lengths_reach_a_ramped_setpoint_per_tube(driver):
 @pytest.mark.ros
 def test_missing_setpoints_hold_the_last_one_and_report_stale(driver):
     driver.stream(lambda t: [0.11] * 6, 0.3)
-    assert driver.wait_log("STALE_SETPOINT: no length setpoint for 0.5 s", 3.0)
-    assert driver.wait_code(DriverStatus.STALE_SETPOINT, 3.0)
-    assert driver.summary()["_level"] == "1"  # WARN
+    last_ns = driver.node.get_clock().now().nanoseconds
+    # The line and the status of this stale period, stamped after its last setpoint: the streams of the
+    # tests before ended in the same line (one run matched the ramp test's line here).
+    assert driver.wait_log("STALE_SETPOINT: no length setpoint for 0.5 s", 3.0, since_ns=last_ns)
+    stale = driver.wait_summary(lambda s: s["code"] == str(int(DriverStatus.STALE_SETPOINT))
+                                and int(s["_stamp_ns"]) >= last_ns, 3.0)
+    assert stale, driver.summary()
+    assert stale["_level"] == "1"  # WARN
     np.testing.assert_allclose(driver.latest_mean(), 0.11, atol=0.05e-3)
 
 
@@ -419,11 +457,14 @@ def test_leak_and_stuck_sensor_faults_are_detected_and_reported_per_tube(driver)
         assert "leak_suspected" in driver.tube_status("tube_2_2")
         assert driver.latest_mean()[4] == pytest.approx(0.11, abs=0.05e-3)  # the PI holds the length
         assert driver.set_parameter("fault.stuck_sensor_tube", 1)[0]
+        stuck_ns = driver.node.get_clock().now().nanoseconds  # the driver applies a fault before it answers
         driver.stream(lambda t: [0.11] * 6, 1.5)
         assert driver.wait_log("SENSOR_STUCK on tube_1_2"), driver.logs
         assert driver.wait_code(DriverStatus.SENSOR_STUCK)
         assert driver.summary()["_level"] == "2"  # ERROR
-        assert len({m.lengths[1] for m in driver.lengths[-100:]}) == 1
+        # The readings published after the fault was set (not the 100 newest received: at load 8-18 those
+        # spanned 2.2-3.4 s and reached back before the set, the driver delivering ~30-45 readings/s).
+        assert len({m.lengths[1] for m in driver.readings_since(stuck_ns, 100)}) == 1
     finally:
         assert driver.set_parameter("fault.leak_tube", -1)[0]
         assert driver.set_parameter("fault.stuck_sensor_tube", -1)[0]

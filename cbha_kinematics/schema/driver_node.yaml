@@ -172,7 +172,7 @@ driver_node:
         bounds<>: [-1.0, 1.0]
     rate_filter_tau_s:
       type: double
-      default_value: 0.02
+      default_value: 0.005
       description: "low-pass time constant of the setpoint-rate estimate [s]"
       validation:
         bounds<>: [0.0, 1.0]
