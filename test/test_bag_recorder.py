@@ -257,3 +257,38 @@ def test_replay_republishes_every_message_in_order(tmp_path: Path, ros_domain: i
         assert [d[: len(w)] for d, w in zip(data, tail, strict=True)] == tail, topic
         assert all(len(d) - len(w) in (0, 1, 2, 3) for d, w in zip(data, tail, strict=True)), topic
     assert sum(map(len, got.values())) >= 0.5 * len(items)
+
+
+def test_what_waits_for_the_first_clock_is_bounded_newest_kept(tmp_path: Path, ros_domain: int,
+                                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    """use_sim_time and no /clock: the messages held for the first clock stay within MAX_HELD_BYTES, the
+    oldest go first and are counted; at the first clock value the held ones are written, stamped with it,
+    before the new."""
+    import rclpy
+    from rclpy.parameter import Parameter
+    from rclpy.time import Time
+
+    from cbha_kinematics.names import LENGTH_SETPOINT
+    from cbha_kinematics.nodes import recorder_node
+
+    monkeypatch.setattr(recorder_node, "MAX_HELD_BYTES", 1000)
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain)
+    node = recorder_node.RecorderNode(context=context, parameter_overrides=[
+        Parameter("use_sim_time", value=True), Parameter("bag_path", value=str(tmp_path / "bag"))])
+    written: list[tuple[str, bytes, int]] = []
+    monkeypatch.setattr(node, "_on_message", lambda topic, data, t_ns: written.append((topic, data, t_ns)))
+    try:
+        payloads = [i.to_bytes(2, "little") * 50 for i in range(25)]  # 100 bytes each, 2500 in all
+        for i, data in enumerate(payloads):
+            node._record([(i, LENGTH_SETPOINT, data)])
+        assert node.held_dropped == 15 and written == []
+        assert [d for _, _, d in node._held] == payloads[15:]  # the newest 1000 bytes
+        node.get_clock().set_ros_time_override(Time(seconds=5))  # the first /clock value
+        node._record([(99, LENGTH_SETPOINT, b"after")])
+        assert [(d, t) for _, d, t in written] == [(d, 5_000_000_000) for d in [*payloads[15:], b"after"]]
+        assert not node._held
+    finally:
+        node.writer.close()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)

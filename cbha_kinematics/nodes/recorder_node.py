@@ -28,6 +28,7 @@ import importlib
 import json
 import sys
 import time
+from collections import deque
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -59,11 +60,16 @@ from cbha_kinematics.nodes.common import (
     recorder_qos,
     sim_time_enabled,
     stop_on_signals,
+    topic_publishers,
 )
 
 NODE_NAME = names.RECORDER_NODE
 DISCOVERY_PERIOD_S = 0.1
 DRAIN_PERIOD_S = 0.05
+# Under use_sim_time, what arrives before the first /clock is held (``_record``), up to this many payload
+# bytes: with nothing publishing /clock the hold would otherwise grow without bound. ~5 minutes of the
+# suite's streams (bags/reference: 211 kB/s of payload); beyond it the oldest go, counted and logged.
+MAX_HELD_BYTES = 64 * 2**20
 
 PARAMETERS = node_parameters(NODE_NAME)  # schema/recorder_node.yaml (all read at start)
 
@@ -166,7 +172,9 @@ class RecorderNode(Node):
         self._latched: dict[str, bool] = {}
         self._offers: dict[str, dict[bytes, Qos]] = {t: {} for t in topics}
         self._conns: dict[str, Any] = {}
-        self._held: list[tuple[int, str, bytes]] = []  # taken before the first /clock (sim time)
+        self._held: deque[tuple[int, str, bytes]] = deque()  # taken before the first /clock (sim time)
+        self._held_bytes = 0
+        self.held_dropped = 0  # held messages dropped beyond MAX_HELD_BYTES (no /clock came)
         self._last_payload: dict[str, bytes] = {}  # the newest message taken per topic
         self._redelivered: dict[str, bytes] = {}  # skipped once: a latched re-subscription repeats it
         self.last_message_time = time.monotonic()
@@ -252,13 +260,31 @@ class RecorderNode(Node):
             self._last_payload[topic] = data
             kept.append(item)
         if self.sim_time and sim_now == 0 and not final:
-            self._held.extend(kept)
+            self._hold(kept)
             return len(batch)
         if self._held:
-            kept, self._held = self._held + kept, []
+            kept = [*self._held, *kept]
+            self._held.clear()
+            self._held_bytes = 0
         for t_ns, topic, data in kept:
             self._on_message(topic, data, sim_now if self.sim_time else t_ns)
         return len(batch)
+
+    def _hold(self, items: list[tuple[int, str, bytes]]) -> None:
+        """Keep messages taken before the first /clock, at most MAX_HELD_BYTES of payload: the oldest go
+        first (counted in ``held_dropped``, an error line every 5 s naming who publishes /clock)."""
+        self._held.extend(items)
+        self._held_bytes += sum(len(data) for _, _, data in items)
+        dropped = 0
+        while self._held_bytes > MAX_HELD_BYTES and self._held:
+            self._held_bytes -= len(self._held.popleft()[2])
+            dropped += 1
+        if dropped:
+            self.held_dropped += dropped
+            self.get_logger().error(
+                f"use_sim_time but no /clock yet (publishers: {topic_publishers(self, '/clock')}): held "
+                f"{MAX_HELD_BYTES / 2**20:g} MB of messages, the oldest dropped ({self.held_dropped} so far)",
+                throttle_duration_sec=5.0)
 
     def _update_offers(self, topic: str) -> None:
         infos = self.get_publishers_info_by_topic(topic)
