@@ -53,6 +53,7 @@ from cbha_kinematics.geometry import ManipulatorGeometry
 from cbha_kinematics.names import RECORDED_TYPES
 from cbha_kinematics.nodes.common import (
     accept_parameter_changes,
+    clock_subscription,
     declare_parameters,
     geometry_parameter_specs,
     guard_clock,
@@ -182,6 +183,13 @@ class RecorderNode(Node):
             self._subscribe(topic, reliable=True)
         self.sim_time = sim_time_enabled(self)
         guard_clock(self)
+        # Under use_sim_time drain takes the TimeSource's /clock too, before the recorded messages (the node
+        # clock then holds the newest /clock, as after the executor had run its callback): the
+        # SingleThreadedExecutor woke for every /clock value (200 per simulated second) to run it. Hidden
+        # from the executor with its QoS event handlers (``waitables``): rmw_fastrtps notifies those with
+        # every message, so a hidden subscription whose handlers stayed kept the wait returning at once
+        # (docs/performance.md "Fifth round").
+        self._clock_sub = clock_subscription(self) if self.sim_time else None
         # Discovery, draining and chunk flushing run on the steady clock: a held /clock must not stop them.
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._timer = self.create_timer(DISCOVERY_PERIOD_S, self._on_timer, clock=steady)
@@ -190,9 +198,19 @@ class RecorderNode(Node):
 
     @property
     def subscriptions(self) -> Iterator[Subscription]:
-        """The subscriptions an executor serves: all but the recording ones, which ``drain`` takes."""
-        recording = set(getattr(self, "_subs", {}).values())
-        return (s for s in super().subscriptions if s not in recording)
+        """The subscriptions an executor serves: all but the recording ones and (use_sim_time) the
+        TimeSource's /clock, which ``drain`` takes."""
+        hidden = set(getattr(self, "_subs", {}).values())
+        hidden.add(getattr(self, "_clock_sub", None))
+        return (s for s in super().subscriptions if s not in hidden)
+
+    @property
+    def waitables(self) -> Iterator[Any]:
+        """The waitables an executor serves: all but the QoS event handlers of the /clock subscription that
+        ``drain`` takes (the recording subscriptions have none)."""
+        clock = getattr(self, "_clock_sub", None)
+        handlers = set(clock.event_handlers) if clock is not None else set()
+        return (w for w in super().waitables if w not in handlers)
 
     def suite_name(self, topic: str) -> str:
         """A ``topics`` entry as the suite's default-namespace name: '/cbha/setpoint', 'setpoint' and
@@ -239,6 +257,10 @@ class RecorderNode(Node):
         (log time 0 would depend on what arrived before the clock, so two identical runs would give
         different bags); ``final``: the recording ends, the held messages are written as they are.
         """
+        clock = self._clock_sub
+        if clock is not None:  # the newest /clock first, through the node's guarded TimeSource callback
+            while (taken := clock.handle.take_message(clock.msg_type, clock.raw)) is not None:
+                clock.callback(taken[0])
         batch = []
         for topic, sub in self._subs.items():
             while (taken := sub.handle.take_message(sub.msg_type, True)) is not None:
