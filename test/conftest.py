@@ -52,9 +52,9 @@ def arm(module_ros_domains: Callable[[], int], tmp_path_factory: pytest.TempPath
     tuple of `cbha run` arguments, e.g. ``("--set", "ik_node:name=value")``) go to its suite."""
     from helpers.suite import Client, Suite
 
-    suite = Suite(module_ros_domains(), tmp_path_factory.mktemp("suite"),
-                  *getattr(request.module, "ARM_SUITE_ARGS", ()))
-    client = Client(suite.domain)
+    args = getattr(request.module, "ARM_SUITE_ARGS", ())
+    suite = Suite(module_ros_domains(), tmp_path_factory.mktemp("suite"), *args)
+    client = Client(suite.domain, sim_time="--sim-time" in args)
     yield suite, client
     client.close()
     suite.stop()

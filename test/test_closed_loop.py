@@ -3,6 +3,13 @@
 Truth is outside the nodes: the paper's eq. 10 circle written out here, the kinematics core's FK of the
 *measured* lengths (what the string sensors report) at their stamps, and the tube limits. The test process
 publishes the setpoints (helpers.ik_rig.Rig), so the loop is trajectory -> ik -> driver -> fk exactly.
+
+Every test here that asserts a tracking error runs on simulated time in lockstep (docs/simtime.md), so
+machine load slows it down but cannot change what it measures: the `cbha run --validate` circle
+(--sim-time) and the `loop` fixture's tests (driver_node the /clock master, the rig a lockstep member whose
+setpoints carry the simulated time of their tick). The ik_node-killed test stays on the wall clock (its
+docstring says why), and so do the other `cbha run` tests (Ctrl-C, a node dying at the start or mid-run,
+--respawn), which assert process handling, not tracking; the wall clock is the default of `make run`.
 """
 
 from __future__ import annotations
@@ -21,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers.ik_rig import NodeProcess, Rig
+from helpers.ik_rig import NODE_EXES, NodeProcess, Rig, sim_parameters
 from helpers.ros_env import REPO, child_env, read_until
 
 from cbha_kinematics.geometry import ManipulatorGeometry
@@ -44,12 +51,25 @@ def circle(t: float) -> tuple[np.ndarray, np.ndarray]:
     return CENTRE + RADIUS * np.array([c, s, 0.0]), RADIUS * OMEGA * np.array([-s, c, 0.0])
 
 
+# The loop's real-time factor: 0, as fast as the nodes keep up. Nothing the loop tests assert is a wall
+# time; they wait and judge in simulated seconds (stamps), so the pace is only the module's duration.
+LOOP_REALTIME_FACTOR = 0.0
+
+
+def loop_node(exe: str, rig: Rig, logs: Path, tag: str = "") -> NodeProcess:
+    return NodeProcess(exe, rig.domain, logs, *sim_parameters(exe, LOOP_REALTIME_FACTOR), tag=tag)
+
+
 @pytest.fixture(scope="module")
 def loop(tmp_path_factory, module_ros_domains):
-    """driver_node, fk_node, ik_node and the rig on one DDS domain, shared by this module's tests."""
+    """driver_node, fk_node, ik_node and the rig on one DDS domain, shared by this module's tests, on
+    simulated time: driver_node publishes /clock and steps its plant one sensor tick at a time once the
+    tick's command is in; ik_node's cycle waits for the setpoint stamped at its tick, which the rig
+    publishes from its own /clock (helpers.ik_rig: Rig(sim_time=True)). Times below are simulated seconds
+    (measurement stamps) unless they say wall."""
     logs = tmp_path_factory.mktemp("closed_loop")
-    rig = Rig(module_ros_domains(), fake_driver=False)
-    procs = {exe: NodeProcess(exe, rig.domain, logs) for exe in ("driver_node", "fk_node", "ik_node")}
+    rig = Rig(module_ros_domains(), fake_driver=False, sim_time=True)
+    procs = {exe: loop_node(exe, rig, logs) for exe in NODE_EXES}
     yield rig, procs, logs
     rig.setpoint_fn = None
     for proc in procs.values():
@@ -57,10 +77,15 @@ def loop(tmp_path_factory, module_ros_domains):
     rig.close()
 
 
-def measured_since(rig: Rig, t: float) -> tuple[np.ndarray, np.ndarray]:
-    with rig.lock:
-        rows = [(m.stamp, m.values) for m in rig.measured if m.t >= t]
-    return np.array([r[0] for r in rows]), np.array([r[1] for r in rows])
+def measured_since(rig: Rig, stamp: float) -> tuple[np.ndarray, np.ndarray]:
+    """Stamps and lengths of the measurements stamped at or after ``stamp`` (simulated time)."""
+    rows = rig.measured_stamped_since(stamp)
+    return np.array([r.stamp for r in rows]), np.array([r.values for r in rows])
+
+
+def measured_last(rig: Rig, seconds: float) -> tuple[np.ndarray, np.ndarray]:
+    """The measurements stamped within ``seconds`` before the newest one."""
+    return measured_since(rig, rig.newest_measured_stamp() - seconds)
 
 
 def wait_for_measured(rig: Rig, procs: dict, timeout_s: float = 30.0) -> None:
@@ -79,10 +104,11 @@ def assert_all_alive(procs: dict) -> None:
 
 
 def settle_on(rig: Rig, target: np.ndarray, seconds: float = 3.0) -> float:
-    """Static setpoint at ``target``; |mean FK(measured) - target| over the last 0.5 s [m]."""
+    """Static setpoint at ``target`` for ``seconds`` simulated; |mean FK(measured) - target| over the last
+    0.5 s [m]."""
     rig.static_setpoint(target)
-    time.sleep(seconds)
-    _, lengths = measured_since(rig, time.monotonic() - 0.5)
+    rig.sleep_sim(seconds)
+    _, lengths = measured_last(rig, 0.5)
     return float(np.linalg.norm(batch_tip_pose(lengths, GEOMETRY)[:, 2:].mean(axis=0) - target))
 
 
@@ -273,44 +299,47 @@ def test_cbha_run_respawn_restarts_a_killed_driver_where_its_tubes_were(tmp_path
     assert jump < 0.5e-3, f"the restarted driver started {jump * 1e3:.2f} mm from its last measurement"
 
 
-# --- driver + fk + ik processes shared by the tests below (module fixture `loop`, started after the
-# `cbha run` tests above so the two never compete for the 2 cores) ---------------------------------------
-def test_closed_loop_converges_on_a_static_target(loop):
-    rig, procs, _ = loop
-    wait_for_measured(rig, procs)
-    target = tip_pose(L_TARGET, GEOMETRY)[2:]
-    error = settle_on(rig, target, 4.0)
-    assert error < 1e-4, f"static error {error * 1e3:.3f} mm"  # sensor noise 0.05 mm per tube, averaged
-    assert rig.last_status().code in (C.OK, C.RATE_LIMITED)
-    assert_all_alive(procs)
+# --- the wall-clock loop: driver + fk + ik processes for one test (started and stopped in it, before the
+# simulated-time `loop` below exists, so the two never compete for the 2 cores) -------------------------
+@pytest.fixture
+def wall_loop(tmp_path, ros_domain):
+    """driver_node, fk_node, ik_node on the wall clock and the rig (setpoints stamped with the wall clock)."""
+    rig = Rig(ros_domain, fake_driver=False)
+    procs = {exe: NodeProcess(exe, rig.domain, tmp_path) for exe in NODE_EXES}
+    yield rig, procs, tmp_path
+    rig.setpoint_fn = None
+    for proc in procs.values():
+        proc.stop()
+    rig.close()
 
 
-def test_driver_supply_loss_keeps_commands_bounded_and_the_loop_recovers(loop):
-    rig, procs, _ = loop
-    wait_for_measured(rig, procs)
-    target = tip_pose(L_TARGET, GEOMETRY)[2:]
-    assert settle_on(rig, target, 2.0) < 5e-4
-    t = time.monotonic()
-    assert rig.set_parameters("driver_node", {"fault.supply_loss": True}) == [(True, "")]
-    time.sleep(2.5)
-    _, lengths = measured_since(rig, time.monotonic() - 0.3)
-    assert np.all(lengths.mean(axis=0) < L_TARGET - 0.003), "tubes did not deflate on supply loss"
-    commands = np.array([c.values for c in rig.commands_since(t)])
-    assert np.all(np.isfinite(commands))
-    assert np.all(commands >= GEOMETRY.lower) and np.all(commands <= GEOMETRY.upper)
-    assert "SUPPLY_LOSS" in procs["driver_node"].log()
-    assert "driver not following" in procs["ik_node"].log()
-    assert rig.set_parameters("driver_node", {"fault.supply_loss": False}) == [(True, "")]
-    error = settle_on(rig, target, 4.0)
-    assert error < 5e-4, f"did not recover after the supply came back: {error * 1e3:.3f} mm"
-    assert_all_alive(procs)
+def measured_arrived_since(rig: Rig, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """Stamps and lengths of the measurements that arrived at or after ``t`` (time.monotonic)."""
+    with rig.lock:
+        rows = [(m.stamp, m.values) for m in rig.measured if m.t >= t]
+    return np.array([r[0] for r in rows]), np.array([r[1] for r in rows])
 
 
-def test_ik_node_killed_mid_motion_restarts_from_the_measured_lengths(loop):
-    rig, procs, logs = loop
+def settle_on_wall(rig: Rig, target: np.ndarray, seconds: float = 3.0) -> float:
+    """Static setpoint at ``target`` for ``seconds`` wall; |mean FK(measured) - target| over the last 0.5 s
+    [m]."""
+    rig.static_setpoint(target)
+    time.sleep(seconds)
+    _, lengths = measured_arrived_since(rig, time.monotonic() - 0.5)
+    return float(np.linalg.norm(batch_tip_pose(lengths, GEOMETRY)[:, 2:].mean(axis=0) - target))
+
+
+def test_ik_node_killed_mid_motion_restarts_from_the_measured_lengths(wall_loop):
+    """On the wall clock (the `wall_loop` fixture), unlike the `loop` tests: under simulated time the
+    killed IK's missing command holds the clock, so the circle would not go on while no IK runs, and the
+    first-command check below failed in 3 module runs of 4 next to two busy loops: the rig took a later
+    command for the restarted IK's first, perhaps because its first ones went out before the rig's
+    subscription had matched its publisher (a volatile stream; docs/simtime.md, "Which tests use simulated
+    time")."""
+    rig, procs, logs = wall_loop
     wait_for_measured(rig, procs)
     start_point, _ = circle(0.0)
-    assert settle_on(rig, start_point, 2.0) < 5e-4
+    assert settle_on_wall(rig, start_point, 2.0) < 5e-4
     t0 = time.monotonic()
     rig.setpoint_fn = lambda t: circle(t - t0)
     time.sleep(2.0)
@@ -341,7 +370,7 @@ def test_ik_node_killed_mid_motion_restarts_from_the_measured_lengths(loop):
     errors = []
     while True:
         time.sleep(0.5)
-        stamps, lengths = measured_since(rig, time.monotonic() - 1.0)
+        stamps, lengths = measured_arrived_since(rig, time.monotonic() - 1.0)
         actual = batch_tip_pose(lengths, GEOMETRY)[:, 2:]
         desired = np.array([circle(s - t_wall0)[0] for s in stamps])
         errors.append(float(np.linalg.norm(desired - actual, axis=1).mean()))
@@ -349,4 +378,44 @@ def test_ik_node_killed_mid_motion_restarts_from_the_measured_lengths(loop):
             break
     assert errors[-1] < 1.0e-3, f"not tracking again: mean error per 1 s window {np.round(errors, 5)} m"
     rig.setpoint_fn = None
+    assert_all_alive(procs)
+
+
+# --- driver + fk + ik processes shared by the tests below (module fixture `loop`, started after the
+# `cbha run` tests above so the two never compete for the 2 cores) ---------------------------------------
+def test_closed_loop_converges_on_a_static_target(loop):
+    rig, procs, _ = loop
+    wait_for_measured(rig, procs)
+    target = tip_pose(L_TARGET, GEOMETRY)[2:]
+    error = settle_on(rig, target, 4.0)
+    assert error < 1e-4, f"static error {error * 1e3:.3f} mm"  # sensor noise 0.05 mm per tube, averaged
+    assert rig.last_status().code in (C.OK, C.RATE_LIMITED)
+    # The loop ran in lockstep on simulated time: over the last second one command per 10 ms IK period,
+    # none missing, each stamped exactly at a tick the rig published its setpoint for.
+    commands = rig.commands_stamped_since(rig.newest_measured_stamp() - 1.0)
+    stamps_ns = [round(c.stamp * 1e9) for c in commands]
+    assert len(commands) >= 99 and set(np.diff(stamps_ns)) == {10_000_000}, np.diff(stamps_ns)
+    with rig.lock:
+        assert set(stamps_ns) <= set(rig.setpoint_stamps_ns)
+    assert_all_alive(procs)
+
+
+def test_driver_supply_loss_keeps_commands_bounded_and_the_loop_recovers(loop):
+    rig, procs, _ = loop
+    wait_for_measured(rig, procs)
+    target = tip_pose(L_TARGET, GEOMETRY)[2:]
+    assert settle_on(rig, target, 2.0) < 5e-4
+    t = rig.newest_measured_stamp()
+    assert rig.set_parameters("driver_node", {"fault.supply_loss": True}) == [(True, "")]
+    rig.sleep_sim(2.5)
+    _, lengths = measured_last(rig, 0.3)
+    assert np.all(lengths.mean(axis=0) < L_TARGET - 0.003), "tubes did not deflate on supply loss"
+    commands = np.array([c.values for c in rig.commands_stamped_since(t)])
+    assert np.all(np.isfinite(commands))
+    assert np.all(commands >= GEOMETRY.lower) and np.all(commands <= GEOMETRY.upper)
+    assert "SUPPLY_LOSS" in procs["driver_node"].log()
+    assert "driver not following" in procs["ik_node"].log()
+    assert rig.set_parameters("driver_node", {"fault.supply_loss": False}) == [(True, "")]
+    error = settle_on(rig, target, 4.0)
+    assert error < 5e-4, f"did not recover after the supply came back: {error * 1e3:.3f} mm"
     assert_all_alive(procs)

@@ -3,6 +3,17 @@
 One `cbha run --hold` (driver, fk, ik, trajectory nodes as processes) per module; the test process is an
 action client. Truth: FK of the measured lengths (computed here, not by the nodes) against the waypoints
 written out here, the tube-rate limit of config/cbha.yaml, hand-made bad goals.
+
+The module's suite runs on simulated time in lockstep (``ARM_SUITE_ARGS``: `cbha run --hold --sim-time`,
+docs/simtime.md), so the tracking errors, feedback counts and tube rates asserted here cannot change with
+machine load: a loaded machine slows the goals down instead. Waits inside a test are simulated seconds
+(``Client.wait_clock``: measurement stamps); the wall timeouts of result waits only guard against a hang.
+Real-time factor 0 (as fast as the nodes keep up) on purpose: nothing asserted depends on the pace, and the
+module is shorter (single runs: 72 s at load 7; 121 s at factor 1, load 11; 112 s on the wall clock, load
+7). The one wall-time assertion left is the answer to an invalid goal: the action server checks a goal when
+it receives it, no simulated time passes in that, so it stays a wall time (now with the flat-out suite on
+the cores). The stop after a cancel is a motion of the simulated arm, so its "within 1 s" is measured in
+simulated time, from stamps.
 """
 
 from __future__ import annotations
@@ -16,7 +27,7 @@ import time
 import numpy as np
 import pytest
 from helpers.ros_env import REPO, child_env
-from helpers.suite import Client, Suite
+from helpers.suite import Client
 
 from cbha_kinematics import config
 from cbha_kinematics.goals import Outcome
@@ -29,10 +40,12 @@ C = (0.0, -0.02, 0.195)
 FAR = (0.3, 0.0, 0.2)  # beyond the arm's reach
 IK = config.load_parameters("ik_node")
 MAX_RATE_M_S = IK["ik.max_tube_rate_m_s"]
+ARM_SUITE_ARGS = ("--sim-time", "--realtime-factor", "0")  # the `arm` fixture's suite (conftest.py)
+RESULT_TIMEOUT_S = 120  # wall; only a hang guard (simulated time: load slows a goal down)
 
 
 def move_to(client: Client, point, seconds: float = 1.0) -> None:
-    result = client.result(client.send(client.goal([(0.0, point), (seconds, point)])), 30)
+    result = client.result(client.send(client.goal([(0.0, point), (seconds, point)])), RESULT_TIMEOUT_S)
     assert result.result.error_code == Outcome.SUCCESSFUL, result.result.error_string
 
 
@@ -40,14 +53,13 @@ def test_a_three_waypoint_goal_succeeds_with_feedback_and_sub_millimetre_error(a
     suite, client = arm
     move_to(client, A)
     feedback: list = []
-    t0 = time.monotonic()
-    # tolerances with room for this loaded 2-core machine's stalls (the bench measures the figures)
+    t0 = client.now()  # simulated time
     handle = client.send(client.goal([(0.0, A), (2.0, B), (4.0, C)]), feedback)
-    result = client.result(handle, 30).result
+    result = client.result(handle, RESULT_TIMEOUT_S).result
+    duration = client.now() - t0  # simulated seconds from the send to the result (feedback: 10 Hz of them)
     assert result.error_code == Outcome.SUCCESSFUL, result.error_string
     assert result.mean_error_m < 1.5e-3 and result.samples > 4 * 100
     assert np.linalg.norm(client.tip(0.3) - np.array(C)) < 1.0e-3
-    duration = time.monotonic() - t0
     path_feedback = [f.feedback for f in feedback if f.feedback.phase == "path"]
     assert len(feedback) >= 10 * duration * 0.8, f"{len(feedback)} feedback messages in {duration:.1f} s"
     assert path_feedback and max(f.progress for f in path_feedback) > 0.95
@@ -60,7 +72,7 @@ def test_a_goal_away_from_the_tip_approaches_first_and_the_approach_is_not_count
     _, client = arm
     move_to(client, A)
     feedback: list = []
-    result = client.result(client.send(client.goal([(0.0, B), (1.0, C)]), feedback), 30).result
+    result = client.result(client.send(client.goal([(0.0, B), (1.0, C)]), feedback), RESULT_TIMEOUT_S).result
     assert result.error_code == Outcome.SUCCESSFUL, result.error_string
     phases = [f.feedback.phase for f in feedback]
     assert phases[0] == "approach" and "path" in phases
@@ -68,16 +80,18 @@ def test_a_goal_away_from_the_tip_approaches_first_and_the_approach_is_not_count
 
 
 def test_an_unreachable_goal_is_aborted_within_1s_naming_the_waypoint_and_the_running_goal_goes_on(arm):
+    """The answer is measured on the wall clock: the goal is checked when the action server receives it,
+    no simulated time passes in it (docs/simtime.md, "Which tests use simulated time")."""
     _, client = arm
     move_to(client, A)
     running = client.send(client.goal([(0.0, A), (3.0, B)]))
-    time.sleep(0.5)
+    client.wait_clock(0.5)
     t0 = time.monotonic()
     bad = client.result(client.send(client.goal([(0.0, A), (1.0, FAR), (2.0, B)])), 5).result
-    assert time.monotonic() - t0 < 3.0  # < 1 s is the target; this machine runs at load 20-27
+    assert time.monotonic() - t0 < 3.0  # wall; < 1 s is the target; this machine runs at load 20-27
     assert bad.error_code == Outcome.INVALID_GOAL
     assert "waypoint 1 (300.0, 0.0, 200.0) mm is unreachable" in bad.error_string
-    assert client.result(running, 30).result.error_code == Outcome.SUCCESSFUL  # not preempted by it
+    assert client.result(running, RESULT_TIMEOUT_S).result.error_code == Outcome.SUCCESSFUL  # not preempted
 
 
 @pytest.mark.parametrize("waypoints, why", [
@@ -96,27 +110,29 @@ def test_a_new_goal_preempts_blending_without_a_tube_step_above_the_rate_limit(a
     move_to(client, A)
     t0 = time.monotonic()
     first = client.send(client.goal([(0.0, A), (3.0, B)]))
-    time.sleep(1.5)  # mid-way, moving at its fastest
+    client.wait_clock(1.5)  # mid-way, moving at its fastest
     second = client.send(client.goal([(0.0, C), (1.0, C)]))
     assert client.result(first, 5).result.error_code == Outcome.PREEMPTED
-    assert client.result(second, 30).result.error_code == Outcome.SUCCESSFUL
+    assert client.result(second, RESULT_TIMEOUT_S).result.error_code == Outcome.SUCCESSFUL
     sent = client.since(client.commands, t0)
     commands, stamps = np.array([c.value for c in sent]), np.array([c.stamp for c in sent])
-    # each step within the rate limit over its cycle (a cycle late under load may step further)
+    # each step within the rate limit over its cycle (stamped in simulated time: every cycle on time)
     rates = np.abs(np.diff(commands, axis=0)).max(axis=1) / np.diff(stamps)
     assert rates.max() <= MAX_RATE_M_S * 1.05, f"tube rate {rates.max() * 1e3:.1f} mm/s > {MAX_RATE_M_S} m/s"
     assert np.linalg.norm(client.tip(0.3) - np.array(C)) < 1.0e-3
 
 
 def test_cancel_stops_smoothly_where_the_setpoint_is_within_1s(arm):
+    """"Within 1 s" in simulated time (from the measurements' stamps): the stop is a motion of the
+    simulated arm, so on a loaded machine it takes longer on the wall clock but not on the node clock."""
     _, client = arm
     move_to(client, A)
     handle = client.send(client.goal([(0.0, A), (4.0, B)]))
-    time.sleep(1.5)
-    t_cancel = time.monotonic()
+    client.wait_clock(1.5)
+    t_cancel, sim_cancel = time.monotonic(), client.now()
     handle.cancel_goal_async()
-    result = client.result(handle, 5)
-    assert time.monotonic() - t_cancel < 3.0  # 1 s on an idle machine; this one runs at load 10-20
+    result = client.result(handle, RESULT_TIMEOUT_S)
+    assert client.now() - sim_cancel < 3.0  # simulated; 1 s is the target (the bound of the wall-clock test)
     assert result.result.error_code == Outcome.CANCELED
     assert result.status == 5  # action_msgs/GoalStatus.STATUS_CANCELED
     after = client.since(client.setpoints, t_cancel)
@@ -125,7 +141,7 @@ def test_cancel_stops_smoothly_where_the_setpoint_is_within_1s(arm):
     # on the node clock the setpoint is at rest within 1 s of the start of the stop, no jump
     assert stopping and moving[-1].stamp - stopping[0].stamp < 1.0
     assert max(np.linalg.norm(s.value[1]) for s in after) < 0.03
-    time.sleep(0.5)
+    client.wait_clock(0.5)
     stopped = client.tip(0.3)
     assert np.linalg.norm(stopped - np.array(A)) > 0.005 and np.linalg.norm(stopped - np.array(B)) > 0.005
 
@@ -135,7 +151,7 @@ def test_a_path_of_three_poses_ends_within_1mm_and_reports_its_outcome(arm):
     move_to(client, A)
     before = len(client.outcomes)
     client.publish_path([A, B, C])  # stamps all zero: spaced by goal.path_speed_m_s
-    assert client.wait(lambda: len(client.outcomes) > before, 30)
+    assert client.wait(lambda: len(client.outcomes) > before, RESULT_TIMEOUT_S)
     outcome = client.outcomes[-1]
     assert outcome.error_code == Outcome.SUCCESSFUL, outcome.error_string
     assert outcome.final_error_m < 1.0e-3
@@ -161,29 +177,30 @@ def test_a_stuck_sensor_violates_the_path_tolerance(arm):
     move_to(client, A)
     assert client.set_parameters("driver_node", {"fault.stuck_sensor_tube": 1}) == [(True, "")]
     try:
-        result = client.result(client.send(client.goal([(0.0, A), (3.0, B)], path_tolerance_m=0.001)), 30)
+        result = client.result(client.send(client.goal([(0.0, A), (3.0, B)], path_tolerance_m=0.001)),
+                               RESULT_TIMEOUT_S)
     finally:
         assert client.set_parameters("driver_node", {"fault.stuck_sensor_tube": -1}) == [(True, "")]
     assert result.result.error_code in (Outcome.PATH_TOLERANCE_VIOLATED, Outcome.DRIVER_FAULT)
     if result.result.error_code == Outcome.PATH_TOLERANCE_VIOLATED:
         assert "path tolerance 1.00 mm" in result.result.error_string
-    time.sleep(1.5)  # the driver recovers its sensor before the next test
+    client.wait_clock(1.5)  # the driver recovers its sensor before the next test
 
 
 def test_supply_loss_aborts_with_driver_fault(arm):
     _, client = arm
     move_to(client, A)
     handle = client.send(client.goal([(0.0, A), (6.0, B)]))
-    time.sleep(1.0)
+    client.wait_clock(1.0)
     assert client.set_parameters("driver_node", {"fault.supply_loss": True}) == [(True, "")]
     try:
-        result = client.result(handle, 10).result
+        result = client.result(handle, RESULT_TIMEOUT_S).result
     finally:
         assert client.set_parameters("driver_node", {"fault.supply_loss": False}) == [(True, "")]
     assert result.error_code == Outcome.DRIVER_FAULT, result.error_string
     assert "SUPPLY_LOSS" in result.error_string
     client.wait(lambda: not client.diagnostics["driver_node: pneumatics"].message.startswith("SUPPLY"), 10)
-    time.sleep(2.0)  # supply back up before the next goal
+    client.wait_clock(2.0)  # supply back up before the next goal
 
 
 def cbha_send(client: Client, *args: str) -> subprocess.Popen:
@@ -217,24 +234,19 @@ def test_ctrl_c_of_cbha_send_cancels_the_goal(arm):
     proc = cbha_send(client, "circle")
     assert client.wait(lambda: any(s.value[2].startswith("circle") for s in client.since(
         client.setpoints, time.monotonic() - 0.2)), 60)
-    time.sleep(0.5)
+    client.wait_clock(0.5)
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=30)
     assert proc.returncode == 1 and "CANCELED" in out, out
 
 
-def test_cbha_run_hold_under_simulated_time_runs_the_clock_and_a_goal_succeeds(ros_domain, tmp_path):
-    """--hold --sim-time releases the held clock once every node is up; goals then run on simulated time."""
-    suite = Suite(ros_domain, tmp_path, "--sim-time")
-    client = None
-    try:
-        client = Client(ros_domain)
-        result = client.result(client.send(client.goal([(0.0, A), (1.0, B)]), timeout_s=60), 300).result
-        assert result.error_code == Outcome.SUCCESSFUL, result.error_string
-        assert result.mean_error_m < 1.0e-3 and result.duration_s >= 1.0
-        # lockstep: every measurement of the 1 s path (200 Hz sensors) reaches trajectory_node, none dropped
-        assert result.samples >= 195
-    finally:
-        if client is not None:
-            client.close()
-        suite.stop()
+def test_cbha_run_hold_under_simulated_time_runs_the_clock_and_a_goal_succeeds(arm):
+    """--hold --sim-time (the module's suite) releases the held clock once every node is up (the fixture's
+    client saw measurements); goals then run on simulated time."""
+    suite, client = arm
+    assert "--sim-time" in suite.proc.args
+    result = client.result(client.send(client.goal([(0.0, A), (1.0, B)]), timeout_s=60), 300).result
+    assert result.error_code == Outcome.SUCCESSFUL, result.error_string
+    assert result.mean_error_m < 1.0e-3 and result.duration_s >= 1.0
+    # lockstep: every measurement of the 1 s path (200 Hz sensors) reaches trajectory_node, none dropped
+    assert result.samples >= 195

@@ -173,10 +173,15 @@ def send(args: argparse.Namespace) -> int:
             result_future = handle.get_result_async()
             spin_until(result_future)
         except KeyboardInterrupt:
-            if handle is None:
-                return 130
-            print("\ncbha send: canceling the goal ...", file=sys.stderr)
             try:
+                if handle is None:
+                    # Ctrl-C before this process had the goal's answer: the server may have accepted the
+                    # goal already (it runs); wait for the answer (at most --timeout) to cancel it, rather
+                    # than leave it running without its sender.
+                    if not spin_until(accepted, args.timeout) or not accepted.result().accepted:
+                        return 130
+                    handle = accepted.result()
+                print("\ncbha send: canceling the goal ...", file=sys.stderr)
                 canceling = handle.cancel_goal_async()
                 spin_until(canceling)
                 result_future = handle.get_result_async()

@@ -4,6 +4,12 @@ It can stand in for the driver (``plant='echo'``: the measured lengths are the n
 a perfect actuator; or ``plant=<array>``: fixed lengths; or raw ``measured_override`` values, e.g. NaN or
 the wrong size), publish setpoints from a function of time, and records every IKStatus, commanded
 TubeLengths and measured TubeLengths it sees, with arrival times.
+
+``Rig(sim_time=True)`` takes part in the simulated-time lockstep (docs/simtime.md) as trajectory_node does:
+the node runs with ``use_sim_time`` on the /clock of a driver_node that owns it, its setpoint cycle is a
+``lockstep.ClockTimer`` fed by /clock (``common.create_cycle_timer``), every setpoint is stamped with the
+simulated time of its tick and the setpoint function gets that time, so ik_node matches each setpoint to
+its tick by stamp. ``sim_parameters`` gives the node processes' matching ``-p`` arguments.
 """
 
 from __future__ import annotations
@@ -22,6 +28,22 @@ import numpy as np
 from cbha_kinematics.names import in_namespace
 from cbha_kinematics.nodes.common import call_service
 from helpers.ros_env import REPO, close_node, spawn, stop, wait_until
+
+NODE_EXES = ("driver_node", "fk_node", "ik_node")
+
+
+def sim_parameters(exe: str, realtime_factor: float = 0.0) -> list[str]:
+    """``-p exe:name:=value`` arguments (for ``NodeProcess``) that put a node on simulated time in lockstep
+    with ``Rig(sim_time=True)``: ``config.sim_time_parameters`` from config/cbha.yaml (the lockstep periods
+    from the nodes' rates; driver_node the /clock master, never paused, at most ``realtime_factor`` simulated
+    seconds per wall second, 0 = as fast as the nodes keep up)."""
+    from cbha_kinematics import config
+
+    values = config.sim_time_parameters(exe, [REPO / "config/cbha.yaml"], realtime_factor=realtime_factor)
+    out: list[str] = []
+    for name, value in values.items():
+        out += ["-p", f"{exe}:{name}:={str(value).lower() if isinstance(value, bool) else value}"]
+    return out
 
 SetpointFn = Callable[[float], tuple[Sequence[float], Sequence[float]] | None]
 
@@ -102,19 +124,31 @@ class Rig:
     a DUPLICATE_DRIVER to ik_node)."""
 
     def __init__(self, domain: int, measured_rate_hz: float = 200.0, setpoint_rate_hz: float = 100.0,
-                 fake_driver: bool = True) -> None:
+                 fake_driver: bool = True, sim_time: bool = False) -> None:
         import rclpy
+        from rclpy.parameter import Parameter
 
-        self.domain = domain
+        self.domain, self.sim_time = domain, sim_time
+        if sim_time and fake_driver:
+            raise ValueError("Rig(sim_time=True) needs a real driver_node: it owns /clock")
 
         from cbha_kinematics import names
-        from cbha_kinematics.nodes.common import STREAM_QOS, make_fast_executor
+        from cbha_kinematics.nodes.common import (
+            SIM_STREAM_QOS,
+            STREAM_QOS,
+            create_cycle_timer,
+            guard_clock,
+            make_fast_executor,
+        )
         from cbha_msgs.msg import IKStatus, TrajectorySetpoint, TubeLengths
 
         self._rclpy = rclpy
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=domain)
-        self.node = rclpy.create_node("ik_test_rig", context=self.context)
+        overrides = [Parameter("use_sim_time", value=True)] if sim_time else []
+        self.node = rclpy.create_node("ik_test_rig", context=self.context, parameter_overrides=overrides)
+        # sim time: deep reliable queues, as the nodes use (a lockstep burst must not be dropped)
+        qos = SIM_STREAM_QOS if sim_time else STREAM_QOS
         self.lock = threading.Lock()
         self.status: list[Sample] = []
         self.commands: list[Sample] = []
@@ -125,14 +159,15 @@ class Rig:
         self.setpoint_stamp_offset_s = 0.0
         self.measured_stamp_offset_s = 0.0
         self.setpoint_nan = False
+        self.setpoint_stamps_ns: list[int] = []  # header stamp of every setpoint published
         self._TubeLengths, self._Setpoint = TubeLengths, TrajectorySetpoint
         n = self.node
-        self.measured_pub = (n.create_publisher(TubeLengths, names.LENGTH_MEASURED, STREAM_QOS) if fake_driver
+        self.measured_pub = (n.create_publisher(TubeLengths, names.LENGTH_MEASURED, qos) if fake_driver
                              else None)
-        self.setpoint_pub = n.create_publisher(TrajectorySetpoint, names.SETPOINT, STREAM_QOS)
-        n.create_subscription(IKStatus, names.IK_STATUS, self._on_status, STREAM_QOS)
-        n.create_subscription(TubeLengths, names.LENGTH_SETPOINT, self._on_command, STREAM_QOS)
-        n.create_subscription(TubeLengths, names.LENGTH_MEASURED, self._on_measured, STREAM_QOS)
+        self.setpoint_pub = n.create_publisher(TrajectorySetpoint, names.SETPOINT, qos)
+        n.create_subscription(IKStatus, names.IK_STATUS, self._on_status, qos)
+        n.create_subscription(TubeLengths, names.LENGTH_SETPOINT, self._on_command, qos)
+        n.create_subscription(TubeLengths, names.LENGTH_MEASURED, self._on_measured, qos)
         from diagnostic_msgs.msg import DiagnosticArray
 
         from cbha_kinematics.nodes.common import DIAGNOSTICS_QOS
@@ -141,7 +176,11 @@ class Rig:
         n.create_subscription(DiagnosticArray, names.DIAGNOSTICS, self._on_diagnostics, DIAGNOSTICS_QOS)
         if fake_driver:
             n.create_timer(1.0 / measured_rate_hz, self._publish_measured)
-        n.create_timer(1.0 / setpoint_rate_hz, self._publish_setpoint)
+        if sim_time:
+            guard_clock(n)  # the ClockTimer below fires from the /clock callback, after the clock took it
+            create_cycle_timer(n, 1.0 / setpoint_rate_hz, self._publish_setpoint)
+        else:
+            n.create_timer(1.0 / setpoint_rate_hz, self._publish_setpoint)
         # the C++ events executor: about a tenth of the CPU of the Python executors (fewer stalls of the
         # nodes under test on 2 cores)
         self.executor = make_fast_executor(self.context)
@@ -204,20 +243,53 @@ class Rig:
         fn = self.setpoint_fn
         if fn is None:
             return
-        out = fn(time.monotonic())
+        now_ns = self.node.get_clock().now().nanoseconds if self.sim_time else 0
+        out = fn(now_ns * 1e-9 if self.sim_time else time.monotonic())
         if out is None:
             return
         position, velocity = out
         msg = self._Setpoint()
-        self._now_msg_stamp(msg, self.setpoint_stamp_offset_s)
+        if self.sim_time:  # the tick's own simulated time: ik_node matches it by stamp
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(now_ns, 1_000_000_000)
+        else:
+            self._now_msg_stamp(msg, self.setpoint_stamp_offset_s)
         msg.position.x, msg.position.y, msg.position.z = (float(v) for v in position)
         msg.velocity.x, msg.velocity.y, msg.velocity.z = (float(v) for v in velocity)
         if self.setpoint_nan:
             msg.position.y = math.nan
         msg.trajectory_name = "test"
         self.setpoint_pub.publish(msg)
+        with self.lock:
+            self.setpoint_stamps_ns.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
 
     # --- queries ----------------------------------------------------------------------------------
+    def now(self) -> float:
+        """The rig's time [s]: with ``sim_time`` the simulated time (its node clock, from /clock), else
+        ``time.monotonic()`` (the time base of ``setpoint_fn`` either way)."""
+        return self.node.get_clock().now().nanoseconds * 1e-9 if self.sim_time else time.monotonic()
+
+    def newest_measured_stamp(self) -> float:
+        with self.lock:
+            return self.measured[-1].stamp if self.measured else 0.0
+
+    def sleep_sim(self, seconds: float, timeout_s: float = 600.0) -> None:
+        """Wait until a measurement stamped ``seconds`` after the newest one seen now has arrived: simulated
+        seconds with ``sim_time`` (however long they take on the wall clock; AssertionError after
+        ``timeout_s`` wall), wall seconds of the driver's stamps otherwise."""
+        start = self.newest_measured_stamp()
+        if not wait_until(lambda: self.newest_measured_stamp() >= start + seconds, timeout_s):
+            raise AssertionError(f"simulated time did not advance {seconds:g} s from {start:.3f} s in "
+                                 f"{timeout_s:g} s wall (newest measurement "
+                                 f"{self.newest_measured_stamp():.3f} s)")
+
+    def measured_stamped_since(self, stamp: float) -> list[Sample]:
+        with self.lock:
+            return [s for s in self.measured if s.stamp >= stamp]
+
+    def commands_stamped_since(self, stamp: float) -> list[Sample]:
+        with self.lock:
+            return [s for s in self.commands if s.stamp >= stamp]
+
     def statuses_since(self, t: float) -> list[Sample]:
         with self.lock:
             return [s for s in self.status if s.t >= t]

@@ -3,7 +3,9 @@
 ``Suite`` starts `cbha run --hold --no-recorder` on a domain and waits for its 'ready' line. ``Client`` is one
 rclpy node spun in a thread: the FollowTipTrajectory action client, publishers for trajectory/path and the
 servo topics, and a record of every measured length set (with its FK tip), commanded length set, IK status,
-setpoint and path outcome, each with its arrival time.
+setpoint and path outcome, each with its arrival time and header stamp. ``Client.now()`` is the newest
+measurement's stamp, the driver's clock as this process has seen it: simulated time under ``--sim-time``
+(``Client.wait_clock`` waits for simulated seconds then).
 """
 
 from __future__ import annotations
@@ -84,16 +86,22 @@ GOAL_RESEND_AFTER_S = 5.0  # an unanswered goal is sent again after this (Client
 
 
 class Client:
-    """The test's rclpy node (action client, publishers, recorders), spun in a thread."""
+    """The test's rclpy node (action client, publishers, recorders), spun in a thread. ``sim_time``: the
+    suite runs on simulated time (its streams' deep queues, ``SIM_STREAM_QOS``, for the subscriptions)."""
 
-    def __init__(self, domain: int) -> None:
+    def __init__(self, domain: int, sim_time: bool = False) -> None:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseStamped, TwistStamped
         from nav_msgs.msg import Path as PathMsg
         from rclpy.action import ActionClient
 
-        from cbha_kinematics.nodes.common import DIAGNOSTICS_QOS, STREAM_QOS, make_fast_executor
+        from cbha_kinematics.nodes.common import (
+            DIAGNOSTICS_QOS,
+            SIM_STREAM_QOS,
+            STREAM_QOS,
+            make_fast_executor,
+        )
         from cbha_msgs.action import FollowTipTrajectory
         from cbha_msgs.msg import IKStatus, TrajectoryOutcome, TrajectorySetpoint, TubeLengths
 
@@ -114,10 +122,11 @@ class Client:
         self.twist_pub = n.create_publisher(TwistStamped, names.SERVO_TWIST, STREAM_QOS)
         self.pose_pub = n.create_publisher(PoseStamped, names.SERVO_POSE, STREAM_QOS)
         self._Path, self._Twist, self._Pose = PathMsg, TwistStamped, PoseStamped
-        n.create_subscription(TubeLengths, names.LENGTH_MEASURED, self._on_measured, STREAM_QOS)
-        n.create_subscription(TubeLengths, names.LENGTH_SETPOINT, self._on_command, STREAM_QOS)
-        n.create_subscription(IKStatus, names.IK_STATUS, self._on_status, STREAM_QOS)
-        n.create_subscription(TrajectorySetpoint, names.SETPOINT, self._on_setpoint, STREAM_QOS)
+        streams = SIM_STREAM_QOS if sim_time else STREAM_QOS
+        n.create_subscription(TubeLengths, names.LENGTH_MEASURED, self._on_measured, streams)
+        n.create_subscription(TubeLengths, names.LENGTH_SETPOINT, self._on_command, streams)
+        n.create_subscription(IKStatus, names.IK_STATUS, self._on_status, streams)
+        n.create_subscription(TrajectorySetpoint, names.SETPOINT, self._on_setpoint, streams)
         n.create_subscription(TrajectoryOutcome, names.PATH_OUTCOME, self.outcomes.append, STREAM_QOS)
         n.create_subscription(DiagnosticArray, names.DIAGNOSTICS, self._on_diagnostics, DIAGNOSTICS_QOS)
         self.executor = make_fast_executor(self.context)
@@ -170,6 +179,22 @@ class Client:
                 return True
             time.sleep(0.02)
         return predicate()
+
+    def now(self) -> float:
+        """The driver's clock as seen here: the newest measurement's stamp [s] (simulated time under
+        ``--sim-time``; 0 before the first one). Messages are handled in arrival order, so when a result
+        or feedback message has been handled, ``now()`` is at least the clock of the measurements that
+        arrived before it."""
+        with self.lock:
+            return self.measured[-1].stamp if self.measured else 0.0
+
+    def wait_clock(self, seconds: float, timeout_s: float = 300.0) -> None:
+        """Wait until a measurement stamped ``seconds`` after ``now()`` has arrived: simulated seconds
+        under ``--sim-time``, however long they take on a loaded machine (AssertionError after
+        ``timeout_s`` wall: the clock stopped)."""
+        start = self.now()
+        assert self.wait(lambda: self.now() >= start + seconds, timeout_s), \
+            f"the driver's clock did not advance {seconds:g} s from {start:.3f} s in {timeout_s:g} s wall"
 
     def since(self, series: list[Stamped], t: float) -> list[Stamped]:
         with self.lock:
