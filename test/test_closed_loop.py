@@ -71,6 +71,11 @@ def loop(tmp_path_factory, module_ros_domains):
     rig = Rig(module_ros_domains(), fake_driver=False, sim_time=True)
     procs = {exe: loop_node(exe, rig, logs) for exe in NODE_EXES}
     yield rig, procs, logs
+    stop_loop(rig, procs)
+
+
+def stop_loop(rig: Rig, procs: dict[str, NodeProcess]) -> None:
+    """A fixture's end: no more setpoints, the node processes stopped, the rig's node out of the graph."""
     rig.setpoint_fn = None
     for proc in procs.values():
         proc.stop()
@@ -307,10 +312,7 @@ def wall_loop(tmp_path, ros_domain):
     rig = Rig(ros_domain, fake_driver=False)
     procs = {exe: NodeProcess(exe, rig.domain, tmp_path) for exe in NODE_EXES}
     yield rig, procs, tmp_path
-    rig.setpoint_fn = None
-    for proc in procs.values():
-        proc.stop()
-    rig.close()
+    stop_loop(rig, procs)
 
 
 def measured_arrived_since(rig: Rig, t: float) -> tuple[np.ndarray, np.ndarray]:
