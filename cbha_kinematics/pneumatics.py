@@ -543,8 +543,10 @@ class PneumaticDriver:
         The tubes are coupled only through scalars: the model time (the setpoint's age), the supply
         pressures and the sensors' noise draws. Those are computed for all ``steps`` substeps first; then
         each tube runs the ``steps`` substeps with its state in local variables, and the arrays are written
-        back at the end. A substep of six tubes costs ~10 µs so (the numpy version ~50 µs, mostly the call
-        overhead of ~40 operations on 6-vectors). Clipping is written ``lo if x < lo else x``, which is
+        back at the end. The plant and the nominal plant share ``plant_substep``. A substep of six tubes
+        with its setpoint handling costs ~23 µs of CPU so, the numpy reference ~115 µs (2026-12-23, load
+        0.7: a 10 ms advance per setpoint, best of 7 runs of 2000; mostly the call overhead of ~40
+        operations on 6-vectors there). Clipping is written ``lo if x < lo else x``, which is
         np.maximum's rule (NaN stays NaN), so the operations and their order are the reference's.
         """
         c = self.config
@@ -616,6 +618,36 @@ class PneumaticDriver:
         was_stuck_tube = sensors._stuck_tube
         history: list[list[float]] = []  # per tube, the reading of every substep
 
+        def plant_substep(line: list[float], command: float, supply_now: float, pressure: float,
+                          sealed: float, length: float, leak: bool, leak_factor_now: float
+                          ) -> tuple[float, float, float, float]:
+            """TubeBank.step for one tube and one substep (the plant, and the nominal plant of the reference
+            model): transport delay (``line``, updated in place), regulator lag and slew, leak, static model,
+            tube lag -> (regulator target, pressure [Pa], sealed pressure [Pa], length [m])."""
+            line.append(command)
+            delayed = line.pop(0)
+            x = 0.0 if delayed < 0.0 else delayed
+            target = supply_now if x > supply_now else x
+            change = alpha * (target - pressure)
+            change = -max_step if change < -max_step else change
+            change = max_step if change > max_step else change
+            pressure = pressure + change
+            change = alpha * (target - sealed)
+            change = -max_step if change < -max_step else change
+            change = max_step if change > max_step else change
+            x = sealed + change
+            x = 0.0 if x < 0.0 else x
+            sealed = supply_now if x > supply_now else x
+            if leak:
+                pressure *= leak_factor_now
+            pressure = 0.0 if pressure < 0.0 else pressure
+            pressure = supply_now if pressure > supply_now else pressure
+            p = 0.0 if pressure < 0.0 else pressure
+            b = k_lmin + p * slope
+            d = b * b + k4 * (p * c_coef)
+            length = length + alpha_mech * ((b + (math.sqrt(d) if d >= 0.0 else math.nan)) / k2 - length)
+            return target, pressure, sealed, length
+
         for i in range(n):
             r, a, r_raw, m, sp = rate[i], accel[i], rate_raw[i], measured[i], setpoint[i]
             ref, integ, cmd = reference[i], integrator[i], commanded[i]
@@ -651,29 +683,8 @@ class PneumaticDriver:
                     ff = k_stiff * x * (x - l_min) / (v_min + slope * (x - l_min))
                     e = nl - m  # both at the previous substep's end
                     # The nominal plant (TubeBank.step with no faults) driven by the feedforward.
-                    ns_k = nominal_supplies[k]
-                    ndl.append(ff)
-                    delayed = ndl.pop(0)
-                    x = 0.0 if delayed < 0.0 else delayed
-                    nt = ns_k if x > ns_k else x
-                    change = alpha * (nt - np_)
-                    change = -max_step if change < -max_step else change
-                    change = max_step if change > max_step else change
-                    np_ = np_ + change
-                    change = alpha * (nt - ns)
-                    change = -max_step if change < -max_step else change
-                    change = max_step if change > max_step else change
-                    x = ns + change
-                    x = 0.0 if x < 0.0 else x
-                    ns = ns_k if x > ns_k else x
-                    if nominal_leaks:
-                        np_ *= nominal_leak_factor
-                    np_ = 0.0 if np_ < 0.0 else np_
-                    np_ = ns_k if np_ > ns_k else np_
-                    p = 0.0 if np_ < 0.0 else np_
-                    b = k_lmin + p * slope
-                    d = b * b + k4 * (p * c_coef)
-                    nl = nl + alpha_mech * ((b + (math.sqrt(d) if d >= 0.0 else math.nan)) / k2 - nl)
+                    nt, np_, ns, nl = plant_substep(ndl, ff, nominal_supplies[k], np_, ns, nl, nominal_leaks,
+                                                    nominal_leak_factor)
                     # PI on the reference model's length minus the measured one, anti-windup.
                     if stuck:
                         e = 0.0
@@ -691,29 +702,7 @@ class PneumaticDriver:
                 else:  # hold: the regulators keep the last commands
                     sat = False
                 # The plant (TubeBank.step): delay, regulator lag and slew, leak, static model, tube lag.
-                s_k = supplies[k]
-                bdl.append(cmd)
-                delayed = bdl.pop(0)
-                x = 0.0 if delayed < 0.0 else delayed
-                bt = s_k if x > s_k else x
-                change = alpha * (bt - bp)
-                change = -max_step if change < -max_step else change
-                change = max_step if change > max_step else change
-                bp = bp + change
-                change = alpha * (bt - bs)
-                change = -max_step if change < -max_step else change
-                change = max_step if change > max_step else change
-                x = bs + change
-                x = 0.0 if x < 0.0 else x
-                bs = s_k if x > s_k else x
-                if leaks:
-                    bp *= leak_factor
-                bp = 0.0 if bp < 0.0 else bp
-                bp = s_k if bp > s_k else bp
-                p = 0.0 if bp < 0.0 else bp
-                b = k_lmin + p * slope
-                d = b * b + k4 * (p * c_coef)
-                bl = bl + alpha_mech * ((b + (math.sqrt(d) if d >= 0.0 else math.nan)) / k2 - bl)
+                bt, bp, bs, bl = plant_substep(bdl, cmd, supplies[k], bp, bs, bl, leaks, leak_factor)
                 # String sensor (StringSensors.read): noise, quantisation, a stuck one repeats itself.
                 x = bl + noise[k][i] if noisy else bl
                 if quantum > 0.0:
