@@ -3,14 +3,14 @@
 Pure (struct only): the one layout rule behind the fast TubeLengths decoders of the bag reader
 (``bag.reader.decode_tube_lengths``) and of the nodes' raw subscriptions
 (``nodes.common.decode_tube_lengths``); the child frames of a tf2_msgs/TFMessage (``tf_child_frame_ids``,
-recorder_node's filter of the global /tf).
+recorder_node's filter of the global /tf); ``CdrTemplate``, the writer of fk_node's serialised outputs.
 """
 
 from __future__ import annotations
 
 import struct
 
-__all__ = ["tf_child_frame_ids", "tube_lengths_cdr_layout"]
+__all__ = ["CdrTemplate", "tf_child_frame_ids", "tube_lengths_cdr_layout"]
 
 _HEAD = struct.Struct("<iII")  # header.stamp.sec, .nanosec, frame_id length (with its NUL)
 _U32 = struct.Struct("<I")
@@ -86,3 +86,44 @@ def tf_child_frame_ids(raw: bytes | memoryview) -> list[str] | None:
         if o > len(raw):
             return None
     return children
+
+
+class CdrTemplate:
+    """A little-endian XCDR1 message written field by field, for messages whose strings are fixed and whose
+    numbers change: ``stamp`` and ``doubles`` reserve zeroed fields and return their offsets, which the
+    user fills with ``struct.pack_into`` on ``data`` (fk_node.PoseTemplates). Padding is zeroed (rclpy's
+    serialiser leaves it uninitialised); alignment counts from the end of the 4-byte encapsulation
+    header, as in ``tube_lengths_cdr_layout``.
+    """
+
+    def __init__(self) -> None:
+        self.data = bytearray(b"\x00\x01\x00\x00")  # CDR_LE, no options
+        self.padding: list[int] = []  # offsets of the padding bytes (for comparisons that skip them)
+
+    def _align(self, size: int) -> None:
+        pad = -(len(self.data) - 4) % size
+        self.padding.extend(range(len(self.data), len(self.data) + pad))
+        self.data += bytes(pad)
+
+    def uint32(self, value: int) -> None:
+        self._align(4)
+        self.data += _U32.pack(value)
+
+    def string(self, text: str) -> None:
+        raw = text.encode() + b"\0"
+        self.uint32(len(raw))
+        self.data += raw
+
+    def stamp(self) -> int:
+        """builtin_interfaces/Time (int32 sec, uint32 nanosec), zeroed: its offset."""
+        self._align(4)
+        at = len(self.data)
+        self.data += bytes(8)
+        return at
+
+    def doubles(self, count: int) -> int:
+        """``count`` consecutive float64 fields, zeroed: the offset of the first."""
+        self._align(8)
+        at = len(self.data)
+        self.data += bytes(8 * count)
+        return at

@@ -7,6 +7,9 @@ Thin node: every formula is in the core (``geometry.validate_plausible_lengths``
 the input's header stamp, so latency is measurable end to end; markers are published from a timer at
 ``marker_rate_hz`` (newest valid input only), so visualisation never loads the hot path.
 
+The per-input outputs are published as serialised CDR written from templates (``PoseTemplates``): the
+bytes of the same messages, without building rclpy messages per input (docs/performance.md, sixth round).
+
 QoS: TipPose, PoseStamped and the markers are all published RELIABLE (``common.STREAM_QOS``). A reliable
 publisher matches both reliable subscribers (the recorder, RViz's default) and best-effort ones
 (Foxglove, ``VISUALIZATION_QOS``); a best-effort publisher would be invisible to the recorder.
@@ -25,12 +28,13 @@ from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Point, PoseStamped, TransformStamped
 from rclpy.node import Node
-from rclpy.serialization import serialize_message
-from std_msgs.msg import ColorRGBA
+from rclpy.serialization import deserialize_message, serialize_message
+from std_msgs.msg import ColorRGBA, Header
 from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import Marker, MarkerArray
 
 from cbha_kinematics import names
+from cbha_kinematics.cdr import CdrTemplate
 from cbha_kinematics.geometry import finite_array, plausible_limits, validate_plausible_lengths
 from cbha_kinematics.kinematics import backbone_and_tube_points, chain_frames, tilt_of_z_axis
 from cbha_kinematics.nodes.common import (
@@ -76,6 +80,134 @@ _SENTINEL_SEC, _SENTINEL_NSEC = 0x5EC0_0000, 0x3B9A_0000
 
 def _sentinel_point(index: int) -> tuple[float, float, float]:
     return -1.0e300 - index, 7.0e299 + index, -3.3e299 - index
+
+
+# The per-input outputs as serialised CDR (PoseTemplates): a stamp, and the doubles of TipPose (theta_x,
+# theta_y, position, z_axis) and of a Pose / Transform (position or translation, then the quaternion).
+_TIP_DOUBLES = struct.Struct("<8d")
+_POSE_DOUBLES = struct.Struct("<7d")
+
+
+class PoseMessages:
+    """fk_node's three outputs of one input as rclpy messages (reused: publish serialises at once):
+    TipPose and PoseStamped with header frame ``frame``, the TipPose's child frame ``tip_child``, and /tf's
+    TFMessage of the transforms ``tf_frames`` (parent, child), all stamped with the input's stamp.
+
+    The reference for ``PoseTemplates`` (and its fallback): the fields as fk_node has always set them."""
+
+    def __init__(self, frame: str, tip_child: str, tf_frames: Sequence[tuple[str, str]]) -> None:
+        self._tip = TipPose(child_frame_id=tip_child)
+        self._tip.header.frame_id = frame
+        self._pose = PoseStamped()
+        self._pose.header.frame_id = frame
+        transforms = [TransformStamped(header=Header(frame_id=parent), child_frame_id=child)
+                      for parent, child in tf_frames]
+        self._tf = TFMessage(transforms=transforms)
+
+    def tip(self, sec: int, nanosec: int, tilt: Sequence[float], position: Sequence[float],
+            axis: Sequence[float]) -> TipPose:
+        tip = self._tip
+        tip.header.stamp.sec, tip.header.stamp.nanosec = sec, nanosec
+        tip.theta_x, tip.theta_y = tilt
+        tip.position.x, tip.position.y, tip.position.z = position
+        tip.z_axis.x, tip.z_axis.y, tip.z_axis.z = axis
+        return tip
+
+    def stamped(self, sec: int, nanosec: int, position: Sequence[float],
+                quaternion: Sequence[float]) -> PoseStamped:
+        stamped = self._pose
+        stamped.header.stamp.sec, stamped.header.stamp.nanosec = sec, nanosec
+        stamped.pose.position.x, stamped.pose.position.y, stamped.pose.position.z = position
+        o = stamped.pose.orientation
+        o.x, o.y, o.z, o.w = quaternion
+        return stamped
+
+    def tf(self, sec: int, nanosec: int,
+           transforms: Sequence[tuple[Sequence[float], Sequence[float]]]) -> TFMessage:
+        """``transforms``: (translation, quaternion x, y, z, w) per transform, in the order of tf_frames."""
+        for msg_k, (p_k, q_k) in zip(self._tf.transforms, transforms, strict=True):
+            msg_k.header.stamp.sec, msg_k.header.stamp.nanosec = sec, nanosec
+            t, q = msg_k.transform.translation, msg_k.transform.rotation
+            t.x, t.y, t.z = p_k
+            q.x, q.y, q.z, q.w = q_k
+        return self._tf
+
+
+class PoseTemplates:
+    """``PoseMessages``' three outputs as serialised CDR bytes (Publisher.publish takes bytes): each message
+    is written once (``cdr.CdrTemplate``: its frame names, zeroed numbers) and each input writes its
+    stamp(s) and doubles into those bytes (docs/performance.md, sixth round). Every field of the three
+    messages is a frame name, a stamp or one of those doubles.
+
+    The bytes are rclpy's serialisation of the messages in every byte but the CDR padding (zero here;
+    rclpy leaves it uninitialised, so two serialisations of one message can differ there) and decode to
+    the same messages: checked at construction for a probe pose (distinct values everywhere; ValueError
+    otherwise, and fk_node then publishes the messages) and in test_fk_bytes for poses and frame names.
+    """
+
+    def __init__(self, frame: str, tip_child: str, tf_frames: Sequence[tuple[str, str]]) -> None:
+        # TipPose: header (stamp, frame_id), child_frame_id, theta_x, theta_y, position, z_axis
+        tip = CdrTemplate()
+        tip_stamp = tip.stamp()
+        tip.string(frame)
+        tip.string(tip_child)
+        self._tip, self._tip_at = tip.data, (tip_stamp, tip.doubles(8))
+        stamped = CdrTemplate()  # PoseStamped: header, pose (position, orientation)
+        stamped_stamp = stamped.stamp()
+        stamped.string(frame)
+        self._stamped, self._stamped_at = stamped.data, (stamped_stamp, stamped.doubles(7))
+        tf = CdrTemplate()  # TFMessage: sequence of TransformStamped (header, child_frame_id, transform)
+        tf.uint32(len(tf_frames))
+        self._tf_at = []
+        for parent, child in tf_frames:
+            at = tf.stamp()
+            tf.string(parent)
+            tf.string(child)
+            self._tf_at.append((at, tf.doubles(7)))
+        self._tf = tf.data
+        self.padding = (tip.padding, stamped.padding, tf.padding)
+        self._check(PoseMessages(frame, tip_child, tf_frames), len(tf_frames))
+
+    def _check(self, messages: PoseMessages, n: int) -> None:
+        """The bytes of a probe pose (distinct values everywhere) must decode to the messages."""
+        values = [0.1 + 0.01 * i for i in range(8 + 7 * (n + 1))]
+        tip = (values[:2], values[2:5], values[5:8])
+        pose = (values[8:11], values[11:15])
+        tf = [(values[15 + 7 * k:18 + 7 * k], values[18 + 7 * k:22 + 7 * k]) for k in range(n)]
+        sec, nanosec = 1_234_567, 890_123_456
+        checks = ((self.tip(sec, nanosec, *tip), messages.tip(sec, nanosec, *tip)),
+                  (self.stamped(sec, nanosec, *pose), messages.stamped(sec, nanosec, *pose)),
+                  (self.tf(sec, nanosec, tf), messages.tf(sec, nanosec, tf)))
+        try:
+            same = all(deserialize_message(raw, type(msg)) == msg for raw, msg in checks)
+        except Exception as exc:  # rclpy's decoder refusing the bytes is the same verdict
+            raise ValueError(f"fk_node: serialised pose templates refused by rclpy's decoder: {exc}") from exc
+        if not same:
+            raise ValueError("fk_node: serialised pose templates decode to other messages than rclpy's")
+
+    def tip(self, sec: int, nanosec: int, tilt: Sequence[float], position: Sequence[float],
+            axis: Sequence[float]) -> bytes:
+        data = self._tip
+        stamp_at, doubles_at = self._tip_at
+        _STAMP.pack_into(data, stamp_at, sec, nanosec)
+        _TIP_DOUBLES.pack_into(data, doubles_at, *tilt, *position, *axis)
+        return bytes(data)
+
+    def stamped(self, sec: int, nanosec: int, position: Sequence[float],
+                quaternion: Sequence[float]) -> bytes:
+        data = self._stamped
+        stamp_at, doubles_at = self._stamped_at
+        _STAMP.pack_into(data, stamp_at, sec, nanosec)
+        _POSE_DOUBLES.pack_into(data, doubles_at, *position, *quaternion)
+        return bytes(data)
+
+    def tf(self, sec: int, nanosec: int,
+           transforms: Sequence[tuple[Sequence[float], Sequence[float]]]) -> bytes:
+        data = self._tf
+        for (stamp_at, doubles_at), (p_k, q_k) in zip(self._tf_at, transforms, strict=True):
+            _STAMP.pack_into(data, stamp_at, sec, nanosec)
+            _POSE_DOUBLES.pack_into(data, doubles_at, *p_k, *q_k)
+        return bytes(data)
 
 
 # Reasons an input is rejected (diagnostics counter keys).
@@ -125,15 +257,15 @@ class FkNode(Node):
             self.tf_static_pub = self.create_publisher(TFMessage, names.TF_STATIC, TF_STATIC_QOS)
             self.tf_static_pub.publish(TFMessage(transforms=[self._transform_msg(
                 self.geometry.base_transform, names.WORLD_FRAME, self.base_frame)]))
-            n = self.geometry.segment_count
-            chain = [names.BASE_FRAME] + [names.segment_frame(k, n) for k in range(1, n + 1)]
-            self._tf = TFMessage(transforms=[
-                self._transform_msg(np.eye(4), names.frame(parent, ns), names.frame(child, ns))
-                for parent, child in itertools.pairwise(chain)])
-
-        # Reused messages (publish serialises at once): no per-message allocation on the hot path.
-        self._tip = TipPose(child_frame_id=names.frame(names.TIP_FRAME, ns))
-        self._pose = PoseStamped()
+        n = self.geometry.segment_count
+        chain = [names.BASE_FRAME] + [names.segment_frame(k, n) for k in range(1, n + 1)]
+        self._tf_frames = [(names.frame(parent, ns), names.frame(child, ns))
+                           for parent, child in itertools.pairwise(chain)] if self.tf_pub is not None else []
+        self._tip_child = names.frame(names.TIP_FRAME, ns)
+        # The outputs of one input per header frame name: serialised templates (PoseTemplates), or reused
+        # messages if the templates were refused; the newest few frames are kept.
+        self._outputs: dict[str, PoseTemplates | PoseMessages] = {}
+        self._outputs_for(self.frame_id or self.base_frame)
 
         self.received = 0
         self.published = 0
@@ -189,35 +321,19 @@ class FkNode(Node):
             self.get_logger().error(text, throttle_duration_sec=self.throttle_s)
             return
         frame = self.frame_id or frame_in or self.base_frame
-
-        tip = self._tip
-        stamp = tip.header.stamp
-        stamp.sec, stamp.nanosec = sec, nanosec
-        tip.header.frame_id = frame
-        tip.theta_x, tip.theta_y = tilt
-        tip.position.x, tip.position.y, tip.position.z = position
-        tip.z_axis.x, tip.z_axis.y, tip.z_axis.z = axis
-        self.pose_pub.publish(tip)  # first: the 5-DOF pose is the latency-critical output
-
+        outputs = self._outputs.get(frame) or self._outputs_for(frame)
+        # first: the 5-DOF pose is the latency-critical output
+        self.pose_pub.publish(outputs.tip(sec, nanosec, tilt, position, axis))
         try:
             quaternion = quaternion_of_rows(*R)  # x, y, z, w
         except ArithmeticError as exc:
             text = self._reject("fk_error", f"tip rotation is not a rotation matrix: {exc}")
             self.get_logger().error(text, throttle_duration_sec=self.throttle_s)
             return
-        stamped = self._pose
-        stamped.header = tip.header
-        stamped.pose.position.x, stamped.pose.position.y, stamped.pose.position.z = position
-        o = stamped.pose.orientation
-        o.x, o.y, o.z, o.w = quaternion
-        self.pose_stamped_pub.publish(stamped)
+        self.pose_stamped_pub.publish(outputs.stamped(sec, nanosec, position, quaternion))
         if self.tf_pub is not None:
-            for msg_k, (R_k, p_k) in zip(self._tf.transforms, segments, strict=True):
-                msg_k.header.stamp = stamp
-                t, q = msg_k.transform.translation, msg_k.transform.rotation
-                t.x, t.y, t.z = p_k
-                q.x, q.y, q.z, q.w = quaternion_of_rows(*R_k)
-            self.tf_pub.publish(self._tf)
+            transforms = [(p_k, quaternion_of_rows(*R_k)) for R_k, p_k in segments]
+            self.tf_pub.publish(outputs.tf(sec, nanosec, transforms))
 
         self.published += 1
         self._latest = (lengths, sec, nanosec, frame_in)
@@ -225,6 +341,18 @@ class FkNode(Node):
         elapsed = time.perf_counter() - start
         self._compute_time_sum_s += elapsed
         self.compute_time_max_s = max(self.compute_time_max_s, elapsed)
+
+    def _outputs_for(self, frame: str) -> PoseTemplates | PoseMessages:
+        """The outputs for header frame ``frame`` (made on its first input; at most 8 frames kept)."""
+        if len(self._outputs) >= 8:
+            self._outputs.clear()
+        try:
+            outputs: PoseTemplates | PoseMessages = PoseTemplates(frame, self._tip_child, self._tf_frames)
+        except ValueError as exc:
+            self.get_logger().warning(f"{exc}: publishing the pose messages instead (frame {frame!r})")
+            outputs = PoseMessages(frame, self._tip_child, self._tf_frames)
+        self._outputs[frame] = outputs
+        return outputs
 
     @staticmethod
     def _set_transform(msg: TransformStamped, H: np.ndarray) -> None:
