@@ -20,8 +20,9 @@ One step (``ResolvedRateIK.step``), with J = dχ/dl (eqs. 5-6) evaluated at the 
 The code is these bullets as stages, one function each (``task_velocity`` -> ``limit_weights`` ->
 ``damping`` -> ``damped_solve`` -> ``rate_scaling`` -> ``active_set`` -> ``step_status``), on one
 ``kinematics.PoseJacobian``; ``ik_reference.reference_step`` states the same step in numpy and the tests hold
-the two equal. The stages work on Python floats (numpy call overhead dominates at 3×6); the 5-DOF task's
-5×5 algebra uses LAPACK (dsyev, dposv).
+the two equal. The stages work on Python floats (numpy call overhead dominates at 3×6 and 5×6); the 5-DOF
+task's 5×5 eigenvalues come from LAPACK dsyev, its solve is a Cholesky in floats; the active set's m×m
+algebra over the free tubes uses numpy and LAPACK (dsyev, dposv).
 """
 
 from __future__ import annotations
@@ -213,15 +214,17 @@ def _as_list(x: Any, size: int, name: str, allow_nan: tuple[int, ...] = ()) -> l
 # go without strict=True (B905), which costs ~0.15 µs per zip in CPython 3.11.
 @dataclass(slots=True)
 class WeightedGram:
-    """A = J W⁻¹ Jᵀ (m, m) and J W⁻¹ (m, f) of m task rows over f tubes, in numpy (``weighted_gram``)."""
+    """A = J W⁻¹ Jᵀ (m, m) and J W⁻¹ (m, f) of m task rows over f tubes in numpy (``weighted_gram``; the
+    active set)."""
 
     A: np.ndarray
     JW: np.ndarray
 
 
-Gram = tuple[float, float, float, float, float, float] | WeightedGram
-# A = J W⁻¹ Jᵀ: the 6-tuple (a, b, c, d, e, f) of [[a, b, c], [b, d, e], [c, e, f]] for 3 task rows
-# (``limit_weights``), else a ``WeightedGram``
+Gram = tuple[float, ...] | WeightedGram
+# A = J W⁻¹ Jᵀ: its upper triangle, row-major, as Python floats: for 3 task rows the 6-tuple
+# (a, b, c, d, e, f) of [[a, b, c], [b, d, e], [c, e, f]] (``limit_weights``), for 5 the 15-tuple
+# (A00, A01, …, A04, A11, …, A44) (``gram5``); over the active set's free tubes a ``WeightedGram``
 
 
 @dataclass(frozen=True)
@@ -253,7 +256,9 @@ def task_velocity(
     if len(pj.rows) == 3:
         return err, [xdot_desired[2] + gains[2] * err[2], xdot_desired[3] + gains[3] * err[3],
                      xdot_desired[4] + gains[4] * err[4]]  # fmt: skip
-    return err, [xdot_desired[i] + gains[i] * err[i] for i in range(5)]
+    return err, [xdot_desired[0] + gains[0] * err[0], xdot_desired[1] + gains[1] * err[1],
+                 xdot_desired[2] + gains[2] * err[2], xdot_desired[3] + gains[3] * err[3],
+                 xdot_desired[4] + gains[4] * err[4]]  # fmt: skip
 
 
 def limit_weights(
@@ -273,7 +278,7 @@ def limit_weights(
     avoidance). The direction test switched the factors on and off on alternate cycles on the circle (the
     step it weights moves away, the next one, unweighted, back): a period-2 chatter of the tube commands in
     the null space, rms second difference 0.21 mm per cycle, 0.002 mm without it (bench/bench_servo_stop.py).
-    A of 3 task rows is accumulated in this pass (6 floats), else formed by ``weighted_gram``.
+    A of 3 task rows is accumulated in this pass (6 floats), of 5 by ``gram5`` (15 floats).
     Returns (W⁻¹ diagonal, |∂H/∂x| for the next call, l̇0, r, A).
     """
     gain, kn = limits.gain, limits.centring_gain
@@ -312,7 +317,7 @@ def limit_weights(
     if three:
         return winv, grads, l0, [v[0] - s0, v[1] - s1, v[2] - s2], (a, b, c, d, e, f)
     r = [vi - sum(map(mul, row, l0)) for vi, row in zip(v, rows, strict=True)] if kn else list(v)
-    return winv, grads, l0, r, weighted_gram(rows, winv)
+    return winv, grads, l0, r, gram5(rows, winv) if len(rows) == 5 else weighted_gram(rows, winv)
 
 
 @cache
@@ -323,6 +328,83 @@ def _lapack() -> Any:
     from scipy.linalg import lapack
 
     return lapack
+
+
+def gram5(rows: Rows, winv: Sequence[float]) -> tuple[float, ...]:
+    """A = J W⁻¹ Jᵀ of 5 task rows (the 'pose' task, after ``limit_weights``' pass) in Python floats,
+    A_jk = Σ_i J_ji W⁻¹_ii J_ki: its upper triangle row-major, (A00, A01, …, A04, A11, …, A44), 15 floats."""
+    a00 = a01 = a02 = a03 = a04 = a11 = a12 = a13 = a14 = a22 = a23 = a24 = a33 = a34 = a44 = 0.0
+    J0, J1, J2, J3, J4 = rows
+    for w, j0, j1, j2, j3, j4 in zip(winv, J0, J1, J2, J3, J4):  # noqa: B905
+        w0, w1, w2, w3 = w * j0, w * j1, w * j2, w * j3
+        a00 += w0 * j0
+        a01 += w0 * j1
+        a02 += w0 * j2
+        a03 += w0 * j3
+        a04 += w0 * j4
+        a11 += w1 * j1
+        a12 += w1 * j2
+        a13 += w1 * j3
+        a14 += w1 * j4
+        a22 += w2 * j2
+        a23 += w2 * j3
+        a24 += w2 * j4
+        a33 += w3 * j3
+        a34 += w3 * j4
+        a44 += w * j4 * j4
+    return a00, a01, a02, a03, a04, a11, a12, a13, a14, a22, a23, a24, a33, a34, a44
+
+
+def _eigvals5(A: Sequence[float]) -> list[float]:
+    """Eigenvalues (ascending) of the symmetric 5x5 matrix given by its upper triangle ``A`` (``gram5``):
+    LAPACK dsyev, as for a ``WeightedGram``. No pure-Python method found gives λ_min and λ_max exactly for
+    less (docs/performance.md, "The IK step")."""
+    a00, a01, a02, a03, a04, a11, a12, a13, a14, a22, a23, a24, a33, a34, a44 = A
+    M = np.array((a00, a01, a02, a03, a04, a01, a11, a12, a13, a14, a02, a12, a22, a23, a24,
+                  a03, a13, a23, a33, a34, a04, a14, a24, a34, a44)).reshape(5, 5)  # fmt: skip
+    ev: list[float] = _lapack().dsyev(M, compute_v=0)[0].tolist()
+    return ev
+
+
+def _cholesky_solve5(A: Sequence[float], lam2: float, r: Sequence[float]) -> tuple[float, ...] | None:
+    """y = (A + λ²I)⁻¹ r, A the symmetric 5x5 given by its upper triangle (``gram5``), by Cholesky in floats:
+    A + λ²I = L Lᵀ, L z = r, Lᵀ y = z. None if A + λ²I is not positive definite (a pivot ≤ 0 or NaN, where
+    LAPACK dposv returns info > 0)."""
+    a00, a01, a02, a03, a04, a11, a12, a13, a14, a22, a23, a24, a33, a34, a44 = A
+    d = a00 + lam2
+    if not d > 0.0:
+        return None
+    i0 = 1.0 / math.sqrt(d)
+    l10, l20, l30, l40 = a01 * i0, a02 * i0, a03 * i0, a04 * i0
+    d = a11 + lam2 - l10 * l10
+    if not d > 0.0:
+        return None
+    i1 = 1.0 / math.sqrt(d)
+    l21, l31, l41 = (a12 - l20 * l10) * i1, (a13 - l30 * l10) * i1, (a14 - l40 * l10) * i1
+    d = a22 + lam2 - l20 * l20 - l21 * l21
+    if not d > 0.0:
+        return None
+    i2 = 1.0 / math.sqrt(d)
+    l32, l42 = (a23 - l30 * l20 - l31 * l21) * i2, (a24 - l40 * l20 - l41 * l21) * i2
+    d = a33 + lam2 - l30 * l30 - l31 * l31 - l32 * l32
+    if not d > 0.0:
+        return None
+    i3 = 1.0 / math.sqrt(d)
+    l43 = (a34 - l40 * l30 - l41 * l31 - l42 * l32) * i3
+    d = a44 + lam2 - l40 * l40 - l41 * l41 - l42 * l42 - l43 * l43
+    if not d > 0.0:
+        return None
+    i4 = 1.0 / math.sqrt(d)
+    r0, r1, r2, r3, r4 = r
+    z0 = r0 * i0  # L z = r (L_kk = 1/i_k)
+    z1 = (r1 - l10 * z0) * i1
+    z2 = (r2 - l20 * z0 - l21 * z1) * i2
+    z3 = (r3 - l30 * z0 - l31 * z1 - l32 * z2) * i3
+    y4 = (r4 - l40 * z0 - l41 * z1 - l42 * z2 - l43 * z3) * i4 * i4  # Lᵀ y = z
+    y3 = (z3 - l43 * y4) * i3
+    y2 = (z2 - l32 * y3 - l42 * y4) * i2
+    y1 = (z1 - l21 * y2 - l31 * y3 - l41 * y4) * i1
+    return (z0 - l10 * y1 - l20 * y2 - l30 * y3 - l40 * y4) * i0, y1, y2, y3, y4
 
 
 def weighted_gram(rows: Rows, winv: Sequence[float], free: Sequence[int] | None = None) -> WeightedGram:
@@ -342,14 +424,18 @@ def damping(A: Gram, threshold: float, damping_max: float) -> tuple[float, float
         λ² = (1 − (σ_min/ε)²)·λ_max²   if σ_min < ε,   else 0      (σ_min² = λ_min(A), ε = threshold)
 
     A singular A (λ_min ≤ 1e-300) that gets no damping (λ_max = 0) gets λ² = 1e-18: a finite solve.
-    3x3 in closed form (``_eig_sym3``), otherwise LAPACK dsyev. Returns (λ², λ_max(A), λ_min(A), det A).
+    3x3 in closed form (``_eig_sym3``), otherwise LAPACK dsyev (``_eigvals5`` for the 15 floats of
+    ``gram5``). Returns (λ², λ_max(A), λ_min(A), det A).
     """
     if isinstance(A, WeightedGram):
         ev = _lapack().dsyev(A.A, compute_v=0)[0].tolist()
         lmax, lmin, det = ev[-1], ev[0], math.prod(ev)
-    else:
+    elif len(A) == 6:
         a, b, c, d, e, f = A
         lmax, lmin, det = _eig_sym3(a, b, c, d, e, f)
+    else:
+        ev = _eigvals5(A)
+        lmax, lmin, det = ev[-1], ev[0], math.prod(ev)
     eps2 = threshold * threshold
     if lmin >= eps2:
         return 0.0, lmax, lmin, det
@@ -366,18 +452,28 @@ def damped_solve(
 
         l̇ = l̇0 + W⁻¹Jᵀ y,   y = (J W⁻¹ Jᵀ + λ²I)⁻¹ r
 
-    (y = 0, no task motion, if A + λ²I is singular: damping_max = 0 and a rank-deficient free set)."""
+    (y = 0, no task motion, if A + λ²I is singular: damping_max = 0 and a rank-deficient free set). 3x3 by
+    cofactors (``_solve_sym3``), 5x5 of ``gram5`` by Cholesky in floats (``_cholesky_solve5``), a
+    ``WeightedGram`` by LAPACK dposv."""
     if isinstance(A, WeightedGram):
         M = A.A if lam2 == 0.0 else A.A + lam2 * np.eye(len(r))
         _, y, info = _lapack().dposv(M, r)
         if info != 0:
             return list(l0)
         return [q + x for q, x in zip(l0, (y @ A.JW).tolist())]  # noqa: B905  (W⁻¹Jᵀy = (J W⁻¹)ᵀ y)
-    a, b, c, d, e, f = A
-    y0, y1, y2 = _solve_sym3(a + lam2, b, c, d + lam2, e, f + lam2, r[0], r[1], r[2])
-    J0, J1, J2 = rows
-    return [q + w * (j0 * y0 + j1 * y1 + j2 * y2)
-            for q, w, j0, j1, j2 in zip(l0, winv, J0, J1, J2)]  # noqa: B905  # fmt: skip
+    if len(A) == 6:
+        a, b, c, d, e, f = A
+        y0, y1, y2 = _solve_sym3(a + lam2, b, c, d + lam2, e, f + lam2, r[0], r[1], r[2])
+        J0, J1, J2 = rows
+        return [q + w * (j0 * y0 + j1 * y1 + j2 * y2)
+                for q, w, j0, j1, j2 in zip(l0, winv, J0, J1, J2)]  # noqa: B905  # fmt: skip
+    y = _cholesky_solve5(A, lam2, r)
+    if y is None:
+        return list(l0)
+    y0, y1, y2, y3, y4 = y
+    J0, J1, J2, J3, J4 = rows
+    return [q + w * (j0 * y0 + j1 * y1 + j2 * y2 + j3 * y3 + j4 * y4)
+            for q, w, j0, j1, j2, j3, j4 in zip(l0, winv, J0, J1, J2, J3, J4)]  # noqa: B905  # fmt: skip
 
 
 def rate_scaling(
@@ -473,7 +569,7 @@ class ResolvedRateIK:
 
     ``step`` chains the stages above: FK + J (``kinematics.pose_jacobian``) -> ``task_velocity`` ->
     ``limit_weights`` (W⁻¹, centring motion, A = J W⁻¹ Jᵀ: in its loop for 3 task rows, else
-    ``weighted_gram``) -> ``damping`` -> ``damped_solve`` -> ``rate_scaling`` -> ``active_set`` (only when
+    ``gram5`` for 5) -> ``damping`` -> ``damped_solve`` -> ``rate_scaling`` -> ``active_set`` (only when
     a tube would leave its limits) -> clip + ``step_status``. ``ik_reference.reference_step`` states the
     same step in numpy; the tests hold the two equal.
     """

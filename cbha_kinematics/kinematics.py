@@ -514,16 +514,15 @@ def _two_segment_fast(cg: _Compiled, l: Sequence[float], with_tilt: bool) -> Pos
           (r22 * c2z - r02 * c2x - r12 * c2y) * K2)  # fmt: skip
     if cg.mount is not None:
         eu, ev, eU, eV = (_rotate_to_world(cg, d) for d in (eu, ev, eU, eV))
-    tx, ty, T0, T1 = _tilt_jacobian(ax, ay, az)
+    tx, ty, (t0, t1, t2), (s0, s1, s2) = _tilt_jacobian(ax, ay, az)
     (eux, euy, euz), (evx, evy, evz), (eUx, eUy, eUz), (eVx, eVy, eVz) = eu, ev, eU, eV
-    tilt_rows = []
-    for t0, t1, t2 in (T0, T1):
-        u = t0 * eux + t1 * euy + t2 * euz
-        v = t0 * evx + t1 * evy + t2 * evz
-        U = t0 * eUx + t1 * eUy + t2 * eUz
-        V = t0 * eVx + t1 * eVy + t2 * eVz
-        tilt_rows.append([-2.0 * u, u - v, u + v, -2.0 * U, U - V, U + V])
-    return PoseJacobian((tx, ty, px, py, pz), [*tilt_rows, *rows])
+    # tilt rows T·∂a/∂q (T = d(θx, θy)/da, rows (t0, t1, t2) and (s0, s1, s2)), then the tube columns
+    u, v = t0 * eux + t1 * euy + t2 * euz, t0 * evx + t1 * evy + t2 * evz
+    U, V = t0 * eUx + t1 * eUy + t2 * eUz, t0 * eVx + t1 * eVy + t2 * eVz
+    w, x = s0 * eux + s1 * euy + s2 * euz, s0 * evx + s1 * evy + s2 * evz
+    W, X = s0 * eUx + s1 * eUy + s2 * eUz, s0 * eVx + s1 * eVy + s2 * eVz
+    return PoseJacobian((tx, ty, px, py, pz), [[-2.0 * u, u - v, u + v, -2.0 * U, U - V, U + V],
+                                               [-2.0 * w, w - x, w + x, -2.0 * W, W - X, W + X], *rows])
 
 
 def pose_jacobian(

@@ -288,6 +288,44 @@ def test_closed_form_3x3_eigenvalues_and_solve_match_numpy(entries, shrink):
     np.testing.assert_allclose(A @ np.array(y), r, atol=1e-9 * np.abs(A).max() * max(1.0, np.abs(y).max()))
 
 
+
+def _upper(A):
+    """The upper triangle of a square matrix, row-major: the float form of ``ik.Gram``."""
+    return tuple(float(A[i, j]) for i in range(len(A)) for j in range(i, len(A)))
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.floats(-3, 3), min_size=30, max_size=30), st.floats(1e-6, 1.0), st.floats(0.0, 0.1))
+def test_5x5_eigenvalues_and_cholesky_solve_match_numpy(entries, shrink, lam2):
+    """The 5-DOF task's 5x5 algebra in floats: eigenvalues (dsyev) and the damped Cholesky solve against
+    numpy's eigvalsh and LU solve; a matrix that is not positive definite is reported (None), as dposv's
+    info > 0."""
+    from cbha_kinematics.ik import _cholesky_solve5, _eigvals5
+
+    M = np.array(entries).reshape(5, 6)
+    A = M @ M.T + shrink * np.eye(5)  # symmetric positive definite
+    np.testing.assert_allclose(_eigvals5(_upper(A)), np.linalg.eigvalsh(A), rtol=0,
+                               atol=1e-13 * np.abs(A).max())  # fmt: skip
+    r = np.array([0.3, -1.0, 2.0, 0.5, -0.7])
+    y = np.array(_cholesky_solve5(_upper(A), lam2, r))
+    expected = np.linalg.solve(A + lam2 * np.eye(5), r)
+    np.testing.assert_allclose(y, expected, rtol=0, atol=1e-9 * np.abs(expected).max())
+    assert _cholesky_solve5(_upper(A - 2.0 * np.linalg.eigvalsh(A)[0] * np.eye(5)), 0.0, r) is None
+
+
+def test_limit_weights_forms_j_w_jt_of_both_tasks():
+    """A = J W⁻¹ Jᵀ as limit_weights forms it (6 floats in its pass, 15 by gram5), against numpy."""
+    from cbha_kinematics.ik import limit_weights
+
+    for task in ("position", "pose"):
+        ik = ResolvedRateIK(G, IKConfig(task=task))
+        lengths = [0.092, 0.1, 0.11, 0.123, 0.097, 0.105]
+        rows = kin.pose_jacobian(lengths, G, task == "pose").rows
+        winv, _, _, _, A = limit_weights(rows, [0.0] * len(rows), lengths, ik._limits, None)
+        J = np.array(rows)
+        np.testing.assert_allclose(A, _upper(J @ np.diag(winv) @ J.T), rtol=1e-14, atol=1e-12)
+
+
 # ---------------------------------------------------------------------------------------------- reference
 REFERENCE_CASES = {
     "position": IKConfig(),
