@@ -14,6 +14,7 @@ CONSOLE_SCRIPTS = [
     "trajectory_node = cbha_kinematics.nodes.trajectory_node:main",
     "driver_node = cbha_kinematics.nodes.driver_node:main",
     "recorder_node = cbha_kinematics.nodes.recorder_node:main",
+    "suite_node = cbha_kinematics.nodes.suite_node:main",
     "bag_player = cbha_kinematics.nodes.bag_player:main",
 ]
 

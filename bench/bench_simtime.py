@@ -7,7 +7,10 @@
 3. Stall detection time: driver_node + ik_node under sim time (sim.stall_timeout_s 0.5), ik_node killed;
    time from the SIGKILL to the driver's "lockstep stalled" log line.
 
-    python bench/bench_simtime.py            (BENCH=simtime make bench)
+    python bench/bench_simtime.py [--separate]   (BENCH=simtime make bench)
+
+Both runs use `cbha run`'s default process model (the control nodes composed in suite_node), or with
+--separate one process per node.
 """
 
 from __future__ import annotations
@@ -87,13 +90,22 @@ def stall_detection_s(tmp: Path) -> float:
         driver.stop()
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--separate", action="store_true",
+                        help="both runs with cbha run --separate (one process per node; default: cbha run's "
+                             "composed control process)")
+    args = parser.parse_args(argv)
+    extra = ["--separate"] if args.separate else []
     load = os.getloadavg()
-    print(f"load average {load[0]:.1f} {load[1]:.1f} {load[2]:.1f} (2 cores): wall times scale with it")
+    print(f"load average {load[0]:.1f} {load[1]:.1f} {load[2]:.1f} (2 cores): wall times scale with it; "
+          f"process model: {'one process per node (--separate)' if args.separate else 'composed (default)'}")
     with tempfile.TemporaryDirectory(prefix="bench_simtime_") as name:
         tmp = Path(name)
-        wall_s, wall_summary = timed_run(tmp, "wall")
-        sim_s, sim_summary = timed_run(tmp, "sim", "--sim-time")
+        wall_s, wall_summary = timed_run(tmp, "wall", *extra)
+        sim_s, sim_summary = timed_run(tmp, "sim", "--sim-time", *extra)
         ratio = sim_s / wall_s
         print(f"circle run (approach 3 s + 12 s + 1 s, recorded, validated): wall clock {wall_s:.1f} s, "
               f"--sim-time {sim_s:.1f} s: ratio {ratio:.2f} (target <= 0.6)")

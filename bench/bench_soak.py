@@ -201,7 +201,8 @@ def soak(minutes: float, warmup_s: float, keep: bool, wall_clock: bool = False) 
     name = "soak"
     argv = [cbha, "run", "--hold", "--name", name, "--domain-id", str(domain),
             "--bags-dir", str(work / "bags"), "--log-dir", str(work / "log"),
-            "--set", "trajectory_node:loop=true"]
+            "--set", "trajectory_node:loop=true",
+            "--separate"]  # one process per node: the RSS target is per node
     if not wall_clock:
         argv += ["--sim-time", "--realtime-factor", "1"]
     run = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO,

@@ -8,7 +8,12 @@ window). Prints CPU-s/s per node and the total (target <= 0.5), the busiest thre
 received in that window; target <= 0.15 ms), the achieved rate of every topic in the same window (from the
 recorded bag's log times: the proof of "same rates"), and the load average.
 
-    python bench/bench_suite_cpu.py [--seconds 10] [--warmup 2] [--repeat 1] [--threads] [--keep]
+    python bench/bench_suite_cpu.py [--mode both|composed|separate] [--seconds 10] [--warmup 2] [--repeat 1]
+                                    [--threads] [--graph] [--keep]
+
+``cbha run`` composes driver, fk, ik and trajectory into one process (suite_node) by default; ``--mode both``
+(the default) measures that and ``cbha run --separate`` (one process per node) one after the other, so the
+two totals come from one run of this script. fk_node's CPU per input needs its own process: separate only.
 
 The `cbha run` orchestrator (which watches the tip error over DDS) is not a node; its CPU is printed apart.
 On a machine shared with other work, CPU time per message rises with the load (cache, migrations):
@@ -32,6 +37,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 NODES = ("recorder_node", "driver_node", "ik_node", "fk_node", "trajectory_node")
+COMPOSED = ("recorder_node", "suite_node")  # cbha run's default: the recorder and one control process
 TARGET_TOTAL_CPU_S_PER_S = 0.5
 TARGET_FK_CPU_PER_INPUT_S = 0.15e-3
 MEASURED_TOPIC = "/cbha/tube_lengths/measured"
@@ -80,7 +86,7 @@ def node_pids(parent: int) -> dict[str, int]:
             continue
         for arg in argv[:3]:
             name = os.path.basename(arg.decode(errors="replace"))
-            if name in NODES:
+            if name in NODES or name in COMPOSED:
                 found[name] = int(entry)
     return found
 
@@ -165,7 +171,8 @@ def print_deliveries(probe: GraphProbe | StaticGraph, rates: dict[str, float]) -
 
 
 def measure(seconds: float, warmup: float, threads: bool, keep: bool, extra: list[str],
-            graph: bool = False) -> int:
+            graph: bool = False, composed: bool = False) -> int:
+    processes = COMPOSED if composed else NODES
     work = Path(tempfile.mkdtemp(prefix="bench_suite_cpu_"))
     name = "suite_cpu"
     cbha = shutil.which("cbha")
@@ -175,7 +182,8 @@ def measure(seconds: float, warmup: float, threads: bool, keep: bool, extra: lis
     duration = max(12.0, warmup + seconds + 1.0)
     argv = [cbha, "run", "--name", name, "--bags-dir", str(work / "bags"), "--log-dir", str(work / "log"),
             "--approach", "0", "--settle", "0.5", "--duration", f"{duration:.1f}",
-            "--set", f"trajectory_node:trajectory.circle.duration_s={duration:.1f}", *extra]
+            "--set", f"trajectory_node:trajectory.circle.duration_s={duration:.1f}", *extra,
+            *([] if composed else ["--separate"])]
     run = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                            cwd=REPO, start_new_session=True)
     started = threading.Event()
@@ -200,7 +208,7 @@ def measure(seconds: float, warmup: float, threads: bool, keep: bool, extra: lis
             raise SystemExit("cbha run did not start the trajectory:\n" + "".join(output))
         time.sleep(warmup)
         pids = node_pids(run.pid)
-        missing = [n for n in NODES if n not in pids]
+        missing = [n for n in processes if n not in pids]
         if missing:
             raise SystemExit(f"node processes not found: {missing}")
         load_before = os.getloadavg()
@@ -221,24 +229,24 @@ def measure(seconds: float, warmup: float, threads: bool, keep: bool, extra: lis
             print("".join(output))
             raise SystemExit(f"cbha run exited {run.returncode}")
 
-        gone = [n for n in NODES if math.isnan(after[n])]
+        gone = [n for n in processes if math.isnan(after[n])]
         if gone:
             print("".join(output))
             raise SystemExit(f"node processes ended during the window: {gone}")
         rates = topic_rates(work / "bags" / name, t0_ns, t1_ns)
-        per_node = {n: (after[n] - before[n]) / elapsed for n in NODES}
+        per_node = {n: (after[n] - before[n]) / elapsed for n in processes}
         total = sum(per_node.values())
         print(f"node CPU of `cbha run` (default rates, recording on), window {elapsed:.1f} s after "
               f"{warmup:g} s warm-up; load average {load_before[0]:.2f} -> {load_after[0]:.2f} on "
               f"{os.cpu_count()} CPUs")
         print(f"{'node':<16} {'CPU-s/s':>8}")
-        for n in NODES:
+        for n in processes:
             print(f"{n:<16} {per_node[n]:>8.3f}")
         verdict = "met" if total <= TARGET_TOTAL_CPU_S_PER_S else "NOT met"
         print(f"{'total':<16} {total:>8.3f}   (target <= {TARGET_TOTAL_CPU_S_PER_S:g}: {verdict})")
         print(f"{'(cbha run)':<16} {(after_run - before_run) / elapsed:>8.3f}   orchestrator, not a node")
         inputs = rates.get(MEASURED_TOPIC, 0.0) * elapsed
-        if inputs:
+        if inputs and "fk_node" in processes:
             fk_per_input = (after["fk_node"] - before["fk_node"]) / inputs
             verdict = "met" if fk_per_input <= TARGET_FK_CPU_PER_INPUT_S else "NOT met"
             print(f"fk_node CPU per input: {fk_per_input * 1e3:.3f} ms ({inputs:.0f} inputs on "
@@ -251,7 +259,7 @@ def measure(seconds: float, warmup: float, threads: bool, keep: bool, extra: lis
             print_deliveries(StaticGraph(endpoints), rates)
         if threads:
             print("busiest threads (CPU-s/s):")
-            for n in NODES:
+            for n in processes:
                 used = {t: (after_threads[n].get(t, math.nan) - c) / elapsed
                         for t, c in before_threads[n].items()}
                 top = sorted(((v, t) for t, v in used.items() if v > 0.002), reverse=True)[:6]
@@ -282,15 +290,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--graph", action="store_true",
                         help="also print the readers per topic and each node's deliveries per second")
     parser.add_argument("--keep", action="store_true", help="keep the bag and the node logs")
+    parser.add_argument("--mode", choices=("composed", "separate", "both"), default="both",
+                        help="composed: cbha run's default (driver, fk, ik, trajectory in one process, "
+                             "suite_node); separate: cbha run --separate, one process per node (per-node "
+                             "figures, fk_node per input); both (default): one after the other")
     parser.add_argument("--set", action="append", default=[], metavar="NODE:NAME=VALUE",
                         help="parameter override passed to cbha run (repeatable)")
     args = parser.parse_args(argv)
     extra = [a for s in args.set for a in ("--set", s)]
     code = 0
+    modes = ("composed", "separate") if args.mode == "both" else (args.mode,)
     for i in range(args.repeat):
-        if i:
-            print()
-        code |= measure(args.seconds, args.warmup, args.threads, args.keep, extra, args.graph)
+        for mode in modes:
+            if i or mode != modes[0]:
+                print()
+            print(f"--- {mode}: `cbha run{'' if mode == 'composed' else ' --separate'}`")
+            code |= measure(args.seconds, args.warmup, args.threads, args.keep, extra, args.graph,
+                            mode == "composed")
     return code
 
 

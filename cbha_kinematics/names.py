@@ -110,6 +110,10 @@ TRAJECTORY_NODE = "trajectory_node"
 # The nodes of the closed loop in start order (`cbha run`, the launch file): the recorder first, so the bag
 # holds the run from its first message; the producers last.
 NODES = (RECORDER_NODE, DRIVER_NODE, FK_NODE, IK_NODE, TRAJECTORY_NODE)
+# The nodes one suite_node process can hold (`cbha run`'s default, launch use_composition:=true), in their
+# start order (the driver, /clock's master under simulated time, first); the recorder is never composed.
+COMPOSABLE_NODES = (DRIVER_NODE, FK_NODE, IK_NODE, TRAJECTORY_NODE)
+SUITE_PROCESS = "suite_node"
 
 # --- gain presets ------------------------------------------------------------------------------
 # `--gains PRESET` (cbha run/ik/track) and the launch file's gains_preset: preset -> config/<file>.yaml

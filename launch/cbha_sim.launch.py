@@ -1,6 +1,7 @@
 """The simulated CBHA closed loop on a real ROS 2 Jazzy install: every node in its own process.
 
     ros2 launch cbha_kinematics cbha_sim.launch.py
+    ros2 launch cbha_kinematics cbha_sim.launch.py use_composition:=true
     ros2 launch cbha_kinematics cbha_sim.launch.py autostart_trajectory:=true bag_name:=circle_01
     ros2 launch cbha_kinematics cbha_sim.launch.py params_file:=/path/my.yaml gains_preset:=paper
     ros2 launch cbha_kinematics cbha_sim.launch.py use_sim_time:=true realtime_factor:=1.0
@@ -18,11 +19,19 @@ every node runs on simulated time in lockstep, driver_node publishing /clock (th
 ``realtime_factor`` simulated seconds per wall second, 0 = as fast as the nodes keep up).
 
 The recorder starts first, so the bag holds the run from its first message.
+
+``use_composition:=true`` (as nav2's bringup names it): driver_node, fk_node, ik_node and trajectory_node in
+one process, ``suite_node``, delivering to each other in-process (65-75 % of the CPU; what
+`cbha run` does by default); the recorder stays its own process. Each node keeps its name and parameters:
+the per-node overrides then go in a params file with one section per node (a temporary directory), since
+a parameter dict given to a process would reach all of its nodes. respawn restarts the whole process.
 """
 
 from __future__ import annotations
 
 import os
+import tempfile
+from pathlib import Path
 
 from ament_index_python.packages import get_package_share_directory
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
@@ -30,7 +39,7 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 from cbha_kinematics.config import sim_time_parameters
-from cbha_kinematics.names import DEFAULT_NAMESPACE, GAIN_PRESETS, NODES, TRAJECTORY_START
+from cbha_kinematics.names import COMPOSABLE_NODES, DEFAULT_NAMESPACE, GAIN_PRESETS, NODES, TRAJECTORY_START
 from launch import LaunchContext, LaunchDescription
 
 PACKAGE = "cbha_kinematics"
@@ -61,6 +70,9 @@ def _nodes(context: LaunchContext) -> list[Node]:
     sim_time = LaunchConfiguration("use_sim_time").perform(context).strip().lower()
     if sim_time not in ("true", "false"):
         raise ValueError(f"use_sim_time must be true or false, got {sim_time!r}")
+    composed = LaunchConfiguration("use_composition").perform(context).strip().lower()
+    if composed not in ("true", "false"):
+        raise ValueError(f"use_composition must be true or false, got {composed!r}")
     factor_text = LaunchConfiguration("realtime_factor").perform(context).strip()
     try:
         realtime_factor = float(factor_text)
@@ -84,7 +96,8 @@ def _nodes(context: LaunchContext) -> list[Node]:
         for name in NODES:
             overrides[name] = {**overrides.get(name, {}),
                                **sim_time_parameters(name, files, overrides, realtime_factor)}
-    return [
+    separate = [n for n in NODES if composed == "false" or n not in COMPOSABLE_NODES]
+    actions = [
         Node(
             package=PACKAGE,
             executable=name,
@@ -96,8 +109,26 @@ def _nodes(context: LaunchContext) -> list[Node]:
             respawn_delay=0.5,
             parameters=[*files, *([overrides[name]] if name in overrides else [])],
         )
-        for name in NODES
+        for name in separate
     ]
+    if composed == "true":
+        from cbha_kinematics.cli.process_group import write_overrides_file
+
+        folder = Path(tempfile.mkdtemp(prefix="cbha_launch_"))
+        own = [str(write_overrides_file(folder / f"{n}.yaml", n, overrides[n]))
+               for n in COMPOSABLE_NODES if overrides.get(n)]
+        actions.insert(1, Node(  # after the recorder, as the separate nodes start
+            package=PACKAGE,
+            executable="suite_node",  # no name=: a node-name remap would rename every node in it
+            namespace=namespace,
+            arguments=["--nodes", ",".join(COMPOSABLE_NODES)],
+            output="screen",
+            emulate_tty=True,
+            respawn=True,
+            respawn_delay=0.5,
+            parameters=[*files, *own],
+        ))
+    return actions
 
 
 def generate_launch_description() -> LaunchDescription:
@@ -133,6 +164,11 @@ def generate_launch_description() -> LaunchDescription:
                 "use_sim_time", default_value="false",
                 description="true: simulated time in lockstep, driver_node publishes /clock "
                             "(as cbha run --sim-time)",
+            ),
+            DeclareLaunchArgument(
+                "use_composition", default_value="false",
+                description="true: driver, fk, ik and trajectory nodes in one process (suite_node, "
+                            "in-process delivery, as cbha run's default); false: each node its own process",
             ),
             DeclareLaunchArgument(
                 "realtime_factor", default_value="0.0",

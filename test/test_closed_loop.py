@@ -151,7 +151,9 @@ def test_make_run_path_one_circle_tracks_within_1mm_mean_3mm_max(tmp_path, ros_d
     assert proc.returncode == 0, out
     summary = json.loads((tmp_path / "run.json").read_text())
     assert all(v["clean"] for v in summary["stop"].values()), summary["stop"]
-    assert set(summary["stop"]) == {"recorder_node", "driver_node", "fk_node", "ik_node", "trajectory_node"}
+    # cbha run's default process model: the recorder, and the four control nodes in one process
+    assert set(summary["stop"]) == {"recorder_node", "suite_node"}, summary["stop"]
+    assert summary["processes"]["suite_node"] == ["driver_node", "fk_node", "ik_node", "trajectory_node"]
     assert summary["validation"]["mean_error_m"] <= 1.0e-3 and summary["validation"]["max_error_m"] <= 3.0e-3
 
     setpoints, stamps, lengths = read_bag(summary["bag"])
@@ -199,8 +201,14 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def test_cbha_run_is_stopped_cleanly_by_ctrl_c(tmp_path, ros_domain):
-    proc = _run_cbha(tmp_path, ros_domain, "--no-recorder")
+CONTROL_NODES = {"driver_node", "fk_node", "ik_node", "trajectory_node"}
+
+
+@pytest.mark.parametrize("model", ["composed", "separate"])
+def test_cbha_run_is_stopped_cleanly_by_ctrl_c(tmp_path, ros_domain, model):
+    """SIGINT stops every node process cleanly (exit 130), in either process model: the four control nodes
+    in one suite_node process (the default) or each in its own (--separate)."""
+    proc = _run_cbha(tmp_path, ros_domain, "--no-recorder", *(["--separate"] if model == "separate" else []))
     with _reaped(proc):
         lines = []
         deadline = time.monotonic() + 60
@@ -218,14 +226,14 @@ def test_cbha_run_is_stopped_cleanly_by_ctrl_c(tmp_path, ros_domain):
     text = "".join(lines) + out
     assert proc.returncode == 130, text
     summary = json.loads((tmp_path / "run.json").read_text())
-    assert set(summary["stop"]) == {"driver_node", "fk_node", "ik_node", "trajectory_node"}, text
+    assert set(summary["stop"]) == (CONTROL_NODES if model == "separate" else {"suite_node"}), text
     assert all(v["clean"] for v in summary["stop"].values()), summary["stop"]
     assert not any(_pid_alive(pid) for pid in summary["pids"].values()), summary["pids"]
 
 
 def test_cbha_run_names_a_node_that_dies_at_start_and_stops_the_others(tmp_path, ros_domain):
-    proc = _run_cbha(tmp_path, ros_domain, "--no-recorder", "--set", "ik_node:ik.gains=[1.0, 1.0]",
-                     "--startup-timeout", "30")
+    proc = _run_cbha(tmp_path, ros_domain, "--no-recorder", "--separate", "--set",
+                     "ik_node:ik.gains=[1.0, 1.0]", "--startup-timeout", "30")
     with _reaped(proc):
         out, _ = proc.communicate(timeout=90)
     assert proc.returncode == 1, out
@@ -235,6 +243,22 @@ def test_cbha_run_names_a_node_that_dies_at_start_and_stops_the_others(tmp_path,
     assert not any(_pid_alive(pid) for pid in summary["pids"].values()), summary["pids"]
     others = {k: v for k, v in summary["stop"].items() if k != "ik_node"}
     assert others and all(v["clean"] for v in others.values()), summary["stop"]
+
+
+def test_composed_run_names_the_node_whose_parameters_stop_the_process(tmp_path, ros_domain):
+    """Composed (the default), one node's invalid parameter ends suite_node with the exit code of invalid
+    parameters (2, not a traceback), and the fatal line printed from its log names the node."""
+    proc = _run_cbha(tmp_path, ros_domain, "--no-recorder", "--set", "ik_node:ik.gains=[1.0, 1.0]",
+                     "--startup-timeout", "30")
+    with _reaped(proc):
+        out, _ = proc.communicate(timeout=90)
+    assert proc.returncode == 1, out
+    assert "suite_node exited with code 2" in out, out
+    fatal = [line for line in out.splitlines() if "[FATAL]" in line]
+    assert fatal and "ik_node: ik.gains: expected 5 finite values" in fatal[0], out
+    assert "Traceback" not in out, out
+    summary = json.loads((tmp_path / "run.json").read_text())
+    assert not any(_pid_alive(pid) for pid in summary["pids"].values()), summary["pids"]
 
 
 def _child_pid(parent: int, exe: str) -> int | None:
@@ -257,7 +281,8 @@ def _child_pid(parent: int, exe: str) -> int | None:
 def test_cbha_run_runs_on_when_a_node_dies_mid_run(tmp_path, ros_domain):
     """Issue 11 finding 7: `cbha run` aborted everything when one node died. Now the others run on (the
     trajectory completes, every other node stops cleanly) and the exit code is 1, naming the node."""
-    proc = _run_cbha(tmp_path, ros_domain, "--no-recorder", "--approach", "0", "--duration", "4")
+    proc = _run_cbha(tmp_path, ros_domain, "--no-recorder", "--separate", "--approach", "0",
+                     "--duration", "4")
     with _reaped(proc):
         lines = read_until(proc, "[2/5]")
         pid = _child_pid(proc.pid, "ik_node")
@@ -274,23 +299,26 @@ def test_cbha_run_runs_on_when_a_node_dies_mid_run(tmp_path, ros_domain):
         v["clean"] for v in others.values()), summary["stop"]
 
 
-def test_cbha_run_respawn_restarts_a_killed_driver_where_its_tubes_were(tmp_path, ros_domain):
+@pytest.mark.parametrize("process", ["driver_node", "suite_node"])
+def test_cbha_run_respawn_restarts_a_killed_driver_where_its_tubes_were(tmp_path, ros_domain, process):
     """Issue 11 finding 7: with --respawn a killed node is started again; the restarted simulated driver
-    resumes from its last lengths (it started at home: a 16.7 mm jump in the measured lengths)."""
-    proc = _run_cbha(tmp_path, ros_domain, "--respawn", "--approach", "3", "--duration", "6")
+    resumes from its last lengths (it started at home: a 16.7 mm jump in the measured lengths). Killed:
+    driver_node's own process (--separate), or the composed suite_node with the driver in it (default)."""
+    model = ["--separate"] if process == "driver_node" else []
+    proc = _run_cbha(tmp_path, ros_domain, "--respawn", "--approach", "3", "--duration", "6", *model)
     with _reaped(proc):
         lines = read_until(proc, "started circle")
         time.sleep(1.0)  # mid-circle, the tubes far from home
-        pid = _child_pid(proc.pid, "driver_node")
+        pid = _child_pid(proc.pid, process)
         assert pid is not None
         os.kill(pid, signal.SIGKILL)
         out, _ = proc.communicate(timeout=120)
     text = "".join(lines) + out
-    assert "driver_node exited with code -9" in text and "respawned driver_node" in text, text
+    assert f"{process} exited with code -9" in text and f"respawned {process}" in text, text
     assert proc.returncode == 0, text
     summary = json.loads((tmp_path / "run.json").read_text())
-    assert summary["respawns"] == {"driver_node": 1}
-    log = (Path(summary["logs"]) / "driver_node.1.log").read_text()
+    assert summary["respawns"] == {process: 1}
+    log = (Path(summary["logs"]) / f"{process}.1.log").read_text()
     resumed = re.search(r"resuming from \S+: \[([^\]]+)\] mm", log)
     assert resumed, log
     resumed_m = np.array([float(v) for v in resumed.group(1).split(",")]) * 1e-3

@@ -22,6 +22,8 @@ from ament_index_python.packages import (
 from catkin_pkg.package import parse_package
 from helpers.ros_env import REPO, child_env, spawn, stop
 
+from cbha_kinematics.names import COMPOSABLE_NODES, SUITE_PROCESS
+
 PACKAGE = "cbha_kinematics"
 
 
@@ -108,6 +110,8 @@ def test_every_node_starts_joins_the_graph_and_stops_on_sigint(exe, tmp_path, ro
     if exe == "recorder_node":
         extra += ["-p", f"bag_path:={tmp_path / 'bag'}"]
     proc = spawn([str(ros2_run_path(exe)), *extra], ros_domain, tmp_path / "node.log")
+    # suite_node is a process, not a node: the graph shows the nodes it holds (all four by default)
+    expected = set(COMPOSABLE_NODES) if exe == SUITE_PROCESS else {exe}
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=ros_domain)
     try:
@@ -116,12 +120,12 @@ def test_every_node_starts_joins_the_graph_and_stops_on_sigint(exe, tmp_path, ro
         names: list[str] = []
         while time.monotonic() < deadline and proc.poll() is None:
             names = probe.get_node_names()
-            if exe in names:
+            if expected <= set(names):
                 break
             time.sleep(0.1)
         log = (tmp_path / "node.log").read_text
         assert proc.poll() is None, f"{exe} exited with {proc.returncode}:\n{log()}"
-        assert exe in names, f"{exe} never appeared in the ROS graph (saw {names}):\n{log()}"
+        assert expected <= set(names), f"{expected} never appeared in the ROS graph (saw {names}):\n{log()}"
     finally:
         rclpy.try_shutdown(context=context)
         code = stop(proc, timeout_s=10)

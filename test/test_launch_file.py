@@ -18,7 +18,7 @@ import pytest
 from ament_index_python.packages import get_package_share_directory
 from helpers.ros_env import REPO
 
-from cbha_kinematics.names import NODES
+from cbha_kinematics.names import COMPOSABLE_NODES, NODES, SUITE_PROCESS
 from cbha_kinematics.nodes.driver_node import PARAMETERS as DRIVER_PARAMETERS
 from cbha_kinematics.nodes.ik_node import PARAMETERS as IK_PARAMETERS
 from cbha_kinematics.nodes.recorder_node import PARAMETERS as RECORDER_PARAMETERS
@@ -47,7 +47,7 @@ def test_launch_file_syntax_imports_and_declarations():
     imported = {(n.module or "").split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
     imported |= {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
     # cbha_kinematics: this package, installed beside the launch file (its names module)
-    stock = {"__future__", "os", "launch", "launch_ros", "ament_index_python"}
+    stock = {"__future__", "os", "pathlib", "tempfile", "launch", "launch_ros", "ament_index_python"}
     assert imported <= stock | {"cbha_kinematics"}, (
         f"imports beyond a stock Jazzy install and this package: {imported}")
 
@@ -57,7 +57,7 @@ def test_launch_file_syntax_imports_and_declarations():
     launched = {a.name for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)
                 and n.module == "cbha_kinematics.names" for a in n.names}
     assert {"NODES", "GAIN_PRESETS"} <= launched, "node list and presets: the ones `cbha run` uses"
-    assert set(NODES) == {e for e in setup_executables() if e.endswith("_node")}
+    assert set(NODES) == {e for e in setup_executables() if e.endswith("_node")} - {SUITE_PROCESS}
     assert NODES[0] == "recorder_node", "the recorder must start first to record the whole run"
 
 
@@ -109,7 +109,9 @@ def launch_nodes(monkeypatch):
         unknown = set(arguments) - set(defaults)
         assert not unknown, f"not launch arguments: {unknown}"
         context = types.SimpleNamespace(values={**defaults, **arguments})
-        return {n.kwargs["name"]: n.kwargs for n in opaque.kwargs["function"](context)}
+        # keyed by node name; the composed process (which must not rename its nodes) by its executable
+        return {n.kwargs.get("name", n.kwargs["executable"]): n.kwargs
+                for n in opaque.kwargs["function"](context)}
 
     return run, defaults
 
@@ -122,7 +124,7 @@ def test_every_node_gets_the_installed_params_file(launch_nodes):
     assert installed.read_bytes() == (REPO / "config/cbha.yaml").read_bytes()
 
     nodes = run()
-    assert set(nodes) == {e for e in setup_executables() if e.endswith("_node")}
+    assert set(nodes) == {e for e in setup_executables() if e.endswith("_node")} - {SUITE_PROCESS}
     for name, kwargs in nodes.items():
         assert kwargs["package"] == PACKAGE and kwargs["executable"] == name
         files = [p for p in kwargs["parameters"] if isinstance(p, str)]
@@ -203,3 +205,44 @@ def test_use_sim_time_puts_every_node_on_the_lockstep_clock(launch_nodes, tmp_pa
         run(use_sim_time="1")
     with pytest.raises(ValueError, match="realtime_factor"):
         run(use_sim_time="true", realtime_factor="-2")
+
+
+
+def _flatten(tree: dict, prefix: str = "") -> dict[str, object]:
+    """A params-file section as dotted names -> values (what a parameter dict holds)."""
+    flat: dict[str, object] = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            flat.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            flat[f"{prefix}{key}"] = value
+    return flat
+
+
+def test_use_composition_puts_the_control_nodes_in_one_process_with_own_sections(launch_nodes):
+    """use_composition:=true: the recorder its own node, the four control nodes in one suite_node process
+    (not renamed); the per-node overrides reach only their node, through a section of their own in a
+    params file (a dict given to a process would apply to every node in it)."""
+    import yaml
+
+    run, defaults = launch_nodes
+    assert defaults["use_composition"] == "false"
+    nodes = run(use_composition="true", use_sim_time="true", autostart_trajectory="true")
+    assert set(nodes) == {"recorder_node", SUITE_PROCESS}
+    suite = nodes[SUITE_PROCESS]
+    assert suite["executable"] == SUITE_PROCESS and "name" not in suite and suite["namespace"] == "/cbha"
+    assert suite["arguments"] == ["--nodes", ",".join(COMPOSABLE_NODES)]
+    assert suite["respawn"] is True
+    assert all(isinstance(p, str) for p in suite["parameters"]), "no dict: it would reach every node"
+    assert suite["parameters"][0] == defaults["params_file"]
+    sections: dict[str, dict] = {}
+    for path in suite["parameters"][1:]:
+        for key, value in yaml.safe_load(Path(path).read_text()).items():
+            sections[key] = value["ros__parameters"]
+    separate = run(use_sim_time="true", autostart_trajectory="true")  # the same overrides, node by node
+    for name in COMPOSABLE_NODES:
+        expected = {k: list(v) if isinstance(v, tuple) else v
+                    for k, v in separate[name]["parameters"][-1].items()}
+        assert _flatten(sections[f"/**/{name}"]) == expected, name
+    with pytest.raises(ValueError, match="use_composition"):
+        run(use_composition="yes")

@@ -119,8 +119,10 @@ def test_a_suite_split_over_two_runs_with_only_and_skip_comes_up_and_holds_until
         reap(main, other)
     assert main.returncode == 0, out_main
     assert other.returncode == 0, out_other
-    assert set(json.loads((tmp_path / "main.json").read_text())["stop"]) == {"driver_node", "fk_node",
-                                                                             "trajectory_node"}
+    # The three local control nodes of "main" share one process (cbha run's default); "other" has one node.
+    main_summary = json.loads((tmp_path / "main.json").read_text())
+    assert set(main_summary["stop"]) == {"suite_node"}, main_summary["stop"]
+    assert main_summary["processes"] == {"suite_node": ["driver_node", "fk_node", "trajectory_node"]}
     assert set(json.loads((tmp_path / "other.json").read_text())["stop"]) == {"ik_node"}
 
 

@@ -32,12 +32,12 @@ FIGURES = ("samples", "mean_error_m", "max_error_m", "rms_error_m", "median_erro
            "limit_hits_measured", "limit_hits_commanded")
 
 
-def sim_run(tmp_path: Path, domain: int, tag: str) -> tuple[dict, str]:
-    """`cbha run --sim-time --validate`; (its JSON summary, its output)."""
+def sim_run(tmp_path: Path, domain: int, tag: str, *extra: str) -> tuple[dict, str]:
+    """`cbha run --sim-time --validate [extra]`; (its JSON summary, its output)."""
     out_json = tmp_path / f"{tag}.json"
     cmd = ["cbha", "run", "--sim-time", "--validate", "--name", f"sim_{tag}_{uuid.uuid4().hex[:6]}",
            "--domain-id", str(domain), "--bags-dir", str(tmp_path / "bags"),
-           "--log-dir", str(tmp_path / "logs"), "--json", str(out_json)]
+           "--log-dir", str(tmp_path / "logs"), "--json", str(out_json), *extra]
     proc = subprocess.run(cmd, cwd=REPO, env=child_env(domain), stdout=subprocess.PIPE,
                           stderr=subprocess.STDOUT, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout
@@ -69,11 +69,17 @@ def busy_loops(count: int) -> Iterator[None]:
             p.wait()
 
 
-def test_sim_time_runs_are_identical_message_for_message_even_next_to_two_busy_loops(tmp_path, ros_domains):
+def test_sim_time_runs_are_identical_message_for_message_in_both_process_models_and_next_to_two_busy_loops(
+        tmp_path, ros_domains):
+    """The quiet run composes the control nodes in one process (cbha run's default); the loaded one runs
+    every node in its own process (--separate), next to two busy loops: the lockstep makes neither the
+    machine's load nor the process model change a single recorded command."""
     quiet, _ = sim_run(tmp_path, ros_domains(), "quiet")
+    assert quiet["processes"]["suite_node"] == ["driver_node", "fk_node", "ik_node", "trajectory_node"]
     with busy_loops(2):
-        loaded, out = sim_run(tmp_path, ros_domains(), "loaded")
+        loaded, out = sim_run(tmp_path, ros_domains(), "loaded", "--separate")
     print(out)
+    assert "suite_node" not in loaded["processes"] and "ik_node" in loaded["processes"]
     a = recorded(quiet["bag"], "/cbha/tube_lengths/setpoint")
     b = recorded(loaded["bag"], "/cbha/tube_lengths/setpoint")
     assert len(a) > 1500, len(a)  # 0.1 s warm-up + 3.5 s approach + 13 s circle at 100 Hz

@@ -1,4 +1,4 @@
-"""`cbha run`: the simulated closed loop, every node its own OS process (what the launch file does on Jazzy).
+"""`cbha run`: the simulated closed loop: the recorder and one process of the control nodes (suite_node).
 
 Phases (one progress line each): start recorder_node, then driver_node, fk_node, ik_node and
 trajectory_node, all with ``--ros-args --params-file config/cbha.yaml [preset files]``; wait until each is
@@ -7,6 +7,12 @@ lengths; fk: first tip pose; ik: first status; trajectory: its start service); c
 ``/cbha/trajectory/start``; wait for the trajectory's duration plus a settle time; stop the nodes with
 SIGINT (the recorder last, so nothing is lost), escalating to SIGTERM / SIGKILL after timeouts; with
 ``--validate`` validate the bag (``bag.validate.validate_bag``) and print its table.
+
+Process model: the four control nodes share one process, suite_node (rclpy's composition: the same node
+classes on one executor, delivering to each other in-process; docs/performance.md "Composition"); the
+recorder is always its own process. Their log lines are then in ``suite_node.log`` (each names its node),
+and ``--respawn`` restarts the whole process. ``--separate``: every node its own process, as the launch file
+starts them.
 
 ``--sim-time`` (docs/simtime.md): every node gets ``use_sim_time: true``; driver_node is the clock master
 and publishes /clock in lockstep, held at its start (1 s) until every node is up, and owes ik_node's
@@ -54,6 +60,7 @@ from cbha_kinematics.cli.process_group import (
 )
 from cbha_kinematics.lockstep import NO_CLOCK_YET, held_tick_missing
 
+SUITE_PROCESS = names.SUITE_PROCESS  # the one process of the composed nodes (nodes/suite_node.py)
 SIM_WARMUP_S = 0.1  # --sim-time: simulated time run before the approach (measurements, tip pose, IK up)
 
 class RunError(RuntimeError):
@@ -62,7 +69,7 @@ class RunError(RuntimeError):
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "run", help="run the simulated closed loop (every node its own process), record and validate",
+        "run", help="run the simulated closed loop (the control nodes in one process), record and validate",
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--name", help="run name (bag bags/<name>/, logs log/run/<name>/); default: a timestamp")
     p.add_argument("--bags-dir", default="bags", help="directory of the bags (default: bags)")
@@ -104,6 +111,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--realtime-priority", type=int, default=0, metavar="PRIO",
                    help="SCHED_FIFO priority for every node process, like chrt -f (default 0 = normal "
                         "scheduling; ik_node's cycle thread uses its realtime_priority parameter anyway)")
+    p.add_argument("--separate", action="store_true",
+                   help="every node its own process, as the launch file starts them (default: driver_node, "
+                        "fk_node, ik_node and trajectory_node share one process, suite_node: in-process "
+                        "delivery, 25-35 % less CPU; docs/performance.md \"Composition\"; the recorder "
+                        "is always its own process)")
     p.add_argument("--no-recorder", action="store_true", help="do not record (and so not validate)")
     p.add_argument("--validate", action="store_true", help="validate the recorded bag and print its table")
     p.add_argument("--validate-all", action="store_true",
@@ -474,6 +486,10 @@ class Run:
             raise ValueError(f"--domain-id {self.domain_id}: must be in 0..232")
         self.namespace = names.normalize_namespace(args.namespace)
         self.local_nodes = selected_nodes(args.only, args.skip, args.no_recorder)
+        # Without --separate, the local control nodes (two or more) run in one process, suite_node; the
+        # recorder never does (a crash of the control process cannot take the bag with it).
+        composable = tuple(n for n in names.COMPOSABLE_NODES if n in self.local_nodes)
+        self.composed_nodes: tuple[str, ...] = composable if len(composable) > 1 and not args.separate else ()
         # Nodes to wait for over DDS: every node of the suite (the recorder unless --no-recorder).
         self.expected_nodes = tuple(n for n in names.NODES
                                     if n != names.RECORDER_NODE or not args.no_recorder)
@@ -496,6 +512,19 @@ class Run:
 
     # children ---------------------------------------------------------------------------------
     def _child(self, name: str) -> ChildProcess:
+        """The child process of node ``name``, or with ``name`` = suite_node the composed process of
+        ``self.composed_nodes``."""
+        if name == SUITE_PROCESS:
+            own = (f for n in self.composed_nodes for f in self._node_files(n)[len(self.files):])
+            files = [*self.files, *own]  # each node's overrides file has a section for that node only
+            argv = [find_executable(SUITE_PROCESS), "--nodes", ",".join(self.composed_nodes),
+                    *ros_args(files, self.namespace)]
+        else:
+            argv = [find_executable(name), *ros_args(self._node_files(name), self.namespace)]
+        return ChildProcess(name, argv, self.log_dir / f"{name}.log", child_environment(self.domain_id))
+
+    def _node_files(self, name: str) -> list[Path]:
+        """The params files of node ``name``: the run's, then its overrides file (if it has overrides)."""
         overrides: dict[str, object] = dict(self.overrides.get(name, {}))
         if name == "recorder_node":
             overrides.setdefault("bag_path", str(self.bag_path))
@@ -512,8 +541,14 @@ class Run:
         files = list(self.files)
         if overrides:
             files.append(write_overrides_file(self.log_dir / f"{name}.overrides.yaml", name, overrides))
-        argv = [find_executable(name), *ros_args(files, self.namespace)]
-        return ChildProcess(name, argv, self.log_dir / f"{name}.log", child_environment(self.domain_id))
+        return files
+
+    def process_of(self, node: str) -> str:
+        """The child (process) name that runs ``node``: suite_node for a composed node, else the node."""
+        return SUITE_PROCESS if node in self.composed_nodes else node
+
+    def child_of(self, node: str) -> ChildProcess:
+        return self.children[self.process_of(node)]
 
     def sim_overrides(self, name: str) -> dict[str, object]:
         """--sim-time: ``config.sim_time_parameters`` with the clock held at its start (the phases resume
@@ -524,16 +559,19 @@ class Run:
                                           await_commands=names.IK_NODE in self.expected_nodes)
 
     def start(self, nodes: tuple[str, ...], log_name: str | None = None) -> None:
-        """Start those of ``nodes`` that run here (--only / --skip); ``log_name``: another log file name."""
-        for name in nodes:
-            if name not in self.local_nodes:
-                continue
+        """Start those of ``nodes`` that run here (--only / --skip), the composed ones as one suite_node
+        process (--composed); ``log_name``: another log file name."""
+        processes = [self.process_of(n) if n != SUITE_PROCESS else n for n in nodes
+                     if n == SUITE_PROCESS or n in self.local_nodes]
+        for name in dict.fromkeys(processes):
             child = self._child(name)
             if log_name:
                 child.log_path = child.log_path.with_name(log_name)
             self.children[name] = child
             child.start()
             self.summary.setdefault("pids", {})[name] = child.pid
+            self.summary.setdefault("processes", {})[name] = list(
+                self.composed_nodes if name == SUITE_PROCESS else (name,))
             problem = child.set_realtime(self.args.realtime_priority)
             if problem and not self._realtime_warned:
                 self._realtime_warned = True
@@ -593,9 +631,10 @@ class Run:
                 return time.monotonic() - start
             if time.monotonic() - start > timeout_s:
                 details = "\n".join(
-                    f"--- {m} (log {self.children[m].log_path}):\n{indent(self.children[m].tail())}"
-                    if m in self.children else f"--- {m}: not started here (--only/--skip), not seen on DDS "
-                    f"in namespace {self.namespace}, domain {self.domain_id}" for m in missing)
+                    f"--- {m} (log {self.child_of(m).log_path}):\n{indent(self.child_of(m).tail())}"
+                    if self.process_of(m) in self.children else
+                    f"--- {m}: not started here (--only/--skip), not seen on DDS in namespace "
+                    f"{self.namespace}, domain {self.domain_id}" for m in missing)
                 raise RunError(f"not up after {timeout_s:g} s: {', '.join(missing)}\n{details}")
             self.observer.spin_for(0.1)
 
@@ -757,7 +796,7 @@ class Run:
                 last_ns, last_move = obs.clock_ns, now
             elif now - last_move > a.startup_timeout:
                 raise RunError(f"simulated time stopped at {last_ns / ns:.3f} s for {now - last_move:.0f} s "
-                               f"(a stalled node: see {self.children['driver_node'].log_path})")
+                               f"(a stalled node: see {self.child_of('driver_node').log_path})")
             if now - last_print >= 3.0 and not quiet:
                 last_print = now
                 mean_mm, max_mm, _ = obs.live_error_mm()
@@ -837,7 +876,7 @@ class Run:
 
     def stop(self) -> bool:
         """SIGINT every node (recorder last); True when all stopped cleanly."""
-        order = ("trajectory_node", "ik_node", "driver_node", "fk_node", "view")
+        order = ("trajectory_node", "ik_node", "driver_node", "fk_node", SUITE_PROCESS, "view")
         producers = [self.children[n] for n in order if n in self.children]
         recorder = [[self.children["recorder_node"]]] if "recorder_node" in self.children else []
         stages = [producers, *recorder]

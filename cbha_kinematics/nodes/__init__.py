@@ -14,7 +14,8 @@ from pathlib import Path as _Path
 # after start-up (common.stop_on_signals reads EARLY_STOP). Other programs importing this package keep
 # their own Ctrl-C.
 EARLY_STOP = [False]
-_NODE_EXECUTABLES = {"driver_node", "fk_node", "ik_node", "recorder_node", "trajectory_node", "view_node"}
+_NODE_EXECUTABLES = {"driver_node", "fk_node", "ik_node", "recorder_node", "suite_node", "trajectory_node",
+                     "view_node"}
 
 
 def _note_early_stop(_signum: int, _frame: object) -> None:
@@ -27,5 +28,5 @@ if _Path(_sys.argv[0]).name in _NODE_EXECUTABLES:
 
 __all__ = [
     "bag_player", "bag_player_args", "common", "driver_node", "fk_node", "ik_node", "recorder_node",
-    "trajectory_node", "view_node",
+    "suite_node", "trajectory_node", "view_node",
 ]

@@ -13,7 +13,7 @@ import struct
 import sys
 import time
 from array import array
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from typing import Any, NoReturn
@@ -534,7 +534,22 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> No
     SIGINT in about 1 of 5 closed-loop runs, driver_node with SCHED_FIFO threads), and there is nothing
     left for it to do; stdout/stderr are flushed first.
     """
-    node: Node | None = None
+    run_nodes([("", make_node)], args)
+
+
+def run_nodes(make_nodes: Sequence[tuple[str, Callable[[], Node]]], args: list[str] | None = None
+              ) -> NoReturn:
+    """``run_node`` for several nodes in one process, on one events executor (rclpy's composition, as
+    ros2/examples' ``composed.py``): made in order, closed and destroyed in reverse order. Between nodes of
+    one process Fast DDS delivers in-process (no shared-memory transport, no wake-up of another process):
+    what `cbha run --composed` uses to cut the suite's CPU (docs/performance.md "Composition").
+
+    Every node still has its own name, parameters, topics and services; the process's ``--ros-args``
+    (params files with one section per node, ``__ns``) apply to each. ``make_nodes``: (name, factory)
+    pairs, made in that order. A node whose parameters are invalid stops the whole process with code 2;
+    with several nodes the fatal line starts with its name.
+    """
+    nodes: list[Node] = []
     code = 0
     # SIGINT/SIGTERM only set a flag: the spin loop ends between callbacks. (rclpy's own handler shuts the
     # context down under a running callback and raises KeyboardInterrupt inside it; the events executor
@@ -543,17 +558,23 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> No
         rclpy.init(args=args if args is not None else sys.argv,
                    signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         try:
-            node = make_node()
             executor = make_fast_executor()
-            executor.add_node(node)
+            for name, make_node in make_nodes:
+                try:
+                    node = make_node()
+                except ValueError as exc:
+                    raise ValueError(f"{name}: {exc}" if len(make_nodes) > 1 else str(exc)) from exc
+                nodes.append(node)
+                executor.add_node(node)
             while not stop[0] and rclpy.ok():
                 executor.spin_once(timeout_sec=0.2)
         except ValueError as exc:
-            logger = node.get_logger() if node else rclpy.logging.get_logger("cbha")
+            logger = nodes[0].get_logger() if len(nodes) == 1 and len(make_nodes) == 1 \
+                else rclpy.logging.get_logger("cbha")
             logger.fatal(str(exc))
             code = 2
         finally:
-            if node is not None:
+            for node in reversed(nodes):
                 close = getattr(node, "close", None)
                 if callable(close):
                     close()

@@ -764,7 +764,9 @@ class DriverNode(LifecycleNode):
         self._save_state(d.bank.length)
 
     def _log_transitions(self) -> None:
-        """One log line when a condition starts or ends (not one per tick); text built only then."""
+        """One log line when a condition starts or ends (not one per tick); text built only then. A change
+        is also reported on /diagnostics at once: the periodic report runs on the wall clock, and under
+        simulated time faster than real time a goal could end before trajectory_node heard of a fault."""
         d = self.driver
         assert d is not None
         leak = d.leak_suspected()
@@ -788,6 +790,7 @@ class DriverNode(LifecycleNode):
             else:
                 log.info(off_text)
         self._flags = states
+        self._on_diagnostics()
 
     def _condition_texts(self, key: str) -> tuple[str, str]:
         """(onset, end) log lines of a condition key of _log_transitions."""
@@ -905,8 +908,12 @@ class DriverNode(LifecycleNode):
         return diagnostic_status(f"{NODE_NAME}: plant", DiagnosticStatus.OK, kind, values)
 
 
+# What suite_node composes (names.COMPOSABLE_NODES: the module of that name, this attribute).
+NODE_CLASS = DriverNode
+
+
 def main(args: list[str] | None = None) -> int:
-    return run_node(DriverNode, args)
+    return run_node(NODE_CLASS, args)
 
 
 if __name__ == "__main__":

@@ -547,8 +547,12 @@ class FkNode(Node):
         self.diag_pub.publish(diagnostic_array(self, [status]))
 
 
+# What suite_node composes (names.COMPOSABLE_NODES: the module of that name, this attribute).
+NODE_CLASS = FkNode
+
+
 def main(args: list[str] | None = None) -> int:
-    return run_node(FkNode, args)
+    return run_node(NODE_CLASS, args)
 
 
 if __name__ == "__main__":

@@ -503,8 +503,12 @@ class IkNode(Node):
         self.period_max_s = 0.0
 
 
+# What suite_node composes (names.COMPOSABLE_NODES: the module of that name, this attribute).
+NODE_CLASS = IkNode
+
+
 def main(args: list[str] | None = None) -> int:
-    return run_node(IkNode, args)
+    return run_node(NODE_CLASS, args)
 
 
 if __name__ == "__main__":

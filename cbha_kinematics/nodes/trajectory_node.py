@@ -646,8 +646,12 @@ def _result_fields(msg: Any, result: GoalResult) -> Any:
     return msg
 
 
+# What suite_node composes (names.COMPOSABLE_NODES: the module of that name, this attribute).
+NODE_CLASS = TrajectoryNode
+
+
 def main(args: list[str] | None = None) -> int:
-    return run_node(TrajectoryNode, args)
+    return run_node(NODE_CLASS, args)
 
 
 if __name__ == "__main__":

@@ -59,7 +59,8 @@ class Suite:
             self.output.append(line)
 
     def log(self, node: str) -> str:
-        logs = list(self.log_dir.rglob(f"{node}.log"))
+        """The node's log: its own file, or suite_node.log where it runs composed (cbha run's default)."""
+        logs = list(self.log_dir.rglob(f"{node}.log")) or list(self.log_dir.rglob("suite_node.log"))
         return logs[0].read_text(errors="replace") if logs else ""
 
     def alive(self) -> bool:
