@@ -560,9 +560,9 @@ class Run:
 
     def start(self, nodes: tuple[str, ...], log_name: str | None = None) -> None:
         """Start those of ``nodes`` that run here (--only / --skip), the composed ones as one suite_node
-        process (--composed); ``log_name``: another log file name."""
-        processes = [self.process_of(n) if n != SUITE_PROCESS else n for n in nodes
-                     if n == SUITE_PROCESS or n in self.local_nodes]
+        process (unless --separate); ``nodes`` may name suite_node itself (a respawn); ``log_name``: another
+        log file name."""
+        processes = [self.process_of(n) for n in nodes if n == SUITE_PROCESS or n in self.local_nodes]
         for name in dict.fromkeys(processes):
             child = self._child(name)
             if log_name:
