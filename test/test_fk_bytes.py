@@ -18,9 +18,9 @@ import random
 import numpy as np
 import pytest
 from geometry_msgs.msg import PoseStamped, TransformStamped
+from helpers.frames import compose_transforms
 from helpers.ros_env import REPO
 from rclpy.serialization import deserialize_message, serialize_message
-from scipy.spatial.transform import Rotation
 from tf2_msgs.msg import TFMessage
 
 from cbha_kinematics import names
@@ -185,17 +185,6 @@ def fk_node_in_process(ros_domain):
         rclpy.try_shutdown()
 
 
-def _compose(transforms) -> np.ndarray:
-    H = np.eye(4)
-    for t in transforms:
-        step = np.eye(4)
-        q = t.transform.rotation
-        step[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
-        step[:3, 3] = [t.transform.translation.x, t.transform.translation.y, t.transform.translation.z]
-        H = H @ step
-    return H
-
-
 @pytest.mark.ros
 def test_fk_nodes_callback_publishes_the_old_messages_bytes(fk_node_in_process):
     """fk_node's measured-lengths callback itself (raw TubeLengths in): bytes on each of its three
@@ -231,7 +220,7 @@ def test_fk_nodes_callback_publishes_the_old_messages_bytes(fk_node_in_process):
             assert isinstance(raw, bytes) and deserialize_message(raw, type(expected)) == expected
             assert same_but_padding(raw, serialize_message(expected), pad), (k, type(expected).__name__)
         tip = deserialize_message(tip_raw, TipPose)
-        chain = mount @ _compose(deserialize_message(tf_raw, TFMessage).transforms)
+        chain = mount @ compose_transforms(deserialize_message(tf_raw, TFMessage).transforms)
         position = np.array([tip.position.x, tip.position.y, tip.position.z])
         assert np.max(np.abs(chain[:3, 3] - position)) <= 1e-9, k
         lengths = list(msg.lengths)

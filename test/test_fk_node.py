@@ -17,6 +17,7 @@ import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
+from helpers.frames import compose_transforms
 from helpers.ros_env import REPO, spawn, stop, wait_until
 from scipy.spatial.transform import Rotation
 from visualization_msgs.msg import Marker, MarkerArray
@@ -346,18 +347,6 @@ def test_second_driver_is_reported_on_diagnostics_within_1_s(fk_run):
     assert "one driver again" in log.read_text()
 
 
-def _compose(transforms) -> np.ndarray:
-    """Product of geometry_msgs/Transform messages as one (4, 4) transform (scipy's quaternion maths)."""
-    H = np.eye(4)
-    for t in transforms:
-        step = np.eye(4)
-        q = t.transform.rotation
-        step[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
-        step[:3, 3] = [t.transform.translation.x, t.transform.translation.y, t.transform.translation.z]
-        H = H @ step
-    return H
-
-
 @pytest.mark.ros
 def test_tf_chain_world_base_segments_tip_composes_to_the_published_tip_pose(fk_run):
     """/tf_static world -> cbha_base (the Robotino mount pitch), /tf cbha_base -> cbha_segment_1 ->
@@ -375,7 +364,7 @@ def test_tf_chain_world_base_segments_tip_composes_to_the_published_tip_pose(fk_
     (mount,) = static[0].transforms
     assert (mount.header.frame_id, mount.child_frame_id) == (names.WORLD_FRAME, names.BASE_FRAME)
     geometry = configured_geometry(mount_pitch_rad=MOUNT_PITCH)
-    np.testing.assert_allclose(_compose([mount]), geometry.base_transform, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(compose_transforms([mount]), geometry.base_transform, rtol=0, atol=1e-12)
     inputs = random_lengths(random.Random(5), geometry, 20)
     for i, lengths in enumerate(inputs):
         probe.send(lengths, 2000 + i)
@@ -389,7 +378,7 @@ def test_tf_chain_world_base_segments_tip_composes_to_the_published_tip_pose(fk_
         key = _stamp_key(msg.transforms[0])
         assert all(_stamp_key(t) == key for t in msg.transforms)
         pose = poses[key]
-        tip = _compose([mount, *msg.transforms])
+        tip = compose_transforms([mount, *msg.transforms])
         position = [pose.position.x, pose.position.y, pose.position.z]
         assert np.max(np.abs(tip[:3, 3] - position)) <= 1e-9, (key, tip[:3, 3], position)
         np.testing.assert_allclose(tip[:3, 2], [pose.z_axis.x, pose.z_axis.y, pose.z_axis.z], atol=1e-9)
