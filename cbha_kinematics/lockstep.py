@@ -59,6 +59,7 @@ class StampedStream:
     slack_ns: int = 0
     newest_ns: int | None = None
     ended: bool = False
+    end_ns: int | None = None  # announced end (``end_after``) whose last message has not arrived yet
 
     def __post_init__(self) -> None:
         if self.period_ns <= 0:
@@ -79,8 +80,19 @@ class StampedStream:
             return (f"{self.topic}: stamp {stamp_ns * 1e-9:.6f} s is not newer than "
                     f"{self.newest_ns * 1e-9:.6f} s")
         self.newest_ns = stamp_ns
-        self.ended = False
+        self.ended = stamp_ns == self.end_ns  # the announced last message
+        if self.end_ns is not None and stamp_ns >= self.end_ns:
+            self.end_ns = None  # reached, or overtaken by a new stream (the last one never counted)
         return ""
+
+    def end_after(self, stamp_ns: int) -> None:
+        """The publisher announced the end of its stream, whose last message is stamped ``stamp_ns``: once
+        that message has arrived nothing more is due (``ended``), and a consumer does not wait for the next
+        one. The announcement travels on a topic of its own, so it may arrive before that message."""
+        if self.newest_ns is not None and self.newest_ns >= stamp_ns:
+            self.ended, self.end_ns = True, None
+        else:
+            self.end_ns = stamp_ns
 
     @property
     def due_ns(self) -> int | None:
@@ -101,13 +113,13 @@ class StampedStream:
         that has arrived already counts."""
         if self.newest_ns is None or self.newest_ns < due_ns - self.period_ns:
             self.newest_ns = due_ns - self.period_ns
-        self.ended = False
+        self.ended, self.end_ns = False, None
 
     def reset(self) -> None:
         """Forget the stream (a new publisher replaces a dead one): nothing is due until its first message,
         which it can only send once it has seen the clock move."""
         self.newest_ns = None
-        self.ended = False
+        self.ended, self.end_ns = False, None
 
     def new_publisher(self, inputs_sent: bool) -> bool:
         """A publisher not seen before (a restarted node, or the first one to show up); True when the stream

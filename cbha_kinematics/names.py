@@ -16,6 +16,10 @@ DEFAULT_NAMESPACE = "/cbha"
 
 # Desired trajectory setpoints (trajectory_node -> ik_node).
 SETPOINT = "/cbha/setpoint"
+# The end of a setpoint stream (trajectory_node -> ik_node, std_msgs/Header stamped as the stream's last
+# setpoint): no setpoint follows until the next trajectory or goal; under simulated time ik_node then does
+# not wait for one (docs/simtime.md "The end of a setpoint stream").
+SETPOINT_END = "/cbha/setpoint/end"
 # Commanded tube lengths (ik_node -> driver_node).
 LENGTH_SETPOINT = "/cbha/tube_lengths/setpoint"
 # Measured tube lengths (driver_node -> ik_node, fk_node) and the same as a JointState.
@@ -75,6 +79,7 @@ def segment_frame(segment: int, segment_count: int) -> str:
 # Topic -> ROS message type name, for the recorder and replay.
 TOPIC_TYPES: dict[str, str] = {
     SETPOINT: "cbha_msgs/msg/TrajectorySetpoint",
+    SETPOINT_END: "std_msgs/msg/Header",
     LENGTH_SETPOINT: "cbha_msgs/msg/TubeLengths",
     LENGTH_MEASURED: "cbha_msgs/msg/TubeLengths",
     JOINT_STATES: "sensor_msgs/msg/JointState",

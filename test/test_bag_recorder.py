@@ -185,7 +185,7 @@ def test_sigkill_leaves_a_bag_that_repair_makes_complete(tmp_path: Path, ros_dom
         bag_info(bag)
     report = repair_bag(bag)
     assert not report.was_complete
-    assert bag_info(bag).counts() == published
+    assert bag_info(bag).counts() == {t: n for t, n in published.items() if n}  # (no stream end here)
     # The run's geometry (command line over params file) survives in the side-car file.
     geometry = json.loads(bag_info(bag).custom_data["cbha.geometry"])
     assert geometry["mount_pitch_rad"] == 0.3 and geometry["tube_length_max_m"] == 0.125

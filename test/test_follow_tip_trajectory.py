@@ -250,3 +250,19 @@ def test_cbha_run_hold_under_simulated_time_runs_the_clock_and_a_goal_succeeds(a
     assert result.mean_error_m < 1.0e-3 and result.duration_s >= 1.0
     # lockstep: every measurement of the 1 s path (200 Hz sensors) reaches trajectory_node, none dropped
     assert result.samples >= 195
+
+
+def test_goal_ends_do_not_hold_simulated_time(arm):
+    """The end of each goal's setpoint stream is announced (trajectory_node -> setpoint/end), so ik_node does
+    not wait its wall timeout for a setpoint that will not come: through every goal of this module (the
+    last test of the module, after successes, aborts, cancels and preemptions) no IK input timed out and
+    the clock never stalled. Before, each goal end held the clock 2 s (lockstep.input_timeout_s) with an
+    ERROR line from the driver."""
+    suite, client = arm
+    move_to(client, A)
+    move_to(client, B)
+    client.wait_clock(1.0)  # simulated time after the last goal: a held tick would wait 2 s wall in it
+    log = suite.log("ik_node")  # composed: the one log of the control nodes
+    assert "treating it as ended" not in log, [x for x in log.splitlines() if "treating it as ended" in x]
+    driver_log = suite.log("driver_node")
+    assert "lockstep stalled" not in driver_log, [x for x in driver_log.splitlines() if "stalled" in x]

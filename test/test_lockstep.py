@@ -54,6 +54,30 @@ def test_wait_for_first_and_ended_streams() -> None:
     assert not s.ended and s.missing_at(S + 5 * MS)
 
 
+def test_an_announced_end_stops_the_wait_once_the_last_message_is_in_whichever_arrives_first() -> None:
+    setpoints = StampedStream("/cbha/setpoint", 10 * MS, required=False)
+    # the end after its last message
+    setpoints.accept(1 * S)
+    assert setpoints.missing_at(1 * S + 10 * MS)
+    setpoints.end_after(1 * S)
+    assert setpoints.ended and not setpoints.missing_at(5 * S)
+    assert setpoints.accept(2 * S) == "" and not setpoints.ended  # the next stream is awaited again
+    assert setpoints.missing_at(2 * S + 10 * MS)
+    # the end before its last message (another topic): still missing until that message is in
+    setpoints.end_after(2 * S + 20 * MS)
+    assert not setpoints.ended and setpoints.missing_at(2 * S + 10 * MS)
+    setpoints.accept(2 * S + 10 * MS)
+    assert not setpoints.ended and setpoints.missing_at(2 * S + 20 * MS)
+    setpoints.accept(2 * S + 20 * MS)
+    assert setpoints.ended and not setpoints.missing_at(9 * S)
+    # an end whose last message never counted (rejected) is overtaken by the next stream's first message
+    setpoints.end_after(3 * S)
+    setpoints.accept(4 * S)
+    assert not setpoints.ended and setpoints.end_ns is None and setpoints.missing_at(4 * S + 10 * MS)
+    setpoints.reset()
+    assert setpoints.end_ns is None and not setpoints.ended
+
+
 def test_expect_and_reset() -> None:
     s = commands()
     s.accept(1 * S)

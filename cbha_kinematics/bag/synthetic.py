@@ -21,6 +21,7 @@ from cbha_kinematics.bag.writer import BagWriter, qos_profile
 # Publishing rates of the suite [Hz] (lead's notes: driver 200 Hz, ik 100 Hz, markers 20 Hz, diag 1 Hz).
 SUITE_RATES: dict[str, float] = {
     names.SETPOINT: 100.0,
+    names.SETPOINT_END: 0.0,  # once per end of a setpoint stream: none in a steady run
     names.LENGTH_SETPOINT: 100.0,
     names.IK_STATUS: 100.0,
     names.LENGTH_MEASURED: 200.0,

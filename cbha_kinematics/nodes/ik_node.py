@@ -37,6 +37,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from std_msgs.msg import Header
 
 from cbha_kinematics import names
 from cbha_kinematics.config import subtree
@@ -116,6 +117,7 @@ class IkNode(Node):
                                                      names.relative(names.SETPOINT), self.on_setpoint, qos)
         self.measured_sub = self.create_subscription(TubeLengths, names.relative(names.LENGTH_MEASURED),
                                                      self.on_measured, qos, raw=True)  # 200 Hz: decoded here
+        self.create_subscription(Header, names.relative(names.SETPOINT_END), self.on_setpoint_end, qos)
         self.create_subscription(PoseStamped, names.relative(names.TIP_TRACKED), self.on_tracked, qos)
         self.create_subscription(TwistStamped, names.relative(names.SERVO_TWIST), self.on_twist, qos)
         self.create_subscription(PoseStamped, names.relative(names.SERVO_POSE), self.on_pose, qos)
@@ -318,6 +320,17 @@ class IkNode(Node):
         self._arrived(names.LENGTH_MEASURED, msg.header.stamp)
 
     # --- lockstep (use_sim_time) ------------------------------------------------------------------
+    def on_setpoint_end(self, msg: Header) -> None:
+        """trajectory_node's setpoint stream ended with its setpoint stamped ``msg.header``: under simulated
+        time no later setpoint is waited for (a cycle waiting for one runs now). On the wall clock nothing
+        changes: the setpoint timeout and the hold work as for a publisher that stops silently."""
+        stream = self.lockstep_inputs.get(names.SETPOINT)
+        if stream is None:
+            return
+        stream.end_after(stamp_to_nanoseconds(msg.stamp))
+        if self._pending_ns is not None and not self._missing(self._pending_ns):
+            self._run_pending()
+
     def _arrived(self, topic: str, stamp: Any) -> None:
         """An input arrived: count it for its stream, run a cycle that was waiting for it."""
         stream = self.lockstep_inputs.get(topic)

@@ -53,6 +53,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile
 from rclpy.subscription import Subscription
 from rclpy.task import Future
 from rclpy.time import Time
+from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 
 from cbha_kinematics import names
@@ -136,6 +137,7 @@ class TrajectoryNode(Node):
         qos = stream_qos(self)  # deep queues under sim time
         self.setpoint_pub = self.create_publisher(TrajectorySetpoint,
                                                   names.relative(names.SETPOINT), qos)
+        self.setpoint_end_pub = self.create_publisher(Header, names.relative(names.SETPOINT_END), qos)
         self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, DIAGNOSTICS_QOS)
         self.create_service(Trigger, names.relative(names.TRAJECTORY_START), self._on_start)
         self.create_service(Trigger, names.relative(names.TRAJECTORY_STOP), self._on_stop)
@@ -187,6 +189,7 @@ class TrajectoryNode(Node):
         self.last_refused = False
         self._msg = TrajectorySetpoint()
         self._last_sample: TrajectorySample | None = None
+        self._stream_stamp: Any = None  # header stamp of the running stream's newest setpoint (None: none)
 
         self.sim_time = sim_time_enabled(self)
         guard_clock(self)
@@ -327,6 +330,7 @@ class TrajectoryNode(Node):
             self._goal_tick()
             return
         if not self.running or self.trajectory is None or self.t0 is None:
+            self.end_stream()
             self.tick_timer.cancel()  # stopped, finished or refused: no more idle ticks until a start
             return
         trajectory = self.trajectory
@@ -345,12 +349,14 @@ class TrajectoryNode(Node):
                 self.running, self.finished = False, True
                 self.last_message = f"finished at t = {duration:g} s"
                 self.get_logger().info(f"{trajectory.name}: {self.last_message}")
+                self.end_stream()
                 return
         try:
             sample = trajectory.sample(t)
         except ValueError as exc:
             self.get_logger().error(f"{trajectory.name}: cannot sample t = {t}: {exc}; stopped")
             self.running = False
+            self.end_stream()
             return
         self.t = t
         self.publish(sample, stamp, t, trajectory.name, at_rest)
@@ -375,6 +381,18 @@ class TrajectoryNode(Node):
         self.setpoint_pub.publish(msg)
         self.published += 1
         self._last_sample = sample
+        self._stream_stamp = msg.header.stamp
+
+    def end_stream(self) -> None:
+        """The setpoint stream stops (a trajectory finished or stopped, a goal ended without a successor):
+        a Header stamped as its last setpoint on SETPOINT_END, once, so that under simulated time ik_node
+        does not wait for a setpoint that will not come (docs/simtime.md "The end of a setpoint stream").
+        Not sent when a goal or trajectory preempts another: the stream goes on."""
+        if self._stream_stamp is None:
+            return
+        end = Header(stamp=self._stream_stamp, frame_id=str(self.values["frame_id"]))
+        self._stream_stamp = None
+        self.setpoint_end_pub.publish(end)
 
     # --- goals: action and path -----------------------------------------------------------------
     def _now_s(self) -> float:
@@ -562,6 +580,7 @@ class TrajectoryNode(Node):
         run.update(now)
         if run.done:
             self._complete()
+            self.end_stream()
             return
         stamp_s = now + float(self.values["lead_s"])
         phase = run.phase(now)
