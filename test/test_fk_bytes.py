@@ -27,8 +27,8 @@ from cbha_kinematics import names
 from cbha_kinematics.config import load_parameters, subtree
 from cbha_kinematics.geometry import ManipulatorGeometry
 from cbha_kinematics.kinematics import chain_frames, tilt_of_z_axis, tip_pose, tip_transform
-from cbha_kinematics.nodes.common import quaternion_of_rows
-from cbha_kinematics.nodes.fk_node import PoseMessages, PoseTemplates
+from cbha_kinematics.nodes.common import quaternion_of_rows, tube_lengths_fields
+from cbha_kinematics.nodes.fk_node import LengthsDecoder, PoseMessages, PoseTemplates
 from cbha_msgs.msg import TipPose, TubeLengths
 
 FRAMES = ["cbha_base", "a", "ab", "abc", "abcd", "arm1/cbha_base", "ünïcode", "x" * 37]
@@ -227,3 +227,43 @@ def test_fk_nodes_callback_publishes_the_old_messages_bytes(fk_node_in_process):
         np.testing.assert_allclose(position, tip_transform(lengths, geometry)[:3, 3], rtol=0, atol=1e-12)
         np.testing.assert_allclose([tip.theta_x, tip.theta_y, *position], tip_pose(lengths, geometry),
                                    rtol=0, atol=1e-12)
+
+
+def _tube_lengths(frame: str, lengths: list[float], sec: int = 1_798_000_000, nanosec: int = 5) -> bytes:
+    msg = TubeLengths(lengths=lengths)
+    msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
+    msg.header.frame_id = frame
+    return serialize_message(msg)
+
+
+def test_the_inputs_struct_decodes_as_tube_lengths_fields(monkeypatch):
+    """fk_node's LengthsDecoder (one struct call for the layout of the input before) returns what
+    common.tube_lengths_fields returns, for each input of a stream that changes its frame name (every
+    padding, same size but other bytes, multi-byte UTF-8), its tube count (0, 1, 6, 7; a longer frame with
+    fewer tubes of the same total size), its stamps, or carries bytes after the lengths; an empty frame
+    name goes to rclpy's decoder, as before."""
+    rng = random.Random(3)
+    raws = []
+    for frame in ["cbha/cbha_base", "cbha/cbha_basf", "a", "ab", "abc", "abcd", "ünïcode", ""]:
+        for count in (6, 6, 0, 1, 7, 6):
+            raws.append(_tube_lengths(frame, [rng.uniform(0.08, 0.13) for _ in range(count)],
+                                      rng.randint(-5, 2**31 - 1), rng.randint(0, 999_999_999)))
+    same_size = [_tube_lengths("a" * 4, [0.1] * 6), _tube_lengths("a" * 12, [0.1] * 5)]
+    assert len(same_size[0]) == len(same_size[1])
+    raws += same_size * 2
+    raws.append(raws[0] + b"\0" * 8)  # bytes after the lengths
+    raws.append(raws[0])
+    import cbha_kinematics.nodes.fk_node as fk_node
+
+    general = []  # the inputs the decoder left to tube_lengths_fields
+    monkeypatch.setattr(fk_node, "tube_lengths_fields",
+                        lambda raw: general.append(raw) or tube_lengths_fields(raw))
+    decode = LengthsDecoder()
+    for i, raw in enumerate(raws):
+        expected = tube_lengths_fields(raw)
+        got = decode(raw)
+        assert got == expected, i
+        assert type(got[3]) is tuple and all(type(v) is float for v in got[3])
+    fast = len(raws) - len(general)
+    assert fast >= 8, f"the struct read only {fast} of {len(raws)} inputs"
+    assert raws[0] + b"\0" * 8 in general

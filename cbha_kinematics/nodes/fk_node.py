@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import operator
 import struct
 import time
 from collections.abc import Sequence
@@ -34,7 +35,7 @@ from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import Marker, MarkerArray
 
 from cbha_kinematics import names
-from cbha_kinematics.cdr import CdrTemplate
+from cbha_kinematics.cdr import CdrTemplate, tube_lengths_cdr_layout
 from cbha_kinematics.geometry import finite_array, plausible_limits, validate_plausible_lengths
 from cbha_kinematics.kinematics import backbone_and_tube_points, chain_frames, tilt_of_z_axis
 from cbha_kinematics.nodes.common import (
@@ -210,6 +211,52 @@ class PoseTemplates:
         return bytes(data)
 
 
+class LengthsDecoder:
+    """``common.tube_lengths_fields`` of a raw TubeLengths, in one ``struct`` call for the layout of the input
+    before it: an input of the same size, frame name (its length prefix and bytes) and tube count as the one
+    that made the struct has its fields at the same offsets (``cdr.tube_lengths_cdr_layout``), which are
+    then read at once; any other input goes through ``tube_lengths_fields`` and makes the struct anew.
+    """
+
+    def __init__(self) -> None:
+        self._struct: struct.Struct | None = None
+        self._frame_bytes = b""  # header.frame_id's uint32 length and bytes (with the NUL)
+        self._frame = ""
+        self._count = 0
+
+    def __call__(self, raw: bytes) -> tuple[int, int, str, tuple[float, ...]]:
+        fast = self._struct
+        if fast is not None and len(raw) == fast.size:
+            fields = fast.unpack(raw)  # encapsulation, sec, nanosec, frame (length + bytes), count, lengths
+            if fields[0] == b"\x00\x01" and fields[3] == self._frame_bytes and fields[4] == self._count:
+                return fields[1], fields[2], self._frame, fields[5:]
+        decoded = tube_lengths_fields(raw)
+        self._learn(raw, decoded)
+        return decoded
+
+    def _learn(self, raw: bytes, decoded: tuple[int, int, str, tuple[float, ...]]) -> None:
+        """The struct for ``raw``'s layout, if ``tube_lengths_fields`` decoded it with the plain CDR reader
+        (not rclpy's) and nothing follows the lengths; else none."""
+        self._struct = None
+        layout = tube_lengths_cdr_layout(raw)
+        if layout is None:
+            return
+        _, _, frame_end, count, first = layout
+        if not count or frame_end == 16:
+            return
+        try:
+            if raw[16:frame_end - 1].decode() != decoded[2]:
+                return
+        except UnicodeDecodeError:
+            return
+        count_at = 4 + ((frame_end - 4 + 3) & ~3)  # as tube_lengths_cdr_layout aligns it
+        fmt = f"<2s2xiI{frame_end - 12}s{count_at - frame_end}xI{first - count_at - 4}x{count}d"
+        if struct.calcsize(fmt) != len(raw):
+            return
+        self._struct = struct.Struct(fmt)
+        self._frame_bytes, self._frame, self._count = bytes(raw[12:frame_end]), decoded[2], count
+
+
 # Reasons an input is rejected (diagnostics counter keys).
 REJECT_REASONS = ("wrong_size", "non_finite", "invalid", "old_stamp", "future_stamp", "fk_error")
 
@@ -235,7 +282,10 @@ class FkNode(Node):
         # (lower, upper) per tube of the plausibility rule, for the check of a good input in plain floats;
         # any input outside them takes the validating path that names the reason.
         lower, upper = plausible_limits(self.geometry)
-        self._plausible = tuple(zip(lower.tolist(), upper.tolist(), strict=True)) if lower.min() > 0 else ()
+        positive = lower.min() > 0
+        self._lower = tuple(lower.tolist()) if positive else ()
+        self._upper = tuple(upper.tolist()) if positive else ()
+        self._decode = LengthsDecoder()
         self._offsets = self.geometry.tube_length_offset_m if self.geometry.has_length_offsets else None
 
         qos = stream_qos(self)  # deep queues under sim time
@@ -302,7 +352,7 @@ class FkNode(Node):
         header stamp (or a rejection). The per-input path is in Python floats (docs/performance.md)."""
         start = time.perf_counter()
         self.received += 1
-        sec, nanosec, frame_in, values = tube_lengths_fields(raw)
+        sec, nanosec, frame_in, values = self._decode(raw)  # = common.tube_lengths_fields
         lengths = self._checked(values, sec + nanosec * 1e-9)  # stamp_to_seconds
         if lengths is None:
             return
@@ -375,10 +425,10 @@ class FkNode(Node):
         goes through the core's checks, which name the reason. Each reason logs from its own call site, so
         rclpy throttles each reason on its own.
         """
-        plausible = self._plausible
+        lower, upper = self._lower, self._upper
         lengths: Sequence[float]
-        if len(values) == len(plausible) and all(
-                lo <= v <= hi for v, (lo, hi) in zip(values, plausible, strict=True)):
+        if len(values) == len(lower) and all(map(operator.le, lower, values)) and all(
+                map(operator.le, values, upper)):
             lengths = values  # count, finite, > 0, in range: as the path below
         else:
             checked = self._validated(values)
