@@ -65,6 +65,33 @@ def ros_domain(ros_domains: Callable[[], int]) -> int:
     return ros_domains()
 
 
+def _realtime_threads() -> list[tuple[int, int]]:
+    """(thread id, policy) of this process's threads that are not under normal scheduling."""
+    found = []
+    for tid in os.listdir("/proc/self/task"):
+        with contextlib.suppress(OSError):
+            policy = os.sched_getscheduler(int(tid))
+            if policy not in (os.SCHED_OTHER, os.SCHED_BATCH, os.SCHED_IDLE):
+                found.append((int(tid), policy))
+    return found
+
+
+@pytest.fixture(autouse=True)
+def test_process_stays_normally_scheduled() -> Iterator[None]:
+    """A node made in the test process (e.g. fk_node with config/cbha.yaml's realtime_priority 40) turns
+    the pytest process's threads SCHED_FIFO, and every process a later test starts inherits it: two busy
+    loops at FIFO 40 then starved a whole sim-time run for 12 minutes. After each test any such thread is
+    put back to normal scheduling and the test fails, named."""
+    yield
+    if not hasattr(os, "sched_getscheduler"):
+        return
+    found = _realtime_threads()
+    for tid, _ in found:
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+    assert not found, f"this test left threads of the test process real-time (tid, policy): {found}"
+
+
 @pytest.fixture(scope="module", autouse=True)
 def no_leftover_children() -> Iterator[None]:
     """After each module: no process a test started (``helpers.ros_env.child_env``) may still run. A leftover

@@ -169,13 +169,19 @@ class _Recorder:
 
 
 @pytest.fixture
-def fk_node_in_process(ros_domain):
+def fk_node_in_process(ros_domain, tmp_path):
     import rclpy
 
+    from cbha_kinematics.cli.process_group import write_overrides_file
     from cbha_kinematics.nodes.fk_node import FkNode
 
-    context_args = ["--ros-args", "--params-file", str(REPO / "config/cbha.yaml"), "-p",
-                    "max_stamp_age_s:=1e10", "-p", f"geometry.mount_pitch_rad:={MOUNT_PITCH}"]
+    # realtime_priority 0: config/cbha.yaml gives fk_node SCHED_FIFO 40, which in this process would make
+    # pytest and every process the later tests start (busy loops too) real-time (conftest's guard). In a
+    # file section of fk_node's own: a plain -p loses against the node's section of config/cbha.yaml.
+    normal = write_overrides_file(tmp_path / "fk_normal.yaml", "fk_node", {"realtime_priority": 0})
+    context_args = ["--ros-args", "--params-file", str(REPO / "config/cbha.yaml"), "--params-file",
+                    str(normal), "-p", "max_stamp_age_s:=1e10", "-p",
+                    f"geometry.mount_pitch_rad:={MOUNT_PITCH}"]
     rclpy.init(args=context_args, domain_id=ros_domain)
     node = FkNode()
     try:
