@@ -35,8 +35,9 @@ TIP_POSE_STAMPED = "/cbha/tip_pose_stamped"
 BACKBONE_MARKERS = "/cbha/backbone_markers"
 # Tracked tip (driver_node: simulated motion capture of the Cosserat plant's true tip; on hardware a tracker).
 TIP_TRACKED = "/cbha/tip_pose_tracked"
-# Topics only some configurations publish (TIP_TRACKED: driver.plant = cosserat with tracker.enabled).
-OPTIONAL_TOPICS = frozenset({TIP_TRACKED})
+# Topics not in every run: TIP_TRACKED only with driver.plant = cosserat and tracker.enabled; SETPOINT_END
+# only when a setpoint stream ends (not in a looping run, nor in bags recorded before it existed).
+OPTIONAL_TOPICS = frozenset({TIP_TRACKED, SETPOINT_END})
 # Diagnostics (every node), the ROS standard topic.
 DIAGNOSTICS = "/diagnostics"
 
