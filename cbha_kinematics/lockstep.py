@@ -135,6 +135,20 @@ class StampedStream:
         self.reset()
         return True
 
+    def resume(self, held_ns: int, inputs_sent: bool) -> bool:
+        """The held clock runs again at ``held_ns`` with this stream's publisher known; True when the held
+        tick's message is owed (``expect``).
+
+        It is owed unless the stream has not started and the held tick's inputs went out already
+        (``inputs_sent``): a publisher that joined during the hold (a restarted ik_node, ``new_publisher``)
+        cannot have them, and the next ones come only with the next tick, which would wait for it. As after
+        any reset, nothing is due then until its first message.
+        """
+        if self.newest_ns is None and inputs_sent:
+            return False
+        self.expect(held_ns)
+        return True
+
 
 @dataclass(frozen=True)
 class Stall:

@@ -7,9 +7,9 @@ publishes the setpoints (helpers.ik_rig.Rig), so the loop is trajectory -> ik ->
 Every test here that asserts a tracking error runs on simulated time in lockstep (docs/simtime.md), so
 machine load slows it down but cannot change what it measures: the `cbha run --validate` circle
 (--sim-time) and the `loop` fixture's tests (driver_node the /clock master, the rig a lockstep member whose
-setpoints carry the simulated time of their tick). The ik_node-killed test stays on the wall clock (its
-docstring says why), and so do the other `cbha run` tests (Ctrl-C, a node dying at the start or mid-run,
---respawn), which assert process handling, not tracking; the wall clock is the default of `make run`.
+setpoints carry the simulated time of their tick), the ik_node-killed test included (the clock held over
+the restart). The other `cbha run` tests (Ctrl-C, a node dying at the start or mid-run, --respawn) assert
+process handling, not tracking, and stay on the wall clock, the default of `make run`.
 """
 
 from __future__ import annotations
@@ -29,8 +29,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from helpers.ik_rig import NODE_EXES, NodeProcess, Rig, sim_parameters
-from helpers.ros_env import REPO, child_env, read_until
+from helpers.ros_env import REPO, child_env, read_until, wait_until
 
+from cbha_kinematics import names
 from cbha_kinematics.geometry import ManipulatorGeometry
 from cbha_kinematics.kinematics import batch_tip_pose, tip_pose
 from cbha_kinematics.status import IKStatusCode as C
@@ -93,7 +94,10 @@ def measured_last(rig: Rig, seconds: float) -> tuple[np.ndarray, np.ndarray]:
     return measured_since(rig, rig.newest_measured_stamp() - seconds)
 
 
-def wait_for_measured(rig: Rig, procs: dict, timeout_s: float = 30.0) -> None:
+def wait_for_measured(rig: Rig, procs: dict, timeout_s: float = 120.0) -> None:
+    """Until the rig has a measurement and an IK status: a wall hang guard for the node processes' start
+    (next to two busy loops at normal priority the nice-19 nodes took 25-30 s wall to log their first line,
+    ~1 s otherwise; with 30 s the loop was once "not up")."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if rig.measured and rig.status:
@@ -332,85 +336,6 @@ def test_cbha_run_respawn_restarts_a_killed_driver_where_its_tubes_were(tmp_path
     assert jump < 0.5e-3, f"the restarted driver started {jump * 1e3:.2f} mm from its last measurement"
 
 
-# --- the wall-clock loop: driver + fk + ik processes for one test (started and stopped in it, before the
-# simulated-time `loop` below exists, so the two never compete for the 2 cores) -------------------------
-@pytest.fixture
-def wall_loop(tmp_path, ros_domain):
-    """driver_node, fk_node, ik_node on the wall clock and the rig (setpoints stamped with the wall clock)."""
-    rig = Rig(ros_domain, fake_driver=False)
-    procs = {exe: NodeProcess(exe, rig.domain, tmp_path) for exe in NODE_EXES}
-    yield rig, procs, tmp_path
-    stop_loop(rig, procs)
-
-
-def measured_arrived_since(rig: Rig, t: float) -> tuple[np.ndarray, np.ndarray]:
-    """Stamps and lengths of the measurements that arrived at or after ``t`` (time.monotonic)."""
-    with rig.lock:
-        rows = [(m.stamp, m.values) for m in rig.measured if m.t >= t]
-    return np.array([r[0] for r in rows]), np.array([r[1] for r in rows])
-
-
-def settle_on_wall(rig: Rig, target: np.ndarray, seconds: float = 3.0) -> float:
-    """Static setpoint at ``target`` for ``seconds`` wall; |mean FK(measured) - target| over the last 0.5 s
-    [m]."""
-    rig.static_setpoint(target)
-    time.sleep(seconds)
-    _, lengths = measured_arrived_since(rig, time.monotonic() - 0.5)
-    return float(np.linalg.norm(batch_tip_pose(lengths, GEOMETRY)[:, 2:].mean(axis=0) - target))
-
-
-def test_ik_node_killed_mid_motion_restarts_from_the_measured_lengths(wall_loop):
-    """On the wall clock (the `wall_loop` fixture), unlike the `loop` tests: under simulated time the
-    killed IK's missing command holds the clock, so the circle would not go on while no IK runs, and the
-    first-command check below failed in 3 module runs of 4 next to two busy loops: the rig took a later
-    command for the restarted IK's first, perhaps because its first ones went out before the rig's
-    subscription had matched its publisher (a volatile stream; docs/simtime.md, "Which tests use simulated
-    time")."""
-    rig, procs, logs = wall_loop
-    wait_for_measured(rig, procs)
-    start_point, _ = circle(0.0)
-    assert settle_on_wall(rig, start_point, 2.0) < 5e-4
-    t0 = time.monotonic()
-    rig.setpoint_fn = lambda t: circle(t - t0)
-    time.sleep(2.0)
-    procs["ik_node"].kill()  # SIGKILL mid-circle
-    time.sleep(0.5)
-    t_restart = time.monotonic()
-    procs["ik_node"] = NodeProcess("ik_node", rig.domain, logs, tag="_restarted")
-    got = rig.wait_status(lambda s: s.code in (C.OK, C.TUBE_LIMIT, C.RATE_LIMITED), 20.0, t_restart)
-    assert got is not None, procs["ik_node"].log()
-    commands = rig.commands_since(t_restart)
-    with rig.lock:
-        recent = np.array([m.values for m in rig.measured if m.t >= t_restart - 1.0])
-    # The first command is at most one rate-limited step from a measured sample (initialised from the
-    # measurement, then possibly one eq. 7 step in the same cycle) ...
-    got = rig.get_parameters("ik_node", ["ik.max_tube_rate_m_s", "ik.rate_hz"])
-    max_rate, period = got["ik.max_tube_rate_m_s"], 1.0 / got["ik.rate_hz"]
-    assert np.min(np.max(np.abs(recent - commands[0].values), axis=1)) <= max_rate * period * 1.5 + 1e-12
-    assert "initialised from the measured lengths" in procs["ik_node"].log()
-    # ... and then moves at most at the IK's tube-rate limit: no jump.
-    steps = np.max(np.abs(np.diff([c.values for c in commands[:200]], axis=0)), axis=1)
-    dt = np.diff([c.stamp for c in commands[:200]])
-    assert np.all(steps <= max_rate * np.maximum(dt, 1e-3) * 1.5 + 1e-9)
-    # The circle went on while no IK ran: the restarted one catches up at the tube-rate limit, then tracks
-    # again. Judged over 1 s windows until 20 s after its first status (catching up takes longer when the
-    # restart was slow on a loaded machine).
-    t_wall0 = time.time() - (time.monotonic() - t0)
-    deadline = t_restart + 20.0
-    errors = []
-    while True:
-        time.sleep(0.5)
-        stamps, lengths = measured_arrived_since(rig, time.monotonic() - 1.0)
-        actual = batch_tip_pose(lengths, GEOMETRY)[:, 2:]
-        desired = np.array([circle(s - t_wall0)[0] for s in stamps])
-        errors.append(float(np.linalg.norm(desired - actual, axis=1).mean()))
-        if errors[-1] < 1.0e-3 or time.monotonic() > deadline:
-            break
-    assert errors[-1] < 1.0e-3, f"not tracking again: mean error per 1 s window {np.round(errors, 5)} m"
-    rig.setpoint_fn = None
-    assert_all_alive(procs)
-
-
 # --- driver + fk + ik processes shared by the tests below (module fixture `loop`, started after the
 # `cbha run` tests above so the two never compete for the 2 cores) ---------------------------------------
 def test_closed_loop_converges_on_a_static_target(loop):
@@ -448,4 +373,92 @@ def test_driver_supply_loss_keeps_commands_bounded_and_the_loop_recovers(loop):
     assert rig.set_parameters("driver_node", {"fault.supply_loss": False}) == [(True, "")]
     error = settle_on(rig, target, 4.0)
     assert error < 5e-4, f"did not recover after the supply came back: {error * 1e3:.3f} mm"
+    assert_all_alive(procs)
+
+
+def _matched(rig: Rig, topic: str) -> int:
+    """Publishers matched by the rig's subscription of ``topic`` (rmw's matched count, not the graph's)."""
+    return sum(sub.get_publisher_count() for sub in rig.node.subscriptions if sub.topic_name == topic)
+
+
+def test_ik_node_killed_mid_motion_restarts_from_the_measured_lengths(loop):
+    """ik_node SIGKILLed mid-circle and started again, on simulated time. The clock is held over the
+    restart (driver_node's sim.pause_at_s), so the circle does not go on while no IK runs, and it is
+    released only once the rig's command and status subscriptions have matched the restarted IK's
+    publishers: that IK cannot command before the clock moves (it has no measurement of the held tick, the
+    stream is volatile), so the rig has its every command, the first included. Then the restarted IK's
+    first command is one rate-limited step from the measured lengths it initialised from, it moves no
+    faster than the tube-rate limit, and it tracks the circle again; all judged in simulated time (stamps).
+    Last in the module: the restarted ik_node stays in the fixture's loop. (On the wall clock until
+    2026-12-23; a simulated-time version without the hold failed its first-command check in 3 of 4 module
+    runs next to two busy loops, the rig having missed the restarted IK's first commands. The hold needed
+    a driver_node fix, docs/simtime.md "Which tests use simulated time".)"""
+    rig, procs, logs = loop
+    wait_for_measured(rig, procs)
+    start_point, _ = circle(0.0)
+    assert settle_on(rig, start_point, 2.0) < 5e-4
+    t0 = rig.newest_measured_stamp()
+    rig.setpoint_fn = lambda t: circle(t - t0)
+    rig.sleep_sim(2.0)
+    command_topic, status_topic = names.LENGTH_SETPOINT, names.IK_STATUS
+    got = rig.get_parameters("ik_node", ["ik.max_tube_rate_m_s", "ik.rate_hz"])
+    max_rate, period = got["ik.max_tube_rate_m_s"], 1.0 / got["ik.rate_hz"]
+    driver_log = procs["driver_node"].log
+    new_publisher_lines = driver_log().count(f"{command_topic} published by")
+    assert rig.set_parameters("driver_node", {"sim.pause_at_s": 0.0}) == [(True, "")]  # hold the clock now
+    try:
+        procs["ik_node"].kill()  # SIGKILL mid-circle
+        # its publishers leave the rig's matches when its DDS lease ends (3 s, config/fastdds.xml)
+        assert wait_until(lambda: _matched(rig, command_topic) == 0 and _matched(rig, status_topic) == 0,
+                          30.0), "the killed ik_node's publishers are still matched"
+        t_held = rig.newest_measured_stamp()
+        t_restart = time.monotonic()
+        procs["ik_node"] = loop_node("ik_node", rig, logs, tag="_restarted")
+        assert wait_until(lambda: _matched(rig, command_topic) == 1 and _matched(rig, status_topic) == 1,
+                          60.0), f"the rig did not match the restarted ik_node:\n{procs['ik_node'].log()}"
+        assert wait_until(lambda: driver_log().count(f"{command_topic} published by") > new_publisher_lines,
+                          30.0), f"driver_node did not see the restarted ik_node:\n{driver_log()[-3000:]}"
+        assert rig.newest_measured_stamp() == t_held, "the clock moved while held"
+        assert not rig.commands_since(t_restart), "the restarted ik_node commanded before the clock moved"
+    finally:
+        assert rig.set_parameters("driver_node", {"sim.pause_at_s": -1.0}) == [(True, "")]
+    got = rig.wait_status(lambda s: s.code in (C.OK, C.TUBE_LIMIT, C.RATE_LIMITED), 60.0, t_restart)
+    assert got is not None, f"{procs['ik_node'].log()[-3000:]}\n--- driver_node:\n{driver_log()[-3000:]}"
+    commands = rig.commands_since(t_restart)
+    statuses = rig.statuses_since(t_restart)
+    # The rig has the restarted IK's first command: the stamp of its first cycle with a command.
+    first_cycle = min(s.stamp for s in statuses if s.code != C.NO_FEEDBACK)
+    assert commands[0].stamp == first_cycle, (commands[0].stamp, first_cycle)
+    # It is at most one rate-limited step from a measured sample (initialised from the measurement, then
+    # possibly one eq. 7 step in the same cycle) ...
+    _, recent = measured_since(rig, t_held - 1.0)
+    assert np.min(np.max(np.abs(recent - commands[0].values), axis=1)) <= max_rate * period * 1.5 + 1e-12
+    # ... from the one it logged it initialised from, a measurement of the resumed clock:
+    logged = re.search(r"initialised from the measured lengths \[mm\]: \[([^\]]+)\]", procs["ik_node"].log())
+    assert logged, procs["ik_node"].log()
+    initial = np.array([float(v) for v in logged.group(1).split(",")]) * 1e-3
+    _, after = measured_since(rig, t_held + 1e-6)
+    assert np.min(np.max(np.abs(after - initial), axis=1)) <= 0.5e-6 + 1e-12, "not a measured sample"
+    assert np.max(np.abs(commands[0].values - initial)) <= max_rate * period * 1.5 + 0.5e-6 + 1e-12
+    # ... and then moves at most at the IK's tube-rate limit: no jump.
+    steps = np.max(np.abs(np.diff([c.values for c in commands[:200]], axis=0)), axis=1)
+    dt = np.diff([c.stamp for c in commands[:200]])
+    assert np.all(steps <= max_rate * np.maximum(dt, 1e-3) * 1.5 + 1e-9)
+    # The clock resumed where it held: the restarted IK tracks the circle again, judged over 1 s windows of
+    # measurement stamps until 20 s simulated after its first command.
+    errors = []
+    while True:
+        rig.sleep_sim(0.5)
+        stamps, lengths = measured_last(rig, 1.0)
+        actual = batch_tip_pose(lengths, GEOMETRY)[:, 2:]
+        desired = np.array([circle(s - t0)[0] for s in stamps])
+        errors.append(float(np.linalg.norm(desired - actual, axis=1).mean()))
+        if errors[-1] < 1.0e-3 or stamps[-1] > first_cycle + 20.0:
+            break
+    print(f"held at {t_held:.3f} s; restarted IK's first command stamped {first_cycle:.3f} s, "
+          f"{np.max(np.abs(commands[0].values - initial)) * 1e3:.3f} mm from its initial lengths (one step "
+          f"{max_rate * period * 1e3:.3f} mm); mean error per 1 s window "
+          f"{np.round(np.array(errors) * 1e3, 3)} mm")
+    assert errors[-1] < 1.0e-3, f"not tracking again: mean error per 1 s window {np.round(errors, 5)} m"
+    rig.setpoint_fn = None
     assert_all_alive(procs)

@@ -240,6 +240,26 @@ def test_a_new_publisher_keeps_an_owed_command_until_the_tick_inputs_went_out() 
     assert s.newest_ns is None and not s.missing_at(100 * S)
 
 
+def test_a_publisher_that_joined_during_a_hold_owes_nothing_on_resume() -> None:
+    """Resume of a held clock: a started stream, or one whose held tick's inputs are not out yet, owes the
+    held tick's message; a publisher that joined after those inputs went out (a restarted ik_node, its
+    stream reset) cannot send it, since its first measurement comes with the next tick: nothing is owed
+    until its first message (it was owed until 2026-12-23, and the clock stalled for good)."""
+    s = commands()
+    s.accept(3 * S - 10 * MS)
+    assert s.resume(3 * S, inputs_sent=True) is True and s.missing_at(3 * S)
+    s = commands()
+    assert s.resume(S, inputs_sent=False) is True and s.missing_at(S)  # the start tick, inputs held back
+    s = commands()
+    s.accept(3 * S - 10 * MS)
+    assert s.new_publisher(inputs_sent=True) is True  # the commander restarted during the hold at 3 s
+    assert s.resume(3 * S, inputs_sent=True) is False
+    assert s.newest_ns is None and not s.missing_at(3 * S) and not s.missing_at(100 * S)
+    clock = LockstepClock(5 * MS, [s], start_ns=3 * S)
+    assert clock.poll(0.0)[0] == "pace"  # runs at most at real time until its first message
+    assert s.accept(3 * S + 5 * MS, now_ns=3 * S + 5 * MS) == "" and s.due_ns == 3 * S + 15 * MS
+
+
 def test_held_tick_missing_names_the_started_streams_short_of_the_held_tick() -> None:
     held = 17 * S + 600 * MS
     newest = {"command": held - 10 * MS, "status": held, "pose": held - 5 * MS, "setpoint": 0,

@@ -475,11 +475,15 @@ class DriverNode(LifecycleNode):
 
     def _resume(self) -> None:
         """The held clock runs again: a known command publisher owes the command of the held tick (the
-        resume instant is the same in every run, so the lockstep is exact from there on)."""
+        resume instant is the same in every run, so the lockstep is exact from there on), unless it joined
+        after the held tick's measurements went out (a restarted ik_node: ``StampedStream.resume``). Until
+        2026-12-23 that one was owed the command too, which it could not send without the next tick's
+        measurements: the clock stalled for good."""
         assert self.lockstep is not None
         self._update_input_publishers()
-        if self._input_publishers.get(self.lockstep.inputs[0].topic):
-            self.lockstep.inputs[0].expect(self.lockstep.now_ns)
+        commands = self.lockstep.inputs[0]
+        if self._input_publishers.get(commands.topic):
+            commands.resume(self.lockstep.now_ns, inputs_sent=not self._sensors_due)
 
     # --- simulated time (clock master) -----------------------------------------------------------
     def _pump(self) -> None:
@@ -601,8 +605,14 @@ class DriverNode(LifecycleNode):
         self._update_input_publishers()
         stall = clock.check_stall(time.monotonic())
         if stall is not None:
-            log = self.get_logger().error if stall.required else self.get_logger().warning
-            log(stall.describe(topic_publishers(self, stall.topic)))
+            text = stall.describe(topic_publishers(self, stall.topic))
+            # one call site per severity: rclpy raises ValueError ("Logger severity cannot be changed
+            # between calls") when one call site logs at another severity; until 2026-12-23 an optional
+            # stream's stall warning after a required stall's error killed driver_node here
+            if stall.required:
+                self.get_logger().error(text)
+            else:
+                self.get_logger().warning(text)
             self._on_diagnostics()
         action, _ = clock.poll(time.monotonic())
         if action in ("paused", "input"):
