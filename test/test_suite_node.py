@@ -14,7 +14,7 @@ import threading
 import time
 
 import pytest
-from helpers.ros_env import REPO, child_env, spawn, stop
+from helpers.ros_env import REPO, child_env, close_node, spawn, stop, wait_until
 
 from cbha_kinematics.cli.process_group import find_executable, ros_args, write_overrides_file
 from cbha_kinematics.names import COMPOSABLE_NODES
@@ -79,22 +79,14 @@ class ParameterProbe:
         client = self.node.create_client(GetParameters, f"{node}/get_parameters")
         try:
             assert client.wait_for_service(timeout_sec=30.0), f"{node}/get_parameters not available"
-
-            def wait(predicate, seconds: float) -> None:
-                deadline = time.monotonic() + seconds
-                while not predicate() and time.monotonic() < deadline:
-                    time.sleep(0.01)
-
-            response = call_service(client, GetParameters.Request(names=[name]), wait, 30.0)
+            response = call_service(client, GetParameters.Request(names=[name]), wait_until, 30.0)
             assert response is not None, f"no answer from {node}/get_parameters"
             return parameter_value_to_python(response.values[0]) if response.values else None
         finally:
             self.node.destroy_client(client)
 
     def close(self) -> None:
-        self._rclpy.try_shutdown(context=self.context)
-        self.thread.join(timeout=5)
-        self.node.destroy_node()
+        close_node(self._rclpy, self.context, self.executor, self.node, self.thread)
 
 
 @pytest.mark.ros

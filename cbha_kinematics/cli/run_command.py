@@ -515,16 +515,18 @@ class Run:
         """The child process of node ``name``, or with ``name`` = suite_node the composed process of
         ``self.composed_nodes``."""
         if name == SUITE_PROCESS:
-            own = (f for n in self.composed_nodes for f in self._node_files(n)[len(self.files):])
-            files = [*self.files, *own]  # each node's overrides file has a section for that node only
+            # each node's overrides file has a section for that node only
+            own = [f for n in self.composed_nodes for f in self._overrides_files(n)]
             argv = [find_executable(SUITE_PROCESS), "--nodes", ",".join(self.composed_nodes),
-                    *ros_args(files, self.namespace)]
+                    *ros_args([*self.files, *own], self.namespace)]
         else:
-            argv = [find_executable(name), *ros_args(self._node_files(name), self.namespace)]
+            argv = [find_executable(name), *ros_args([*self.files, *self._overrides_files(name)],
+                                                     self.namespace)]
         return ChildProcess(name, argv, self.log_dir / f"{name}.log", child_environment(self.domain_id))
 
-    def _node_files(self, name: str) -> list[Path]:
-        """The params files of node ``name``: the run's, then its overrides file (if it has overrides)."""
+    def _overrides_files(self, name: str) -> list[Path]:
+        """Node ``name``'s overrides file, written (one section, for that node), or none without overrides;
+        it goes after the run's params files."""
         overrides: dict[str, object] = dict(self.overrides.get(name, {}))
         if name == "recorder_node":
             overrides.setdefault("bag_path", str(self.bag_path))
@@ -538,10 +540,9 @@ class Run:
             overrides.setdefault("driver.state_file", str(self.log_dir / "driver_state.json"))
         if self.args.sim_time:
             overrides.update(self.sim_overrides(name))
-        files = list(self.files)
-        if overrides:
-            files.append(write_overrides_file(self.log_dir / f"{name}.overrides.yaml", name, overrides))
-        return files
+        if not overrides:
+            return []
+        return [write_overrides_file(self.log_dir / f"{name}.overrides.yaml", name, overrides)]
 
     def process_of(self, node: str) -> str:
         """The child (process) name that runs ``node``: suite_node for a composed node, else the node."""

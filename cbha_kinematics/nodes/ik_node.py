@@ -328,8 +328,7 @@ class IkNode(Node):
         if stream is None:
             return
         stream.end_after(stamp_to_nanoseconds(msg.stamp))
-        if self._pending_ns is not None and not self._missing(self._pending_ns):
-            self._run_pending()
+        self._run_pending_if_complete()
 
     def _arrived(self, topic: str, stamp: Any) -> None:
         """An input arrived: count it for its stream, run a cycle that was waiting for it."""
@@ -337,6 +336,10 @@ class IkNode(Node):
         if stream is None:
             return
         stream.accept(stamp_to_nanoseconds(stamp))
+        self._run_pending_if_complete()
+
+    def _run_pending_if_complete(self) -> None:
+        """Run the waiting cycle once none of its inputs is missing any more."""
         if self._pending_ns is not None and not self._missing(self._pending_ns):
             self._run_pending()
 

@@ -20,9 +20,7 @@ from collections.abc import Callable, Sequence
 from rclpy.node import Node
 from rclpy.utilities import remove_ros_args
 
-from cbha_kinematics import names
-
-COMPOSABLE_NODES = names.COMPOSABLE_NODES  # what suite_node can hold, by executable name
+from cbha_kinematics.names import COMPOSABLE_NODES
 
 
 def node_factory(name: str) -> Callable[[], Node]:
