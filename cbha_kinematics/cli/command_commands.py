@@ -5,7 +5,9 @@
 ``waypoints: [[t, x, y, z], ...]`` or ``[{t, position: [x, y, z]}, ...]``, SI units). A live progress bar
 shows the phase, progress and tip error from the action feedback; Ctrl-C cancels the goal (and waits for
 CANCELED); ``--json`` prints the result fields as JSON. Exit code 0 only on SUCCESSFUL, 1 for any other
-result, 2 for bad arguments, 3 when no action server answers.
+result or a rejected goal, 2 for bad arguments, 3 when no action server answers (none found, or the goal
+unanswered and not in the server's status). An answer to the goal lost in transport (docs/reliability.md)
+is not a failure: the goal is found in the server's status, or sent again with the same goal id.
 
 ``cbha jog`` reads single keys from the terminal, like teleop_twist_keyboard, and publishes
 geometry_msgs/TwistStamped on servo/twist at 20 Hz while a direction key is held: arrow keys / WASD move the
@@ -45,7 +47,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_common(p)
     p.add_argument("--json", action="store_true", help="print the result fields as JSON (no progress bar)")
     p.add_argument("--timeout", type=float, default=10.0,
-                   help="wait this long for the action server, and then for its answer to the goal [s]")
+                   help="wait this long for the action server, and then for its answer to the goal (or "
+                        "the goal in the server's status; sent again with the same goal id every 3 s "
+                        "meanwhile) [s]")
     p.set_defaults(func=send)
 
     j = subparsers.add_parser("jog", help="keyboard tele-operation of the tip over servo/twist",
@@ -124,17 +128,18 @@ def result_fields(result: Any, status: int) -> dict[str, Any]:
 
 
 def send(args: argparse.Namespace) -> int:
-    from rclpy.action import ActionClient
     from rclpy.executors import SingleThreadedExecutor
 
     from cbha_kinematics.goals import Outcome
+    from cbha_kinematics.nodes.common import GoalSender
     from cbha_msgs.action import FollowTipTrajectory
 
     goal = goal_from_args(args)
     rclpy, context, node = _node(args, "cbha_send")
     try:
-        client = ActionClient(node, FollowTipTrajectory, names.relative(names.FOLLOW_TIP_TRAJECTORY))
-        server = node.resolve_topic_name(names.relative(names.FOLLOW_TIP_TRAJECTORY))
+        sender = GoalSender(node, FollowTipTrajectory, names.relative(names.FOLLOW_TIP_TRAJECTORY),
+                            report=lambda line: print(f"cbha send: {line}", file=sys.stderr))
+        client, server = sender.client, sender.server
         if not client.wait_for_server(timeout_sec=args.timeout):
             print(f"cbha send: no action server {server} within {args.timeout:g} s "
                   f"(ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')})", file=sys.stderr)
@@ -148,44 +153,42 @@ def send(args: argparse.Namespace) -> int:
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
 
-        def spin_until(future: Any, timeout_s: float = math.inf) -> bool:
+        def spin_until(done: Any, timeout_s: float = math.inf) -> bool:
             # Ctrl-C is raised between executor passes, never inside an rclpy call (DeferredInterrupt)
             deadline = time.monotonic() + timeout_s
-            while not future.done() and time.monotonic() < deadline:
+            while not done() and time.monotonic() < deadline:
                 with INTERRUPT.deferred():
                     executor.spin_once(timeout_sec=0.05)
-            return future.done()
+            return bool(done())
 
-        accepted = client.send_goal_async(goal, feedback_callback=on_feedback)
+        goal_id = sender.new_goal_id()
         handle = None
         previous = signal.signal(signal.SIGINT, INTERRUPT.handler)
         try:
-            if not spin_until(accepted, args.timeout):
-                # The acceptance answer can be lost right after discovery (docs/reliability.md): the goal
-                # may be running; sending it again preempts it.
-                print(f"cbha send: no answer to the goal from {server} within {args.timeout:g} s",
-                      file=sys.stderr)
-                return 1
-            handle = accepted.result()
-            if not handle.accepted:
-                print(f"cbha send: goal rejected by {server}", file=sys.stderr)
-                return 1
+            # An answer lost right after discovery (docs/reliability.md): the sender finds the goal in the
+            # server's status, or resends it with the same id (never run twice).
+            answer = sender.send(goal, spin_until, args.timeout, feedback_callback=on_feedback,
+                                 goal_id=goal_id)
+            if answer.handle is None:
+                print(f"cbha send: {answer.message}", file=sys.stderr)
+                return EXIT_NO_SERVER if answer.state == "unanswered" else 1
+            handle = answer.handle
             result_future = handle.get_result_async()
-            spin_until(result_future)
+            spin_until(result_future.done)
         except KeyboardInterrupt:
             try:
                 if handle is None:
-                    # Ctrl-C before this process had the goal's answer: the server may have accepted the
-                    # goal already (it runs); wait for the answer (at most --timeout) to cancel it, rather
-                    # than leave it running without its sender.
-                    if not spin_until(accepted, args.timeout) or not accepted.result().accepted:
+                    # Ctrl-C before the goal was settled: the server may have accepted it already (it runs);
+                    # look for it (its answer or the server's status, at most --timeout; nothing resent) to
+                    # cancel it, rather than leave it running without its sender.
+                    handle = sender.find(goal_id, spin_until, args.timeout)
+                    if handle is None:
                         return 130
-                    handle = accepted.result()
                 print("\ncbha send: canceling the goal ...", file=sys.stderr)
                 canceling = handle.cancel_goal_async()
-                spin_until(canceling)
+                spin_until(canceling.done)
                 result_future = handle.get_result_async()
-                spin_until(result_future)
+                spin_until(result_future.done)
             except KeyboardInterrupt:
                 print("cbha send: interrupted again; not waiting for the cancel to complete", file=sys.stderr)
                 return 130

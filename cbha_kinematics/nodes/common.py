@@ -632,6 +632,178 @@ def call_service(client: Any, request: Any, wait: Callable[[Callable[[], bool], 
             return None
 
 
+GOAL_STATUS_NAMES = {0: "UNKNOWN", 1: "ACCEPTED", 2: "EXECUTING", 3: "CANCELING", 4: "SUCCEEDED",
+                     5: "CANCELED", 6: "ABORTED"}  # action_msgs/GoalStatus
+GOAL_ANSWER_GRACE_S = 0.5  # listed in the status before its answer came: wait this long for the answer
+GOAL_RESEND_AFTER_S = 3.0  # a goal unanswered and not in the server's status is resent (same id) after this
+
+
+@dataclass
+class GoalAnswer:
+    """How a goal sent by ``GoalSender.send`` ended up: ``handle`` (a ClientGoalHandle) when it was accepted.
+
+    ``state``: 'accepted' (the server's answer said so), 'answer_lost' (no answer came, but the server's
+    status lists the goal: it was accepted and runs), 'rejected' or 'unanswered' (no answer within the
+    timeout and not listed); ``attempts``: requests sent, all with the same goal id; ``message``: one line
+    for the user (empty when accepted at the first attempt)."""
+
+    handle: Any | None
+    state: str
+    attempts: int
+    message: str = ""
+
+
+class GoalSender:
+    """An action client whose goals survive a lost acceptance answer, for goals that must not run twice.
+
+    Fast DDS can drop a response right after discovery (``call_service``; docs/reliability.md): for a goal,
+    the server may have accepted it and be executing it while the client never hears so. A goal is not
+    idempotent, so it is not simply sent again under a new id (that would be a second goal, preempting the
+    first). Instead every attempt carries the same goal id, and the server's status topic
+    (``<action>/_action/status``, action_msgs/GoalStatusArray: every goal it tracks, by id, until its result
+    expires) tells whether one was accepted:
+    - answered: accepted or rejected, as the server said;
+    - unanswered but listed in the status: accepted, its answer lost; the handle is made from the status, and
+      the goal's result and cancel work as for any accepted goal;
+    - unanswered for ``resend_after_s`` and not listed: sent again with the same id. A server never runs a
+      duplicate id (rclpy 7.1 ``ActionServer``: a request whose id it tracks is rejected without calling the
+      goal callback; one arriving while the first is still in its goal callback is checked too, and then
+      rcl refuses to accept it, "goal ID already exists", so it is rejected); so a rejection of a resent goal
+      is read from the status again: listed -> an earlier attempt was accepted.
+    The status subscription lives as long as this sender, so it has matched the server's status writer (and
+    received its newest status: transient local) by the time a goal needs it.
+    """
+
+    def __init__(self, node: Node, action_type: Any, action_name: str,
+                 report: Callable[[str], Any] | None = None) -> None:
+        from action_msgs.msg import GoalStatusArray
+        from rclpy.action import ActionClient
+        from rclpy.qos import qos_profile_action_status_default
+
+        self.action_type = action_type
+        self.client = ActionClient(node, action_type, action_name)
+        self.server = node.resolve_topic_name(action_name)
+        self.report = report if report is not None else node.get_logger().warning
+        self._listed: dict[bytes, Any] = {}  # goal id -> GoalStatus in the server's newest status message
+        self._attempts: dict[bytes, list[Any]] = {}  # goal id -> goal request futures, while being settled
+        node.create_subscription(GoalStatusArray, f"{action_name}/_action/status", self._on_status,
+                                 qos_profile_action_status_default)
+
+    def _on_status(self, msg: Any) -> None:
+        self._listed = {bytes(s.goal_info.goal_id.uuid): s for s in msg.status_list}  # one assignment
+
+    def listed(self, goal_id: Any) -> Any | None:
+        """The goal's GoalStatus in the server's newest status message (None: not listed)."""
+        return self._listed.get(bytes(goal_id.uuid))
+
+    @staticmethod
+    def new_goal_id() -> Any:
+        import uuid
+
+        from unique_identifier_msgs.msg import UUID
+
+        return UUID(uuid=list(uuid.uuid4().bytes))
+
+    def send(self, goal: Any, wait: Callable[[Callable[[], bool], float], Any], timeout_s: float,
+             feedback_callback: Callable[[Any], Any] | None = None, goal_id: Any = None,
+             resend_after_s: float | None = None) -> GoalAnswer:
+        """Send ``goal`` (id ``goal_id``, a new one by default) and settle whether the server accepted it.
+
+        ``wait(predicate, seconds)`` as for ``call_service``. Waits at most ``timeout_s`` for an answer or
+        the status listing the goal, resending every ``resend_after_s`` (default GOAL_RESEND_AFTER_S) while
+        neither came; after a rejection of a resent goal, up to ``resend_after_s`` more for the status.
+        Interrupted (KeyboardInterrupt from ``wait``), ``find`` settles it later without sending again."""
+        resend_after_s = GOAL_RESEND_AFTER_S if resend_after_s is None else resend_after_s
+        goal_id = self.new_goal_id() if goal_id is None else goal_id
+        key = bytes(goal_id.uuid)
+        attempts = self._attempts.setdefault(key, [])
+        short = key.hex()[:8]
+        deadline = time.monotonic() + timeout_s
+        while True:
+            attempts.append(self.client.send_goal_async(goal, feedback_callback=feedback_callback,
+                                                        goal_uuid=goal_id))
+            wait(lambda: any(f.done() for f in attempts) or self.listed(goal_id) is not None,
+                 max(0.0, min(deadline, time.monotonic() + resend_after_s) - time.monotonic()))
+            if self.listed(goal_id) is not None and not any(f.done() for f in attempts):
+                # nothing orders the status (a topic) and the answer (a service response): a moment for an
+                # answer that came with the status, so it is not reported as lost (not seen in 55 answered
+                # sends, 2026-12-24)
+                wait(lambda: any(f.done() for f in attempts), GOAL_ANSWER_GRACE_S)
+            answered = [f for f in attempts if f.done()]
+            if answered and not self._accepted(goal_id, attempts) and len(attempts) > 1:
+                # a duplicate of an accepted attempt is rejected: the server's status says whether it was
+                wait(lambda: self._accepted(goal_id, attempts), resend_after_s)
+            if not answered and not self._accepted(goal_id, attempts) and time.monotonic() < deadline:
+                self.report(f"goal {short}: no answer from {self.server} for {resend_after_s:g} s and not in "
+                            f"its status: sent again with the same goal id (attempt {len(attempts) + 1}; a "
+                            "duplicate of an accepted goal is rejected, never run twice)")
+                continue
+            self._attempts.pop(key, None)
+            answer = self._answer(goal_id, attempts)
+            if answer is not None:
+                if answer.message:
+                    self.report(answer.message)
+                return answer
+            if answered:
+                return GoalAnswer(answered[0].result(), "rejected", len(attempts),
+                                  f"goal rejected by {self.server}" + (
+                                      f" (attempt {len(attempts)}; the goal id is not in its status: no "
+                                      "attempt was accepted)" if len(attempts) > 1 else ""))
+            return GoalAnswer(None, "unanswered", len(attempts),
+                              f"no answer to the goal from {self.server} within {timeout_s:g} s "
+                              f"({len(attempts)} attempt{'s' if len(attempts) > 1 else ''}, goal id "
+                              f"{short}), and the goal is not in its status: not accepted")
+
+    def find(self, goal_id: Any, wait: Callable[[Callable[[], bool], float], Any],
+             timeout_s: float) -> Any | None:
+        """The handle of goal ``goal_id`` if the server accepted it (an answer, or its status) within
+        ``timeout_s``; None otherwise. Sends nothing: for a ``send`` cut short, e.g. by Ctrl-C, whose goal
+        must be canceled if it runs."""
+        attempts = self._attempts.pop(bytes(goal_id.uuid), [])
+        wait(lambda: self._accepted(goal_id, attempts), timeout_s)
+        answer = self._answer(goal_id, attempts)
+        if answer is not None and answer.message:
+            self.report(answer.message)
+        return None if answer is None else answer.handle
+
+    def _accepted(self, goal_id: Any, attempts: list[Any]) -> bool:
+        """An attempt's answer says accepted, or the server lists the goal (cheap: a wait's predicate)."""
+        return self.listed(goal_id) is not None or any(
+            f.done() and f.result() is not None and f.result().accepted for f in attempts)
+
+    def _answer(self, goal_id: Any, attempts: list[Any]) -> GoalAnswer | None:
+        """The accepted goal's answer: from an attempt's answer, else from the status (its answer lost);
+        None if neither says it was accepted."""
+        short = bytes(goal_id.uuid).hex()[:8]
+        for i, future in enumerate(attempts):
+            if future.done() and future.result() is not None and future.result().accepted:
+                late = f"goal {short} accepted by {self.server} (attempt {i + 1} of {len(attempts)})"
+                return GoalAnswer(future.result(), "accepted", len(attempts),
+                                  "" if len(attempts) == 1 else late)
+        status = self.listed(goal_id)
+        if status is None:
+            return None
+        state = GOAL_STATUS_NAMES.get(int(status.status), str(status.status))
+        ended = state in ("SUCCEEDED", "CANCELED", "ABORTED")
+        return GoalAnswer(self._handle_of_listed(goal_id, status), "answer_lost", len(attempts),
+                          f"goal {short}: its answer from {self.server} was lost, but the server lists it as "
+                          f"{state}: accepted and {'ended' if ended else 'running'}; following it")
+
+    def _handle_of_listed(self, goal_id: Any, status: Any) -> Any:
+        """A ClientGoalHandle for an accepted goal whose answer was lost (its id and acceptance stamp from
+        the status). The one use of rclpy internals here (rclpy 7.1, rclpy/action/client.py): handles are
+        only made by ``ActionClient.execute`` from an answer, with ``ClientGoalHandle(action_client, goal_id,
+        goal_response)``; ``get_result_async`` and ``cancel_goal_async`` need only the client and the id.
+        Not registered in the client's ``_goal_handles`` (which the status updates): a late answer to an
+        attempt would then raise "Two goals were accepted with the same ID" in its executor; so this handle's
+        ``status`` stays UNKNOWN (read ``listed(goal_id)`` or the result instead). The unanswered attempts'
+        futures stay with the client: a late answer completes one that nobody reads."""
+        from rclpy.action.client import ClientGoalHandle
+
+        response = self.action_type.Impl.SendGoalService.Response(accepted=True, stamp=status.goal_info.stamp)
+        return ClientGoalHandle(self.client, goal_id, response)
+
+
 def make_fast_executor(context: Any = None) -> rclpy.executors.Executor:
     """rclpy's C++ EventsExecutor (rclpy.experimental, in Jazzy's rclpy 7.1.x) when available, else
     a SingleThreadedExecutor. The events executor dispatches callbacks from C++ (no per-wake-up wait set

@@ -144,7 +144,10 @@ class TrajectoryNode(Node):
         self.create_service(Trigger, names.relative(names.TRAJECTORY_SELECT), self._on_select)
         self.goal_settings = GoalSettings.from_parameters(subtree(self.values, "goal"))
         self.goal: ActiveGoal | None = None
-        self._prepared: dict[int, PreparedGoal] = {}
+        # The newest checked goal request and its check, for the accept callback: rclpy calls that right after
+        # the goal callback returns (no await between), so one slot; a request rejected after its check (a
+        # duplicate goal id, refused by rcl) leaves it to be overwritten by the next, not piled up.
+        self._prepared: tuple[Any, PreparedGoal] | None = None
         self._action_results: dict[bytes, GoalResult] = {}  # finished action goals, until execute sends them
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="goal_check")
         self.measured_lengths: tuple[float, list[float]] | None = None  # (stamp, lengths)
@@ -439,7 +442,8 @@ class TrajectoryNode(Node):
 
     async def _on_goal_request(self, goal: Any) -> GoalResponse:
         """Check the goal before it is accepted; an invalid one is accepted to be aborted with the reason."""
-        self._prepared[id(goal)] = await self._prepare(lambda: self._goal_path(goal))
+        prepared = await self._prepare(lambda: self._goal_path(goal))
+        self._prepared = (goal, prepared)
         return GoalResponse.ACCEPT
 
     def _on_goal_accepted(self, handle: ServerGoalHandle) -> None:
@@ -451,7 +455,9 @@ class TrajectoryNode(Node):
         the goal has its result (``_finish_action``) and only sends it.
         """
         goal = handle.request
-        prepared = self._prepared.pop(id(goal), PreparedGoal(None, "goal was not checked"))
+        prepared = PreparedGoal(None, "goal was not checked")
+        if self._prepared is not None and self._prepared[0] is goal:
+            prepared, self._prepared = self._prepared[1], None
         if prepared.path is not None:
             try:
                 self._begin(prepared.path, "action", goal.trajectory_name or "goal", handle,

@@ -14,6 +14,7 @@ import math
 import os
 import signal
 import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -83,9 +84,6 @@ class Stamped:
     value: Any
 
 
-GOAL_RESEND_AFTER_S = 5.0  # an unanswered goal is sent again after this (Client.send)
-
-
 class Client:
     """The test's rclpy node (action client, publishers, recorders), spun in a thread. ``sim_time``: the
     suite runs on simulated time (its streams' deep queues, ``SIM_STREAM_QOS``, for the subscriptions)."""
@@ -95,12 +93,12 @@ class Client:
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseStamped, TwistStamped
         from nav_msgs.msg import Path as PathMsg
-        from rclpy.action import ActionClient
 
         from cbha_kinematics.nodes.common import (
             DIAGNOSTICS_QOS,
             SIM_STREAM_QOS,
             STREAM_QOS,
+            GoalSender,
             make_fast_executor,
         )
         from cbha_msgs.action import FollowTipTrajectory
@@ -118,7 +116,9 @@ class Client:
         self.setpoints: list[Stamped] = []  # value: (position (3,), velocity (3,), trajectory_name)
         self.outcomes: list[Any] = []
         self.diagnostics: dict[str, Any] = {}
-        self.action = ActionClient(n, FollowTipTrajectory, names.FOLLOW_TIP_TRAJECTORY)
+        self.goals = GoalSender(n, FollowTipTrajectory, names.FOLLOW_TIP_TRAJECTORY,
+                                report=lambda line: print(f"Client.send: {line}", file=sys.stderr))
+        self.action = self.goals.client
         self.path_pub = n.create_publisher(PathMsg, names.PATH, STREAM_QOS)
         self.twist_pub = n.create_publisher(TwistStamped, names.SERVO_TWIST, STREAM_QOS)
         self.pose_pub = n.create_publisher(PoseStamped, names.SERVO_POSE, STREAM_QOS)
@@ -249,20 +249,14 @@ class Client:
         return g
 
     def send(self, goal: Any, feedback: list | None = None, timeout_s: float = 10.0) -> Any:
-        """Send a goal; the accepted goal handle. Unanswered for GOAL_RESEND_AFTER_S (an answer lost right
-        after discovery, docs/reliability.md; a goal's check can take a second or two on a loaded machine),
-        it is sent again: had the first been accepted after all, the second preempts it, and the test
-        follows the second."""
-        deadline = time.monotonic() + timeout_s
-        while True:
-            future = self.action.send_goal_async(
-                goal, feedback_callback=feedback.append if feedback is not None else None)
-            if self.wait(future.done, max(0.0, min(GOAL_RESEND_AFTER_S, deadline - time.monotonic()))):
-                break
-            assert time.monotonic() < deadline, f"goal not answered within {timeout_s:g} s"
-        handle = future.result()
-        assert handle.accepted
-        return handle
+        """Send a goal; the accepted goal handle (AssertionError otherwise). ``common.GoalSender``: an answer
+        lost right after discovery (docs/reliability.md) is settled from the server's status, or the goal is
+        sent again with the same goal id, never run twice (a goal's check can take a second or two on a
+        loaded machine: resent after GOAL_RESEND_AFTER_S)."""
+        answer = self.goals.send(goal, self.wait, timeout_s,
+                                 feedback_callback=feedback.append if feedback is not None else None)
+        assert answer.handle is not None, answer.message
+        return answer.handle
 
     def result(self, handle: Any, timeout_s: float) -> Any:
         future = handle.get_result_async()
