@@ -7,6 +7,8 @@
   <maintainer email="dev@cbha-robotics.org">cbha developers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- cbha_kinematics/_kernel.c, a CPython extension module: a C compiler and the Python headers -->
+  <build_depend>python3-dev</build_depend>
   <depend>cbha_msgs</depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>

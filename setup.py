@@ -2,7 +2,7 @@
 
 from glob import glob
 
-from setuptools import find_packages, setup
+from setuptools import Extension, find_packages, setup
 
 PACKAGE = "cbha_kinematics"
 
@@ -18,12 +18,22 @@ CONSOLE_SCRIPTS = [
     "bag_player = cbha_kinematics.nodes.bag_player:main",
 ]
 
+# The compiled float kernels of the kinematics and the IK step (cbha_kinematics/_kernel.c, plain C on the
+# CPython C API): a C compiler and the Python headers build it (`colcon build`, `bash scripts/setup.sh`).
+# No fused multiply-add: the kernels compute what their Python-float predecessors did, to the last bit.
+KERNEL = Extension(
+    f"{PACKAGE}._kernel",
+    sources=[f"{PACKAGE}/_kernel.c"],
+    extra_compile_args=["-O2", "-ffp-contract=off"],
+)
+
 setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(include=[PACKAGE, f"{PACKAGE}.*"]),
     # py.typed (PEP 561: the package ships its type hints); the parameter schema (cbha_kinematics/schema)
-    package_data={PACKAGE: ["py.typed", "schema/*.yaml"]},
+    package_data={PACKAGE: ["py.typed", "schema/*.yaml", "_kernel.pyi"]},
+    ext_modules=[KERNEL],
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
@@ -31,7 +41,7 @@ setup(
         (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
     ],
     install_requires=["setuptools"],
-    zip_safe=True,
+    zip_safe=False,  # an extension module
     maintainer="cbha developers",
     maintainer_email="dev@cbha-robotics.org",
     description="ROS 2 node suite for the Robotino-XT CBHA continuum manipulator.",

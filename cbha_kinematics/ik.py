@@ -17,12 +17,15 @@ One step (``ResolvedRateIK.step``), with J = dχ/dl (eqs. 5-6) evaluated at the 
   is re-solved with the others (active set); the result is finally clipped, so nothing outside the
   limits is ever commanded.
 
-The code is these bullets as stages, one function each (``task_velocity`` -> ``limit_weights`` ->
+The code is these bullets as stages, one function each (FK + J -> ``task_velocity`` -> ``limit_weights`` ->
 ``damping`` -> ``damped_solve`` -> ``rate_scaling`` -> ``active_set`` -> ``step_status``), on one
-``kinematics.PoseJacobian``; ``ik_reference.reference_step`` states the same step in numpy and the tests hold
-the two equal. The stages work on Python floats (numpy call overhead dominates at 3×6 and 5×6); the 5-DOF
-task's 5×5 eigenvalues come from LAPACK dsyev, its solve is a Cholesky in floats; the active set's m×m
-algebra over the free tubes uses numpy and LAPACK (dsyev, dposv).
+(χ, J) of ``kinematics.pose_jacobian_function``; ``ik_reference.reference_step`` states the same step in
+numpy and the tests hold the two equal. The stages work on Python floats (numpy call overhead dominates at
+3×6 and 5×6). The float arithmetic of the hot stages is compiled C (``cbha_kinematics._kernel``, _kernel.c):
+FK + J of two segments, ``limit_weights`` (W⁻¹, l̇0, r and A = J W⁻¹ Jᵀ in one pass), the 5-DOF task's 5×5
+eigenvalues (``eigvals5``, cyclic Jacobi) and damped solve (``damped_solve5``, Cholesky); the 3-row task's
+3×3 algebra is closed form in Python (``_eig_sym3``, ``_solve_sym3``); the active set's m×m algebra over the
+free tubes uses numpy and LAPACK (dsyev, dposv).
 """
 
 from __future__ import annotations
@@ -31,13 +34,17 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields
 from functools import cache
-from operator import gt, mul
-from typing import Any
+from operator import gt
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from .geometry import ManipulatorGeometry, tube_label, validate_lengths
-from .kinematics import PoseJacobian, Rows, lengths_from_arc, pose_jacobian, pose_jacobian_function
+from .kinematics import Rows, lengths_from_arc, pose_jacobian, pose_jacobian_function
+
+# after .kinematics, whose import of the kernel names the fix when it is not built
+from ._kernel import damped_solve5, eigvals5  # isort: skip
+from ._kernel import limit_weights as _limit_weights  # isort: skip
 from .parameters import defaults
 from .status import IKStatusCode
 
@@ -223,13 +230,13 @@ class WeightedGram:
 
 Gram = tuple[float, ...] | WeightedGram
 # A = J W⁻¹ Jᵀ: its upper triangle, row-major, as Python floats: for 3 task rows the 6-tuple
-# (a, b, c, d, e, f) of [[a, b, c], [b, d, e], [c, e, f]] (``limit_weights``), for 5 the 15-tuple
-# (A00, A01, …, A04, A11, …, A44) (``gram5``); over the active set's free tubes a ``WeightedGram``
+# (a, b, c, d, e, f) of [[a, b, c], [b, d, e], [c, e, f]], for 5 the 15-tuple (A00, A01, …, A04, A11, …,
+# A44) (both ``limit_weights``); over the active set's free tubes a ``WeightedGram``
 
 
-@dataclass(frozen=True)
-class LimitTerms:
-    """Per-solver constants of stage 2 (``limit_weights``): [m], [1/m], [1/weight], gains, home lengths."""
+class LimitTerms(NamedTuple):
+    """Per-solver constants of stage 2 (``limit_weights``): [m], [1/m], [1/weight], gains, home lengths (a
+    tuple: the kernel reads its fields in this order)."""
 
     lower: tuple[float, ...]  # l_min per tube
     inv_range: tuple[float, ...]  # 1/(l_max − l_min)
@@ -241,19 +248,19 @@ class LimitTerms:
 
 
 def task_velocity(
-    pj: PoseJacobian, x_desired: Sequence[float], xdot_desired: Sequence[float], gains: Sequence[float]
+    chi: Sequence[float], rows: Rows, x_desired: Sequence[float], xdot_desired: Sequence[float],
+    gains: Sequence[float],
 ) -> tuple[list[float], list[float]]:
     """Stage 1: task error e = x_d − χ (5,) and task velocity v = ẋ_d + K·e (eq. 7's bracket, K = eq. 9)
-    over the task coordinates χ[first:], first = ``pj.first_row`` (2 for the 'position' task).
+    over the task coordinates χ[first:], first = 5 − len(rows) (2 for the 'position' task).
 
     The tilt entries of e are reported as 0 where x_d has NaN tilt (only the position task allows it)."""
-    chi = pj.chi
     err = [x_desired[0] - chi[0], x_desired[1] - chi[1], x_desired[2] - chi[2], x_desired[3] - chi[3],
            x_desired[4] - chi[4]]  # fmt: skip
     if err[0] != err[0] or err[1] != err[1]:
         err[0] = err[0] if err[0] == err[0] else 0.0
         err[1] = err[1] if err[1] == err[1] else 0.0
-    if len(pj.rows) == 3:
+    if len(rows) == 3:
         return err, [xdot_desired[2] + gains[2] * err[2], xdot_desired[3] + gains[3] * err[3],
                      xdot_desired[4] + gains[4] * err[4]]  # fmt: skip
     return err, [xdot_desired[0] + gains[0] * err[0], xdot_desired[1] + gains[1] * err[1],
@@ -278,133 +285,19 @@ def limit_weights(
     avoidance). The direction test switched the factors on and off on alternate cycles on the circle (the
     step it weights moves away, the next one, unweighted, back): a period-2 chatter of the tube commands in
     the null space, rms second difference 0.21 mm per cycle, 0.002 mm without it (bench/bench_servo_stop.py).
-    A of 3 task rows is accumulated in this pass (6 floats), of 5 by ``gram5`` (15 floats).
-    Returns (W⁻¹ diagonal, |∂H/∂x| for the next call, l̇0, r, A).
+    Compiled (``_kernel.limit_weights``: one pass over the tubes, then r and A; A of 3 task rows as 6 floats,
+    of 5 as 15). Returns (W⁻¹ diagonal, |∂H/∂x| for the next call, l̇0, r, A).
     """
-    gain, kn = limits.gain, limits.centring_gain
-    grads: list[float] = []
-    winv: list[float] = []
-    l0: list[float] = []
-    prev = previous_gradient if previous_gradient is not None else limits.zeros
-    three = len(rows) == 3
-    a = b = c = d = e = f = s0 = s1 = s2 = 0.0
-    J0, J1, J2 = rows[-3:]  # the position rows (both tasks)
-    terms = zip(lengths, J0, J1, J2, limits.lower, limits.inv_range, limits.inv_weights, limits.home, prev)  # noqa: B905
-    for li, j0, j1, j2, lo, ir, w, h, pg in terms:
-        x = (li - lo) * ir
-        x = 1e-6 if x < 1e-6 else (0.999999 if x > 0.999999 else x)
-        y = 1.0 - x
-        gr = (2.0 * x - 1.0) / (4.0 * x * x * y * y)
-        if gr < 0.0:
-            gr = -gr
-        grads.append(gr)
-        if gr >= pg:
-            w = w / (1.0 + gain * gr)
-        winv.append(w)
-        q = kn * (h - li)
-        l0.append(q)
-        if three:  # J·l̇0 and A = J W⁻¹ Jᵀ of the 3 task rows, in this pass
-            s0 += j0 * q
-            s1 += j1 * q
-            s2 += j2 * q
-            wj0, wj1 = w * j0, w * j1
-            a += wj0 * j0
-            b += wj0 * j1
-            c += wj0 * j2
-            d += wj1 * j1
-            e += wj1 * j2
-            f += w * j2 * j2
-    if three:
-        return winv, grads, l0, [v[0] - s0, v[1] - s1, v[2] - s2], (a, b, c, d, e, f)
-    r = [vi - sum(map(mul, row, l0)) for vi, row in zip(v, rows, strict=True)] if kn else list(v)
-    return winv, grads, l0, r, gram5(rows, winv) if len(rows) == 5 else weighted_gram(rows, winv)
+    return _limit_weights(rows, v, lengths, limits, previous_gradient)
 
 
 @cache
 def _lapack() -> Any:
     """scipy.linalg.lapack (dsyev, dposv of the m×m algebra), imported on first use, not with this module:
-    importing scipy.linalg costs node start-up seconds on a busy host, and only the 5-DOF task and the
-    active set need it."""
+    importing scipy.linalg costs node start-up seconds on a busy host, and only the active set needs it."""
     from scipy.linalg import lapack
 
     return lapack
-
-
-def gram5(rows: Rows, winv: Sequence[float]) -> tuple[float, ...]:
-    """A = J W⁻¹ Jᵀ of 5 task rows (the 'pose' task, after ``limit_weights``' pass) in Python floats,
-    A_jk = Σ_i J_ji W⁻¹_ii J_ki: its upper triangle row-major, (A00, A01, …, A04, A11, …, A44), 15 floats."""
-    a00 = a01 = a02 = a03 = a04 = a11 = a12 = a13 = a14 = a22 = a23 = a24 = a33 = a34 = a44 = 0.0
-    J0, J1, J2, J3, J4 = rows
-    for w, j0, j1, j2, j3, j4 in zip(winv, J0, J1, J2, J3, J4):  # noqa: B905
-        w0, w1, w2, w3 = w * j0, w * j1, w * j2, w * j3
-        a00 += w0 * j0
-        a01 += w0 * j1
-        a02 += w0 * j2
-        a03 += w0 * j3
-        a04 += w0 * j4
-        a11 += w1 * j1
-        a12 += w1 * j2
-        a13 += w1 * j3
-        a14 += w1 * j4
-        a22 += w2 * j2
-        a23 += w2 * j3
-        a24 += w2 * j4
-        a33 += w3 * j3
-        a34 += w3 * j4
-        a44 += w * j4 * j4
-    return a00, a01, a02, a03, a04, a11, a12, a13, a14, a22, a23, a24, a33, a34, a44
-
-
-def _eigvals5(A: Sequence[float]) -> list[float]:
-    """Eigenvalues (ascending) of the symmetric 5x5 matrix given by its upper triangle ``A`` (``gram5``):
-    LAPACK dsyev, as for a ``WeightedGram``. No pure-Python method found gives λ_min and λ_max exactly for
-    less (docs/performance.md, "The IK step")."""
-    a00, a01, a02, a03, a04, a11, a12, a13, a14, a22, a23, a24, a33, a34, a44 = A
-    M = np.array((a00, a01, a02, a03, a04, a01, a11, a12, a13, a14, a02, a12, a22, a23, a24,
-                  a03, a13, a23, a33, a34, a04, a14, a24, a34, a44)).reshape(5, 5)  # fmt: skip
-    ev: list[float] = _lapack().dsyev(M, compute_v=0)[0].tolist()
-    return ev
-
-
-def _cholesky_solve5(A: Sequence[float], lam2: float, r: Sequence[float]) -> tuple[float, ...] | None:
-    """y = (A + λ²I)⁻¹ r, A the symmetric 5x5 given by its upper triangle (``gram5``), by Cholesky in floats:
-    A + λ²I = L Lᵀ, L z = r, Lᵀ y = z. None if A + λ²I is not positive definite (a pivot ≤ 0 or NaN, where
-    LAPACK dposv returns info > 0)."""
-    a00, a01, a02, a03, a04, a11, a12, a13, a14, a22, a23, a24, a33, a34, a44 = A
-    d = a00 + lam2
-    if not d > 0.0:
-        return None
-    i0 = 1.0 / math.sqrt(d)
-    l10, l20, l30, l40 = a01 * i0, a02 * i0, a03 * i0, a04 * i0
-    d = a11 + lam2 - l10 * l10
-    if not d > 0.0:
-        return None
-    i1 = 1.0 / math.sqrt(d)
-    l21, l31, l41 = (a12 - l20 * l10) * i1, (a13 - l30 * l10) * i1, (a14 - l40 * l10) * i1
-    d = a22 + lam2 - l20 * l20 - l21 * l21
-    if not d > 0.0:
-        return None
-    i2 = 1.0 / math.sqrt(d)
-    l32, l42 = (a23 - l30 * l20 - l31 * l21) * i2, (a24 - l40 * l20 - l41 * l21) * i2
-    d = a33 + lam2 - l30 * l30 - l31 * l31 - l32 * l32
-    if not d > 0.0:
-        return None
-    i3 = 1.0 / math.sqrt(d)
-    l43 = (a34 - l40 * l30 - l41 * l31 - l42 * l32) * i3
-    d = a44 + lam2 - l40 * l40 - l41 * l41 - l42 * l42 - l43 * l43
-    if not d > 0.0:
-        return None
-    i4 = 1.0 / math.sqrt(d)
-    r0, r1, r2, r3, r4 = r
-    z0 = r0 * i0  # L z = r (L_kk = 1/i_k)
-    z1 = (r1 - l10 * z0) * i1
-    z2 = (r2 - l20 * z0 - l21 * z1) * i2
-    z3 = (r3 - l30 * z0 - l31 * z1 - l32 * z2) * i3
-    y4 = (r4 - l40 * z0 - l41 * z1 - l42 * z2 - l43 * z3) * i4 * i4  # Lᵀ y = z
-    y3 = (z3 - l43 * y4) * i3
-    y2 = (z2 - l32 * y3 - l42 * y4) * i2
-    y1 = (z1 - l21 * y2 - l31 * y3 - l41 * y4) * i1
-    return (z0 - l10 * y1 - l20 * y2 - l30 * y3 - l40 * y4) * i0, y1, y2, y3, y4
 
 
 def weighted_gram(rows: Rows, winv: Sequence[float], free: Sequence[int] | None = None) -> WeightedGram:
@@ -424,8 +317,8 @@ def damping(A: Gram, threshold: float, damping_max: float) -> tuple[float, float
         λ² = (1 − (σ_min/ε)²)·λ_max²   if σ_min < ε,   else 0      (σ_min² = λ_min(A), ε = threshold)
 
     A singular A (λ_min ≤ 1e-300) that gets no damping (λ_max = 0) gets λ² = 1e-18: a finite solve.
-    3x3 in closed form (``_eig_sym3``), otherwise LAPACK dsyev (``_eigvals5`` for the 15 floats of
-    ``gram5``). Returns (λ², λ_max(A), λ_min(A), det A).
+    3x3 in closed form (``_eig_sym3``), the 15 floats of a 5x5 by cyclic Jacobi to machine precision
+    (``_kernel.eigvals5``), a ``WeightedGram`` by LAPACK dsyev. Returns (λ², λ_max(A), λ_min(A), det A).
     """
     if isinstance(A, WeightedGram):
         ev = _lapack().dsyev(A.A, compute_v=0)[0].tolist()
@@ -434,7 +327,7 @@ def damping(A: Gram, threshold: float, damping_max: float) -> tuple[float, float
         a, b, c, d, e, f = A
         lmax, lmin, det = _eig_sym3(a, b, c, d, e, f)
     else:
-        ev = _eigvals5(A)
+        ev = eigvals5(A)
         lmax, lmin, det = ev[-1], ev[0], math.prod(ev)
     eps2 = threshold * threshold
     if lmin >= eps2:
@@ -453,8 +346,8 @@ def damped_solve(
         l̇ = l̇0 + W⁻¹Jᵀ y,   y = (J W⁻¹ Jᵀ + λ²I)⁻¹ r
 
     (y = 0, no task motion, if A + λ²I is singular: damping_max = 0 and a rank-deficient free set). 3x3 by
-    cofactors (``_solve_sym3``), 5x5 of ``gram5`` by Cholesky in floats (``_cholesky_solve5``), a
-    ``WeightedGram`` by LAPACK dposv."""
+    cofactors (``_solve_sym3``), the 15 floats of a 5x5 by Cholesky, compiled with the rates
+    (``_kernel.damped_solve5``), a ``WeightedGram`` by LAPACK dposv."""
     if isinstance(A, WeightedGram):
         M = A.A if lam2 == 0.0 else A.A + lam2 * np.eye(len(r))
         _, y, info = _lapack().dposv(M, r)
@@ -467,13 +360,7 @@ def damped_solve(
         J0, J1, J2 = rows
         return [q + w * (j0 * y0 + j1 * y1 + j2 * y2)
                 for q, w, j0, j1, j2 in zip(l0, winv, J0, J1, J2)]  # noqa: B905  # fmt: skip
-    y = _cholesky_solve5(A, lam2, r)
-    if y is None:
-        return list(l0)
-    y0, y1, y2, y3, y4 = y
-    J0, J1, J2, J3, J4 = rows
-    return [q + w * (j0 * y0 + j1 * y1 + j2 * y2 + j3 * y3 + j4 * y4)
-            for q, w, j0, j1, j2, j3, j4 in zip(l0, winv, J0, J1, J2, J3, J4)]  # noqa: B905  # fmt: skip
+    return damped_solve5(A, lam2, rows, winv, l0, r)
 
 
 def rate_scaling(
@@ -567,11 +454,10 @@ def step_status(
 class ResolvedRateIK:
     """Eq. 7 resolved-rate controller; stateful only through the Chan & Dubey gradient history.
 
-    ``step`` chains the stages above: FK + J (``kinematics.pose_jacobian``) -> ``task_velocity`` ->
-    ``limit_weights`` (W⁻¹, centring motion, A = J W⁻¹ Jᵀ: in its loop for 3 task rows, else
-    ``gram5`` for 5) -> ``damping`` -> ``damped_solve`` -> ``rate_scaling`` -> ``active_set`` (only when
-    a tube would leave its limits) -> clip + ``step_status``. ``ik_reference.reference_step`` states the
-    same step in numpy; the tests hold the two equal.
+    ``step`` chains the stages above: FK + J (``kinematics.pose_jacobian_function``) -> ``task_velocity`` ->
+    ``limit_weights`` (W⁻¹, centring motion, A = J W⁻¹ Jᵀ) -> ``damping`` -> ``damped_solve`` ->
+    ``rate_scaling`` -> ``active_set`` (only when a tube would leave its limits) -> clip + ``step_status``.
+    ``ik_reference.reference_step`` states the same step in numpy; the tests hold the two equal.
     """
 
     def __init__(self, geometry: ManipulatorGeometry, config: IKConfig | None = None) -> None:
@@ -617,9 +503,8 @@ class ResolvedRateIK:
         if not (dt > 0.0 and dt < math.inf):
             raise ValueError(f"dt_s must be a finite number > 0, got {dt_s!r}")
         cfg = self.config
-        pj = self._pose_jacobian(l, not self._position_task)  # χ and J, eqs. 4-6
-        rows = pj.rows
-        err, v = task_velocity(pj, xd, vd, cfg.gains)
+        chi, rows = self._pose_jacobian(l, not self._position_task)  # χ and J, eqs. 4-6
+        err, v = task_velocity(chi, rows, xd, vd, cfg.gains)
         winv, grads, l0, r, A = limit_weights(rows, v, l, self._limits, self._prev_grad)
         if cfg.joint_limit_avoidance and cfg.limit_direction_test:
             self._prev_grad = grads  # else it stays None: every factor applies (limit_weights)

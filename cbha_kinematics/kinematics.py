@@ -25,21 +25,35 @@ wrap at 90°, and the arm reaches ≈ 87° of tilt). For small tilts paper θx �
 
 The Jacobian dχ/dl (eqs. 5-6) is analytic: segment derivatives by the chain rule through the recursion
 P_k = p_k + R_k·P_{k+1}, A_k = R_k·A_{k+1} (tip position and z axis), and dq/dl is a constant matrix.
-The per-configuration functions use plain Python floats (numpy call overhead dominates at 5×6);
-``batch_tip_pose`` is fully vectorised over N configurations.
+The per-configuration scalar formulas (``sinc_terms``, one segment's eqs. 1-2 with their derivatives, the
+tilt map and its Jacobian, the unrolled two-segment χ and J) are compiled C on Python floats
+(``cbha_kinematics._kernel``, built from _kernel.c by ``bash scripts/setup.sh`` / colcon build: numpy's
+per-call overhead dominates at 5×6 and CPython's float arithmetic was the IK step's largest stage); the
+chain of any segment count composes them in Python. ``batch_tip_pose`` states eqs. 1-4 again, vectorised
+over N configurations in numpy: the independent check of the kernel (test/test_kernel.py).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from functools import partial
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from .geometry import TUBE_ANGLES_RAD, ManipulatorGeometry, validate_lengths, validate_lengths_batch
+
+try:
+    from . import _kernel
+except ImportError as _missing:  # no fallback: the Python-float copies of these formulas are gone
+    raise ImportError(
+        "cbha_kinematics._kernel, the compiled kinematics and IK kernel (cbha_kinematics/_kernel.c), is "
+        "not built: run `bash scripts/setup.sh` (or `colcon build --symlink-install`) in the repository; it "
+        "needs a C compiler and the Python headers (docs/install.md)"
+    ) from _missing
+
+sinc_terms = _kernel.sinc_terms  # t = θ² -> (A = sin θ/θ, B = (1 − cos θ)/θ², dA/dt, dB/dt), series near 0
 
 _SQRT3 = math.sqrt(3.0)
 _SERIES_T = 1e-2  # below θ² = 0.01 the series are used (truncation error < 1e-16)
@@ -60,45 +74,6 @@ def _tilt_series(q):
     return 1.0 + q * (-1 / 3 + q * (1 / 5 + q * (-1 / 7 + q * (1 / 9))))
 
 
-def sinc_terms(t: float) -> tuple[float, float, float, float]:
-    """For t = θ²: A = sin θ/θ, B = (1 − cos θ)/θ² and their derivatives dA/dt, dB/dt (series near 0)."""
-    if t < _SERIES_T:
-        A, B = _sinc_series(t)
-        dA = -1 / 6 + t * (1 / 60 + t * (-1 / 1680 + t * (1 / 90720 - t / 7983360)))
-        dB = -1 / 24 + t * (1 / 360 + t * (-1 / 13440 + t * (1 / 907200 - t / 95800320)))
-        return A, B, dA, dB
-    th = math.sqrt(t)
-    sn, cs = math.sin(th), math.cos(th)
-    A = sn / th
-    B = (1.0 - cs) / t  # t >= 0.01: cancellation costs < 3e-14 relative
-    return A, B, (cs - A) / (2.0 * t), (A - 2.0 * B) / (2.0 * t)
-
-
-def _tilt_terms(ax: float, ay: float, az: float) -> tuple[float, float, float]:
-    """g = φ/ρ, h = d g/dρ / ρ and m = 1/(ρ² + az²) for the tilt map (θx, θy) = g·(ax, ay)."""
-    rho2 = ax * ax + ay * ay
-    n2 = rho2 + az * az
-    if az > 0.0 and rho2 < _SERIES_Q * az * az:
-        q = rho2 / (az * az)
-        g = _tilt_series(q) / az
-        h = (-2 / 3 + q * (4 / 5 + q * (-6 / 7 + q * (8 / 9 - q * (10 / 11))))) / (az * az * az)
-        return g, h, 1.0 / n2
-    rho = math.sqrt(rho2)
-    phi = math.atan2(rho, az)
-    g = phi / rho
-    h = (rho * az / n2 - phi) / (rho2 * rho)
-    return g, h, 1.0 / n2
-
-
-def _tilt_gain(ax: float, ay: float, az: float) -> float:
-    """g = φ/ρ of the tilt map only (see ``_tilt_terms``)."""
-    rho2 = ax * ax + ay * ay
-    if az > 0.0 and rho2 < _SERIES_Q * az * az:
-        return _tilt_series(rho2 / (az * az)) / az
-    rho = math.sqrt(rho2)
-    return math.atan2(rho, az) / rho
-
-
 def tilt_from_z_axis(a: Any) -> np.ndarray:
     """Tilt vector (θx, θy) of a unit z axis a (the χ angles of eq. 4 as defined in this module)."""
     return np.array(tilt_of_z_axis(*(float(v) for v in a)))
@@ -106,7 +81,7 @@ def tilt_from_z_axis(a: Any) -> np.ndarray:
 
 def tilt_of_z_axis(ax: float, ay: float, az: float) -> tuple[float, float]:
     """``tilt_from_z_axis`` in Python floats: (θx, θy) of the unit z axis (ax, ay, az)."""
-    g = _tilt_gain(ax, ay, az)
+    g = _kernel.tilt_gain(ax, ay, az)
     return g * ax, g * ay
 
 
@@ -196,33 +171,6 @@ def _full(m: tuple[Any, ...]) -> tuple[Any, ...]:
     return (m0, m1, m2, m1, m3, m4, -m2, -m4, m5)
 
 
-def _segment_terms(
-    l1: float, l2: float, l3: float, c1: float, c2: float, rotation_derivatives: bool = True
-) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    """Eqs. 1-2 of one segment (tube lengths l1..l3, c1 = 1/(3r), c2 = 1/(√3·r)) and the derivatives of
-    eq. 2 in q = (θx, θy, s) = (u, v, s).
-
-    Returns two flat tuples: R (6 floats, ``_bend``'s form), p, ∂p/∂θx, ∂p/∂θy, ∂p/∂s (3 each); and
-    ∂R/∂θx, ∂R/∂θy (6 each, ``_bend``'s form), or () without ``rotation_derivatives`` (the tip segment of
-    the position task needs none). By the chain rule with ∂A/∂θx = 2θx·A'(t), ∂B/∂θx = 2θx·B'(t) (t = θ²,
-    ``sinc_terms``).
-    """
-    u, v, s = (l2 + l3 - 2.0 * l1) * c1, (l3 - l2) * c2, (l1 + l2 + l3) * (1.0 / 3.0)  # _eq1
-    t = u * u + v * v
-    A, B, dA, dB = sinc_terms(t)
-    (r00, r01, r02, r11, r12, r22), (px, py, pz) = _bend(u, v, s, t, A, B)
-    e, f = 2.0 * dB, 2.0 * dA
-    uu, vv, uv = u * u, v * v, u * v
-    Rp = (r00, r01, r02, r11, r12, r22,  # R, p, then ∂p/∂θx, ∂p/∂θy, ∂p/∂s
-          px, py, pz, s * (e * uu + B), s * e * uv, s * f * u, s * e * uv, s * (e * vv + B), s * f * v,
-          B * u, B * v, A)  # fmt: skip
-    if not rotation_derivatives:
-        return Rp, ()
-    w = dB * t + B
-    return Rp, (-2.0 * u * (dB * uu + B), -v * (e * uu + B), f * uu + A, -e * u * vv, f * uv, -2.0 * u * w,
-                -e * v * uu, -u * (e * vv + B), f * uv, -2.0 * v * (dB * vv + B), f * vv + A, -2.0 * v * w)
-
-
 def _segment_rp(
     u: float, v: float, s: float, torsion_free: bool
 ) -> tuple[tuple[float, ...], tuple[float, ...]]:
@@ -284,12 +232,12 @@ def _radii(geometry: ManipulatorGeometry) -> tuple[float, ...]:
     return r if isinstance(r, tuple) else (float(r),) * geometry.segment_count
 
 
-@dataclass(slots=True)
-class PoseJacobian:
+class PoseJacobian(NamedTuple):
     """χ (eq. 4) and rows of J = dχ/dl (eqs. 5-6) at one configuration, in Python floats (the IK's input).
 
     ``rows[i]`` = dχ[first_row + i]/dl (one float per tube), ``first_row = 5 − len(rows)``: all five rows
     (``with_tilt=True``, the 'pose' task) or only the position rows d(x, y, z)/dl (``with_tilt=False``).
+    A tuple (χ, rows): the plain tuple ``_kernel.two_segment`` returns has the same fields.
     """
 
     chi: tuple[float, float, float, float, float]  # [θx, θy, x, y, z] (rad, rad, m, m, m)
@@ -304,7 +252,7 @@ class PoseJacobian:
 class _Compiled:
     """Per-geometry constants for the float fast path (cached on the geometry object)."""
 
-    __slots__ = ("c1", "c2", "mount", "n", "offset", "pose_jacobian", "torsion_free")
+    __slots__ = ("c1", "c2", "kernel", "mount", "n", "offset", "pose_jacobian", "torsion_free")
 
     def __init__(self, g: ManipulatorGeometry) -> None:
         self.n = g.segment_count
@@ -313,7 +261,10 @@ class _Compiled:
         self.torsion_free = g.torsion_free
         self.mount = tuple(g.mount_rotation.ravel().tolist()) if g.has_mount else None
         self.offset = g.mount_offset_m
-        self.pose_jacobian = _two_segment_fast if self.n == 2 and self.torsion_free else _pose_jacobian_chain
+        # two torsion-free segments (the CBHA): the unrolled C kernel and its constants; else the chain
+        two = self.n == 2 and self.torsion_free
+        self.kernel = _kernel.geometry_constants(self.c1, self.c2, self.mount, self.offset) if two else None
+        self.pose_jacobian = _two_segment_kernel if two else _pose_jacobian_chain
 
 
 def _compiled(geometry: ManipulatorGeometry) -> _Compiled:
@@ -347,16 +298,6 @@ def _rows_to_world(cg: _Compiled, rows: Rows) -> Rows:
     return [list(r) for r in zip(*cols, strict=True)]
 
 
-def _tilt_jacobian(ax: float, ay: float, az: float) -> tuple[float, float, Vec3, Vec3]:
-    """Tilt (θx, θy) = g·(ax, ay) of the world z axis a and the rows T0, T1 of d(θx, θy)/da (chain rule):
-
-    d tilt_i / d a_j = g δij + a_i a_j h (j = x, y);  d tilt_i / d az = −a_i·m   (``_tilt_terms``).
-    """
-    g, h, m = _tilt_terms(ax, ay, az)
-    hx, hy = h * ax, h * ay
-    return g * ax, g * ay, (g + hx * ax, hx * ay, -ax * m), (hy * ax, g + hy * ay, -ay * m)
-
-
 def _segment_with_derivs(
     lengths: Sequence[float], c1: float, c2: float, torsion_free: bool
 ) -> tuple[tuple[float, ...], ...]:
@@ -364,7 +305,7 @@ def _segment_with_derivs(
     l1, l2, l3 = lengths
     u, v, _ = _eq1(l1, l2, l3, c1, c2)
     t = u * u + v * v
-    terms, dR = _segment_terms(l1, l2, l3, c1, c2)
+    terms, dR = _kernel.segment_terms(l1, l2, l3, c1, c2)
     R, Ru, Rv = _full(terms[0:6]), _full(dR[0:6]), _full(dR[6:12])
     p, pu, pv, ps = terms[6:9], terms[9:12], terms[12:15], terms[15:18]
     if not torsion_free:
@@ -439,90 +380,26 @@ def _pose_jacobian_chain(cg: _Compiled, l: Sequence[float], with_tilt: bool) -> 
     """χ and J from the general chain (any segment count, either torsion model)."""
     p, a, Jp, Ja = _chain(cg, l, True)
     if not with_tilt:
-        g = _tilt_gain(*a)
+        g = _kernel.tilt_gain(*a)
         return PoseJacobian((g * a[0], g * a[1], p[0], p[1], p[2]), Jp)
-    tx, ty, T0, T1 = _tilt_jacobian(*a)
+    tx, ty, T0, T1 = _kernel.tilt_jacobian(*a)
     X, Y, Z = Ja
     J0 = [T0[0] * x + T0[1] * y + T0[2] * z for x, y, z in zip(X, Y, Z, strict=True)]
     J1 = [T1[0] * x + T1[1] * y + T1[2] * z for x, y, z in zip(X, Y, Z, strict=True)]
     return PoseJacobian((tx, ty, p[0], p[1], p[2]), [J0, J1, *Jp])
 
 
-def _two_segment_fast(cg: _Compiled, l: Sequence[float], with_tilt: bool) -> PoseJacobian:  # noqa: E741
-    """χ and J of two torsion-free segments, unrolled: ``_chain``'s formulas (tested equal), ≈ 2x faster.
+def _two_segment_kernel(cg: _Compiled, l: Sequence[float], with_tilt: bool) -> PoseJacobian:  # noqa: E741
+    """χ and J of two torsion-free segments, unrolled in C (``_kernel.two_segment``; tested equal to
+    ``_chain``'s formulas and to central differences of ``batch_tip_pose``).
 
-    Stages: eq. 2 per segment (``_segment_terms``) -> eq. 3, tip p = p1 + R1·p2, axis a = R1·a2, and their
-    derivatives in each segment's q = (θx, θy, s), pre-scaled by dq/dl of eq. 1 -> world frame
-    (``_to_world``) -> tube columns (∂s − 2∂θx, ∂θx − ∂θy + ∂s, ∂θx + ∂θy + ∂s) -> tilt rows
-    (``_tilt_jacobian``, applied to the derivative vectors before the tube columns).
+    Stages: eq. 2 per segment (``_kernel.segment_terms``) -> eq. 3, tip p = p1 + R1·p2, axis a = R1·a2, and
+    their derivatives in each segment's q = (θx, θy, s), pre-scaled by dq/dl of eq. 1 -> world frame
+    (M·p + o, M·a, as ``_to_world``) -> tube columns (∂s − 2∂θx, ∂θx − ∂θy + ∂s, ∂θx + ∂θy + ∂s) -> tilt rows
+    (``_kernel.tilt_jacobian``, applied to the derivative vectors before the tube columns).
     """
-    c1, c2 = cg.c1, cg.c2
-    k1, k2, K1, K2 = c1[0], c2[0], c1[1], c2[1]
-    third = 1.0 / 3.0
-    ((r00, r01, r02, r11, r12, r22, p1x, p1y, p1z, p1ux, p1uy, p1uz, p1vx, p1vy, p1vz, p1sx, p1sy, p1sz),
-     (m00u, m01u, m02u, m11u, m12u, m22u, m00v, m01v, m02v, m11v, m12v, m22v),
-     ) = _segment_terms(l[0], l[1], l[2], k1, k2)
-    # R1 = [[r00, r01, r02], [r01, r11, r12], [−r02, −r12, r22]], ∂R1/∂θx = [[m00u, m01u, m02u], …] alike
-    ((_, _, a2x, _, a2y, a2z, p2x, p2y, p2z, qux, quy, quz, qvx, qvy, qvz, qsx, qsy, qsz),
-     dR2) = _segment_terms(l[3], l[4], l[5], K1, K2, with_tilt)  # fmt: skip
-    # a2: the third column of R2 (segment-2 z axis); its derivatives dR2 only for the tilt rows
-    # eq. 3: p = p1 + R1·p2, a = R1·a2 (base frame)
-    p = (p1x + r00 * p2x + r01 * p2y + r02 * p2z, p1y + r01 * p2x + r11 * p2y + r12 * p2z,
-         p1z - r02 * p2x - r12 * p2y + r22 * p2z)  # fmt: skip
-    a = (r00 * a2x + r01 * a2y + r02 * a2z, r01 * a2x + r11 * a2y + r12 * a2z,
-         -r02 * a2x - r12 * a2y + r22 * a2z)  # fmt: skip
-    # segment 1: ∂p/∂q1 = ∂p1/∂q1 + ∂R1/∂q1·p2, segment 2: ∂p/∂q2 = R1·∂p2/∂q2; each times dq/dl (eq. 1)
-    ux = (p1ux + m00u * p2x + m01u * p2y + m02u * p2z) * k1
-    uy = (p1uy + m01u * p2x + m11u * p2y + m12u * p2z) * k1
-    uz = (p1uz - m02u * p2x - m12u * p2y + m22u * p2z) * k1
-    vx = (p1vx + m00v * p2x + m01v * p2y + m02v * p2z) * k2
-    vy = (p1vy + m01v * p2x + m11v * p2y + m12v * p2z) * k2
-    vz = (p1vz - m02v * p2x - m12v * p2y + m22v * p2z) * k2
-    sx, sy, sz = p1sx * third, p1sy * third, p1sz * third
-    Ux = (r00 * qux + r01 * quy + r02 * quz) * K1
-    Uy = (r01 * qux + r11 * quy + r12 * quz) * K1
-    Uz = (r22 * quz - r02 * qux - r12 * quy) * K1
-    Vx = (r00 * qvx + r01 * qvy + r02 * qvz) * K2
-    Vy = (r01 * qvx + r11 * qvy + r12 * qvz) * K2
-    Vz = (r22 * qvz - r02 * qvx - r12 * qvy) * K2
-    Sx = (r00 * qsx + r01 * qsy + r02 * qsz) * third
-    Sy = (r01 * qsx + r11 * qsy + r12 * qsz) * third
-    Sz = (r22 * qsz - r02 * qsx - r12 * qsy) * third
-    # tube columns (∂s − 2∂θx, ∂θx − ∂θy + ∂s, ∂θx + ∂θy + ∂s) of each segment
-    rows = [
-        [sx - 2.0 * ux, ux - vx + sx, ux + vx + sx, Sx - 2.0 * Ux, Ux - Vx + Sx, Ux + Vx + Sx],
-        [sy - 2.0 * uy, uy - vy + sy, uy + vy + sy, Sy - 2.0 * Uy, Uy - Vy + Sy, Uy + Vy + Sy],
-        [sz - 2.0 * uz, uz - vz + sz, uz + vz + sz, Sz - 2.0 * Uz, Uz - Vz + Sz, Uz + Vz + Sz],
-    ]
-    if cg.mount is not None:
-        p, a = _to_world(cg, p, a)
-        rows = _rows_to_world(cg, rows)
-    (px, py, pz), (ax, ay, az) = p, a
-    if not with_tilt:
-        g = _tilt_gain(ax, ay, az)
-        return PoseJacobian((g * ax, g * ay, px, py, pz), rows)
-    # ∂a/∂q1 = ∂R1/∂q1·a2, ∂a/∂q2 = R1·∂a2/∂q2 (b2 = ∂a2/∂θx, c2 = ∂a2/∂θy: third columns of ∂R2/∂q2),
-    # times dq/dl
-    _, _, b2x, _, b2y, b2z, _, _, c2x, _, c2y, c2z = dR2
-    eu = ((m00u * a2x + m01u * a2y + m02u * a2z) * k1, (m01u * a2x + m11u * a2y + m12u * a2z) * k1,
-          (m22u * a2z - m02u * a2x - m12u * a2y) * k1)  # fmt: skip
-    ev = ((m00v * a2x + m01v * a2y + m02v * a2z) * k2, (m01v * a2x + m11v * a2y + m12v * a2z) * k2,
-          (m22v * a2z - m02v * a2x - m12v * a2y) * k2)  # fmt: skip
-    eU = ((r00 * b2x + r01 * b2y + r02 * b2z) * K1, (r01 * b2x + r11 * b2y + r12 * b2z) * K1,
-          (r22 * b2z - r02 * b2x - r12 * b2y) * K1)  # fmt: skip
-    eV = ((r00 * c2x + r01 * c2y + r02 * c2z) * K2, (r01 * c2x + r11 * c2y + r12 * c2z) * K2,
-          (r22 * c2z - r02 * c2x - r12 * c2y) * K2)  # fmt: skip
-    if cg.mount is not None:
-        eu, ev, eU, eV = (_rotate_to_world(cg, d) for d in (eu, ev, eU, eV))
-    tx, ty, (t0, t1, t2), (s0, s1, s2) = _tilt_jacobian(ax, ay, az)
-    (eux, euy, euz), (evx, evy, evz), (eUx, eUy, eUz), (eVx, eVy, eVz) = eu, ev, eU, eV
-    # tilt rows T·∂a/∂q (T = d(θx, θy)/da, rows (t0, t1, t2) and (s0, s1, s2)), then the tube columns
-    u, v = t0 * eux + t1 * euy + t2 * euz, t0 * evx + t1 * evy + t2 * evz
-    U, V = t0 * eUx + t1 * eUy + t2 * eUz, t0 * eVx + t1 * eVy + t2 * eVz
-    w, x = s0 * eux + s1 * euy + s2 * euz, s0 * evx + s1 * evy + s2 * evz
-    W, X = s0 * eUx + s1 * eUy + s2 * eUz, s0 * eVx + s1 * eVy + s2 * eVz
-    return PoseJacobian((tx, ty, px, py, pz), [[-2.0 * u, u - v, u + v, -2.0 * U, U - V, U + V],
-                                               [-2.0 * w, w - x, w + x, -2.0 * W, W - X, W + X], *rows])
+    assert cg.kernel is not None  # _Compiled picks this function only for such a geometry
+    return PoseJacobian(*_kernel.two_segment(cg.kernel, l, with_tilt))
 
 
 def pose_jacobian(
@@ -537,10 +414,15 @@ def pose_jacobian(
     return cg.pose_jacobian(cg, lengths, with_tilt)
 
 
-def pose_jacobian_function(geometry: ManipulatorGeometry) -> Callable[[Sequence[float], bool], PoseJacobian]:
-    """``pose_jacobian`` bound to one geometry, f(lengths, with_tilt) -> PoseJacobian, for loops that call
-    it at a high rate (the IK step): no per-call lookup of the geometry's constants."""
+def pose_jacobian_function(
+    geometry: ManipulatorGeometry,
+) -> Callable[[Sequence[float], bool], tuple[tuple[float, ...], Rows]]:
+    """``pose_jacobian`` bound to one geometry, f(lengths, with_tilt) -> (χ, rows), for loops that call it at
+    a high rate (the IK step): no per-call lookup of the geometry's constants; for two torsion-free segments
+    the kernel itself (a plain tuple of a ``PoseJacobian``'s fields), else a ``PoseJacobian``."""
     cg = _compiled(geometry)
+    if cg.kernel is not None:
+        return partial(_kernel.two_segment, cg.kernel)
     return partial(cg.pose_jacobian, cg)
 
 
@@ -571,9 +453,17 @@ def chain_frames(lengths: Sequence[float], geometry: ManipulatorGeometry
     Returns ([(R_k, p_k) per segment], R_tip, p_tip): R a row-major 9-tuple, p a 3-tuple; segment k in the
     frame of the end of segment k − 1 (eq. 2), the tip in the world frame (eq. 3, the base transform
     included): the same numbers as the (4, 4) arrays (test_kinematics holds them equal), without numpy's
-    per-call cost (fk_node, once per measurement).
+    per-call cost (fk_node, once per measurement). Two torsion-free segments: ``_kernel.two_segment_frames``.
     """
     cg = _compiled(geometry)
+    if cg.kernel is not None:
+        return _kernel.two_segment_frames(cg.kernel, lengths)
+    return _chain_frames(cg, lengths)
+
+
+def _chain_frames(cg: _Compiled, lengths: Sequence[float]
+                  ) -> tuple[list[tuple[tuple[float, ...], tuple[float, ...]]], tuple[float, ...], Vec3]:
+    """``chain_frames`` for any segment count and torsion model, composed in Python."""
     Q = cg.mount if cg.mount is not None else _EYE
     P: Vec3 = (float(cg.offset[0]), float(cg.offset[1]), float(cg.offset[2]))
     segments = []
@@ -597,8 +487,11 @@ def tip_transform(lengths: Any, geometry: ManipulatorGeometry, *, check_limits: 
 def tip_pose(lengths: Any, geometry: ManipulatorGeometry, *, check_limits: bool = False) -> np.ndarray:
     """Eq. 4: χ = [θx, θy, x, y, z] (rad, rad, m, m, m); tilt as defined in the module docstring."""
     l = _as_floats(lengths, geometry, check_limits)  # noqa: E741
-    (px, py, pz), (ax, ay, az), _, _ = _chain(_compiled(geometry), l, False)
-    g = _tilt_gain(ax, ay, az)
+    cg = _compiled(geometry)
+    if cg.kernel is not None:
+        return np.array(_kernel.two_segment_pose(cg.kernel, l))
+    (px, py, pz), (ax, ay, az), _, _ = _chain(cg, l, False)
+    g = _kernel.tilt_gain(ax, ay, az)
     return np.array([g * ax, g * ay, px, py, pz])
 
 

@@ -85,8 +85,8 @@ if ! PYTHONPATH="$(printf '%s' "${PYTHONPATH:-}" | tr ':' '\n' | grep -v "^$ROOT
     _ROS_WHEELS_BOOTSTRAP_COMPLETE=1 "$VENV/bin/python" -c 'import tf2_msgs.msg' >/dev/null 2>&1; then
   packages="$packages interfaces/tf2_msgs"
 fi
-src_hash="$(echo "$packages" | sha256sum | cut -c1-16)$( (git ls-files -co --exclude-standard -- cbha_msgs interfaces package.xml setup.py setup.cfg resource config launch 2>/dev/null \
-  || find cbha_msgs interfaces package.xml setup.py setup.cfg resource config launch -type f) | sort | xargs sha256sum | sha256sum | cut -c1-16)"
+src_hash="$(echo "$packages" | sha256sum | cut -c1-16)$( (git ls-files -co --exclude-standard -- cbha_msgs interfaces package.xml setup.py setup.cfg resource config launch cbha_kinematics/_kernel.c 2>/dev/null \
+  || find cbha_msgs interfaces package.xml setup.py setup.cfg resource config launch cbha_kinematics/_kernel.c -type f) | sort | xargs sha256sum | sha256sum | cut -c1-16)"
 if [ ! -f install/setup.bash ] || [ "$(cat "$STAMPS/build" 2>/dev/null)" != "$src_hash" ]; then
   echo "setup: colcon build (cbha_msgs, cbha_kinematics)"
   mkdir -p log  # the build log's folder (env.sh makes log/ros only when ROS_LOG_DIR is not set already)

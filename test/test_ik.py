@@ -297,10 +297,11 @@ def _upper(A):
 @settings(max_examples=100, deadline=None)
 @given(st.lists(st.floats(-3, 3), min_size=30, max_size=30), st.floats(1e-6, 1.0), st.floats(0.0, 0.1))
 def test_5x5_eigenvalues_and_cholesky_solve_match_numpy(entries, shrink, lam2):
-    """The 5-DOF task's 5x5 algebra in floats: eigenvalues (dsyev) and the damped Cholesky solve against
-    numpy's eigvalsh and LU solve; a matrix that is not positive definite is reported (None), as dposv's
-    info > 0."""
-    from cbha_kinematics.ik import _cholesky_solve5, _eigvals5
+    """The 5-DOF task's 5x5 algebra in floats: eigenvalues (the kernel's Jacobi) and the damped Cholesky
+    solve against numpy's eigvalsh and LU solve; a matrix that is not positive definite is reported (None),
+    as dposv's info > 0."""
+    from cbha_kinematics._kernel import cholesky_solve5 as _cholesky_solve5
+    from cbha_kinematics._kernel import eigvals5 as _eigvals5
 
     M = np.array(entries).reshape(5, 6)
     A = M @ M.T + shrink * np.eye(5)  # symmetric positive definite
@@ -314,7 +315,7 @@ def test_5x5_eigenvalues_and_cholesky_solve_match_numpy(entries, shrink, lam2):
 
 
 def test_limit_weights_forms_j_w_jt_of_both_tasks():
-    """A = J W⁻¹ Jᵀ as limit_weights forms it (6 floats in its pass, 15 by gram5), against numpy."""
+    """A = J W⁻¹ Jᵀ as limit_weights forms it (6 floats of 3 task rows, 15 of 5), against numpy."""
     from cbha_kinematics.ik import limit_weights
 
     for task in ("position", "pose"):

@@ -275,7 +275,7 @@ def test_jacobian_exact_at_and_near_straight_pose(eps):
 def test_fast_two_segment_path_equals_general_chain(geometry):
     rng = np.random.default_rng(7)
     cg = kin._compiled(geometry)
-    assert cg.pose_jacobian is kin._two_segment_fast  # what kin.pose_jacobian runs for this geometry
+    assert cg.pose_jacobian is kin._two_segment_kernel  # what kin.pose_jacobian runs for this geometry
     for lengths in [*rng.uniform(0.09, 0.125, (20, 6)), geometry.home_lengths()]:
         general = kin._pose_jacobian_chain(cg, lengths.tolist(), True)
         fast = kin.pose_jacobian(lengths.tolist(), geometry)
