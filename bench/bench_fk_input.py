@@ -19,6 +19,13 @@ the window. Scenarios:
       it runs in both runs of a pair (nothing to read without fk_node) and its own CPU per received
       message is printed apart.
 
+``--floor`` adds the same pairs with a stand-in instead of fk_node: a node with fk_node's input
+subscription (raw, same QoS) whose callback publishes three fixed serialised messages (a TipPose, a
+PoseStamped, a TFMessage of the segments' transforms, as fk_node's bytes) on fk_node's three topics with its
+QoS, and does nothing else: the per-input cost of fk_node's messages alone in rclpy and Fast DDS (``io``),
+and of the input alone (``rx``, a callback that returns at once), which no Python code of fk_node can go
+below without receiving or publishing fewer messages.
+
 Also printed: fk_node's measured-lengths callback alone (``time.thread_time`` around ``on_lengths``, per
 input) and the marker timer's share (per input), so the marginal figure can be split into fk_node's own
 Python and the rest (the executor's dispatch, DDS delivery and publication).
@@ -43,6 +50,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 REPO = Path(__file__).resolve().parents[1]
 TARGET_S = 0.15e-3
@@ -57,8 +65,47 @@ def _ros_args() -> list[str]:
     return ["--ros-args", "--params-file", str(REPO / "config/cbha.yaml"), "--params-file", str(override)]
 
 
-def host(fk: bool, rate_hz: float, seconds: float, warmup_s: float, readers: int) -> dict[str, float]:
-    """The measured process: publisher (+ fk_node). Returns its window's figures."""
+def stand_in(kind: str) -> Any:
+    """A node with fk_node's input and, for ``io``, its three outputs (same topics and QoS), publishing three
+    fixed serialised messages per input (``rx``: none): the messages' cost without fk_node's Python."""
+    import rclpy
+    from geometry_msgs.msg import PoseStamped, TransformStamped
+    from rclpy.serialization import serialize_message
+    from tf2_msgs.msg import TFMessage
+
+    from cbha_kinematics import names
+    from cbha_kinematics.nodes.common import TF_QOS, stream_qos
+    from cbha_msgs.msg import TipPose, TubeLengths
+
+    node = rclpy.create_node("fk_node", namespace=names.DEFAULT_NAMESPACE)
+    node.received = node.published = 0
+    qos = stream_qos(node)
+    frame = names.frame(names.BASE_FRAME, node.get_namespace())
+    tip, stamped = TipPose(), PoseStamped()
+    tip.header.frame_id = stamped.header.frame_id = frame
+    tf = TFMessage(transforms=[TransformStamped(child_frame_id=f"{frame}_segment{k + 1}") for k in range(2)])
+    for t in tf.transforms:
+        t.header.frame_id = frame
+    blobs = [serialize_message(m) for m in (tip, stamped, tf)]
+    pubs = [node.create_publisher(TipPose, names.relative(names.TIP_POSE), qos),
+            node.create_publisher(PoseStamped, names.relative(names.TIP_POSE_STAMPED), qos),
+            node.create_publisher(TFMessage, names.TF, TF_QOS)]
+    node.pose_pub, node.pose_stamped_pub, node.tf_pub = pubs
+    outputs = list(zip(pubs, blobs, strict=True)) if kind == "io" else []
+
+    def on_lengths(_raw: bytes) -> None:
+        node.received += 1
+        for pub, blob in outputs:
+            pub.publish(blob)
+        node.published += 1
+
+    node.create_subscription(TubeLengths, names.relative(names.LENGTH_MEASURED), on_lengths, qos, raw=True)
+    return node
+
+
+def host(fk: str, rate_hz: float, seconds: float, warmup_s: float, readers: int) -> dict[str, float]:
+    """The measured process: publisher (+ fk_node, or a stand-in of its messages, or nothing: ``fk`` =
+    'fk', 'io', 'rx', 'none'). Returns its window's figures."""
     import numpy as np
     import rclpy
 
@@ -90,7 +137,10 @@ def host(fk: bool, rate_hz: float, seconds: float, warmup_s: float, readers: int
     executor.add_node(source)
     node = None
     callback_s = [0.0, 0.0]  # thread CPU in on_lengths, in publish_markers
-    if fk:
+    if fk in ("io", "rx"):
+        node = stand_in(fk)
+        executor.add_node(node)
+    elif fk == "fk":
         from cbha_kinematics.nodes.fk_node import FkNode
 
         class TimedFk(FkNode):
@@ -180,7 +230,7 @@ def _child(args: list[str], env: dict[str, str], **kw) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, __file__, *args], env=env, text=True, **kw)
 
 
-def measure(fk: bool, scenario: str, opts: argparse.Namespace, env: dict[str, str]) -> dict:
+def measure(fk: str, scenario: str, opts: argparse.Namespace, env: dict[str, str]) -> dict:
     reader_proc = None
     if scenario == "remote":
         reader_proc = _child(["--reader"], env, stdin=subprocess.PIPE, stdout=subprocess.PIPE)
@@ -189,7 +239,7 @@ def measure(fk: bool, scenario: str, opts: argparse.Namespace, env: dict[str, st
             raise SystemExit("reader did not start")
     try:
         out = subprocess.run(
-            [sys.executable, __file__, "--host", "--fk" if fk else "--no-fk", "--seconds", str(opts.seconds),
+            [sys.executable, __file__, "--host", "--stand-in", fk, "--seconds", str(opts.seconds),
              "--warmup", str(opts.warmup), "--rate", str(opts.rate),
              "--readers", str(int(reader_proc is not None))],
             env=env, text=True, capture_output=True, timeout=opts.seconds + opts.warmup + 90, check=False)
@@ -199,7 +249,7 @@ def measure(fk: bool, scenario: str, opts: argparse.Namespace, env: dict[str, st
     finally:
         if reader_proc is not None:
             stdout, _ = reader_proc.communicate("", timeout=30)
-            if fk:
+            if fk != "none":
                 result["reader"] = json.loads(stdout.strip().splitlines()[-1])
     result["load"] = os.getloadavg()[0]
     return result
@@ -215,11 +265,13 @@ def main() -> int:
     ap.add_argument("--domain", type=int, default=None)
     ap.add_argument("--host", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--reader", action="store_true", help=argparse.SUPPRESS)
-    ap.add_argument("--fk", action=argparse.BooleanOptionalAction, default=True, help=argparse.SUPPRESS)
+    ap.add_argument("--floor", action="store_true",
+                    help="also measure stand-ins of fk_node's messages alone (io) and its input alone (rx)")
+    ap.add_argument("--stand-in", choices=["fk", "io", "rx", "none"], default="fk", help=argparse.SUPPRESS)
     ap.add_argument("--readers", type=int, default=0, help=argparse.SUPPRESS)
     opts = ap.parse_args()
     if opts.host:
-        print(json.dumps(host(opts.fk, opts.rate, opts.seconds, opts.warmup, opts.readers)), flush=True)
+        print(json.dumps(host(opts.stand_in, opts.rate, opts.seconds, opts.warmup, opts.readers)), flush=True)
         return 0
     if opts.reader:
         reader()
@@ -233,32 +285,43 @@ def main() -> int:
           f" {opts.seconds:g} s windows after {opts.warmup:g} s, {opts.pairs} pairs per scenario,"
           f" ROS_DOMAIN_ID {env['ROS_DOMAIN_ID']}; target <= {TARGET_S * 1e3:.2f} ms")
     summary = {}
+    kinds = ["fk", "io", "rx"] if opts.floor else ["fk"]
+    label = {"fk": "fk_node", "io": "stand-in io (fk_node's messages only)", "rx": "stand-in rx (input only)"}
     for scenario in opts.scenarios:
-        per_input, callbacks, markers = [], [], []
-        for i in range(opts.pairs):
-            order = (True, False) if i % 2 == 0 else (False, True)
-            runs = {fk: measure(fk, scenario, opts, env) for fk in order}
-            w, wo = runs[True], runs[False]
-            rate_in = w["received"] / w["wall_s"]
-            marginal = (w["cpu_s"] / w["wall_s"] - wo["cpu_s"] / wo["wall_s"]) / rate_in
-            per_input.append(marginal)
-            callbacks.append(w["callback_s"] / w["received"])
-            markers.append(w["markers_s"] / w["received"])
-            line = (f"  ({scenario}) pair {i + 1}: host {w['cpu_s'] / w['wall_s']:.4f} CPU-s/s with fk_node, "
-                    f"{wo['cpu_s'] / wo['wall_s']:.4f} without; inputs {rate_in:.1f}/s "
-                    f"(published {w['published']} of {w['received']} received, sent {w['sent']}); "
-                    f"per input {marginal * 1e3:.3f} ms (on_lengths {callbacks[-1] * 1e3:.3f} ms, "
-                    f"markers {markers[-1] * 1e3:.3f} ms); load {w['load']:.1f}/{wo['load']:.1f}")
-            if "reader" in w:
-                r = w["reader"]
-                got = sum(r["counts"].values())
-                line += f"; reader got {r['counts']}, {r['cpu_s'] / max(got, 1) * 1e6:.0f} us CPU per message"
-            print(line, flush=True)
-        summary[scenario] = per_input
-        print(f"({scenario}) fk_node CPU per input: median {statistics.median(per_input) * 1e3:.3f} ms "
-              f"(min {min(per_input) * 1e3:.3f}, max {max(per_input) * 1e3:.3f}); on_lengths median "
-              f"{statistics.median(callbacks) * 1e3:.3f} ms; target <= {TARGET_S * 1e3:.2f} ms: "
-              f"{'met' if statistics.median(per_input) <= TARGET_S else 'NOT met'}", flush=True)
+        for kind in kinds:
+            per_input, callbacks, markers = [], [], []
+            for i in range(opts.pairs):
+                order = (kind, "none") if i % 2 == 0 else ("none", kind)
+                runs = {k: measure(k, scenario, opts, env) for k in order}
+                w, wo = runs[kind], runs["none"]
+                rate_in = w["received"] / w["wall_s"]
+                marginal = (w["cpu_s"] / w["wall_s"] - wo["cpu_s"] / wo["wall_s"]) / rate_in
+                per_input.append(marginal)
+                callbacks.append(w["callback_s"] / w["received"])
+                markers.append(w["markers_s"] / w["received"])
+                line = (f"  ({scenario}) {label[kind]} pair {i + 1}: host "
+                        f"{w['cpu_s'] / w['wall_s']:.4f} CPU-s/s with it, "
+                        f"{wo['cpu_s'] / wo['wall_s']:.4f} without; "
+                        f"inputs {rate_in:.1f}/s "
+                        f"(published {w['published']} of {w['received']} received, sent {w['sent']}); "
+                        f"per input {marginal * 1e3:.3f} ms")
+                if kind == "fk":
+                    line += f" (on_lengths {callbacks[-1] * 1e3:.3f} ms, markers {markers[-1] * 1e3:.3f} ms)"
+                line += f"; load {w['load']:.1f}/{wo['load']:.1f}"
+                if "reader" in w:
+                    r = w["reader"]
+                    got = sum(r["counts"].values())
+                    line += (f"; reader got {r['counts']}, {r['cpu_s'] / max(got, 1) * 1e6:.0f} us CPU per "
+                             "message")
+                print(line, flush=True)
+            summary[(scenario, kind)] = per_input
+            median = statistics.median(per_input)
+            text = (f"({scenario}) {label[kind]} CPU per input: median {median * 1e3:.3f} ms "
+                    f"(min {min(per_input) * 1e3:.3f}, max {max(per_input) * 1e3:.3f})")
+            if kind == "fk":
+                text += (f"; on_lengths median {statistics.median(callbacks) * 1e3:.3f} ms; target <= "
+                         f"{TARGET_S * 1e3:.2f} ms: {'met' if median <= TARGET_S else 'NOT met'}")
+            print(text, flush=True)
     return 0
 
 
