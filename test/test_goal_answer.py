@@ -123,7 +123,11 @@ class Server:
         time.sleep(0.1)
 
     def close(self) -> None:
+        """Out of the graph for good (``close_node``'s order): the spin loop ended, the executor shut down
+        (until then it holds the nodes' entities, and with them the DDS participant: a later module leased
+        the same domain saw this fake_driver's measurements beside its own), the nodes destroyed."""
         self.spinner.stop()
+        self.executor.shutdown(timeout_sec=1.0)
         self.node.close()
         self.node.destroy_node()
         self.driver.destroy_node()
@@ -166,6 +170,7 @@ class Sender:
 
     def close(self) -> None:
         self.spinner.stop()
+        self.executor.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
 
