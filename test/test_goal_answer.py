@@ -175,6 +175,23 @@ class Sender:
         rclpy.try_shutdown(context=self.context)
 
 
+def slow_checks(server: Server, seconds: float) -> Callable[[Any], Any]:
+    """Every goal check of ``server`` takes ``seconds`` longer (awaited, so the executor goes on serving);
+    returns the check it replaced."""
+    prepare = server.node._prepare
+
+    async def slow_prepare(build: Any) -> Any:
+        from rclpy.task import Future
+
+        later = Future(executor=server.node.executor)
+        threading.Timer(seconds, lambda: later.set_result(None)).start()
+        await later
+        return await prepare(build)
+
+    server.node._prepare = slow_prepare
+    return prepare
+
+
 @pytest.fixture
 def server(ros_domains: Callable[[], int], monkeypatch: pytest.MonkeyPatch) -> Iterator[Server]:
     s = Server(ros_domains(), monkeypatch)
@@ -213,17 +230,7 @@ def test_a_goal_whose_acceptance_answer_is_lost_is_followed_from_the_status_and_
 def test_a_goal_resent_during_its_check_is_checked_twice_and_run_once(server, sender):
     """The resend reaches the server while the first request is still in its goal callback: rclpy checks it
     too, rcl refuses to accept the same id ("goal ID already exists"): rejected, the first runs alone."""
-    prepare = server.node._prepare
-
-    async def slow_prepare(build: Any) -> Any:
-        from rclpy.task import Future
-
-        later = Future(executor=server.node.executor)
-        threading.Timer(1.0, lambda: later.set_result(None)).start()
-        await later
-        return await prepare(build)
-
-    server.node._prepare = slow_prepare
+    prepare = slow_checks(server, 1.0)
     server.drop = lambda index, accepted: index == 0
     answer = sender.sender.send(sender.goal(), wait, timeout_s=20.0, resend_after_s=0.3)
     assert answer.handle is not None and answer.attempts >= 2, answer
@@ -343,17 +350,7 @@ def test_ctrl_c_of_cbha_send_cancels_a_goal_whose_answer_was_lost(server, tmp_pa
 def test_ctrl_c_of_cbha_send_before_the_goal_is_settled_finds_and_cancels_it(server, tmp_path):
     """Ctrl-C while the goal is still being checked (no answer, not listed yet): cbha send sends nothing more,
     finds the goal once the server accepts it (the answer dropped: from the status) and cancels it."""
-    prepare = server.node._prepare
-
-    async def slow_prepare(build: Any) -> Any:
-        from rclpy.task import Future
-
-        later = Future(executor=server.node.executor)
-        threading.Timer(1.5, lambda: later.set_result(None)).start()
-        await later
-        return await prepare(build)
-
-    server.node._prepare = slow_prepare
+    slow_checks(server, 1.5)
     server.drop = lambda index, accepted: index == 0
     proc = cbha_send(server.domain, "--waypoints", waypoints_file(tmp_path, 30.0))
     assert wait(lambda: server.checked == 1, 60), "the goal did not reach the server"
