@@ -28,6 +28,7 @@ def test_every_cbha_message_crosses_processes_unchanged(tmp_path, ros_domain):
     )
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=ros_domain)
+    node = None
     try:
         node = rclpy.create_node("cbha_sample_receiver", context=context)
         executor = rclpy.executors.SingleThreadedExecutor(context=context)
@@ -50,6 +51,8 @@ def test_every_cbha_message_crosses_processes_unchanged(tmp_path, ros_domain):
         for name in CBHA_TYPES:
             assert as_plain(received[name]) == as_plain(sample_message(name, seed)), name
     finally:
+        if node is not None:
+            node.destroy_node()  # out of the graph now: a later test may lease this domain
         rclpy.try_shutdown(context=context)
         stop(publisher)
 
