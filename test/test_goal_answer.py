@@ -123,9 +123,13 @@ class Server:
         time.sleep(0.1)
 
     def close(self) -> None:
-        """Out of the graph for good (``close_node``'s order): the spin loop ended, the executor shut down
-        (until then it holds the nodes' entities, and with them the DDS participant: a later module leased
-        the same domain saw this fake_driver's measurements beside its own), the nodes destroyed."""
+        """Out of the graph for good: the spin loop stopped, the executor shut down (until then it holds the
+        nodes' entities, and with them the DDS participant: a later module leased the same domain saw this
+        fake_driver's measurements beside its own), the nodes destroyed, then the context shut down.
+        Not ``helpers.ros_env.close_node``, which shuts the context down first to end its loop: the
+        fake_driver's 100 Hz timer then publishes on a shut-down context ("publisher's context is invalid"
+        in the spin thread, measured), and passing the default context explicitly leaves it unusable for
+        the next test's ``rclpy.init`` (only ``rclpy.try_shutdown()`` without a context replaces it)."""
         self.spinner.stop()
         self.executor.shutdown(timeout_sec=1.0)
         self.node.close()
